@@ -1,8 +1,13 @@
 """dolfinx_meshfree: reproducing-kernel particle and partition-of-unity enrichment for dolfinx.
 
-The package adds enrichment functions (RK particles, later Heaviside and crack-tip functions) to
-an ordinary dolfinx ``FunctionSpace`` and assembles the user's own UFL forms into one PETSc
-system whose first block is exactly dolfinx's FE matrix.
+The package adds enrichment functions (RK particles) to an ordinary dolfinx ``FunctionSpace`` and
+assembles the user's own UFL forms into one PETSc system whose first block is exactly dolfinx's
+FE matrix. Typical use::
+
+    import dolfinx_meshfree as dmf
+    particles = dmf.sprinkle(msh, spacing=h / 2, where=lambda x: x[0] < 0.5)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(particles, order=2, support=2.5)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_").solve()
 """
 
 try:  # the PyPI dolfinx wheel must set up PETSc/MPI before dolfinx or petsc4py is imported
@@ -10,4 +15,30 @@ try:  # the PyPI dolfinx wheel must set up PETSc/MPI before dolfinx or petsc4py 
 except ImportError:  # another dolfinx >= 0.11 installation
     pass
 
-__all__: list[str] = []
+from .enrichment import Enrichment, RKEnrichment
+from .forms import UnsupportedFormError
+from .function import EnrichedFunction, error_norms
+from .geometry import PointsOutsideMeshError
+from .particles import Particles, sprinkle
+from .problem import LinearProblem
+from .quadrature import QuadratureRule, gauss, subcell_rule
+from .rk import RKShapeFunctions, SingularMomentMatrixError
+from .space import EnrichedSpace
+
+__all__ = [
+    "EnrichedFunction",
+    "EnrichedSpace",
+    "Enrichment",
+    "LinearProblem",
+    "Particles",
+    "PointsOutsideMeshError",
+    "QuadratureRule",
+    "RKEnrichment",
+    "RKShapeFunctions",
+    "SingularMomentMatrixError",
+    "UnsupportedFormError",
+    "error_norms",
+    "gauss",
+    "sprinkle",
+    "subcell_rule",
+]

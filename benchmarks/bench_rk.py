@@ -1,0 +1,107 @@
+"""Benchmark RK shape-function evaluation (values + gradients): µs per evaluation point.
+
+Cases: 2D/3D x linear/quadratic on jittered particle lattices (jitter 0.45 h, seed 0), cubic
+spline, circular support. Two patterns:
+
+* ``per-point``: ``rk(x)`` — candidates per point + evaluation (q = 1);
+* ``per-cell``: one candidate list per cell of a structured grid of cells of size h, q Gauss-like
+  points per cell (2D: 3x3, 3D: 3x3x3), i.e. the assembler's call pattern.
+
+Writes ``results/bench_rk.csv`` (next to the repository root).
+"""
+
+from __future__ import annotations
+
+import csv
+import pathlib
+import time
+
+import numpy as np
+
+from dolfinx_meshfree.rk import RKShapeFunctions
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def lattice(d: int, n: int, h: float, rng: np.random.Generator) -> np.ndarray:
+    g = np.arange(n) * h
+    pts = np.stack(np.meshgrid(*([g] * d), indexing="ij"), axis=-1).reshape(-1, d)
+    return pts + rng.uniform(-0.45 * h, 0.45 * h, pts.shape)
+
+
+def best_time(fn, repeat: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def run_case(d: int, order: int, support: float, n_side: int, n_eval: int, ncell_side: int):
+    rng = np.random.default_rng(0)
+    h = 1.0 / (n_side - 1)
+    pts = lattice(d, n_side, h, rng)
+    rk = RKShapeFunctions(pts, np.full(len(pts), support * h), order)
+    # per point, in the interior
+    x = rng.uniform(0.25, 0.75, (n_eval, d))
+    idx, vals = rk(x)
+    nb = float((vals.phi != 0).sum(axis=1).mean())
+    t_pp = best_time(lambda: rk(x)) / n_eval * 1e6
+    t_pp_eval = best_time(lambda: rk.evaluate(x[:, None, :], idx)) / n_eval * 1e6
+    # per cell: cells of size h in the interior, 3^d points per cell
+    ref = np.array([0.5 - 0.5 * np.sqrt(0.6), 0.5, 0.5 + 0.5 * np.sqrt(0.6)])
+    qpts = np.stack(np.meshgrid(*([ref] * d), indexing="ij"), axis=-1).reshape(-1, d) * h
+    corner = 0.3 + np.stack(
+        np.meshgrid(*([np.arange(ncell_side) * h] * d), indexing="ij"), axis=-1
+    ).reshape(-1, d)
+    xc = corner[:, None, :] + qpts[None, :, :]
+    centres = corner + 0.5 * h
+    reach = 0.5 * np.sqrt(d) * h
+    cand = rk.candidates(centres, reach)
+    npts = xc.shape[0] * xc.shape[1]
+    t_cand = best_time(lambda: rk.candidates(centres, reach)) / npts * 1e6
+    t_pc = best_time(lambda: rk.evaluate(xc, cand)) / npts * 1e6
+    return {
+        "d": d,
+        "order": order,
+        "support_h": support,
+        "N": len(pts),
+        "neighbours_per_point": round(nb, 1),
+        "k_per_cell": cand.shape[1],
+        "us_per_point_call": round(t_pp, 2),
+        "us_per_point_evaluate": round(t_pp_eval, 2),
+        "us_per_point_cell_candidates": round(t_cand, 3),
+        "us_per_point_cell_evaluate": round(t_pc, 2),
+    }
+
+
+def main() -> None:
+    cases = [
+        (2, 1, 2.0, 201, 40000, 60),
+        (2, 2, 3.0, 201, 20000, 40),
+        (3, 1, 2.0, 31, 10000, 10),
+        (3, 2, 3.0, 31, 4000, 8),
+    ]
+    rows = []
+    for case in cases:
+        r = run_case(*case)
+        rows.append(r)
+        print(
+            f"{r['d']}D order {r['order']} (a = {r['support_h']} h, {r['neighbours_per_point']} "
+            f"neighbours, k/cell {r['k_per_cell']}): per point {r['us_per_point_call']} µs "
+            f"(evaluate only {r['us_per_point_evaluate']} µs); per cell "
+            f"{r['us_per_point_cell_evaluate']} µs + candidates "
+            f"{r['us_per_point_cell_candidates']} µs"
+        )
+    out = ROOT / "results"
+    out.mkdir(exist_ok=True)
+    with open(out / "bench_rk.csv", "w", newline="") as f:
+        wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+        wr.writeheader()
+        wr.writerows(rows)
+    print(f"wrote {out / 'bench_rk.csv'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,579 @@
+r"""Assembly of the user's UFL forms on an enriched space into one PETSc system.
+
+The FE-FE block is assembled by dolfinx itself, in place, into the leading block of a monolithic
+AIJ matrix (so it is dolfinx's matrix, Dirichlet rows and columns included). The blocks that
+involve enrichment functions come from the *same* forms: the integrand is written pointwise as
+
+.. math::
+    a(u, v) = \int \eta(v)^T D(x)\,\xi(u)\,dx,\qquad \xi = (u, \nabla u),
+
+with D evaluated by ``dolfinx.fem.Expression`` at the enriched quadrature points
+(:mod:`dolfinx_meshfree.forms`), and contracted with the tabulated FE and enrichment functions
+in batched numpy (one matmul per block and batch of cells).
+
+Dirichlet data. ``fem.dirichletbc`` acts on FE dofs unchanged (the hierarchical enrichment
+vanishes at FE nodes, seed eq. 77). The enrichment does not vanish *between* the nodes of
+:math:`\Gamma_D`, and with the plain weak form this caps the H1 rate near 1. The default is
+therefore a symmetric Nitsche term on :math:`\Gamma_D` facets of enriched cells,
+
+.. math::
+    -\int_{\Gamma_D} v\cdot P t(u) - \int_{\Gamma_D} t^*(v)\cdot P(u - g)
+    + \int_{\Gamma_D} \frac{\gamma\,\kappa}{h}\,Pv\cdot P(u-g),
+
+with the flux :math:`t(u)_c = n_d\,\partial(\text{integrand})/\partial(\partial_d v_c)` taken
+from the same D (so it is the traction for elasticity and :math:`\kappa\nabla u\cdot n` for
+diffusion), P the projection on the constrained components, :math:`\kappa` the largest diagonal
+entry of D's gradient block and h the cell diameter. FE test functions that are not Dirichlet
+dofs vanish on :math:`\Gamma_D`, so the FE-FE block keeps dolfinx's values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+from petsc4py import PETSc
+
+import numpy as np
+import numpy.typing as npt
+
+import basix
+import dolfinx
+import ufl
+from dolfinx import fem
+
+from .forms import eta_basis, pointwise_bilinear, pointwise_linear
+from .geometry import cell_diameters, cell_geometry, facet_geometry, tabulate_basis
+from .quadrature import facet_rule
+from .space import EnrichedSpace
+
+__all__ = ["EnrichedAssembler", "NitscheData"]
+
+_CHUNK_ENTRIES = 3_000_000
+_FACET_DEGREE = 6
+_FACET_SUBDIVISIONS = 4
+
+
+@dataclass
+class NitscheData:
+    """Enrichment Dirichlet data for the Nitsche term on :math:`\\Gamma_D`.
+
+    Attributes:
+        gamma: Dimensionless penalty :math:`\\gamma` (default 50).
+        values: Optional exact Dirichlet data, a callable x (gdim, n) -> (bs, n) or (n,); one per
+            bc in ``bcs`` order (None entries use the bc's own values, i.e. the FE interpolant).
+        enabled: Switch the Nitsche term off (plain weak form: rates capped, see module doc).
+    """
+
+    gamma: float = 50.0
+    values: Sequence[Callable | None] | None = None
+    enabled: bool = True
+    facets: dict = field(default_factory=dict)
+
+
+def _chunks(n: int, per_item: int) -> list[slice]:
+    step = max(1, _CHUNK_ENTRIES // max(per_item, 1))
+    return [slice(i, min(i + step, n)) for i in range(0, n, step)]
+
+
+class EnrichedAssembler:
+    """Assemble ``a`` and ``L`` on an :class:`EnrichedSpace` into PETSc objects.
+
+    Args:
+        W: Enriched space.
+        a: Bilinear UFL form on ``W.V`` (test and trial from ``W.V``).
+        L: Linear UFL form on ``W.V``.
+        bcs: dolfinx Dirichlet conditions on FE dofs of ``W.V``.
+        nitsche: Options of the Dirichlet treatment of the enrichment.
+        form_compiler_options: Passed to :func:`dolfinx.fem.form`.
+        jit_options: Passed to :func:`dolfinx.fem.form`.
+    """
+
+    def __init__(
+        self,
+        W: EnrichedSpace,
+        a: ufl.Form,
+        L: ufl.Form,
+        bcs: Sequence[fem.DirichletBC] = (),
+        nitsche: NitscheData | None = None,
+        form_compiler_options: dict | None = None,
+        jit_options: dict | None = None,
+    ):
+        self.W = W
+        self.V = W.V
+        self.bcs = list(bcs)
+        self.nitsche = nitsche if nitsche is not None else NitscheData()
+        self._pa = pointwise_bilinear(a, self.V)
+        self._pl = pointwise_linear(L, self.V)
+        self.a = fem.form(a, form_compiler_options=form_compiler_options, jit_options=jit_options)
+        self.L = fem.form(L, form_compiler_options=form_compiler_options, jit_options=jit_options)
+        self.layout = W.layout
+        bs = W.bs
+        im = self.V.dofmap.index_map
+        self._nfl = (im.size_local + im.num_ghosts) * bs
+        self._bc_mask = np.zeros(self._nfl, dtype=bool)
+        self._g = np.zeros(self._nfl)
+        for bc in self.bcs:
+            dofs = bc.dof_indices()[0]
+            self._bc_mask[dofs] = True
+            bc.set(self._g)
+        self._pivot_mask = np.zeros((W.im_enr.size_local + W.im_enr.num_ghosts) * bs, dtype=bool)
+        if W.null_space is not None:
+            self._pivot_mask[W.null_space.pivots_local] = True
+        self._nitsche_facets = self._find_nitsche_facets() if self.nitsche.enabled else None
+        msh = self.V.mesh
+        self._facet_rule = facet_rule(
+            msh.topology.cell_name(), _FACET_DEGREE, subdivisions=_FACET_SUBDIVISIONS
+        )
+        self._facet_X = _facet_reference_points(msh, self._facet_rule.points)
+        self._warm_up()
+
+    # -- index helpers ---------------------------------------------------------------------
+    def _fe_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int64]:
+        """Unrolled local FE dofs (nc, ndofs*bs) in the order k*bs + c."""
+        bs = self.W.bs
+        d = self.V.dofmap.list[cells].astype(np.int64)
+        return (d[:, :, None] * bs + np.arange(bs)).reshape(len(cells), -1)
+
+    def _enr_dofs(self, edofs: npt.NDArray[np.int32]) -> npt.NDArray[np.int64]:
+        """Unrolled local enrichment dofs (nc, k*bs), -1 for padding."""
+        bs = self.W.bs
+        e = edofs.astype(np.int64)
+        u = (e[:, :, None] * bs + np.arange(bs)).reshape(len(e), -1)
+        return np.where(np.repeat(e, bs, axis=1) >= 0, u, -1)
+
+    def _to_local(self, fe: npt.NDArray | None, en: npt.NDArray | None) -> npt.NDArray[np.int32]:
+        out = []
+        if fe is not None:
+            out.append(np.where(fe >= 0, self.layout.fe_to_local[np.maximum(fe, 0)], -1))
+        if en is not None:
+            out.append(np.where(en >= 0, self.layout.enr_to_local[np.maximum(en, 0)], -1))
+        return np.concatenate(out, axis=1).astype(np.int32)
+
+    # -- Dirichlet facets for the Nitsche term ----------------------------------------------
+    def _find_nitsche_facets(self):
+        """Exterior facets of enriched cells whose closure dofs are Dirichlet, per component."""
+        msh = self.V.mesh
+        tdim = msh.topology.dim
+        fdim = tdim - 1
+        if not self.bcs or len(self.W.cells) == 0:
+            return None
+        msh.topology.create_connectivity(fdim, tdim)
+        ext = dolfinx.mesh.exterior_facet_indices(msh.topology)
+        dom = fem.compute_integration_domains(
+            fem.IntegralType.exterior_facet, msh.topology, ext
+        ).reshape(-1, 2)
+        enriched = np.zeros(msh.topology.index_map(tdim).size_local, dtype=bool)
+        enriched[self.W.cells] = True
+        dom = dom[enriched[dom[:, 0]]]
+        if len(dom) == 0:
+            return None
+        layout = self.V.dofmap.dof_layout
+        clos = np.array([layout.entity_closure_dofs(fdim, i) for i in range(_num_facets(msh))])
+        cells, lf = dom[:, 0].astype(np.int32), dom[:, 1].astype(np.int32)
+        d = self.V.dofmap.list[cells][np.arange(len(cells))[:, None], clos[lf]]
+        bs = self.W.bs
+        comp = np.stack([self._bc_mask[d * bs + c].all(axis=1) for c in range(bs)], axis=1)
+        keep = comp.any(axis=1)
+        return cells[keep], lf[keep], comp[keep].astype(np.float64)
+
+    # -- element kernels --------------------------------------------------------------------
+    def _tables(self, cells, X):
+        """ξ-tables of FE and enrichment functions and enrichment dofs on ``cells`` at ``X``."""
+        gdim, bs = self.V.mesh.geometry.dim, self.W.bs
+        N, dN = tabulate_basis(self.V, cells, X)
+        N = np.broadcast_to(N, dN.shape[:3])
+        t = self.W.tabulate(cells, X)
+        XiF = eta_basis(bs, gdim, N, dN)
+        XiE = eta_basis(bs, gdim, t.psi, t.dpsi)
+        return XiF, XiE, t.dofs
+
+    @staticmethod
+    def _contract(Xi_test, DXi):
+        """K[c,i,j] = Σ_{q,a} Xi_test[c,q,a,i] DXi[c,q,a,j] as one batched matmul."""
+        nc = Xi_test.shape[0]
+        A = Xi_test.reshape(nc, -1, Xi_test.shape[-1])
+        B = DXi.reshape(nc, -1, DXi.shape[-1])
+        return np.matmul(A.transpose(0, 2, 1), B)
+
+    # -- matrix -----------------------------------------------------------------------------
+    def create_matrix(self) -> PETSc.Mat:
+        """Monolithic AIJ matrix preallocated for FE and enrichment couplings (COO, local)."""
+        lay = self.layout
+        msh = self.V.mesh
+        tdim = msh.topology.dim
+        nown = msh.topology.index_map(tdim).size_local
+        keys = []
+        n_loc = len(lay.local_to_global)
+
+        def add(rows, cols):
+            r = rows[:, :, None]
+            c = cols[:, None, :]
+            k = (r.astype(np.int64) * n_loc + c).ravel()
+            ok = np.broadcast_to((r >= 0) & (c >= 0), (len(rows), rows.shape[1], cols.shape[1]))
+            keys.append(np.unique(k[ok.ravel()]))
+
+        allc = np.arange(nown, dtype=np.int32)
+        for s in _chunks(nown, self._fe_dofs(allc[:1]).shape[1] ** 2 if nown else 1):
+            fl = self._to_local(self._fe_dofs(allc[s]), None)
+            add(fl, fl)
+        for cells in self._enriched_cell_sets():
+            edofs = self._enr_table_dofs(cells)
+            for s in _chunks(len(cells), (edofs.shape[1] * self.W.bs + 8) ** 2):
+                fl = self._to_local(self._fe_dofs(cells[s]), None)
+                el = self._to_local(None, self._enr_dofs(edofs[s]))
+                add(fl, el)
+                add(el, fl)
+                add(el, el)
+        piv = self._pivot_local()
+        if len(piv):
+            keys.append(piv.astype(np.int64) * n_loc + piv)
+        key = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+        I = (key // n_loc).astype(PETSc.IntType)
+        J = (key % n_loc).astype(PETSc.IntType)
+        A = PETSc.Mat().create(comm=lay.comm)
+        A.setSizes(((lay.n_owned, lay.n_global), (lay.n_owned, lay.n_global)))
+        A.setType("aij")
+        lg = lay.lgmap()
+        A.setLGMap(lg, lg)
+        A.setPreallocationCOOLocal(I, J)
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        return A
+
+    def _enriched_cell_sets(self):
+        return [self.W.cells]
+
+    def _enr_table_dofs(self, cells):
+        """Enrichment dofs per cell (no tabulation), from the enrichments' tables."""
+        rule = self.W.quadrature
+        X = rule.points[:1]
+        return self.W.tabulate(cells, X).dofs
+
+    def _pivot_local(self) -> npt.NDArray[np.int32]:
+        if self.W.null_space is None:
+            return np.zeros(0, np.int32)
+        p = self.W.null_space.pivots_local
+        return self.layout.enr_to_local[p].astype(np.int32)
+
+    def assemble_system(
+        self, A: PETSc.Mat | None = None, b: PETSc.Vec | None = None
+    ) -> tuple[PETSc.Mat, PETSc.Vec]:
+        """Assemble matrix and right-hand side in one pass over the enriched cells."""
+        if A is None:
+            A = self.create_matrix()
+        if b is None:
+            b = self.layout.create_vector()
+        self._fe_matrix_begin(A)
+        loc = np.zeros(len(self.layout.local_to_global))
+        for blk in self._element_blocks(matrix=True, vector=True):
+            self._insert(A, blk)
+            self._accumulate(loc, blk)
+        self._fe_matrix_end(A)
+        self._finish_vector(b, loc)
+        return A, b
+
+    def assemble_matrix(self, A: PETSc.Mat | None = None) -> PETSc.Mat:
+        """Assemble the enriched matrix (FE block by dolfinx, enrichment blocks here)."""
+        if A is None:
+            A = self.create_matrix()
+        self._fe_matrix_begin(A)
+        for blk in self._element_blocks(matrix=True, vector=False):
+            self._insert(A, blk)
+        self._fe_matrix_end(A)
+        return A
+
+    def assemble_vector(self, b: PETSc.Vec | None = None) -> PETSc.Vec:
+        """Assemble the right-hand side, with lifting of the FE Dirichlet values into all rows.
+
+        The lifting needs the coupling blocks, so this recomputes them; use
+        :meth:`assemble_system` to get both in one pass.
+        """
+        if b is None:
+            b = self.layout.create_vector()
+        loc = np.zeros(len(self.layout.local_to_global))
+        for blk in self._element_blocks(matrix=True, vector=True):
+            self._accumulate(loc, blk)
+        self._finish_vector(b, loc)
+        return b
+
+    def _fe_matrix_begin(self, A: PETSc.Mat) -> None:
+        A.zeroEntries()
+        lay = self.layout
+        self._isfe = PETSc.IS().createGeneral(
+            lay.fe_to_local.astype(PETSc.IntType), comm=PETSc.COMM_SELF
+        )
+        A00 = A.getLocalSubMatrix(self._isfe, self._isfe)
+        dolfinx.cpp.fem.petsc.assemble_matrix(
+            A00, self.a._cpp_object, fem.pack_constants(self.a), fem.pack_coefficients(self.a),
+            [bc._cpp_object for bc in self.bcs], True,
+        )
+        A.restoreLocalSubMatrix(self._isfe, self._isfe, A00)
+
+    def _fe_matrix_end(self, A: PETSc.Mat) -> None:
+        lay = self.layout
+        A.assemble(PETSc.Mat.AssemblyType.FLUSH)
+        A00 = A.getLocalSubMatrix(self._isfe, self._isfe)
+        dolfinx.cpp.fem.petsc.insert_diagonal(
+            A00, self.V._cpp_object, [bc._cpp_object for bc in self.bcs], 1.0
+        )
+        A.restoreLocalSubMatrix(self._isfe, self._isfe, A00)
+        piv = self._pivot_local()
+        own = piv[piv < lay.n_owned].astype(PETSc.IntType)
+        if len(own):
+            A.setValuesLocalRCV(
+                own[:, None], own[:, None], np.ones((len(own), 1)),
+                addv=PETSc.InsertMode.INSERT_VALUES,
+            )
+        A.assemble()
+
+    def _insert(self, A: PETSc.Mat, blk: dict) -> None:
+        bcm, pm = self._bc_mask, self._pivot_mask
+        fe, en = blk["fe"], blk["en"]
+        fe_rows = np.where(bcm[fe], -1, fe)
+        en_keep = np.where(en >= 0, en, -1)
+        en_keep = np.where((en_keep >= 0) & pm[np.maximum(en_keep, 0)], -1, en_keep)
+        fl = self._to_local(fe_rows, None)
+        el = self._to_local(None, en_keep)
+        nc = len(fe)
+        add = PETSc.InsertMode.ADD_VALUES
+        if nc == 0 or "EE" not in blk:
+            return
+        A.setValuesLocalRCV(fl, el, np.ascontiguousarray(blk["FE"]).reshape(nc, -1), addv=add)
+        A.setValuesLocalRCV(el, fl, np.ascontiguousarray(blk["EF"]).reshape(nc, -1), addv=add)
+        A.setValuesLocalRCV(el, el, np.ascontiguousarray(blk["EE"]).reshape(nc, -1), addv=add)
+
+    # -- the element blocks ------------------------------------------------------------------
+    def _element_blocks(self, matrix: bool, vector: bool):
+        """Yield dicts of element blocks for every enriched integral (cells, ds, Nitsche)."""
+        msh = self.V.mesh
+        rule = self.W.quadrature
+        enr = self.W.cells
+        enriched = np.zeros(msh.topology.index_map(msh.topology.dim).size_local, dtype=bool)
+        enriched[enr] = True
+        # cell integrals of a and L
+        for kind, P in (("a", self._pa), ("L", self._pl)):
+            if (kind == "a" and not matrix) or (kind == "L" and not vector):
+                continue
+            for grp in P.groups:
+                if grp.integral_type == "cell":
+                    cells = np.intersect1d(P.cells(grp), enr).astype(np.int32)
+                    yield from self._cell_group(kind, P, grp, cells, rule)
+                elif grp.integral_type == "exterior_facet":
+                    c, lf = P.facets(grp)
+                    keep = enriched[c]
+                    yield from self._facet_group(kind, P, grp, c[keep], lf[keep])
+        if self._nitsche_facets is not None:
+            yield from self._nitsche_blocks(matrix, vector)
+
+    def _cell_group(self, kind, P, grp, cells, rule):
+        X, w = rule.points, rule.weights
+        nq = len(w)
+        if len(cells) == 0:
+            return
+        nfun = self._fe_dofs(cells[:1]).shape[1] + 40 * self.W.bs
+        for s in _chunks(len(cells), nq * nfun * 8):
+            c = cells[s]
+            detJ = cell_geometry(self.V.mesh, c, X)[2]
+            wq = w[None, :] * detJ
+            XiF, XiE, edofs = self._tables(c, X)
+            blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs)}
+            if kind == "a":
+                D = P.evaluate(grp, c, X) * wq[:, :, None, None]
+                self._bilinear_blocks(blk, XiF, XiE, D)
+            else:
+                lv = P.evaluate(grp, c, X) * wq[:, :, None]
+                blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
+            yield blk
+
+    def _bilinear_blocks(self, blk, XiF, XiE, D, ff: bool = False):
+        DXiE = np.matmul(D, XiE)
+        DXiF = np.matmul(D, XiF)
+        blk["FE"] = self._contract(XiF, DXiE)
+        blk["EF"] = self._contract(XiE, DXiF)
+        blk["EE"] = self._contract(XiE, DXiE)
+        if ff:
+            blk["FF"] = self._contract(XiF, DXiF)
+
+    def _facet_points(self, cells, lf):
+        fr = self._facet_rule
+        X, x, ds, n = facet_geometry(self.V.mesh, cells, lf, fr.points)
+        return fr, X, x, ds * fr.weights[None, :], n
+
+    def _warm_up(self) -> None:
+        """Compile every pointwise Expression on every rank (JIT compilation is collective)."""
+        e = np.zeros(0, dtype=np.int32)
+        for P in (self._pa, self._pl):
+            for grp in P.groups:
+                if grp.integral_type == "cell":
+                    P.evaluate(grp, e, self.W.quadrature.points)
+                    if P is self._pa and self.nitsche.enabled and self.bcs:
+                        for Xf in self._facet_X:
+                            P.evaluate(grp, e, Xf)
+                else:
+                    P.evaluate_facets(grp, e, e, self._facet_rule.points)
+
+    def _facet_group(self, kind, P, grp, cells, lf):
+        if len(cells) == 0:
+            return
+        for s in _chunks(len(cells), 4000):
+            c, f = cells[s], lf[s]
+            fr, X, x, wq, n = self._facet_points(c, f)
+            XiF, XiE, edofs = self._tables(c, X)
+            blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs)}
+            if kind == "a":
+                D = P.evaluate_facets(grp, c, f, fr.points) * wq[:, :, None, None]
+                self._bilinear_blocks(blk, XiF, XiE, D)
+            else:
+                lv = P.evaluate_facets(grp, c, f, fr.points) * wq[:, :, None]
+                blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
+            yield blk
+
+    def _cell_operator_at(self, cells, lf, X):
+        """The cell-integral D of ``a`` at facet points (grouped by local facet)."""
+        P = self._pa
+        nc, nq = X.shape[:2]
+        D = None
+        for grp in P.groups:
+            if grp.integral_type != "cell":
+                continue
+            inside = np.isin(cells, P.cells(grp))
+            for f in np.unique(lf[inside]):
+                sel = np.flatnonzero(inside & (lf == f))
+                Dg = P.evaluate(grp, cells[sel], self._facet_X[f])
+                if D is None:
+                    D = np.zeros((nc, nq, *Dg.shape[2:]))
+                D[sel] += Dg
+        return D
+
+    def _nitsche_blocks(self, matrix: bool, vector: bool):
+        cells, lf, comp = self._nitsche_facets
+        msh = self.V.mesh
+        gdim, bs = msh.geometry.dim, self.W.bs
+        gamma = self.nitsche.gamma
+        for s in _chunks(len(cells), 4000):
+            c, f, P = cells[s], lf[s], comp[s]
+            fr, X, x, wq, n = self._facet_points(c, f)
+            D = self._cell_operator_at(c, f, X)
+            if D is None:
+                return
+            nc, nq = D.shape[:2]
+            Dg = D[:, :, bs:, :].reshape(nc, nq, bs, gdim, -1)
+            T = np.einsum("cqd,cqedb->cqeb", n, Dg)  # t(u) = T xi(u)
+            Dgt = D[:, :, :, bs:].reshape(nc, nq, -1, bs, gdim)
+            Ts = np.einsum("cqd,cqaed->cqea", n, Dgt)  # t*(v) = Ts xi(v)
+            kap = np.abs(np.diagonal(D[:, :, bs:, bs:], axis1=2, axis2=3)).max(axis=2)
+            beta = gamma * kap / cell_diameters(msh, c)[:, None]
+            XiF, XiE, edofs = self._tables(c, X)
+            Xi = np.concatenate([XiF, XiE], axis=3)
+            Vv = Xi[:, :, :bs, :]
+            PV = P[:, None, :, None] * Vv
+            Tu = np.matmul(T, Xi)
+            Tsv = np.matmul(Ts, Xi)
+            w = wq[:, :, None, None]
+            blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs), "nitsche": True}
+            nF = XiF.shape[3]
+            if matrix or vector:
+                K = (
+                    -self._contract(PV, w * Tu)
+                    - self._contract(Tsv, w * PV)
+                    + self._contract(PV, (w * beta[:, :, None, None]) * PV)
+                )
+                blk["FF"] = K[:, :nF, :nF]
+                blk["FE"] = K[:, :nF, nF:]
+                blk["EF"] = K[:, nF:, :nF]
+                blk["EE"] = K[:, nF:, nF:]
+            if vector:
+                g = self._nitsche_values(c, X, x)
+                Pg = P[:, None, :] * g
+                rhs = -np.einsum("cqai,cqa->ci", Tsv, wq[:, :, None] * Pg) + np.einsum(
+                    "cqai,cqa->ci", PV, (wq * beta)[:, :, None] * Pg
+                )
+                blk["bF"] = rhs[:, :nF]
+                blk["bE"] = rhs[:, nF:]
+            yield blk
+
+    def _nitsche_values(self, cells, X, x):
+        """Dirichlet data at facet points: exact callables if given, else the bc values."""
+        bs = self.W.bs
+        N, _ = tabulate_basis(self.V, cells, X)
+        N = np.broadcast_to(N, (*X.shape[:2], N.shape[-1]))
+        gl = self._g[self._fe_dofs(cells)].reshape(len(cells), -1, bs)  # (nc, ndofs, bs)
+        g = np.einsum("cqj,cjb->cqb", N, gl)
+        vals = self.nitsche.values
+        if vals is not None:
+            fn = [v for v in vals if v is not None]
+            if fn:
+                pts = x.reshape(-1, x.shape[-1]).T
+                gv = np.asarray(fn[0](pts), dtype=np.float64).reshape(bs, -1).T
+                g = gv.reshape(*x.shape[:2], bs)
+        return g
+
+    # -- vector -----------------------------------------------------------------------------
+    def _accumulate(self, loc: npt.NDArray[np.float64], blk: dict) -> None:
+        """Add a block's load and the lifting of FE Dirichlet values to the local vector."""
+        fe, en = blk["fe"], blk["en"]
+        ge = (self._g * self._bc_mask)[fe]
+        if "EF" in blk:
+            self._add_enr(loc, en, -np.einsum("cij,cj->ci", blk["EF"], ge))
+        if "bE" in blk:
+            self._add_enr(loc, en, blk["bE"])
+        if "FF" in blk:
+            self._add_fe(loc, fe, -np.einsum("cij,cj->ci", blk["FF"], ge))
+        if "bF" in blk:
+            self._add_fe(loc, fe, blk["bF"])
+
+    def _finish_vector(self, b: PETSc.Vec, loc: npt.NDArray[np.float64]) -> None:
+        """Reverse-scatter plugin contributions and add dolfinx's FE vector (with its BCs)."""
+        lay = self.layout
+        bF = fem.assemble_vector(self.L)
+        fem.apply_lifting(bF.array, [self.a], bcs=[self.bcs])
+        bF.scatter_reverse(dolfinx.la.InsertMode.add)
+        for bc in self.bcs:
+            bc.set(bF.array)
+        with b.localForm() as bl:
+            bl.array[:] = loc
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        with b.localForm() as bl:
+            arr = bl.array
+            nfo = lay.n_fe_owned
+            arr[:nfo] += bF.array[:nfo]
+            bc_own = np.flatnonzero(self._bc_mask[:nfo])
+            arr[bc_own] = bF.array[bc_own]
+            piv = self._pivot_local()
+            arr[piv[piv < lay.n_owned]] = 0.0
+        b.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+
+    def _add_enr(self, loc, en, vals):
+        ok = en >= 0
+        ok &= ~self._pivot_mask[np.maximum(en, 0)]
+        idx = self.layout.enr_to_local[en[ok]]
+        np.add.at(loc, idx, vals[ok])
+
+    def _add_fe(self, loc, fe, vals):
+        ok = ~self._bc_mask[fe]
+        idx = self.layout.fe_to_local[fe[ok]]
+        np.add.at(loc, idx, vals[ok])
+
+
+def _num_facets(msh: dolfinx.mesh.Mesh) -> int:
+    return len(basix.topology(msh.basix_cell())[msh.topology.dim - 1])
+
+
+def _facet_reference_points(
+    msh: dolfinx.mesh.Mesh, Xf: npt.NDArray[np.float64]
+) -> list[npt.NDArray[np.float64]]:
+    """Facet rule points mapped into the reference cell, one (nq, tdim) array per local facet.
+
+    Computed from basix's reference geometry only, so bitwise identical on every rank.
+    """
+    cell = msh.basix_cell()
+    geom = basix.geometry(cell)
+    out = []
+    for verts in basix.topology(cell)[msh.topology.dim - 1]:
+        v = geom[verts]
+        if len(v) == 4 and Xf.shape[1] == 2:  # quadrilateral facet of a hexahedron
+            t = v[[1, 2]] - v[0]
+        else:
+            t = v[1 : Xf.shape[1] + 1] - v[0]
+        out.append(np.ascontiguousarray(v[0] + Xf @ t))
+    return out

@@ -1,0 +1,338 @@
+"""Enrichment functions added to a dolfinx space, and the RK particle enrichment.
+
+An *enrichment* is a set of scalar functions :math:`\\psi_I` with local supports. The enriched
+approximation of a (possibly vector) field with block size ``bs`` is
+
+.. math::
+    u^h(x) = \\sum_J N_J(x)\\, a_J + \\sum_I \\psi_I(x)\\, d_I,\\qquad a_J, d_I \\in \\mathbb{R}^{bs}.
+
+Every enrichment tells the assembler on which owned cells it is active, which of its functions
+are non-zero on each such cell, and tabulates values and gradients at points of those cells.
+
+The RK enrichment is hierarchical (seed eq. 77, Wagner & Liu): the FE interpolant of every RK
+function is removed,
+
+.. math::
+    \\bar\\Phi_I(x) = \\Phi_I(x) - \\sum_J N_J(x)\\,\\Phi_I(x_J),
+
+so :math:`\\bar\\Phi_I(x_J) = 0` at every FE node and ``fem.dirichletbc`` on FE dofs holds
+unchanged. Where the particles cover only part of the mesh, the enrichment is blended to zero
+with the conforming FE ramp :math:`R = \\sum_{v} r_v N^{P1}_v` (seed eq. 75), where
+:math:`r_v = 1` at the vertices all of whose cells have a regular RK moment matrix. The enriched
+space then reproduces the polynomials of the RK order where :math:`R = 1` (seed eq. 44).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mpi4py import MPI
+
+import numpy as np
+import numpy.typing as npt
+
+import dolfinx
+from dolfinx import fem
+
+from .geometry import cell_geometry, tabulate_basis
+from .particles import Particles
+from .quadrature import QuadratureRule, enriched_rule
+from .rk import RKShapeFunctions, monomial_exponents
+
+__all__ = ["Enrichment", "EnrichmentTable", "RKEnrichment", "fe_polynomial_exponents"]
+
+_TAG = 7302
+
+
+@dataclass
+class EnrichmentTable:
+    """Enrichment functions tabulated on a batch of cells.
+
+    Attributes:
+        dofs: (nc, k) local enrichment indices (owned then ghost), -1 where padded.
+        psi: (nc, nq, k) values.
+        dpsi: (nc, nq, k, gdim) physical gradients.
+    """
+
+    dofs: npt.NDArray[np.int32]
+    psi: npt.NDArray[np.float64]
+    dpsi: npt.NDArray[np.float64]
+
+
+class Enrichment:
+    """Interface of an enrichment; see :class:`RKEnrichment` for the RK particles.
+
+    After :meth:`setup` the enrichment exposes ``index_map`` (scalar functions, block size 1),
+    ``cells`` (owned cells where it is active) and :meth:`tabulate`.
+    """
+
+    index_map: dolfinx.cpp.common.IndexMap
+    cells: npt.NDArray[np.int32]
+
+    def setup(self, V: fem.FunctionSpace) -> None:
+        """Bind to the FE space ``V``: decide dofs, ownership, active cells."""
+        raise NotImplementedError
+
+    def tabulate(
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+    ) -> EnrichmentTable:
+        """Tabulate the functions active on ``cells`` at reference points ``X`` (nq, tdim)."""
+        raise NotImplementedError
+
+    def quadrature_rule(self) -> QuadratureRule:
+        """Default rule for cells where this enrichment is active."""
+        raise NotImplementedError
+
+    def polynomial_coefficients(
+        self, exponents: npt.NDArray[np.int64]
+    ) -> npt.NDArray[np.float64] | None:
+        """Coefficients (n_local, m) reproducing the monomials ``exponents``, if any.
+
+        Used to find the enrichment null space: combinations of the enrichment functions that
+        reproduce a polynomial the FE space already contains give the zero function.
+        """
+        return None
+
+
+def fe_polynomial_exponents(V: fem.FunctionSpace, order: int) -> npt.NDArray[np.int64]:
+    """Monomials of total degree <= ``order`` that the Lagrange space ``V`` contains.
+
+    P_k on simplices contains all monomials of total degree <= k; Q_k on quadrilaterals and
+    hexahedra those with every exponent <= k.
+    """
+    gdim = V.mesh.geometry.dim
+    k = V.element.basix_element.degree
+    alpha = monomial_exponents(gdim, order)
+    if V.mesh.topology.cell_name() in ("quadrilateral", "hexahedron"):
+        keep = alpha.max(axis=1) <= k
+    else:
+        keep = alpha.sum(axis=1) <= k
+    return alpha[keep]
+
+
+class RKEnrichment(Enrichment):
+    """Reproducing-kernel particles as hierarchical enrichment of an FE space.
+
+    Args:
+        particles: Particles from :func:`dolfinx_meshfree.sprinkle`.
+        order: Order n of the RK basis (0 Shepard ... 3); the enriched space reproduces all
+            polynomials of degree n where the particles cover the mesh (seed eq. 44).
+        kernel: Window function, ``"cubic_spline"``, ``"quintic_spline"`` or ``"gaussian"``.
+        support: Support radius in local particle spacings, :math:`a_I = \\text{support}\\,h_I`.
+        shape: ``"circular"`` (spherical) or ``"tensor"`` (box) supports.
+        cond_max: Largest admitted condition number of the scaled moment matrix.
+    """
+
+    def __init__(
+        self,
+        particles: Particles,
+        order: int = 2,
+        kernel: str = "cubic_spline",
+        support: float = 2.5,
+        shape: str = "circular",
+        cond_max: float = 1e12,
+    ):
+        if support <= 0:
+            raise ValueError(f"support must be positive (in particle spacings), got {support}")
+        self.particles = particles
+        self.order = int(order)
+        self.kernel = kernel
+        self.support = float(support)
+        self.shape = shape
+        self.cond_max = cond_max
+        self.V: fem.FunctionSpace | None = None
+
+    # -- set-up -----------------------------------------------------------------------------
+    def setup(self, V: fem.FunctionSpace) -> None:
+        """Bind to ``V``: halo particles, active cells, ramp, dof numbering."""
+        msh = V.mesh
+        if msh is not self.particles.mesh and msh.topology is not self.particles.mesh.topology:
+            raise ValueError("The particles were sprinkled on a different mesh than V's.")
+        self.V = V
+        comm = msh.comm
+        tdim, gdim = msh.topology.dim, msh.geometry.dim
+        radii = self.support * np.asarray(self.particles.spacing, dtype=np.float64)
+        halo = self.particles.halo(radii)
+        self._x = np.asarray(halo.x, dtype=np.float64)[:, :gdim]
+        n_own = int(halo.num_owned)
+        self._rk = RKShapeFunctions(
+            self._x if len(self._x) else np.zeros((0, gdim)),
+            np.asarray(halo.radii, dtype=np.float64),
+            self.order, kernel=self.kernel, shape=self.shape, cond_max=self.cond_max,
+        ) if len(self._x) else None
+
+        ncells = msh.topology.index_map(tdim).size_local
+        owned = np.arange(ncells, dtype=np.int32)
+        gx = msh.geometry.x
+        cell_nodes = msh.geometry.dofmaps[0][:ncells]
+        centres = gx[cell_nodes].mean(axis=1)[:, :gdim]
+        reach = np.linalg.norm(gx[cell_nodes][..., :gdim] - centres[:, None], axis=2).max(axis=1)
+        if self._rk is not None and ncells:
+            cand = self._rk.candidates(centres, reach)
+        else:
+            cand = -np.ones((ncells, 1), dtype=np.int64)
+        # exact test: the support ball meets the cell
+        cand = self._filter_by_distance(msh, owned, cand)
+        has = (cand >= 0).any(axis=1)
+
+        # Cells whose RK moment matrix is regular at the FE nodes and the centroid
+        capable = np.zeros(ncells, dtype=bool)
+        test_cells = owned[has]
+        if len(test_cells):
+            dof_x = V.tabulate_dof_coordinates()[:, :gdim]
+            scalar_dofs = V.dofmap.list[test_cells]
+            pts = np.concatenate([dof_x[scalar_dofs], centres[test_cells, None]], axis=1)
+            ok = self._rk.evaluate(pts, cand[test_cells], derivatives=0, on_singular="mask").ok
+            capable[test_cells] = ok.all(axis=1)
+
+        # Ramp indicator r_v on the P1 vertex space: 1 where no adjacent cell is incapable
+        V1 = fem.functionspace(msh, ("Lagrange", 1))
+        cnt = dolfinx.la.vector(V1.dofmap.index_map, 1)
+        cnt.array[:] = 0.0
+        d1 = V1.dofmap.list[:ncells]
+        np.add.at(cnt.array, d1[~capable].ravel(), 1.0)
+        cnt.scatter_reverse(dolfinx.la.InsertMode.add)
+        cnt.scatter_forward()
+        r = (cnt.array == 0.0).astype(np.float64)
+        self._V1, self._r = V1, r
+        rc = r[d1]
+        active = rc.max(axis=1) > 0.0
+        self._full = np.zeros(ncells, dtype=bool)
+        self._full[active] = rc[active].min(axis=1) > 0.0
+        self.cells = owned[active]
+
+        # Keep only the particles that are non-zero on some active cell (of any rank)
+        used = np.zeros(len(self._x), dtype=np.float64)
+        act_cand = cand[active]
+        used[act_cand[act_cand >= 0]] = 1.0
+        ghosts = np.asarray(halo.global_index[n_own:], dtype=np.int64)
+        owners = np.asarray(halo.owner[n_own:], dtype=np.int32)
+        im0 = dolfinx.cpp.common.IndexMap(comm, n_own, ghosts, owners, _TAG)
+        vec = dolfinx.la.vector(im0, 1)
+        vec.array[:] = used
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        keep_own = vec.array[:n_own] > 0.0
+        n_new = int(keep_own.sum())
+        off = comm.exscan(n_new) if comm.size > 1 else 0
+        off = 0 if off is None else off
+        newg = -np.ones(n_own, dtype=np.float64)
+        newg[keep_own] = off + np.arange(n_new)
+        vec.array[:n_own] = newg
+        vec.scatter_forward()
+        new_global = vec.array.copy()
+        keep_ghost = used[n_own:] > 0.0
+        if np.any(new_global[n_own:][keep_ghost] < 0):
+            raise RuntimeError("Inconsistent particle ownership in the RK halo exchange.")
+        self.index_map = dolfinx.cpp.common.IndexMap(
+            comm, n_new,
+            new_global[n_own:][keep_ghost].astype(np.int64), owners[keep_ghost], _TAG,
+        )
+        old_to_new = -np.ones(len(self._x) + 1, dtype=np.int64)  # last entry: padding -1
+        old_own = np.flatnonzero(keep_own)
+        old_to_new[old_own] = np.arange(n_new)
+        old_gh = n_own + np.flatnonzero(keep_ghost)
+        old_to_new[old_gh] = n_new + np.arange(len(old_gh))
+        self._local_to_halo = np.concatenate([old_own, old_gh]).astype(np.int64)
+        # candidate tables on active cells, in the new local numbering, compacted
+        ac = act_cand.copy()
+        new = old_to_new[np.where(ac >= 0, ac, -1)]
+        order = np.argsort(new < 0, axis=1, kind="stable")
+        new = np.take_along_axis(new, order, axis=1)
+        ac = np.take_along_axis(ac, order, axis=1)
+        k = int((new >= 0).sum(axis=1).max(initial=0))
+        k = max(k, 1)
+        self._cell_row = -np.ones(ncells, dtype=np.int64)
+        self._cell_row[self.cells] = np.arange(len(self.cells))
+        self._cand_dofs = new[:, :k].astype(np.int32)
+        self._cand_halo = np.where(self._cand_dofs >= 0, ac[:, :k], -1)
+        self._dof_x = V.tabulate_dof_coordinates()[:, :gdim]
+        # diagnostics
+        self.num_blend_cells = int(comm.allreduce(int(active.sum() - self._full.sum())))
+        self.num_active_cells = int(comm.allreduce(int(active.sum())))
+
+    def _filter_by_distance(
+        self, msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], cand: npt.NDArray[np.int64]
+    ) -> npt.NDArray[np.int64]:
+        """Drop candidates whose support ball does not meet the cell (exact point-cell distance)."""
+        if cand.size == 0 or self._rk is None:
+            return cand
+        rows, cols = np.nonzero(cand >= 0)
+        if len(rows) == 0:
+            return cand
+        tdim = msh.topology.dim
+        p = np.zeros((len(rows), 3))
+        pid = cand[rows, cols]
+        p[:, : self._x.shape[1]] = self._x[pid]
+        d2 = dolfinx.geometry.squared_distance(msh, tdim, cells[rows].astype(np.int32), p)
+        radii = self._rk.radii[pid]
+        if self.shape == "tensor":
+            radii = radii * np.sqrt(self._x.shape[1])
+        out = cand.copy()
+        drop = d2 >= radii**2
+        out[rows[drop], cols[drop]] = -1
+        return out
+
+    # -- evaluation -------------------------------------------------------------------------
+    def quadrature_rule(self) -> QuadratureRule:
+        """Sub-cell Gauss rule for enriched cells (see :func:`quadrature.enriched_rule`)."""
+        assert self.V is not None
+        return enriched_rule(self.V.mesh.topology.cell_name(), self.order)
+
+    def tabulate(
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+    ) -> EnrichmentTable:
+        r"""Values and gradients of :math:`R\,\bar\Phi_I` (seed eqs. 75, 77) on active cells.
+
+        Args:
+            cells: Owned cells, all active (subset of ``self.cells``).
+            X: Reference points, (nq, tdim) shared or (nc, nq, tdim) per cell.
+        """
+        assert self.V is not None and self._rk is not None
+        V, msh = self.V, self.V.mesh
+        gdim = msh.geometry.dim
+        rows = self._cell_row[cells]
+        if np.any(rows < 0):
+            raise ValueError("tabulate() called on cells where the RK enrichment is not active.")
+        dofs = self._cand_dofs[rows]
+        cand = self._cand_halo[rows].astype(np.int64)
+        x = cell_geometry(msh, cells, X)[0]
+        val = self._rk.evaluate(x, cand, derivatives=1)
+        N, dN = tabulate_basis(V, cells, X)
+        xn = self._dof_x[V.dofmap.list[cells]]
+        phin = self._rk.evaluate(xn, cand, derivatives=0).phi  # (nc, ndofs, k)
+        psi = val.phi - np.matmul(N, phin)
+        dpsi = val.dphi - np.einsum("cqjd,cjk->cqkd", dN, phin, optimize=True)
+        ramp = ~self._full[cells]
+        if np.any(ramp):
+            rc = cells[ramp]
+            N1, dN1 = tabulate_basis(self._V1, rc, X if X.ndim == 2 else X[ramp])
+            rv = self._r[self._V1.dofmap.list[rc]]
+            R = np.einsum("cqj,cj->cq", N1, rv)
+            dR = np.einsum("cqjd,cj->cqd", dN1, rv)
+            p = psi[ramp]
+            dpsi[ramp] = R[..., None, None] * dpsi[ramp] + p[..., None] * dR[:, :, None, :]
+            psi[ramp] = R[..., None] * p
+        del gdim
+        return EnrichmentTable(dofs, psi, dpsi)
+
+    def polynomial_coefficients(
+        self, exponents: npt.NDArray[np.int64]
+    ) -> npt.NDArray[np.float64] | None:
+        r"""Coefficients :math:`d_I = q((x_I - x_0)/L)` of the monomials ``exponents``.
+
+        By reproduction (seed eq. 38) :math:`\sum_I q(x_I)\bar\Phi_I = q - I_h q`, which is zero
+        when the FE space contains q; these are the null vectors of the enriched system.
+        """
+        exponents = np.asarray(exponents)
+        exponents = exponents[exponents.sum(axis=1) <= self.order]
+        if len(exponents) == 0:
+            return None
+        comm = self.V.mesh.comm
+        gdim = self._x.shape[1]
+        xl = self._x[self._local_to_halo]
+        lo = np.full(gdim, np.inf) if len(xl) == 0 else xl.min(axis=0)
+        hi = np.full(gdim, -np.inf) if len(xl) == 0 else xl.max(axis=0)
+        lo = comm.allreduce(lo, op=MPI.MIN)
+        hi = comm.allreduce(hi, op=MPI.MAX)
+        y = (xl - 0.5 * (lo + hi)) / max(float(np.max(hi - lo)), 1e-300)
+        return np.prod(y[:, None, :] ** exponents[None, :, :], axis=2)

@@ -1,0 +1,245 @@
+r"""Quadrature rules on reference cells: Gauss rules, composite sub-cell rules, facet rules.
+
+Enrichment functions (RK particles, Heaviside, ...) are not polynomials, so the cells they touch
+are integrated with a *composite* rule: the reference cell is split uniformly into sub-cells and a
+Gauss rule of the requested degree is mapped affinely onto each sub-cell. Every rule here lives on
+the basix reference cell, so the points can be passed straight to
+:func:`dolfinx_meshfree.geometry.cell_geometry` / ``tabulate_basis``.
+
+Sub-division of the reference cell with ``s`` subdivisions per edge:
+
+* interval: ``s`` sub-intervals; quadrilateral: ``s^2`` sub-squares; hexahedron: ``s^3`` sub-cubes.
+* simplices (triangle: ``s^2``, tetrahedron: ``s^3`` pieces): the Freudenthal-Kuhn
+  triangulation. The unit cube :math:`[0,1]^d` split into ``s^d`` sub-cubes, each cut into the
+  ``d!`` Kuhn simplices :math:`\{0 \le y_{\sigma_1} \le \dots \le y_{\sigma_d} \le 1\}`,
+  triangulates the big Kuhn simplex :math:`K = \{1 \ge y_1 \ge \dots \ge y_d \ge 0\}` with
+  exactly ``s^d`` of them. The linear map :math:`X_i = y_i - y_{i+1}` (:math:`y_{d+1} = 0`) has
+  determinant 1 and maps :math:`K` onto the reference simplex
+  :math:`\{X \ge 0, \sum_i X_i \le 1\}`, so the reference simplex is split into ``s^d``
+  simplices of equal volume :math:`1/(d!\, s^d)`.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+import basix
+
+__all__ = [
+    "QuadratureRule",
+    "enriched_rule",
+    "facet_rule",
+    "gauss",
+    "reference_subcells",
+    "subcell_rule",
+    "to_basix_cell",
+]
+
+
+@dataclass(frozen=True)
+class QuadratureRule:
+    """A quadrature rule on a reference cell.
+
+    Attributes:
+        points: Reference points, shape ``(nq, tdim)``.
+        weights: Weights, shape ``(nq,)``; they sum to the reference cell volume.
+        degree: Polynomial degree integrated exactly (on every sub-cell).
+        subdivisions: Number of subdivisions per reference edge (1 for a plain Gauss rule).
+    """
+
+    points: npt.NDArray[np.float64]
+    weights: npt.NDArray[np.float64]
+    degree: int
+    subdivisions: int = 1
+
+    @property
+    def num_points(self) -> int:
+        """Number of quadrature points ``nq``."""
+        return int(self.weights.shape[0])
+
+
+def to_basix_cell(cell: basix.CellType | object | str) -> basix.CellType:
+    """Convert a basix ``CellType``, a dolfinx ``mesh.CellType`` or a name to a basix cell.
+
+    Args:
+        cell: ``basix.CellType``, ``dolfinx.mesh.CellType`` or a string such as
+            ``"triangle"``.
+
+    Returns:
+        The basix cell type.
+    """
+    if isinstance(cell, basix.CellType):
+        return cell
+    name = cell if isinstance(cell, str) else getattr(cell, "name", None)
+    if name is None:
+        raise TypeError(f"Cannot interpret {cell!r} as a cell type")
+    try:
+        return getattr(basix.CellType, name.lower())
+    except AttributeError as err:
+        raise ValueError(f"Unknown cell type {name!r}") from err
+
+
+def _reference_volume(cell: basix.CellType) -> float:
+    return float(basix.cell.volume(cell))
+
+
+def gauss(cell: basix.CellType | object | str, degree: int) -> QuadratureRule:
+    """Basix default Gauss rule exact for polynomials of degree ``degree``.
+
+    Args:
+        cell: Reference cell (see :func:`to_basix_cell`).
+        degree: Polynomial degree integrated exactly.
+
+    Returns:
+        The rule; ``weights.sum()`` is the reference volume.
+    """
+    c = to_basix_cell(cell)
+    if c == basix.CellType.point:
+        return QuadratureRule(np.zeros((1, 0)), np.ones(1), int(degree), 1)
+    X, w = basix.make_quadrature(c, max(int(degree), 0))
+    return QuadratureRule(np.ascontiguousarray(X, dtype=np.float64), np.asarray(w, np.float64),
+                          int(degree), 1)
+
+
+def reference_subcells(
+    cell: basix.CellType | object | str, subdivisions: int
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    r"""Affine maps of a uniform subdivision of the reference cell onto itself.
+
+    Sub-cell ``k`` is the image :math:`X = b_k + A_k \hat X` of the reference cell, with all
+    sub-cells of equal volume :math:`|\hat T| / s^d`.
+
+    Args:
+        cell: Reference cell (interval, triangle, quadrilateral, tetrahedron, hexahedron).
+        subdivisions: ``s >= 1`` subdivisions per edge.
+
+    Returns:
+        ``(b, A)``: offsets ``(nsub, tdim)`` and matrices ``(nsub, tdim, tdim)``;
+        ``nsub = s**tdim``.
+    """
+    c = to_basix_cell(cell)
+    s = int(subdivisions)
+    if s < 1:
+        raise ValueError("subdivisions must be >= 1")
+    CT = basix.CellType
+    if c in (CT.interval, CT.quadrilateral, CT.hexahedron):
+        d = {CT.interval: 1, CT.quadrilateral: 2, CT.hexahedron: 3}[c]
+        corners = np.stack(np.meshgrid(*[np.arange(s)] * d, indexing="ij"), -1).reshape(-1, d)
+        b = corners[:, ::-1].astype(np.float64) / s  # x fastest
+        A = np.broadcast_to(np.eye(d) / s, (len(b), d, d)).copy()
+        return b, A
+    if c in (CT.triangle, CT.tetrahedron):
+        d = 2 if c == CT.triangle else 3
+        corners = np.stack(np.meshgrid(*[np.arange(s)] * d, indexing="ij"), -1).reshape(-1, d)
+        verts = []
+        for perm in itertools.permutations(range(d)):
+            # Kuhn simplex: c, c+e_p0, c+e_p0+e_p1, ... (in the cube of side 1)
+            steps = np.zeros((d + 1, d))
+            for k, p in enumerate(perm):
+                steps[k + 1 :, p] += 1.0
+            verts.append(corners[:, None, :] + steps[None])
+        Y = np.concatenate(verts, axis=0) / s  # (s^d d!, d+1, d) in the unit cube
+        cen = Y.mean(axis=1)
+        keep = np.all(np.diff(cen, axis=1) < 0.0, axis=1)  # inside y_1 > y_2 > ... > y_d
+        Y = Y[keep]
+        # map y -> X, X_i = y_i - y_{i+1}
+        X = Y - np.concatenate([Y[..., 1:], np.zeros((*Y.shape[:-1], 1))], axis=-1)
+        b = X[:, 0, :]
+        A = np.swapaxes(X[:, 1:, :] - X[:, :1, :], 1, 2)  # columns: edge vectors
+        order = np.lexsort(np.round(X.mean(axis=1), 12).T)
+        assert len(b) == s**d
+        return np.ascontiguousarray(b[order]), np.ascontiguousarray(A[order])
+    raise NotImplementedError(f"Sub-cell subdivision not implemented for {c.name}")
+
+
+def subcell_rule(
+    cell: basix.CellType | object | str, degree: int, subdivisions: int
+) -> QuadratureRule:
+    r"""Composite Gauss rule over a uniform subdivision of the reference cell.
+
+    With sub-cell maps :math:`X = b_k + A_k \hat X` and a Gauss rule
+    :math:`(\hat X_q, \hat w_q)` of degree ``degree``, the points are
+    :math:`b_k + A_k \hat X_q` and the weights :math:`|\det A_k| \hat w_q`. Affine maps preserve
+    polynomial degree, so the rule is exact for polynomials of degree ``degree``; it also
+    integrates piecewise polynomials on the sub-cells exactly, and converges for smooth
+    non-polynomial integrands (RK functions) as ``s`` grows.
+
+    Args:
+        cell: Reference cell.
+        degree: Degree of the Gauss rule on every sub-cell.
+        subdivisions: ``s`` subdivisions per edge (``s**tdim`` sub-cells).
+
+    Returns:
+        The rule with ``s**tdim * nq`` points.
+    """
+    c = to_basix_cell(cell)
+    base = gauss(c, degree)
+    if int(subdivisions) == 1:
+        return QuadratureRule(base.points, base.weights, int(degree), 1)
+    b, A = reference_subcells(c, subdivisions)
+    X = b[:, None, :] + np.einsum("kij,qj->kqi", A, base.points)
+    w = np.abs(np.linalg.det(A))[:, None] * base.weights[None, :]
+    return QuadratureRule(np.ascontiguousarray(X.reshape(-1, base.points.shape[1])),
+                          w.reshape(-1), int(degree), int(subdivisions))
+
+
+def facet_rule(
+    cell: basix.CellType | object | str, degree: int, subdivisions: int = 1
+) -> QuadratureRule:
+    """Rule on the reference facet of ``cell`` (for exterior-facet integrals ``ds``).
+
+    Args:
+        cell: The (volume) reference cell; its facets must all be of one type.
+        degree: Degree of the Gauss rule.
+        subdivisions: Subdivisions per facet edge.
+
+    Returns:
+        A rule with points of shape ``(nq, tdim - 1)`` on the reference facet (interval,
+        triangle or quadrilateral; a single point of weight 1 for an interval cell).
+    """
+    c = to_basix_cell(cell)
+    tdim = len(basix.topology(c)) - 1
+    ftypes = set(basix.cell.subentity_types(c)[tdim - 1])
+    if len(ftypes) != 1:
+        raise NotImplementedError(f"{c.name} has facets of several types")
+    ftype = ftypes.pop()
+    if ftype == basix.CellType.point:
+        return QuadratureRule(np.zeros((1, 0)), np.ones(1), int(degree), 1)
+    return subcell_rule(ftype, degree, subdivisions)
+
+
+# (subdivisions, base degree) of the default enriched-cell rule, per cell type.
+_ENRICHED_DEFAULTS: dict[basix.CellType, tuple[int, int]] = {
+    basix.CellType.interval: (4, 5),
+    basix.CellType.triangle: (4, 4),  # 16 sub-triangles x 6 points
+    basix.CellType.quadrilateral: (4, 5),  # 16 sub-squares x 9 points
+    basix.CellType.tetrahedron: (2, 4),  # 8 sub-tets x 14 points
+    basix.CellType.hexahedron: (2, 5),  # 8 sub-cubes x 27 points
+}
+
+
+def enriched_rule(cell: basix.CellType | object | str, rk_order: int = 1) -> QuadratureRule:
+    """Default rule for cells touched by enrichment functions (the one place to tune it).
+
+    Defaults (``s`` subdivisions per edge x Gauss degree ``p``): interval 4 x 5,
+    triangle 4 x 4 (16 sub-triangles), quadrilateral 4 x 5 (16 sub-squares),
+    tetrahedron 2 x 4 (8 sub-tets), hexahedron 2 x 5 (8 sub-cubes). The degree is raised by
+    ``max(0, rk_order - 1)`` for higher-order RK bases (the integrand of a stiffness matrix
+    contains products of two degree-``rk_order`` corrections times a kernel).
+
+    Args:
+        cell: Reference cell.
+        rk_order: Polynomial order of the RK correction basis.
+
+    Returns:
+        The composite rule.
+    """
+    c = to_basix_cell(cell)
+    if c not in _ENRICHED_DEFAULTS:
+        raise NotImplementedError(f"No enriched rule for {c.name}")
+    s, p = _ENRICHED_DEFAULTS[c]
+    return subcell_rule(c, p + max(0, int(rk_order) - 1), s)

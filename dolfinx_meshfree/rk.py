@@ -1,0 +1,572 @@
+"""Reproducing-kernel (RK) particle shape functions, batched and vectorised in NumPy.
+
+Implements the corrected kernel of Li & Liu (2002), eqs. (11)-(16) and (27)-(31):
+
+.. math::
+
+    \\Psi_I(x) = P(x)^T M(x)^{-1} P(x_I)\\, \\phi_{a_I}(x - x_I), \\qquad
+    M(x) = \\sum_I P(x_I) P(x_I)^T \\phi_{a_I}(x - x_I),
+
+with the particle volumes :math:`\\Delta V_I = 1` (they cancel), :math:`\\phi` a window of
+:mod:`dolfinx_meshfree.kernels`, and :math:`P` the complete monomial basis of total degree
+:math:`\\le n` (``order``) in the *shifted and scaled* variable :math:`y = (\\cdot - c)/s`.
+
+Choice of the centre :math:`c` and scale :math:`s`. With :math:`c = x` this is exactly eq. (31)
+(:math:`P(x) \\to P(0)`, :math:`P(x_I) \\to P((x_I - x)/s)`). For any other fixed centre the two
+bases differ by an invertible (triangular) linear map of the monomials, and for any scale by a
+diagonal one; both cancel in :math:`P^T M^{-1} P`, so :math:`\\Psi_I` is independent of
+:math:`(c, s)`. :meth:`RKShapeFunctions.evaluate` therefore uses, for each group of points that
+shares a candidate list (one cell), the group's centroid as :math:`c` and the mean support radius
+of the group's candidates as :math:`s`; a single point (``q == 1``) gets :math:`c = x`, i.e. eq.
+(31) literally. Holding :math:`c, s` fixed per group makes :math:`P(x_I)` independent of the
+evaluation point, so the moment matrices of all points of a cell are one matrix product, and the
+derivatives are simple (with :math:`b = M^{-1} P(x)`):
+
+.. math::
+
+    \\Psi_I = (P_I \\cdot b)\\, \\phi_I, \\qquad
+    M\\, \\partial_j b = \\partial_j P(x) - (\\partial_j M)\\, b, \\qquad
+    \\partial_j \\Psi_I = (P_I \\cdot \\partial_j b)\\, \\phi_I + (P_I \\cdot b)\\, \\partial_j \\phi_I.
+
+The result reproduces every monomial of degree :math:`\\le n` (eqs. (37)-(39)) and its
+derivatives (eqs. (40)-(41)) to rounding error.
+
+The moment matrix is Jacobi-scaled (unit diagonal, which also makes the choice of :math:`s`
+irrelevant to conditioning) and factorised by a Cholesky decomposition written over the whole
+stack of points (loops over the :math:`m` basis functions only). Its condition number is estimated
+from the Cholesky pivots :math:`p_j` as :math:`\\max_i \\sum_j |A_{ij}| / \\min_j p_j`, which lies
+between :math:`\\lambda_{\\max}/\\min_j p_j` and :math:`m\\,\\mathrm{cond}_2(A)`.
+
+This module is pure NumPy/SciPy (no dolfinx).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse import csr_array
+from scipy.spatial import cKDTree
+
+from dolfinx_meshfree.kernels import _kernel_components, check_kernel, check_shape
+
+__all__ = [
+    "RKShapeFunctions",
+    "RKValues",
+    "SingularMomentMatrixError",
+    "monomial_exponents",
+]
+
+_ON_SINGULAR = ("raise", "mask")
+_CHUNK_BYTES = 50e6
+
+
+class SingularMomentMatrixError(ValueError):
+    """The RK moment matrix (Li & Liu 2002, eq. (30)) is singular or too ill-conditioned.
+
+    Attributes:
+        points: Coordinates of the offending evaluation points, shape ``(n_bad, d)``.
+        n_neighbours: Number of particles whose window is non-zero at each bad point, ``(n_bad,)``.
+        cond: Estimated condition number at each bad point (``inf`` if singular), ``(n_bad,)``.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        points: npt.NDArray[np.float64],
+        n_neighbours: npt.NDArray[np.int64],
+        cond: npt.NDArray[np.float64],
+    ) -> None:
+        super().__init__(message)
+        self.points = points
+        self.n_neighbours = n_neighbours
+        self.cond = cond
+
+
+@dataclass
+class RKValues:
+    """RK shape-function values on groups of points.
+
+    Attributes:
+        phi: :math:`\\Psi_I(x)`, shape ``(G, q, k)`` (``(n, k)`` from ``__call__``).
+        dphi: :math:`\\nabla \\Psi_I(x)`, shape ``(G, q, k, d)``, or ``None`` if not requested.
+        ok: ``False`` where the moment matrix failed (only with ``on_singular="mask"``; the values
+            there are zero), shape ``(G, q)``.
+        ddphi: Second derivatives (not implemented yet; always ``None``).
+    """
+
+    phi: npt.NDArray[np.float64]
+    dphi: npt.NDArray[np.float64] | None
+    ok: npt.NDArray[np.bool_]
+    ddphi: npt.NDArray[np.float64] | None = None
+
+
+def monomial_exponents(d: int, order: int) -> npt.NDArray[np.int64]:
+    """Exponents of the complete monomial basis of total degree :math:`\\le` ``order``.
+
+    Row :math:`\\alpha` stands for :math:`y^\\alpha = \\prod_i y_i^{\\alpha_i}`. The rows are graded
+    by total degree (so the first row is all zeros and the basis of a lower order is a prefix),
+    then ordered with the earlier coordinates first, e.g. ``d=2, order=2``:
+    ``1, x, y, x^2, xy, y^2``. The number of rows is :math:`m = \\binom{n+d}{d}` — the size of
+    the vector :math:`P` of Li & Liu (2002), eq. (27).
+
+    Args:
+        d: Spatial dimension, 1, 2 or 3.
+        order: Total degree :math:`n \\ge 0` (RK uses 0..3; twice that for moments).
+
+    Returns:
+        Integer array of shape ``(m, d)``.
+
+    Raises:
+        ValueError: If ``d`` or ``order`` is out of range.
+    """
+    if int(d) != d or not 1 <= d <= 3:
+        raise ValueError(f"dimension d must be 1, 2 or 3, got {d!r}")
+    if int(order) != order or order < 0:
+        raise ValueError(f"order must be a non-negative integer, got {order!r}")
+    rows: list[tuple[int, ...]] = []
+    for deg in range(int(order) + 1):
+        level = [e for e in itertools.product(range(deg + 1), repeat=int(d)) if sum(e) == deg]
+        rows.extend(sorted(level, reverse=True))
+    return np.array(rows, dtype=np.int64).reshape(-1, int(d))
+
+
+def _recursion(exps: npt.NDArray[np.int64]) -> list[tuple[int, int, int]]:
+    """For each row c > 0, a (c, parent, j) triple with exps[c] = exps[parent] + e_j."""
+    index = {tuple(e): i for i, e in enumerate(exps.tolist())}
+    steps = []
+    for c in range(1, exps.shape[0]):
+        e = exps[c]
+        j = int(np.flatnonzero(e)[0])
+        parent = list(e)
+        parent[j] -= 1
+        steps.append((c, index[tuple(parent)], j))
+    return steps
+
+
+def _cholesky(a: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], npt.NDArray]:
+    """Cholesky factor of a stack of SPD matrices, vectorised over the stack.
+
+    Non-positive pivots are replaced by 1 so that the factor stays finite; the caller flags those
+    matrices from the returned pivots.
+
+    Args:
+        a: Stack ``(P, m, m)`` of symmetric matrices.
+
+    Returns:
+        ``(L, piv)``: lower factors ``(P, m, m)`` and pivots :math:`p_j = L_{jj}^2` ``(P, m)``.
+    """
+    n, m, _ = a.shape
+    low = np.zeros_like(a)
+    piv = np.empty((n, m))
+    for j in range(m):
+        lj = low[:, j, :j]
+        p = a[:, j, j] - np.einsum("pi,pi->p", lj, lj)
+        piv[:, j] = p
+        ljj = np.sqrt(np.where(p > 0.0, p, 1.0))
+        low[:, j, j] = ljj
+        if j + 1 < m:
+            rest = a[:, j + 1 :, j] - np.einsum("pri,pi->pr", low[:, j + 1 :, :j], lj)
+            low[:, j + 1 :, j] = rest / ljj[:, None]
+    return low, piv
+
+
+def _cho_solve(
+    low: npt.NDArray[np.float64], rhs: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    """Solve :math:`L L^T z = r` for a stack, ``low`` ``(P, m, m)``, ``rhs`` ``(P, r, m)``."""
+    m = low.shape[1]
+    z = np.empty_like(rhs)
+    for i in range(m):
+        acc = rhs[:, :, i] - np.einsum("prj,pj->pr", z[:, :, :i], low[:, i, :i])
+        z[:, :, i] = acc / low[:, i, i][:, None]
+    u = np.empty_like(rhs)
+    for i in range(m - 1, -1, -1):
+        acc = z[:, :, i] - np.einsum("prj,pj->pr", u[:, :, i + 1 :], low[:, i + 1 :, i])
+        u[:, :, i] = acc / low[:, i, i][:, None]
+    return u
+
+
+class RKShapeFunctions:
+    """Reproducing-kernel shape functions :math:`\\Psi_I` on a particle cloud.
+
+    Args:
+        points: Particle coordinates :math:`x_I`, shape ``(N, d)``, ``d`` in 1..3.
+        radii: Support radius :math:`a_I > 0` per particle, shape ``(N,)`` (a scalar is broadcast).
+        order: Degree :math:`n` of the reproduced polynomials: 0 (Shepard) to 3.
+        kernel: Window name, see :data:`dolfinx_meshfree.kernels.KERNELS`.
+        shape: Support shape, ``"circular"`` or ``"tensor"``.
+        cond_max: Largest accepted (estimated) condition number of the Jacobi-scaled moment
+            matrix; beyond it the point counts as singular.
+
+    Raises:
+        ValueError: On invalid input.
+    """
+
+    def __init__(
+        self,
+        points: npt.ArrayLike,
+        radii: npt.ArrayLike,
+        order: int,
+        kernel: str = "cubic_spline",
+        shape: str = "circular",
+        cond_max: float = 1e12,
+    ) -> None:
+        pts = np.asarray(points, dtype=np.float64)
+        if pts.ndim == 1:
+            pts = pts[:, None]
+        if pts.ndim != 2 or pts.shape[0] == 0:
+            raise ValueError(f"points must have shape (N, d) with N > 0, got {pts.shape}")
+        n, d = pts.shape
+        if not 1 <= d <= 3:
+            raise ValueError(f"points must be 1D, 2D or 3D (shape (N, d), d = 1..3), got d = {d}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("points contain non-finite coordinates")
+        rad = np.asarray(radii, dtype=np.float64)
+        if rad.ndim == 0:
+            rad = np.full(n, float(rad))
+        if rad.shape != (n,):
+            raise ValueError(f"radii must have shape ({n},) (one per particle), got {rad.shape}")
+        if not np.all(np.isfinite(rad) & (rad > 0.0)):
+            raise ValueError("radii must be finite and > 0")
+        if isinstance(order, bool) or int(order) != order or not 0 <= order <= 3:
+            raise ValueError(f"order must be 0 (Shepard), 1, 2 or 3, got {order!r}")
+        if not cond_max > 1.0:
+            raise ValueError(f"cond_max must be > 1, got {cond_max!r}")
+        self.kernel = check_kernel(kernel)
+        self.shape = check_shape(shape)
+        self.points = np.ascontiguousarray(pts)
+        self.radii = np.ascontiguousarray(rad)
+        self.order = int(order)
+        self.dim = d
+        self.cond_max = float(cond_max)
+        self._amax = float(rad.max())
+        self._tree = cKDTree(self.points)
+        self.exponents = monomial_exponents(d, self.order)
+        self.m = self.exponents.shape[0]
+        # Moment monomials (degree <= 2n); the first m of them are the basis itself.
+        self._exp2 = monomial_exponents(d, 2 * self.order)
+        self._steps2 = _recursion(self._exp2)
+        index2 = {tuple(e): i for i, e in enumerate(self._exp2.tolist())}
+        e = self.exponents
+        self._mom_index = np.array(
+            [[index2[tuple(e[i] + e[j])] for j in range(self.m)] for i in range(self.m)],
+            dtype=np.int64,
+        )
+        # dP_a/dy_j = e_a[j] * y^(a - e_j)
+        self._dsteps: list[list[tuple[int, int, float]]] = []
+        index1 = {tuple(v): i for i, v in enumerate(e.tolist())}
+        for j in range(d):
+            lst = []
+            for a in range(self.m):
+                if e[a, j] > 0:
+                    lower = e[a].copy()
+                    lower[j] -= 1
+                    lst.append((a, index1[tuple(lower)], float(e[a, j])))
+            self._dsteps.append(lst)
+        self._spacing: float | None = None
+
+    # ------------------------------------------------------------------------------------------
+    # neighbour search
+    # ------------------------------------------------------------------------------------------
+    def candidates(
+        self, centres: npt.ArrayLike, reach: npt.ArrayLike = 0.0
+    ) -> npt.NDArray[np.int64]:
+        """Particles whose support may reach within ``reach`` of each centre.
+
+        Returns every particle :math:`I` with :math:`|c - x_I| < a_I + \\text{reach}` (for the
+        tensor shape this is a superset of the support, which is fine: outside entries evaluate
+        to exactly zero).
+
+        Args:
+            centres: Centres, shape ``(G, d)``.
+            reach: Extra distance per centre, scalar or ``(G,)`` (e.g. a cell's circumradius;
+                0 for single points).
+
+        Returns:
+            ``(G, k)`` int64 particle indices, rows padded with -1, ``k`` the largest row count.
+        """
+        c = np.asarray(centres, dtype=np.float64).reshape(-1, self.dim)
+        g = c.shape[0]
+        reach_arr = np.broadcast_to(np.asarray(reach, dtype=np.float64), (g,))
+        if g == 0:
+            return np.full((0, 0), -1, dtype=np.int64)
+        # Dual-tree search (centres vs particles) with the largest radius, then an exact filter.
+        # Measured faster than query_ball_point + list flattening (2D: 1.5 vs 2.5 µs/point).
+        ctree = cKDTree(c, balanced_tree=False, compact_nodes=False)
+        pairs = ctree.sparse_distance_matrix(
+            self._tree, float(reach_arr.max()) + self._amax, output_type="ndarray"
+        )
+        row = pairs["i"]
+        flat = pairs["j"]
+        keep = pairs["v"] < self.radii[flat] + reach_arr[row]
+        # group by centre (O(nnz) counting sort inside the CSR conversion)
+        grouped = csr_array(
+            (np.ones(int(keep.sum()), dtype=np.int8), (row[keep], flat[keep])),
+            shape=(g, self.points.shape[0]),
+        )
+        flat = grouped.indices.astype(np.int64, copy=False)
+        counts = np.diff(grouped.indptr)
+        row = np.repeat(np.arange(g), counts)
+        kmax = int(counts.max()) if counts.size else 0
+        starts = np.cumsum(counts) - counts
+        pos = np.arange(row.size) - np.repeat(starts, counts)
+        out = np.full((g, kmax), -1, dtype=np.int64)
+        out[row, pos] = flat
+        return out
+
+    # ------------------------------------------------------------------------------------------
+    # evaluation
+    # ------------------------------------------------------------------------------------------
+    def evaluate(
+        self,
+        x: npt.ArrayLike,
+        cand: npt.ArrayLike,
+        derivatives: int = 1,
+        on_singular: str = "raise",
+    ) -> RKValues:
+        """Evaluate :math:`\\Psi_I` (and :math:`\\nabla \\Psi_I`) on groups of points.
+
+        Implements Li & Liu (2002), eqs. (30)-(31) (see the module docstring for the shifted,
+        scaled basis and the derivative formula). All ``q`` points of group ``g`` share the
+        candidate list ``cand[g]``; entries that are -1 or whose window vanishes are exactly 0.
+
+        Args:
+            x: Evaluation points, shape ``(G, q, d)``.
+            cand: Candidate particle indices per group, shape ``(G, k)``, padded with -1.
+            derivatives: 0 (values) or 1 (values and gradients).
+            on_singular: ``"raise"`` a :class:`SingularMomentMatrixError` if any moment matrix is
+                singular / ill-conditioned, or ``"mask"``: set ``ok`` False and the values there
+                to zero.
+
+        Returns:
+            :class:`RKValues` with ``phi (G, q, k)``, ``dphi (G, q, k, d)`` or ``None``,
+            ``ok (G, q)``.
+
+        Raises:
+            SingularMomentMatrixError: If ``on_singular="raise"`` and some moment matrix fails.
+            ValueError: On inconsistent shapes or options.
+        """
+        xa = np.asarray(x, dtype=np.float64)
+        ca = np.asarray(cand)
+        d = self.dim
+        if xa.ndim != 3 or xa.shape[2] != d:
+            raise ValueError(f"x must have shape (G, q, {d}), got {xa.shape}")
+        if ca.ndim != 2 or ca.shape[0] != xa.shape[0]:
+            raise ValueError(f"cand must have shape ({xa.shape[0]}, k), got {ca.shape}")
+        if derivatives not in (0, 1):
+            raise ValueError(f"derivatives must be 0 or 1, got {derivatives!r}")
+        if on_singular not in _ON_SINGULAR:
+            raise ValueError(
+                f"on_singular must be one of {', '.join(_ON_SINGULAR)}, got {on_singular!r}"
+            )
+        ca = ca.astype(np.int64, copy=False)
+        if ca.size and (ca.max() >= self.points.shape[0] or ca.min() < -1):
+            raise ValueError("cand contains indices outside [-1, N)")
+        g, q, _ = xa.shape
+        k = ca.shape[1]
+        phi = np.zeros((g, q, k))
+        dphi = np.zeros((g, q, k, d)) if derivatives else None
+        ok = np.ones((g, q), dtype=bool)
+        if g * q * k == 0:
+            if k == 0:
+                ok[:] = False
+                if on_singular == "raise" and g * q:
+                    self._raise(xa.reshape(-1, d), np.zeros(g * q, np.int64),
+                                np.full(g * q, np.inf), g * q)
+            return RKValues(phi, dphi, ok)
+        nd = 1 + d * derivatives
+        n2 = self._exp2.shape[0]
+        per_group = 8 * (q * k * (4 * nd + 6) + k * (n2 + d + 2) + q * nd * (n2 + 3 * self.m**2))
+        step = max(1, int(_CHUNK_BYTES // per_group))
+        bad_x, bad_nb, bad_cond = [], [], []
+        for g0 in range(0, g, step):
+            sl = slice(g0, min(g, g0 + step))
+            okc, condc, nbc = self._eval_chunk(
+                xa[sl], ca[sl], phi[sl], None if dphi is None else dphi[sl]
+            )
+            ok[sl] = okc
+            if not okc.all():
+                badm = ~okc
+                bad_x.append(xa[sl][badm])
+                bad_nb.append(nbc[badm])
+                bad_cond.append(condc[badm])
+        if bad_x and on_singular == "raise":
+            self._raise(
+                np.concatenate(bad_x), np.concatenate(bad_nb), np.concatenate(bad_cond), g * q
+            )
+        return RKValues(phi, dphi, ok)
+
+    def _eval_chunk(
+        self,
+        x: npt.NDArray[np.float64],
+        cand: npt.NDArray[np.int64],
+        out_phi: npt.NDArray[np.float64],
+        out_dphi: npt.NDArray[np.float64] | None,
+    ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+        """Evaluate one chunk of groups in place; return ``(ok, cond, n_neighbours)`` (G, q)."""
+        g, q, d = x.shape
+        k = cand.shape[1]
+        m = self.m
+        deriv = out_dphi is not None
+        nd = 1 + d * deriv
+        valid = cand >= 0
+        all_valid = bool(valid.all())
+        ci = cand if all_valid else np.where(valid, cand, 0)
+        xp = self.points[ci]  # (g, k, d)
+        ap = self.radii[ci]  # (g, k)
+        inv_a = 1.0 / ap
+        # window phi(x - x_I) on (g, q, k), components of the gradient separately
+        dx = [x[:, :, None, i] - xp[:, None, :, i] for i in range(d)]
+        w, dw = _kernel_components(self.kernel, self.shape, dx, inv_a[:, None, :])
+        del dx
+        if not all_valid:
+            vm = valid[:, None, :]
+            w = w * vm
+            dw = [c * vm for c in dw]
+        # per-group centre and scale (Psi does not depend on them, see module docstring)
+        centre = x.mean(axis=1)  # (g, d)
+        if all_valid:
+            scale = ap.mean(axis=1)
+        else:
+            cnt = valid.sum(axis=1)
+            scale = np.where(cnt > 0, (ap * valid).sum(axis=1) / np.maximum(cnt, 1), 1.0)
+        inv_s = 1.0 / scale
+        # particle monomials up to degree 2n, layout (g, n2, k)
+        y = (xp - centre[:, None, :]) * inv_s[:, None, None]
+        n2 = self._exp2.shape[0]
+        hall = np.empty((g, n2, k))
+        hall[:, 0, :] = 1.0
+        for c, parent, j in self._steps2:
+            np.multiply(hall[:, parent, :], y[:, :, j], out=hall[:, c, :])
+        # moments of phi and of its gradient: (g, q*nd, k) @ (g, k, n2)
+        wts = np.empty((g, q, nd, k))
+        wts[:, :, 0, :] = w
+        if deriv:
+            for j in range(d):
+                wts[:, :, 1 + j, :] = dw[j]
+        mom = np.matmul(wts.reshape(g, q * nd, k), hall.transpose(0, 2, 1))
+        mom = mom.reshape(g * q, nd, n2)
+        mmat = mom[:, 0, self._mom_index]  # (P, m, m)
+        # evaluation basis P((x - c)/s) and its x-gradient
+        ye = ((x - centre[:, None, :]) * inv_s[:, None, None]).reshape(g * q, d)
+        npts = g * q
+        pe = np.empty((npts, m))
+        pe[:, 0] = 1.0
+        for c, parent, j in self._steps2:
+            if c >= m:
+                break
+            pe[:, c] = pe[:, parent] * ye[:, j]
+        # Jacobi scaling + Cholesky
+        diag = mmat[:, np.arange(m), np.arange(m)]
+        good_diag = np.isfinite(diag) & (diag > 0.0)
+        dsc = 1.0 / np.sqrt(np.where(good_diag, diag, 1.0))
+        amat = mmat * dsc[:, :, None] * dsc[:, None, :]
+        low, piv = _cholesky(amat)
+        pmin = piv.min(axis=1)
+        lam_ub = np.abs(amat).sum(axis=2).max(axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cond = np.where(pmin > 0.0, lam_ub / np.where(pmin > 0.0, pmin, 1.0), np.inf)
+        ok = good_diag.all(axis=1) & (pmin > 0.0) & (cond <= self.cond_max)
+        cond = np.where(ok | np.isfinite(cond), cond, np.inf)
+        # b = M^{-1} P(x)
+        b = dsc * _cho_solve(low, (dsc * pe)[:, None, :])[:, 0, :]  # (P, m)
+        coef = np.empty((npts, nd, m))
+        coef[:, 0, :] = b
+        if deriv:
+            dm = mom[:, 1:, self._mom_index]  # (P, d, m, m)
+            rhs = -np.einsum("pjab,pb->pja", dm, b)
+            for j in range(d):
+                for a, lower, fac in self._dsteps[j]:
+                    rhs[:, j, a] += (fac * inv_s).repeat(q) * pe[:, lower]
+            coef[:, 1:, :] = dsc[:, None, :] * _cho_solve(low, dsc[:, None, :] * rhs)
+        okf = ok & np.isfinite(coef).all(axis=(1, 2))
+        if not okf.all():
+            coef[~okf] = 0.0
+        # Psi_I = phi_I (P_I . b), dPsi_I = phi_I (P_I . db) + dphi_I (P_I . b)
+        hc = np.matmul(coef.reshape(g, q * nd, m), hall[:, :m, :]).reshape(g, q, nd, k)
+        h0 = hc[:, :, 0, :]
+        np.multiply(w, h0, out=out_phi)
+        if deriv:
+            for j in range(d):
+                out_dphi[..., j] = w * hc[:, :, 1 + j, :] + dw[j] * h0
+        okg = okf.reshape(g, q)
+        nb = (w > 0.0).sum(axis=2)
+        return okg, cond.reshape(g, q), nb
+
+    def __call__(
+        self, x: npt.ArrayLike, derivatives: int = 1, on_singular: str = "raise"
+    ) -> tuple[npt.NDArray[np.int64], RKValues]:
+        """Evaluate at independent points: per-point candidates, then :meth:`evaluate`.
+
+        Args:
+            x: Points, shape ``(n, d)``.
+            derivatives: 0 or 1.
+            on_singular: ``"raise"`` or ``"mask"`` (see :meth:`evaluate`).
+
+        Returns:
+            ``(idx, values)``: ``idx (n, k)`` particle indices padded with -1, and
+            :class:`RKValues` with ``phi (n, k)``, ``dphi (n, k, d)``, ``ok (n,)``.
+        """
+        xa = np.asarray(x, dtype=np.float64).reshape(-1, self.dim)
+        idx = self.candidates(xa, 0.0)
+        vals = self.evaluate(xa[:, None, :], idx, derivatives, on_singular)
+        return idx, RKValues(
+            vals.phi[:, 0],
+            None if vals.dphi is None else vals.dphi[:, 0],
+            vals.ok[:, 0],
+        )
+
+    # ------------------------------------------------------------------------------------------
+    # diagnostics
+    # ------------------------------------------------------------------------------------------
+    def particle_spacing(self) -> float:
+        """Median nearest-neighbour distance of the particles (computed once, lazily)."""
+        if self._spacing is None:
+            if self.points.shape[0] < 2:
+                self._spacing = float("nan")
+            else:
+                dist, _ = self._tree.query(self.points, k=2)
+                self._spacing = float(np.median(dist[:, 1]))
+        return self._spacing
+
+    def _raise(
+        self,
+        pts: npt.NDArray[np.float64],
+        nb: npt.NDArray[np.int64],
+        cond: npt.NDArray[np.float64],
+        n_total: int,
+    ) -> None:
+        """Build and raise the :class:`SingularMomentMatrixError` for the bad points ``pts``."""
+        nbad = pts.shape[0]
+
+        def fmt(p: npt.NDArray[np.float64]) -> str:
+            return "(" + ", ".join(f"{v:.4g}" for v in p) + ")"
+
+        examples = ", ".join(fmt(p) for p in pts[:3]) + (", ..." if nbad > 3 else "")
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        h = self.particle_spacing()
+        amin, amax = float(self.radii.min()), float(self.radii.max())
+        if amin == amax:
+            sup = f"a = {amin:.4g}"
+        else:
+            sup = f"a in [{amin:.4g}, {amax:.4g}]"
+        if np.isfinite(h) and h > 0:
+            sup += f", i.e. {amin / h:.3g}-{amax / h:.3g} x the median particle spacing {h:.3g}"
+        finite = cond[np.isfinite(cond)]
+        cond_txt = (
+            f"estimated cond up to {finite.max():.3g}" if finite.size else "singular"
+        ) + f" (limit cond_max = {self.cond_max:.3g})"
+        msg = (
+            f"RK moment matrix singular or ill-conditioned at {nbad} of {n_total} evaluation "
+            f"points ({cond_txt}); e.g. at {examples}; bounding box of the bad points "
+            f"[{fmt(lo)}, {fmt(hi)}]. These points have {int(nb.min())}-{int(nb.max())} "
+            f"particles in support (median {np.median(nb):g}) versus basis size m = {self.m} "
+            f"(order {self.order}, d = {self.dim}; at least m particles not on a common "
+            f"degree-{self.order} curve are needed). Fix: increase `support` (currently {sup}), "
+            f"lower `order` (currently {self.order}), or add particles near "
+            f"[{fmt(lo)}, {fmt(hi)}]."
+        )
+        raise SingularMomentMatrixError(msg, pts, nb.astype(np.int64), cond)

@@ -1,0 +1,152 @@
+"""The enriched space: a dolfinx FE space plus enrichment functions, with one dof layout."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from dolfinx import fem
+
+from .enrichment import Enrichment, EnrichmentTable, fe_polynomial_exponents
+from .layout import SystemLayout, combine_index_maps
+from .nullspace import NullSpace, select_pivots
+from .quadrature import QuadratureRule
+
+__all__ = ["EnrichedSpace"]
+
+
+class EnrichedSpace:
+    r"""FE space ``V`` enriched by local functions, :math:`u^h = \sum N_J a_J + \sum\psi_I d_I`.
+
+    Args:
+        V: The user's dolfinx Lagrange space (scalar or blocked vector; P1/P2, Q1/Q2).
+        enrichments: Enrichments (e.g. :class:`RKEnrichment`); vector fields are enriched per
+            component.
+        quadrature: Rule on enriched cells; by default the finest default rule among the
+            enrichments.
+        remove_null_space: Fix one enrichment dof per closed-form null vector (see
+            :mod:`dolfinx_meshfree.nullspace`).
+
+    Attributes:
+        layout: Monolithic numbering ``[FE owned, E owned | ghosts]`` per rank.
+        cells: Owned cells where any enrichment is active.
+        null_space: The removed null space (None if none).
+    """
+
+    def __init__(
+        self,
+        V: fem.FunctionSpace,
+        enrichments: Sequence[Enrichment],
+        quadrature: QuadratureRule | None = None,
+        remove_null_space: bool = True,
+    ):
+        if len(enrichments) == 0:
+            raise ValueError("EnrichedSpace needs at least one enrichment.")
+        if V.element.basix_element.discontinuous:
+            raise NotImplementedError("Only continuous Lagrange spaces can be enriched.")
+        self.V = V
+        self.mesh = V.mesh
+        self.enrichments = list(enrichments)
+        self.bs = V.dofmap.index_map_bs
+        for e in self.enrichments:
+            e.setup(V)
+        comm = self.mesh.comm
+        self.im_enr, self._enr_maps = combine_index_maps(
+            comm, [e.index_map for e in self.enrichments]
+        )
+        self.layout = SystemLayout.create(V.dofmap.index_map, self.im_enr, self.bs)
+        tdim = self.mesh.topology.dim
+        ncells = self.mesh.topology.index_map(tdim).size_local
+        mask = np.zeros(ncells, dtype=bool)
+        for e in self.enrichments:
+            mask[e.cells] = True
+        self.cells = np.flatnonzero(mask).astype(np.int32)
+        if quadrature is None:
+            rules = [e.quadrature_rule() for e in self.enrichments]
+            quadrature = max(rules, key=lambda r: len(r.weights))
+        self.quadrature = quadrature
+        self.null_space = self._null_space() if remove_null_space else None
+
+    @property
+    def num_enrichment_dofs(self) -> int:
+        """Global number of (unrolled) enrichment dofs."""
+        return self.im_enr.size_global * self.bs
+
+    def tabulate(
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+    ) -> EnrichmentTable:
+        """Tabulate all enrichment functions on ``cells`` at reference points ``X``.
+
+        Returns:
+            Table with ``dofs`` in the combined enrichment local numbering (scalar functions).
+        """
+        cells = np.asarray(cells, dtype=np.int32)
+        nc = len(cells)
+        tables = []
+        for e, lmap in zip(self.enrichments, self._enr_maps):
+            act = np.isin(cells, e.cells)
+            if not act.any():
+                continue
+            t = e.tabulate(cells[act], X if X.ndim == 2 else X[act])
+            k = t.dofs.shape[1]
+            nq = t.psi.shape[1]
+            gdim = t.dpsi.shape[-1]
+            dofs = -np.ones((nc, k), dtype=np.int32)
+            psi = np.zeros((nc, nq, k))
+            dpsi = np.zeros((nc, nq, k, gdim))
+            dofs[act] = np.where(t.dofs >= 0, lmap[np.maximum(t.dofs, 0)], -1)
+            psi[act] = t.psi
+            dpsi[act] = t.dpsi
+            tables.append(EnrichmentTable(dofs, psi, dpsi))
+        if len(tables) == 1:
+            return tables[0]
+        if not tables:
+            gdim = self.mesh.geometry.dim
+            nq = X.shape[-2]
+            return EnrichmentTable(
+                -np.ones((nc, 0), np.int32), np.zeros((nc, nq, 0)), np.zeros((nc, nq, 0, gdim))
+            )
+        return EnrichmentTable(
+            np.concatenate([t.dofs for t in tables], axis=1),
+            np.concatenate([t.psi for t in tables], axis=2),
+            np.concatenate([t.dpsi for t in tables], axis=2),
+        )
+
+    def _null_space(self) -> NullSpace | None:
+        """Closed-form null vectors and pivot dofs (see :mod:`dolfinx_meshfree.nullspace`)."""
+        comm = self.mesh.comm
+        bs = self.bs
+        n_local = self.im_enr.size_local + self.im_enr.num_ghosts
+        cols = []
+        for e, lmap in zip(self.enrichments, self._enr_maps):
+            order = getattr(e, "order", None)
+            if order is None:
+                continue
+            alpha = fe_polynomial_exponents(self.V, order)
+            Z = e.polynomial_coefficients(alpha)
+            if Z is None:
+                continue
+            for j in range(Z.shape[1]):
+                z = np.zeros(n_local)
+                z[lmap] = Z[:, j]
+                cols.append(z)
+        if not cols:
+            return None
+        Zs = np.stack(cols, axis=1)
+        # unroll with the block size: one null vector per monomial and component
+        m = Zs.shape[1]
+        Zu = np.zeros((n_local * bs, m * bs))
+        for c in range(bs):
+            Zu[c::bs, c * m : (c + 1) * m] = Zs
+        n_own = self.im_enr.size_local * bs
+        off = self.im_enr.local_range[0] * bs
+        rows, keep = select_pivots(comm, Zu[:n_own], off)
+        Zu = Zu[:, np.sort(keep)]
+        ghosts = np.asarray(self.im_enr.ghosts, dtype=np.int64)
+        glob = np.concatenate(
+            [off + np.arange(n_own), (ghosts[:, None] * bs + np.arange(bs)).ravel()]
+        )
+        local = np.flatnonzero(np.isin(glob, rows)).astype(np.int32)
+        return NullSpace(Zu, rows, local)

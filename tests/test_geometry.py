@@ -1,0 +1,245 @@
+"""Tests of dolfinx_meshfree.geometry and dolfinx_meshfree.quadrature.
+
+Reference values: dolfinx's own ``Function.eval`` and ``fem.Expression`` (same FE function, so
+agreement to rounding is expected), exact monomial integrals on the reference cells, and
+closed-form boundary integrals on the unit square/cube.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+import basix
+import dolfinx_meshfree  # noqa: F401  (sets up the dolfinx wheel before dolfinx is imported)
+import ufl
+from dolfinx import fem, mesh
+from dolfinx import geometry as dgeom
+from dolfinx_meshfree import geometry as G
+from dolfinx_meshfree import quadrature as Q
+
+COMM = MPI.COMM_WORLD
+
+
+def _perturb(msh, amp):
+    """Move interior nodes so that quads/hexes become non-affine (boundary stays put)."""
+    x = msh.geometry.x
+    gdim = msh.geometry.dim
+    interior = np.all((x[:, :gdim] > 1e-12) & (x[:, :gdim] < 1 - 1e-12), axis=1)
+    # deterministic smooth perturbation (a function of position: same on all ranks)
+    s = np.sin(7.0 * x[:, 0] + 3.0 * x[:, 1] + 5.0 * x[:, 2])
+    c = np.cos(4.0 * x[:, 0] - 6.0 * x[:, 1] + 2.0 * x[:, 2])
+    x[interior, 0] += amp * s[interior]
+    x[interior, 1] += amp * c[interior]
+    if gdim == 3:
+        x[interior, 2] += amp * s[interior] * c[interior]
+    return msh
+
+
+def _mesh(kind):
+    if kind == "tri":
+        return mesh.create_unit_square(COMM, 5, 4)
+    if kind == "quad":
+        return _perturb(mesh.create_unit_square(COMM, 5, 4, mesh.CellType.quadrilateral), 0.04)
+    if kind == "tet":
+        return mesh.create_unit_cube(COMM, 3, 2, 2)
+    if kind == "hex":
+        return _perturb(mesh.create_unit_cube(COMM, 3, 2, 2, mesh.CellType.hexahedron), 0.04)
+    raise ValueError(kind)
+
+
+def _owned(msh):
+    return np.arange(msh.topology.index_map(msh.topology.dim).size_local, dtype=np.int32)
+
+
+def _fe_function(msh, degree):
+    V = fem.functionspace(msh, ("Lagrange", degree))
+    u = fem.Function(V)
+    u.interpolate(lambda x: np.sin(2 * x[0]) * np.cos(3 * x[1]) + x[2] ** 2 + x[0] * x[1])
+    return V, u
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "tet", "hex"])
+@pytest.mark.parametrize("degree", [1, 2])
+def test_tabulate_basis_matches_dolfinx(kind, degree):
+    """N·u_dofs == Function.eval and dN·u_dofs == Expression(grad u), to rounding."""
+    msh = _mesh(kind)
+    tdim = msh.topology.dim
+    V, u = _fe_function(msh, degree)
+    cells = _owned(msh)
+    rule = Q.gauss(msh.basix_cell(), 3)
+    x, _, detJ, K = G.cell_geometry(msh, cells, rule.points)
+    N, dN = G.tabulate_basis(V, cells, rule.points, K)
+    ud = u.x.array[V.dofmap.list[cells]]
+    uq = np.einsum("cqk,ck->cq", N, ud)
+    gq = np.einsum("cqkd,ck->cqd", dN, ud)
+    # reference 1: Function.eval at the physical points
+    x3 = np.zeros((x.shape[0] * x.shape[1], 3))
+    x3[:, : msh.geometry.dim] = x.reshape(-1, msh.geometry.dim)
+    ue = u.eval(x3, np.repeat(cells, rule.num_points)).reshape(uq.shape)
+    assert np.abs(uq - ue).max() < 1e-12
+    # reference 2: dolfinx Expression of grad(u) at the same reference points
+    ge = fem.Expression(ufl.grad(u), rule.points, comm=msh.comm).eval(msh, cells)
+    assert np.abs(gq - ge.reshape(gq.shape)).max() < 1e-11
+    # reference 3: the quadrature points agree with Expression(SpatialCoordinate)
+    xe = fem.Expression(ufl.SpatialCoordinate(msh), rule.points, comm=msh.comm).eval(msh, cells)
+    assert np.abs(x - xe.reshape(x.shape)).max() < 1e-14
+    # volume of the unit square/cube: sum_q w_q |det J| summed over all owned cells = 1
+    vol = msh.comm.allreduce(float(np.sum(detJ @ rule.weights)))
+    assert abs(vol - 1.0) < 1e-12
+    # per-cell reference points (nc, nq, tdim) give the same as Function.eval
+    rng = np.random.default_rng(1)
+    Xc = rng.random((len(cells), 2, tdim))
+    if kind in ("tri", "tet"):
+        Xc /= Xc.sum(axis=-1, keepdims=True) + rng.random((len(cells), 2, 1))
+    xc, _, _, _ = G.cell_geometry(msh, cells, Xc)
+    Nc, _ = G.tabulate_basis(V, cells, Xc)
+    x3 = np.zeros((xc.shape[0] * 2, 3))
+    x3[:, : msh.geometry.dim] = xc.reshape(-1, msh.geometry.dim)
+    ue = u.eval(x3, np.repeat(cells, 2)).reshape(len(cells), 2)
+    assert np.abs(np.einsum("cqk,ck->cq", Nc, ud) - ue).max() < 1e-12
+
+
+def test_tabulate_basis_blocked_space():
+    """Blocked spaces tabulate the scalar sub-element (ndofs = scalar dofs per cell)."""
+    msh = _mesh("tri")
+    V = fem.functionspace(msh, ("Lagrange", 2, (2,)))
+    N, dN = G.tabulate_basis(V, _owned(msh), Q.gauss("triangle", 2).points)
+    assert N.shape[-1] == 6 and dN.shape[-2:] == (6, 2)
+    # partition of unity of the scalar basis; gradients sum to zero
+    assert np.abs(N.sum(-1) - 1).max() < 1e-13 and np.abs(dN.sum(-2)).max() < 1e-10
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "tet", "hex"])
+def test_pull_back_push_forward_identity(kind):
+    """pull_back(F_T(X)) == X (one Newton step on affine cells, converged on non-affine)."""
+    msh = _mesh(kind)
+    tdim = msh.topology.dim
+    cells = _owned(msh)
+    rng = np.random.default_rng(3)
+    X = rng.random((len(cells), 1, tdim)) * (0.3 if kind in ("tri", "tet") else 1.0)
+    x = G.cell_geometry(msh, cells, X)[0][:, 0]
+    Xb = G.pull_back(msh, x, cells)
+    assert np.abs(Xb - X[:, 0]).max() < 1e-12
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "tet", "hex"])
+def test_locate(kind):
+    """locate returns a cell that contains the point (dolfinx GJK agrees) and -1 outside."""
+    msh = _mesh(kind)
+    gdim = msh.geometry.dim
+    rng = np.random.default_rng(5)
+    pts = rng.random((300, gdim))
+    pts = np.vstack([pts, 1.0 + 0.1 + rng.random((5, gdim)), np.full((1, gdim), -0.01)])
+    cells = G.locate(msh, pts)
+    x3 = np.zeros((len(pts), 3))
+    x3[:, :gdim] = pts
+    tree = dgeom.bb_tree(msh, msh.topology.dim)
+    coll = dgeom.compute_colliding_cells(msh, dgeom.compute_collisions_points(tree, x3), x3)
+    for i in range(len(pts)):  # test loop (reference), not library code
+        links = coll.links(i)
+        if len(links) == 0:
+            assert cells[i] == -1
+        else:
+            assert cells[i] in links
+    assert np.all(cells[-6:] == -1)
+    # with a (wrong) hint the result is still a containing cell; a right hint is kept
+    found = np.flatnonzero(cells >= 0)
+    c2 = G.locate(msh, pts[found], cells_hint=np.zeros(len(found), np.int32))
+    X = G.pull_back(msh, pts[found], c2)
+    assert np.all(G.inside_reference(msh.basix_cell(), X, 1e-9))
+    assert np.array_equal(G.locate(msh, pts[found], cells_hint=cells[found]), cells[found])
+
+
+def test_cell_sizes():
+    """Unit square 4x4 triangles: h = sqrt(2)/4, |T| = 1/32; perturbed quads sum to 1."""
+    msh = mesh.create_unit_square(COMM, 4, 4)
+    c = _owned(msh)
+    assert np.allclose(G.cell_diameters(msh, c), np.sqrt(2) / 4, atol=1e-14)
+    assert np.allclose(G.cell_volumes(msh, c), 1 / 32, atol=1e-15)
+    for kind in ("quad", "hex"):
+        m = _mesh(kind)
+        assert abs(COMM.allreduce(G.cell_volumes(m, _owned(m)).sum()) - 1) < 1e-13
+
+
+def _exact_monomial(cell, a):
+    """Integral of X^a over the reference cell: prod 1/(a_i+1) (boxes), a!/(|a|+d)! (simplex)."""
+    if cell in ("interval", "quadrilateral", "hexahedron"):
+        return float(np.prod([1.0 / (ai + 1) for ai in a]))
+    d = len(a)
+    return math.prod(math.factorial(ai) for ai in a) / math.factorial(sum(a) + d)
+
+
+@pytest.mark.parametrize("cell,tdim", [("interval", 1), ("triangle", 2), ("quadrilateral", 2),
+                                       ("tetrahedron", 3), ("hexahedron", 3)])
+@pytest.mark.parametrize("degree,subdivisions", [(1, 3), (3, 2), (4, 4), (5, 3)])
+def test_subcell_rule_exact(cell, tdim, degree, subdivisions):
+    """Composite rule: exact for all monomials of total degree <= degree; weights sum to |T^|."""
+    r = Q.subcell_rule(cell, degree, subdivisions)
+    assert r.points.shape == (subdivisions**tdim * Q.gauss(cell, degree).num_points, tdim)
+    assert abs(r.weights.sum() - basix.cell.volume(Q.to_basix_cell(cell))) < 1e-14
+    assert np.all(G.inside_reference(Q.to_basix_cell(cell), r.points, 1e-14))
+    for a in itertools.product(range(degree + 1), repeat=tdim):
+        if sum(a) > degree:
+            continue
+        val = r.weights @ np.prod(r.points ** np.array(a), axis=1)
+        assert abs(val - _exact_monomial(cell, a)) < 1e-13, a
+
+
+def test_rule_helpers():
+    import dolfinx
+
+    assert Q.gauss(dolfinx.mesh.CellType.triangle, 2).points.shape[1] == 2
+    assert Q.facet_rule("tetrahedron", 2).points.shape[1] == 2
+    assert Q.facet_rule("hexahedron", 3, 2).subdivisions == 2
+    assert Q.facet_rule("triangle", 2, 3).points.shape[1] == 1
+    for c in ("triangle", "quadrilateral", "tetrahedron", "hexahedron"):
+        r = Q.enriched_rule(c, 1)
+        assert abs(r.weights.sum() - basix.cell.volume(Q.to_basix_cell(c))) < 1e-14
+
+
+def _boundary_pairs(msh):
+    tdim = msh.topology.dim
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    msh.topology.create_connectivity(tdim, tdim - 1)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    pairs = fem.compute_integration_domains(fem.IntegralType.exterior_facet, msh.topology,
+                                            facets)
+    pairs = np.asarray(pairs).reshape(-1, 2)
+    return pairs[:, 0], pairs[:, 1]
+
+
+@pytest.mark.parametrize("kind", ["tri", "quad", "tet", "hex"])
+def test_facet_geometry(kind):
+    """Boundary of the unit square/cube: area 4 (6); ∫ x·n ds = d |Ω| (divergence theorem);
+    normals are the outward axis normals; ∫_∂Ω x² + y³ ds = 19/6 on the unit square."""
+    msh = _mesh(kind)
+    tdim = msh.topology.dim
+    cells, lf = _boundary_pairs(msh)
+    r = Q.facet_rule(msh.basix_cell(), 4)
+    X, x, ds, n = G.facet_geometry(msh, cells, lf, r.points)
+    # reference points lie on the boundary of the reference cell
+    assert np.all(G.inside_reference(msh.basix_cell(), X, 1e-14))
+    area = COMM.allreduce(float(np.sum(ds @ r.weights)))
+    assert abs(area - (4.0 if tdim == 2 else 6.0)) < 1e-12
+    xn = COMM.allreduce(float(np.einsum("cq,q,cqd,cqd->", ds, r.weights, x, n)))
+    assert abs(xn - tdim * 1.0) < 1e-12
+    # outward: on the unit box boundary n = ±e_i with the sign of (x_i - 1/2)
+    dev = np.abs(n - np.sign(x - 0.5) * (np.abs(np.abs(x - 0.5) - 0.5) < 1e-12)).max()
+    assert dev < 1e-12
+    if tdim == 2:
+        f = x[..., 0] ** 2 + x[..., 1] ** 3
+        val = COMM.allreduce(float(np.einsum("cq,q,cq->", ds, r.weights, f)))
+        assert abs(val - 19.0 / 6.0) < 1e-12
+
+
+def test_points_outside_error_message():
+    e = G.PointsOutsideMeshError(3, [[2.0, 0.0], [3.0, 1.0]])
+    s = str(e)
+    assert "3 point(s)" in s and "(2, 0)" in s and "bounding box" in s and "Fix" in s
+    assert isinstance(e, ValueError)
