@@ -7,10 +7,19 @@ spline, circular support. Two patterns:
 * ``per-cell``: one candidate list per cell of a structured grid of cells of size h, q Gauss-like
   points per cell (2D: 3x3, 3D: 3x3x3), i.e. the assembler's call pattern.
 
-Writes ``results/bench_rk.csv`` (next to the repository root).
+Times are the best of 5 runs, measured as CPU time of this (single-threaded,
+``OPENBLAS_NUM_THREADS=1``) process, so that other jobs on a shared machine distort them less
+than wall-clock time would (cache/memory-bandwidth contention still does). Writes
+``results/bench_rk.csv`` (in the repository root).
 """
 
 from __future__ import annotations
+
+import os
+
+# one core: the targets are per core (BLAS threads would only blur the small matmuls)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 import csv
 import pathlib
@@ -29,12 +38,12 @@ def lattice(d: int, n: int, h: float, rng: np.random.Generator) -> np.ndarray:
     return pts + rng.uniform(-0.45 * h, 0.45 * h, pts.shape)
 
 
-def best_time(fn, repeat: int = 3) -> float:
+def best_time(fn, repeat: int = 5) -> float:
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 

@@ -37,7 +37,7 @@ from dolfinx import fem
 from .geometry import cell_geometry, tabulate_basis
 from .particles import Particles
 from .quadrature import QuadratureRule, enriched_rule
-from .rk import RKShapeFunctions, monomial_exponents
+from .rk import RKShapeFunctions, SingularMomentMatrixError, monomial_exponents
 
 __all__ = ["Enrichment", "EnrichmentTable", "RKEnrichment", "fe_polynomial_exponents"]
 
@@ -92,6 +92,18 @@ class Enrichment:
         reproduce a polynomial the FE space already contains give the zero function.
         """
         return None
+
+
+def _vertex_all(
+    V1: fem.FunctionSpace, d1: npt.NDArray[np.int32], flag: npt.NDArray[np.bool_]
+) -> npt.NDArray[np.float64]:
+    """1.0 at the vertices all of whose cells (on any rank) have ``flag``, else 0.0."""
+    cnt = dolfinx.la.vector(V1.dofmap.index_map, 1)
+    cnt.array[:] = 0.0
+    np.add.at(cnt.array, d1[~flag].ravel(), 1.0)
+    cnt.scatter_reverse(dolfinx.la.InsertMode.add)
+    cnt.scatter_forward()
+    return (cnt.array == 0.0).astype(np.float64)
 
 
 def fe_polynomial_exponents(V: fem.FunctionSpace, order: int) -> npt.NDArray[np.int64]:
@@ -178,8 +190,8 @@ class RKEnrichment(Enrichment):
         # Cells whose RK moment matrix is regular at the FE nodes and the centroid
         capable = np.zeros(ncells, dtype=bool)
         test_cells = owned[has]
+        dof_x = V.tabulate_dof_coordinates()[:, :gdim]
         if len(test_cells):
-            dof_x = V.tabulate_dof_coordinates()[:, :gdim]
             scalar_dofs = V.dofmap.list[test_cells]
             pts = np.concatenate([dof_x[scalar_dofs], centres[test_cells, None]], axis=1)
             ok = self._rk.evaluate(pts, cand[test_cells], derivatives=0, on_singular="mask").ok
@@ -187,14 +199,27 @@ class RKEnrichment(Enrichment):
 
         # Ramp indicator r_v on the P1 vertex space: 1 where no adjacent cell is incapable
         V1 = fem.functionspace(msh, ("Lagrange", 1))
-        cnt = dolfinx.la.vector(V1.dofmap.index_map, 1)
-        cnt.array[:] = 0.0
         d1 = V1.dofmap.list[:ncells]
-        np.add.at(cnt.array, d1[~capable].ravel(), 1.0)
-        cnt.scatter_reverse(dolfinx.la.InsertMode.add)
-        cnt.scatter_forward()
-        r = (cnt.array == 0.0).astype(np.float64)
+        r = _vertex_all(V1, d1, capable)
         self._V1, self._r = V1, r
+
+        # Where the particles were meant to cover the whole mesh, every cell must have a regular
+        # moment matrix: a failure there is a wrong support or order, not the edge of a cloud.
+        covers = bool(getattr(self.particles, "covers_mesh", False))
+        bad = np.flatnonzero(~capable) if covers else np.zeros(0, np.int64)
+        nbad = comm.allreduce(len(bad))
+        ncap = comm.allreduce(int(capable.sum()))
+        if nbad or ncap == 0:
+            if len(bad) and has[bad].all():
+                pts = np.concatenate([dof_x[V.dofmap.list[bad]], centres[bad, None]], axis=1)
+                self._rk.evaluate(pts, cand[bad], derivatives=0, on_singular="raise")
+            raise SingularMomentMatrixError(
+                f"The RK moment matrix (order {self.order}, support {self.support} spacings) "
+                f"is singular in {nbad if nbad else 'all'} cells"
+                + (" of a cloud covering the mesh" if covers else "")
+                + ". Increase `support`, lower `order`, or add particles.",
+                np.zeros((0, gdim)), np.zeros(0, np.int64), np.zeros(0),
+            )
         rc = r[d1]
         active = rc.max(axis=1) > 0.0
         self._full = np.zeros(ncells, dtype=bool)
@@ -245,7 +270,7 @@ class RKEnrichment(Enrichment):
         self._cell_row[self.cells] = np.arange(len(self.cells))
         self._cand_dofs = new[:, :k].astype(np.int32)
         self._cand_halo = np.where(self._cand_dofs >= 0, ac[:, :k], -1)
-        self._dof_x = V.tabulate_dof_coordinates()[:, :gdim]
+        self._dof_x = dof_x
         # diagnostics
         self.num_blend_cells = int(comm.allreduce(int(active.sum() - self._full.sum())))
         self.num_active_cells = int(comm.allreduce(int(active.sum())))
@@ -332,7 +357,8 @@ class RKEnrichment(Enrichment):
         xl = self._x[self._local_to_halo]
         lo = np.full(gdim, np.inf) if len(xl) == 0 else xl.min(axis=0)
         hi = np.full(gdim, -np.inf) if len(xl) == 0 else xl.max(axis=0)
-        lo = comm.allreduce(lo, op=MPI.MIN)
-        hi = comm.allreduce(hi, op=MPI.MAX)
+        lo, hi = lo.copy(), hi.copy()
+        comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+        comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
         y = (xl - 0.5 * (lo + hi)) / max(float(np.max(hi - lo)), 1e-300)
         return np.prod(y[:, None, :] ** exponents[None, :, :], axis=2)

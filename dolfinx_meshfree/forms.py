@@ -47,6 +47,8 @@ from __future__ import annotations
 import typing
 from dataclasses import dataclass, field
 
+from mpi4py import MPI
+
 import numpy as np
 import numpy.typing as npt
 
@@ -190,6 +192,13 @@ class _PointwiseOperator:
         self._tdim = int(self._msh.topology.dim)
         self._placeholders: list = []
         self._groups = self._build_groups(form)
+        if any(g.integral_type == "exterior_facet" for g in self._groups):
+            # collective topology work happens here, once, so that facets()/evaluate_facets()
+            # need no collective call afterwards
+            top = self._msh.topology
+            top.create_connectivity(self._tdim - 1, self._tdim)
+            top.create_connectivity(self._tdim, self._tdim - 1)
+            top.create_entity_permutations()
 
     # -- checks ----------------------------------------------------------------------------
     def _check_arguments(self, form: ufl.Form, V: fem.FunctionSpace | None) -> fem.FunctionSpace:
@@ -316,7 +325,8 @@ class _PointwiseOperator:
         except ArityMismatch as err:
             kind = "bilinear in (u, v)" if self._rank == 2 else "linear in v"
             raise UnsupportedFormError(
-                f"Integral {_snippet(orig)} is not {kind} ({err}). Nonlinear problems: "
+                f"Integral {_snippet(orig)} is not {kind} ({_snippet(err, 120)}). Nonlinear "
+                "problems: "
                 "linearise first (ufl.derivative) and pass the Jacobian/residual."
             ) from err
 
@@ -509,8 +519,10 @@ class _PointwiseOperator:
         key = (X.shape, X.tobytes())
         expr = group._expressions.get(key)
         if expr is None:
+            # COMM_SELF: the JIT is collective on its communicator, and ranks may evaluate
+            # different point sets (or none); FFCx's file cache handles concurrent compiles.
             expr = fem.Expression(
-                group.operator, X, comm=self._msh.comm, dtype=dolfinx.default_scalar_type
+                group.operator, X, comm=MPI.COMM_SELF, dtype=dolfinx.default_scalar_type
             )
             group._expressions[key] = expr
         return expr
@@ -537,6 +549,10 @@ class _PointwiseOperator:
         Returns:
             ``D`` of shape ``(nc, nq, n_η, n_ξ)`` (bilinear) or ``l`` of shape
             ``(nc, nq, n_η)`` (linear).
+
+        Note:
+            Not collective: the expression is JIT-compiled on ``MPI.COMM_SELF``, so ranks may
+            pass different (or empty) cell lists and point sets.
         """
         self._expect(group, "cell")
         cells = np.ascontiguousarray(cells, dtype=np.int32).ravel()
@@ -590,8 +606,7 @@ class _PointwiseOperator:
         if self._tdim < 2 or len(cells) == 0:
             return np.zeros(len(cells), dtype=np.uint8)
         top = self._msh.topology
-        top.create_entity_permutations()
-        perms = top.get_facet_permutations()
+        perms = top.get_facet_permutations()  # created (collectively) in __init__
         nfc = dolfinx.cpp.mesh.cell_num_entities(top.cell_type, self._tdim - 1)
         return perms[cells.astype(np.int64) * nfc + local_facets]
 
@@ -669,6 +684,11 @@ def pointwise_bilinear(a: ufl.Form, V: fem.FunctionSpace | None = None) -> Point
         UnsupportedFormError: dS/vertex integrals, wrong number of arguments, different
             test/trial spaces, nonlinear integrands, second derivatives of an argument,
             complex mode.
+
+    Note:
+        Construction is collective when the form has ``ds`` integrals (facet connectivity
+        and permutations are created on the mesh topology); ``cells``/``facets``/
+        ``evaluate*`` are local afterwards. Quadrature metadata is ignored.
     """
     return PointwiseBilinear(a, V)
 

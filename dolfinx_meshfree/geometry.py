@@ -43,32 +43,54 @@ LOCATE_TOL = 1e-10
 class PointsOutsideMeshError(ValueError):
     """Raised when points that must lie in the mesh do not.
 
+    Either ``PointsOutsideMeshError(count, examples, bbox)``, which composes the message
+    (count, a few example coordinates, their bounding box and the fix), or
+    ``PointsOutsideMeshError(message)`` with a ready message.
+
     Args:
-        count: Number of points outside the mesh (global count when raised collectively).
+        count: Number of points outside the mesh (global count when raised collectively),
+            or a complete message string.
         examples: A few of the offending coordinates, shape ``(k, gdim)``.
-        bbox: ``(min, max)`` corners of the bounding box of the offending points.
+        bbox: ``(min, max)`` corners of the bounding box of the offending points (default:
+            that of ``examples``).
+
+    Attributes:
+        count: The number of points (``None`` if built from a message without a count).
+        examples: The example coordinates ``(k, gdim)`` (possibly empty).
+        bbox: The bounding box or ``None``.
     """
 
     def __init__(
         self,
-        count: int,
-        examples: npt.ArrayLike,
+        count: int | str,
+        examples: npt.ArrayLike | None = None,
         bbox: tuple[npt.ArrayLike, npt.ArrayLike] | None = None,
     ):
-        ex = np.atleast_2d(np.asarray(examples, dtype=np.float64))
+        if isinstance(count, str):
+            self.count = None
+            head = count.split(" ", 1)[0]
+            if head.isdigit():
+                self.count = int(head)
+            self.examples = np.zeros((0, 0))
+            self.bbox = bbox
+            super().__init__(count)
+            return
+        ex = np.asarray(examples if examples is not None else np.zeros((0, 0)), np.float64)
+        ex = ex.reshape(-1, ex.shape[-1]) if ex.size else np.zeros((0, 0))
         self.count = int(count)
         self.examples = ex
         if bbox is None and ex.size:
             bbox = (ex.min(axis=0), ex.max(axis=0))
         self.bbox = bbox
         exs = "; ".join("(" + ", ".join(f"{v:.6g}" for v in p) + ")" for p in ex[:5])
+        exs = f", e.g. {exs}" if exs else ""
         box = ""
         if bbox is not None:
             lo = ", ".join(f"{v:.6g}" for v in np.asarray(bbox[0]))
             hi = ", ".join(f"{v:.6g}" for v in np.asarray(bbox[1]))
             box = f" Their bounding box is [{lo}] x [{hi}]."
         super().__init__(
-            f"{self.count} point(s) lie outside the mesh, e.g. {exs}.{box} "
+            f"{self.count} point(s) lie outside the mesh{exs}.{box} "
             "Fix: pass only points inside the mesh (filter them, e.g. with a `where` "
             "predicate or a distance test), or use a mesh that covers them."
         )
@@ -101,14 +123,59 @@ def cell_node_coordinates(
     return msh.geometry.x[msh.geometry.dofmaps[0][cells], :gdim]
 
 
+def _inv_det(A: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
+    """Inverse and determinant of stacked square matrices (closed form up to 3x3).
+
+    Batched LAPACK calls cost about 0.5 us per tiny matrix; the adjugate formulas are
+    elementwise numpy operations over the whole stack.
+    """
+    n = A.shape[-1]
+    if n == 1:
+        d = A[..., 0, 0]
+        return 1.0 / A, d
+    if n == 2:
+        a, b, c, e = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
+        d = a * e - b * c
+        inv = np.empty_like(A)
+        inv[..., 0, 0] = e
+        inv[..., 0, 1] = -b
+        inv[..., 1, 0] = -c
+        inv[..., 1, 1] = a
+        return inv / d[..., None, None], d
+    if n == 3:
+        # adjugate: rows of the inverse are cross products of columns
+        c0, c1, c2 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
+        r0, r1, r2 = np.cross(c1, c2), np.cross(c2, c0), np.cross(c0, c1)
+        d = np.einsum("...i,...i->...", c0, r0)
+        inv = np.stack([r0, r1, r2], axis=-2)
+        return inv / d[..., None, None], d
+    return np.linalg.inv(A), np.linalg.det(A)
+
+
 def _pinv(J: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
     """``K = J^+`` and ``|det J|`` (pseudo-determinant if ``gdim > tdim``)."""
     gdim, tdim = J.shape[-2:]
     if gdim == tdim:
-        return np.linalg.inv(J), np.abs(np.linalg.det(J))
+        K, d = _inv_det(J)
+        return K, np.abs(d)
     Jt = np.swapaxes(J, -1, -2)
     JtJ = Jt @ J
-    return np.linalg.solve(JtJ, Jt), np.sqrt(np.abs(np.linalg.det(JtJ)))
+    inv, d = _inv_det(JtJ)
+    return inv @ Jt, np.sqrt(np.abs(d))
+
+
+def _contract_nodes(tab: npt.NDArray, xc: npt.NDArray, per_cell: bool) -> npt.NDArray:
+    """``out[c, q, i] = sum_k tab[(c,) q, k] xc[c, k, i]`` as one batched matmul."""
+    if per_cell:
+        return tab @ xc  # (c, q, k) @ (c, k, i)
+    return np.matmul(tab[None], xc)  # (1, q, k) @ (c, k, i)
+
+
+def _grad_ref_to_phys(K: npt.NDArray, dtab: npt.NDArray, per_cell: bool) -> npt.NDArray:
+    """``dN[c,q,k,d] = sum_j K[c,q,j,d] dtab[j,(c,)q,k]``."""
+    if per_cell:
+        return np.einsum("cqjd,jcqk->cqkd", K, dtab)
+    return np.einsum("cqjd,jqk->cqkd", K, dtab)
 
 
 def _tabulate_points(
@@ -149,12 +216,8 @@ def cell_geometry(
     tdim = msh.topology.dim
     xc = cell_node_coordinates(msh, cells)
     tab, per_cell = _tabulate_points(coordinate_element(msh), np.asarray(X), len(cells), 1)
-    if per_cell:
-        x = np.einsum("cqk,cki->cqi", tab[0], xc)
-        J = np.einsum("jcqk,cki->cqij", tab[1 : tdim + 1], xc)
-    else:
-        x = np.einsum("qk,cki->cqi", tab[0], xc)
-        J = np.einsum("jqk,cki->cqij", tab[1 : tdim + 1], xc)
+    x = _contract_nodes(tab[0], xc, per_cell)
+    J = np.stack([_contract_nodes(tab[1 + j], xc, per_cell) for j in range(tdim)], axis=-1)
     K, detJ = _pinv(J)
     return x, J, detJ, K
 
@@ -195,13 +258,8 @@ def tabulate_basis(
     if K is None:
         K = cell_geometry(msh, cells, X)[3]
     tab, per_cell = _tabulate_points(el, np.asarray(X), len(cells), 1)
-    if per_cell:
-        N = tab[0]
-        dN = np.einsum("cqjd,jcqk->cqkd", K, tab[1 : tdim + 1])
-    else:
-        N = np.broadcast_to(tab[0][None], (len(cells), *tab[0].shape))
-        dN = np.einsum("cqjd,jqk->cqkd", K, tab[1 : tdim + 1])
-    return N, dN
+    N = tab[0] if per_cell else np.broadcast_to(tab[0][None], (len(cells), *tab[0].shape))
+    return N, _grad_ref_to_phys(K, tab[1 : tdim + 1], per_cell)
 
 
 # --------------------------------------------------------------------------------------------
@@ -247,14 +305,16 @@ def pull_back(
     X = np.tile(mid, (len(cells), 1))
     if len(cells) == 0:
         return X
-    affine = _is_affine(msh)
-    for _ in range(1 if affine else maxit):
-        tab = el.tabulate(1, X)[..., 0]
-        xq = np.einsum("pk,pki->pi", tab[0], xc)
-        J = np.einsum("jpk,pki->pij", tab[1 : tdim + 1], xc)
-        dX = np.einsum("pij,pj->pi", _pinv(J)[0], x - xq)
-        X += dX
-        if np.abs(dX).max() < tol:
+    active = np.arange(len(cells))  # rows still iterating (converged rows are dropped)
+    for _ in range(1 if _is_affine(msh) else maxit):
+        Xa, xa = X[active], xc[active]
+        tab = el.tabulate(1, Xa)[..., 0]
+        xq = np.einsum("pk,pki->pi", tab[0], xa)
+        J = np.einsum("jpk,pki->pij", tab[1 : tdim + 1], xa)
+        dX = np.einsum("pij,pj->pi", _pinv(J)[0], x[active] - xq)
+        X[active] = Xa + dX
+        active = active[np.abs(dX).max(axis=1) >= tol]
+        if len(active) == 0:
             break
     return X
 

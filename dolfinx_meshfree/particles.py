@@ -48,9 +48,9 @@ BOX_PAD = 1e-10
 # hashing (partition-independent jitter)
 # --------------------------------------------------------------------------------------------
 def splitmix64(z: npt.ArrayLike) -> npt.NDArray[np.uint64]:
-    """Vectorised splitmix64 finaliser (Steele, Lea & Flood 2014) on ``uint64`` arrays.
+    r"""Vectorised splitmix64 finaliser (Steele, Lea & Flood 2014) on ``uint64`` arrays.
 
-    :math:`z \\leftarrow z + \\gamma`, then two xor-shift-multiply rounds; arithmetic is
+    :math:`z \leftarrow z + \gamma`, then two xor-shift-multiply rounds; arithmetic is
     modulo :math:`2^{64}`. A bijection of 64-bit integers with good avalanche, used to derive
     deterministic pseudo-random numbers from integer keys.
     """
@@ -326,11 +326,11 @@ class Particles:
         return cls(msh, cl.x, sp, vo, cl.cells)
 
     def halo(self, radii: float | npt.ArrayLike) -> Halo:
-        """Particles whose support ball can reach this rank's local (owned + ghost) cells.
+        r"""Particles whose support ball can reach this rank's local (owned + ghost) cells.
 
         Ghost :math:`J` (owned by another rank) is included iff the ball of radius
         ``radii[J]`` around :math:`x_J` intersects the bounding box of this rank's local
-        cells, :math:`\\operatorname{dist}(x_J, B_r) \\le r_J`. Collective.
+        cells, :math:`\operatorname{dist}(x_J, B_r) \le r_J`. Collective.
 
         Args:
             radii: Support radius of each owned particle (scalar or ``(n_owned,)``).
@@ -523,8 +523,9 @@ def sprinkle(
     raises ``ValueError`` (graded spacing needs ``pattern="cells"``).
 
     ``pattern="cells"``: each selected owned cell of volume :math:`|T|` is split into
-    :math:`n^{tdim}` equal reference sub-cells (:func:`~dolfinx_meshfree.quadrature.reference_subcells`)
-    with :math:`n = \max(1, \lceil |T|^{1/tdim} / h(x_T) \rceil)`, :math:`h(x_T)` the spacing at
+    :math:`n^{tdim}` equal reference sub-cells
+    (:func:`~dolfinx_meshfree.quadrature.reference_subcells`) with
+    :math:`n = \max(1, \lceil |T|^{1/tdim} / h(x_T) \rceil)`, :math:`h(x_T)` the spacing at
     the cell midpoint; a particle sits at the image of each sub-cell centroid, with
     :math:`V_I = |T| / n^{tdim}` and :math:`h_I = V_I^{1/tdim}`. Cell-local, so partition
     independent.

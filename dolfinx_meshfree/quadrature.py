@@ -215,7 +215,7 @@ def facet_rule(
 # (subdivisions, base degree) of the default enriched-cell rule, per cell type.
 _ENRICHED_DEFAULTS: dict[basix.CellType, tuple[int, int]] = {
     basix.CellType.interval: (4, 5),
-    basix.CellType.triangle: (4, 4),  # 16 sub-triangles x 6 points
+    basix.CellType.triangle: (2, 5),  # 4 sub-triangles x 7 points
     basix.CellType.quadrilateral: (4, 5),  # 16 sub-squares x 9 points
     basix.CellType.tetrahedron: (2, 4),  # 8 sub-tets x 14 points
     basix.CellType.hexahedron: (2, 5),  # 8 sub-cubes x 27 points
@@ -225,9 +225,9 @@ _ENRICHED_DEFAULTS: dict[basix.CellType, tuple[int, int]] = {
 def enriched_rule(cell: basix.CellType | object | str, rk_order: int = 1) -> QuadratureRule:
     """Default rule for cells touched by enrichment functions (the one place to tune it).
 
-    Defaults (``s`` subdivisions per edge x Gauss degree ``p``): interval 4 x 5,
-    triangle 4 x 4 (16 sub-triangles), quadrilateral 4 x 5 (16 sub-squares),
-    tetrahedron 2 x 4 (8 sub-tets), hexahedron 2 x 5 (8 sub-cubes). The degree is raised by
+    Defaults (``s`` subdivisions per edge x Gauss degree ``p``) are the table
+    ``_ENRICHED_DEFAULTS`` of this module (e.g. triangle 2 x 5: 4 sub-triangles x 7 points;
+    tetrahedron 2 x 4: 8 sub-tets x 14 points). The degree is raised by
     ``max(0, rk_order - 1)`` for higher-order RK bases (the integrand of a stiffness matrix
     contains products of two degree-``rk_order`` corrections times a kernel).
 

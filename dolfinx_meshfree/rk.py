@@ -1,41 +1,46 @@
-"""Reproducing-kernel (RK) particle shape functions, batched and vectorised in NumPy.
+r"""Reproducing-kernel (RK) particle shape functions, batched and vectorised in NumPy.
 
 Implements the corrected kernel of Li & Liu (2002), eqs. (11)-(16) and (27)-(31):
 
 .. math::
 
-    \\Psi_I(x) = P(x)^T M(x)^{-1} P(x_I)\\, \\phi_{a_I}(x - x_I), \\qquad
-    M(x) = \\sum_I P(x_I) P(x_I)^T \\phi_{a_I}(x - x_I),
+    \Psi_I(x) = P(x)^T M(x)^{-1} P(x_I)\, \phi_{a_I}(x - x_I), \qquad
+    M(x) = \sum_I P(x_I) P(x_I)^T \phi_{a_I}(x - x_I),
 
-with the particle volumes :math:`\\Delta V_I = 1` (they cancel), :math:`\\phi` a window of
+with the particle volumes :math:`\Delta V_I = 1` (they cancel), :math:`\phi` a window of
 :mod:`dolfinx_meshfree.kernels`, and :math:`P` the complete monomial basis of total degree
-:math:`\\le n` (``order``) in the *shifted and scaled* variable :math:`y = (\\cdot - c)/s`.
+:math:`\le n` (``order``) in the *shifted and scaled* variable :math:`y = (\cdot - c)/s`.
 
 Choice of the centre :math:`c` and scale :math:`s`. With :math:`c = x` this is exactly eq. (31)
-(:math:`P(x) \\to P(0)`, :math:`P(x_I) \\to P((x_I - x)/s)`). For any other fixed centre the two
+(:math:`P(x) \to P(0)`, :math:`P(x_I) \to P((x_I - x)/s)`). For any other fixed centre the two
 bases differ by an invertible (triangular) linear map of the monomials, and for any scale by a
-diagonal one; both cancel in :math:`P^T M^{-1} P`, so :math:`\\Psi_I` is independent of
+diagonal one; both cancel in :math:`P^T M^{-1} P`, so :math:`\Psi_I` is independent of
 :math:`(c, s)`. :meth:`RKShapeFunctions.evaluate` therefore uses, for each group of points that
 shares a candidate list (one cell), the group's centroid as :math:`c` and the mean support radius
 of the group's candidates as :math:`s`; a single point (``q == 1``) gets :math:`c = x`, i.e. eq.
-(31) literally. Holding :math:`c, s` fixed per group makes :math:`P(x_I)` independent of the
-evaluation point, so the moment matrices of all points of a cell are one matrix product, and the
-derivatives are simple (with :math:`b = M^{-1} P(x)`):
+(31) literally. (A group whose points lie farther than the smallest candidate radius from its
+centroid is evaluated point by point with :math:`c = x`, because a far-off centre conditions
+like an unshifted basis, :math:`\mathrm{cond} \sim (D/a)^{2n}`.) Holding :math:`c, s` fixed
+per group makes :math:`P(x_I)` independent of the evaluation point, so the moment matrices of
+all points of a cell are one matrix product, and the derivatives are simple (with
+:math:`b = M^{-1} P(x)`):
 
 .. math::
 
-    \\Psi_I = (P_I \\cdot b)\\, \\phi_I, \\qquad
-    M\\, \\partial_j b = \\partial_j P(x) - (\\partial_j M)\\, b, \\qquad
-    \\partial_j \\Psi_I = (P_I \\cdot \\partial_j b)\\, \\phi_I + (P_I \\cdot b)\\, \\partial_j \\phi_I.
+    \Psi_I = (P_I \cdot b)\, \phi_I, \qquad
+    M\, \partial_j b = \partial_j P(x) - (\partial_j M)\, b, \qquad
+    \partial_j \Psi_I = (P_I \cdot \partial_j b)\, \phi_I
+                      + (P_I \cdot b)\, \partial_j \phi_I.
 
-The result reproduces every monomial of degree :math:`\\le n` (eqs. (37)-(39)) and its
+The result reproduces every monomial of degree :math:`\le n` (eqs. (37)-(39)) and its
 derivatives (eqs. (40)-(41)) to rounding error.
 
 The moment matrix is Jacobi-scaled (unit diagonal, which also makes the choice of :math:`s`
-irrelevant to conditioning) and factorised by a Cholesky decomposition written over the whole
-stack of points (loops over the :math:`m` basis functions only). Its condition number is estimated
-from the Cholesky pivots :math:`p_j` as :math:`\\max_i \\sum_j |A_{ij}| / \\min_j p_j`, which lies
-between :math:`\\lambda_{\\max}/\\min_j p_j` and :math:`m\\,\\mathrm{cond}_2(A)`.
+irrelevant to conditioning) and factorised by Cholesky over the whole stack of points (NumPy's
+stacked LAPACK for :math:`m > 4`, else a hand-written stack Cholesky that loops over the
+:math:`m` basis functions only). Its condition number is estimated
+from the Cholesky pivots :math:`p_j` as :math:`\max_i \sum_j |A_{ij}| / \min_j p_j`, which lies
+between :math:`\lambda_{\max}/\min_j p_j` and :math:`m\,\mathrm{cond}_2(A)`.
 
 This module is pure NumPy/SciPy (no dolfinx).
 """
@@ -50,7 +55,12 @@ import numpy.typing as npt
 from scipy.sparse import csr_array
 from scipy.spatial import cKDTree
 
-from dolfinx_meshfree.kernels import _kernel_components, check_kernel, check_shape
+from dolfinx_meshfree.kernels import (
+    _kernel_components,
+    _kernel_hessian,
+    check_kernel,
+    check_shape,
+)
 
 __all__ = [
     "RKShapeFunctions",
@@ -60,7 +70,7 @@ __all__ = [
 ]
 
 _ON_SINGULAR = ("raise", "mask")
-_CHUNK_BYTES = 50e6
+_CHUNK_BYTES = 16e6  # per-chunk working-set budget (measured best ~10-20 MB)
 
 
 class SingularMomentMatrixError(ValueError):
@@ -87,14 +97,15 @@ class SingularMomentMatrixError(ValueError):
 
 @dataclass
 class RKValues:
-    """RK shape-function values on groups of points.
+    r"""RK shape-function values on groups of points.
 
     Attributes:
-        phi: :math:`\\Psi_I(x)`, shape ``(G, q, k)`` (``(n, k)`` from ``__call__``).
-        dphi: :math:`\\nabla \\Psi_I(x)`, shape ``(G, q, k, d)``, or ``None`` if not requested.
+        phi: :math:`\Psi_I(x)`, shape ``(G, q, k)`` (``(n, k)`` from ``__call__``).
+        dphi: :math:`\nabla \Psi_I(x)`, shape ``(G, q, k, d)``, or ``None`` if not requested.
         ok: ``False`` where the moment matrix failed (only with ``on_singular="mask"``; the values
             there are zero), shape ``(G, q)``.
-        ddphi: Second derivatives (not implemented yet; always ``None``).
+        ddphi: Hessians :math:`\partial_j \partial_l \Psi_I(x)`, shape ``(G, q, k, d, d)``, or
+            ``None`` unless ``derivatives=2``.
     """
 
     phi: npt.NDArray[np.float64]
@@ -104,17 +115,17 @@ class RKValues:
 
 
 def monomial_exponents(d: int, order: int) -> npt.NDArray[np.int64]:
-    """Exponents of the complete monomial basis of total degree :math:`\\le` ``order``.
+    r"""Exponents of the complete monomial basis of total degree :math:`\le` ``order``.
 
-    Row :math:`\\alpha` stands for :math:`y^\\alpha = \\prod_i y_i^{\\alpha_i}`. The rows are graded
+    Row :math:`\alpha` stands for :math:`y^\alpha = \prod_i y_i^{\alpha_i}`. The rows are graded
     by total degree (so the first row is all zeros and the basis of a lower order is a prefix),
     then ordered with the earlier coordinates first, e.g. ``d=2, order=2``:
-    ``1, x, y, x^2, xy, y^2``. The number of rows is :math:`m = \\binom{n+d}{d}` — the size of
+    ``1, x, y, x^2, xy, y^2``. The number of rows is :math:`m = \binom{n+d}{d}` — the size of
     the vector :math:`P` of Li & Liu (2002), eq. (27).
 
     Args:
         d: Spatial dimension, 1, 2 or 3.
-        order: Total degree :math:`n \\ge 0` (RK uses 0..3; twice that for moments).
+        order: Total degree :math:`n \ge 0` (RK uses 0..3; twice that for moments).
 
     Returns:
         Integer array of shape ``(m, d)``.
@@ -190,7 +201,7 @@ def _cho_solve(
 
 
 class RKShapeFunctions:
-    """Reproducing-kernel shape functions :math:`\\Psi_I` on a particle cloud.
+    r"""Reproducing-kernel shape functions :math:`\Psi_I` on a particle cloud.
 
     Args:
         points: Particle coordinates :math:`x_I`, shape ``(N, d)``, ``d`` in 1..3.
@@ -242,7 +253,9 @@ class RKShapeFunctions:
         self.order = int(order)
         self.dim = d
         self.cond_max = float(cond_max)
-        self._amax = float(rad.max())
+        # radius of the ball containing the support: a_I (circular) or sqrt(d) a_I (tensor box)
+        self._reach_factor = 1.0 if shape == "circular" else float(np.sqrt(d))
+        self._amax = float(rad.max()) * self._reach_factor
         self._tree = cKDTree(self.points)
         self.exponents = monomial_exponents(d, self.order)
         self.m = self.exponents.shape[0]
@@ -266,6 +279,20 @@ class RKShapeFunctions:
                     lower[j] -= 1
                     lst.append((a, index1[tuple(lower)], float(e[a, j])))
             self._dsteps.append(lst)
+        # d2P_a/dy_j dy_l = e_a[j] (e_a[l] - delta_jl) y^(a - e_j - e_l), pairs j <= l
+        self._pairs = [(j, l) for j in range(d) for l in range(j, d)]
+        self._ddsteps: list[list[tuple[int, int, float]]] = []
+        for j, l in self._pairs:
+            lst = []
+            for a in range(self.m):
+                lower = e[a].copy()
+                lower[j] -= 1
+                fac = float(lower[j] + 1)
+                lower[l] -= 1
+                fac *= float(lower[l] + 1)
+                if lower.min() >= 0 and fac != 0.0:
+                    lst.append((a, index1[tuple(lower)], fac))
+            self._ddsteps.append(lst)
         self._spacing: float | None = None
 
     # ------------------------------------------------------------------------------------------
@@ -274,11 +301,13 @@ class RKShapeFunctions:
     def candidates(
         self, centres: npt.ArrayLike, reach: npt.ArrayLike = 0.0
     ) -> npt.NDArray[np.int64]:
-        """Particles whose support may reach within ``reach`` of each centre.
+        r"""Particles whose support may reach within ``reach`` of each centre.
 
-        Returns every particle :math:`I` with :math:`|c - x_I| < a_I + \\text{reach}` (for the
-        tensor shape this is a superset of the support, which is fine: outside entries evaluate
-        to exactly zero).
+        Returns every particle :math:`I` with :math:`|c - x_I| < \rho_I + \text{reach}`, where
+        :math:`\rho_I = a_I` for the circular shape and :math:`\rho_I = \sqrt{d}\, a_I` (the
+        circumradius of the box :math:`\max_i |x_i - x_{I,i}| < a_I`) for the tensor shape. For the
+        tensor shape this is a superset of the support (the extra entries evaluate to exactly 0);
+        using :math:`a_I` there would miss the corners of the box.
 
         Args:
             centres: Centres, shape ``(G, d)``.
@@ -293,6 +322,8 @@ class RKShapeFunctions:
         reach_arr = np.broadcast_to(np.asarray(reach, dtype=np.float64), (g,))
         if g == 0:
             return np.full((0, 0), -1, dtype=np.int64)
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(reach_arr))):
+            raise ValueError("centres/reach contain non-finite values")
         # Dual-tree search (centres vs particles) with the largest radius, then an exact filter.
         # Measured faster than query_ball_point + list flattening (2D: 1.5 vs 2.5 µs/point).
         ctree = cKDTree(c, balanced_tree=False, compact_nodes=False)
@@ -301,7 +332,7 @@ class RKShapeFunctions:
         )
         row = pairs["i"]
         flat = pairs["j"]
-        keep = pairs["v"] < self.radii[flat] + reach_arr[row]
+        keep = pairs["v"] < self._reach_factor * self.radii[flat] + reach_arr[row]
         # group by centre (O(nnz) counting sort inside the CSR conversion)
         grouped = csr_array(
             (np.ones(int(keep.sum()), dtype=np.int8), (row[keep], flat[keep])),
@@ -327,7 +358,7 @@ class RKShapeFunctions:
         derivatives: int = 1,
         on_singular: str = "raise",
     ) -> RKValues:
-        """Evaluate :math:`\\Psi_I` (and :math:`\\nabla \\Psi_I`) on groups of points.
+        r"""Evaluate :math:`\Psi_I` (and :math:`\nabla \Psi_I`) on groups of points.
 
         Implements Li & Liu (2002), eqs. (30)-(31) (see the module docstring for the shifted,
         scaled basis and the derivative formula). All ``q`` points of group ``g`` share the
@@ -336,14 +367,14 @@ class RKShapeFunctions:
         Args:
             x: Evaluation points, shape ``(G, q, d)``.
             cand: Candidate particle indices per group, shape ``(G, k)``, padded with -1.
-            derivatives: 0 (values) or 1 (values and gradients).
+            derivatives: 0 (values), 1 (values and gradients) or 2 (also Hessians).
             on_singular: ``"raise"`` a :class:`SingularMomentMatrixError` if any moment matrix is
                 singular / ill-conditioned, or ``"mask"``: set ``ok`` False and the values there
                 to zero.
 
         Returns:
             :class:`RKValues` with ``phi (G, q, k)``, ``dphi (G, q, k, d)`` or ``None``,
-            ``ok (G, q)``.
+            ``ddphi (G, q, k, d, d)`` or ``None``, ``ok (G, q)``.
 
         Raises:
             SingularMomentMatrixError: If ``on_singular="raise"`` and some moment matrix fails.
@@ -356,19 +387,22 @@ class RKShapeFunctions:
             raise ValueError(f"x must have shape (G, q, {d}), got {xa.shape}")
         if ca.ndim != 2 or ca.shape[0] != xa.shape[0]:
             raise ValueError(f"cand must have shape ({xa.shape[0]}, k), got {ca.shape}")
-        if derivatives not in (0, 1):
-            raise ValueError(f"derivatives must be 0 or 1, got {derivatives!r}")
+        if isinstance(derivatives, bool) or derivatives not in (0, 1, 2):
+            raise ValueError(f"derivatives must be 0, 1 or 2, got {derivatives!r}")
         if on_singular not in _ON_SINGULAR:
             raise ValueError(
                 f"on_singular must be one of {', '.join(_ON_SINGULAR)}, got {on_singular!r}"
             )
+        if not np.all(np.isfinite(xa)):
+            raise ValueError("x contains non-finite coordinates")
         ca = ca.astype(np.int64, copy=False)
         if ca.size and (ca.max() >= self.points.shape[0] or ca.min() < -1):
             raise ValueError("cand contains indices outside [-1, N)")
         g, q, _ = xa.shape
         k = ca.shape[1]
         phi = np.zeros((g, q, k))
-        dphi = np.zeros((g, q, k, d)) if derivatives else None
+        dphi = np.zeros((g, q, k, d)) if derivatives >= 1 else None
+        ddphi = np.zeros((g, q, k, d, d)) if derivatives == 2 else None
         ok = np.ones((g, q), dtype=bool)
         if g * q * k == 0:
             if k == 0:
@@ -376,16 +410,73 @@ class RKShapeFunctions:
                 if on_singular == "raise" and g * q:
                     self._raise(xa.reshape(-1, d), np.zeros(g * q, np.int64),
                                 np.full(g * q, np.inf), g * q)
-            return RKValues(phi, dphi, ok)
-        nd = 1 + d * derivatives
+            return RKValues(phi, dphi, ok, ddphi)
+        # A basis centred at the group centroid is ill-conditioned (like an unshifted basis) when
+        # the group spreads over more than the supports; such groups are evaluated point by
+        # point (centre = x), everything else shares one particle basis per group.
+        far = np.zeros(g, dtype=bool)
+        if q > 1:
+            valid = ca >= 0
+            rad = np.where(valid, self.radii[np.where(valid, ca, 0)], np.inf).min(axis=1)
+            spread = np.linalg.norm(xa - xa.mean(axis=1, keepdims=True), axis=2).max(axis=1)
+            far = spread > rad
+        bad_x: list[npt.NDArray[np.float64]] = []
+        bad_nb: list[npt.NDArray[np.int64]] = []
+        bad_cond: list[npt.NDArray[np.float64]] = []
+        if not far.any():
+            ok[:] = self._run(xa, ca, phi, dphi, ddphi, bad_x, bad_nb, bad_cond)
+        else:
+            near_idx, far_idx = np.flatnonzero(~far), np.flatnonzero(far)
+            for idx, per_point in ((near_idx, False), (far_idx, True)):
+                if idx.size == 0:
+                    continue
+                xs, cs = xa[idx], ca[idx]
+                if per_point:
+                    xs = xs.reshape(-1, 1, d)
+                    cs = np.repeat(cs, q, axis=0)
+                p_ = np.zeros((xs.shape[0], xs.shape[1], k))
+                d_ = None if dphi is None else np.zeros((*p_.shape, d))
+                dd_ = None if ddphi is None else np.zeros((*p_.shape, d, d))
+                oks = self._run(xs, cs, p_, d_, dd_, bad_x, bad_nb, bad_cond)
+                phi[idx] = p_.reshape(idx.size, q, k)
+                if dphi is not None:
+                    dphi[idx] = d_.reshape(idx.size, q, k, d)
+                if ddphi is not None:
+                    ddphi[idx] = dd_.reshape(idx.size, q, k, d, d)
+                ok[idx] = oks.reshape(idx.size, q)
+        if bad_x and on_singular == "raise":
+            self._raise(
+                np.concatenate(bad_x), np.concatenate(bad_nb), np.concatenate(bad_cond), g * q
+            )
+        return RKValues(phi, dphi, ok, ddphi)
+
+    def _run(
+        self,
+        xa: npt.NDArray[np.float64],
+        ca: npt.NDArray[np.int64],
+        phi: npt.NDArray[np.float64],
+        dphi: npt.NDArray[np.float64] | None,
+        ddphi: npt.NDArray[np.float64] | None,
+        bad_x: list[npt.NDArray[np.float64]],
+        bad_nb: list[npt.NDArray[np.int64]],
+        bad_cond: list[npt.NDArray[np.float64]],
+    ) -> npt.NDArray[np.bool_]:
+        """Evaluate groups in chunks of bounded memory; collect failures; return ``ok``."""
+        g, q, d = xa.shape
+        k = ca.shape[1]
+        nd = 1 + d * (dphi is not None) + len(self._pairs) * (ddphi is not None)
         n2 = self._exp2.shape[0]
-        per_group = 8 * (q * k * (4 * nd + 6) + k * (n2 + d + 2) + q * nd * (n2 + 3 * self.m**2))
+        per_group = 8 * (q * k * (3 * nd + 8) + k * (n2 + d + 2) + q * nd * (n2 + 3 * self.m**2))
         step = max(1, int(_CHUNK_BYTES // per_group))
-        bad_x, bad_nb, bad_cond = [], [], []
+        ok = np.ones((g, q), dtype=bool)
         for g0 in range(0, g, step):
             sl = slice(g0, min(g, g0 + step))
             okc, condc, nbc = self._eval_chunk(
-                xa[sl], ca[sl], phi[sl], None if dphi is None else dphi[sl]
+                xa[sl],
+                ca[sl],
+                phi[sl],
+                None if dphi is None else dphi[sl],
+                None if ddphi is None else ddphi[sl],
             )
             ok[sl] = okc
             if not okc.all():
@@ -393,11 +484,7 @@ class RKShapeFunctions:
                 bad_x.append(xa[sl][badm])
                 bad_nb.append(nbc[badm])
                 bad_cond.append(condc[badm])
-        if bad_x and on_singular == "raise":
-            self._raise(
-                np.concatenate(bad_x), np.concatenate(bad_nb), np.concatenate(bad_cond), g * q
-            )
-        return RKValues(phi, dphi, ok)
+        return ok
 
     def _eval_chunk(
         self,
@@ -405,29 +492,35 @@ class RKShapeFunctions:
         cand: npt.NDArray[np.int64],
         out_phi: npt.NDArray[np.float64],
         out_dphi: npt.NDArray[np.float64] | None,
+        out_ddphi: npt.NDArray[np.float64] | None = None,
     ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.int64]]:
         """Evaluate one chunk of groups in place; return ``(ok, cond, n_neighbours)`` (G, q)."""
         g, q, d = x.shape
         k = cand.shape[1]
         m = self.m
         deriv = out_dphi is not None
-        nd = 1 + d * deriv
+        second = out_ddphi is not None
+        npair = len(self._pairs)
+        nd = 1 + d * deriv + npair * second
         valid = cand >= 0
         all_valid = bool(valid.all())
         ci = cand if all_valid else np.where(valid, cand, 0)
         xp = self.points[ci]  # (g, k, d)
         ap = self.radii[ci]  # (g, k)
         inv_a = 1.0 / ap
-        # window phi(x - x_I) on (g, q, k), components of the gradient separately
-        dx = [x[:, :, None, i] - xp[:, None, :, i] for i in range(d)]
-        w, dw = _kernel_components(self.kernel, self.shape, dx, inv_a[:, None, :])
-        del dx
-        if not all_valid:
-            vm = valid[:, None, :]
-            w = w * vm
-            dw = [c * vm for c in dw]
-        # per-group centre and scale (Psi does not depend on them, see module docstring)
         centre = x.mean(axis=1)  # (g, d)
+        # Padding entries are moved 1e20 away: their window (and all its derivatives) is then
+        # exactly 0 without masking passes over the (g, q, k) arrays.
+        xk = xp if all_valid else np.where(valid[:, :, None], xp, centre[:, None, :] + 1e20)
+        # window phi(x - x_I) on (g, q, k), components of the gradient separately
+        dx = [x[:, :, None, i] - xk[:, None, :, i] for i in range(d)]
+        if second:
+            w, dw, ddw = _kernel_hessian(self.kernel, self.shape, dx, inv_a[:, None, :])
+        else:
+            w, dw = _kernel_components(self.kernel, self.shape, dx, inv_a[:, None, :])
+            ddw = []
+        del dx, xk
+        # per-group centre and scale (Psi does not depend on them, see module docstring)
         if all_valid:
             scale = ap.mean(axis=1)
         else:
@@ -436,6 +529,8 @@ class RKShapeFunctions:
         inv_s = 1.0 / scale
         # particle monomials up to degree 2n, layout (g, n2, k)
         y = (xp - centre[:, None, :]) * inv_s[:, None, None]
+        if not all_valid:
+            y[~valid] = 0.0
         n2 = self._exp2.shape[0]
         hall = np.empty((g, n2, k))
         hall[:, 0, :] = 1.0
@@ -447,6 +542,8 @@ class RKShapeFunctions:
         if deriv:
             for j in range(d):
                 wts[:, :, 1 + j, :] = dw[j]
+        for p in range(len(ddw)):
+            wts[:, :, 1 + d + p, :] = ddw[p]
         mom = np.matmul(wts.reshape(g, q * nd, k), hall.transpose(0, 2, 1))
         mom = mom.reshape(g * q, nd, n2)
         mmat = mom[:, 0, self._mom_index]  # (P, m, m)
@@ -464,24 +561,61 @@ class RKShapeFunctions:
         good_diag = np.isfinite(diag) & (diag > 0.0)
         dsc = 1.0 / np.sqrt(np.where(good_diag, diag, 1.0))
         amat = mmat * dsc[:, :, None] * dsc[:, None, :]
-        low, piv = _cholesky(amat)
+        # LAPACK (numpy's stacked gufuncs) is faster for m > 4 (measured: m = 10, Cholesky + two
+        # solves 2.4 vs 6 µs per matrix); the hand-written stack Cholesky is as fast for m <= 4
+        # and is the fallback when some matrix of the chunk is not positive definite.
+        low = None
+        if m > 4:
+            try:
+                low = np.linalg.cholesky(amat)
+            except np.linalg.LinAlgError:
+                low = None
+        if low is None:
+            low, piv = _cholesky(amat)
+            use_lapack = False
+        else:
+            piv = np.einsum("pii->pi", low) ** 2
+            use_lapack = True
         pmin = piv.min(axis=1)
         lam_ub = np.abs(amat).sum(axis=2).max(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             cond = np.where(pmin > 0.0, lam_ub / np.where(pmin > 0.0, pmin, 1.0), np.inf)
         ok = good_diag.all(axis=1) & (pmin > 0.0) & (cond <= self.cond_max)
         cond = np.where(ok | np.isfinite(cond), cond, np.inf)
+        if use_lapack and not ok.all():
+            amat = np.where(ok[:, None, None], amat, np.eye(m))
+
+        def solve(rhs: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+            """Solve the scaled system for a stack of right-hand sides ``(P, r, m)``."""
+            if use_lapack:
+                return np.linalg.solve(amat, rhs.transpose(0, 2, 1)).transpose(0, 2, 1)
+            return _cho_solve(low, rhs)
+
         # b = M^{-1} P(x)
-        b = dsc * _cho_solve(low, (dsc * pe)[:, None, :])[:, 0, :]  # (P, m)
+        b = dsc * solve((dsc * pe)[:, None, :])[:, 0, :]  # (P, m)
         coef = np.empty((npts, nd, m))
         coef[:, 0, :] = b
         if deriv:
-            dm = mom[:, 1:, self._mom_index]  # (P, d, m, m)
+            # M db_j = dP_j - dM_j b
+            dm = mom[:, 1 : 1 + d, self._mom_index]  # (P, d, m, m)
             rhs = -np.einsum("pjab,pb->pja", dm, b)
+            inv_s_p = inv_s.repeat(q)
             for j in range(d):
                 for a, lower, fac in self._dsteps[j]:
-                    rhs[:, j, a] += (fac * inv_s).repeat(q) * pe[:, lower]
-            coef[:, 1:, :] = dsc[:, None, :] * _cho_solve(low, dsc[:, None, :] * rhs)
+                    rhs[:, j, a] += fac * inv_s_p * pe[:, lower]
+            db = dsc[:, None, :] * solve(dsc[:, None, :] * rhs)
+            coef[:, 1 : 1 + d, :] = db
+        if second:
+            # M ddb_jl = ddP_jl - dM_j db_l - dM_l db_j - ddM_jl b
+            ddm = mom[:, 1 + d :, self._mom_index]  # (P, npair, m, m)
+            rhs2 = -np.einsum("pqab,pb->pqa", ddm, b)
+            inv_s2 = inv_s_p * inv_s_p
+            for p, (j, l) in enumerate(self._pairs):
+                rhs2[:, p, :] -= np.einsum("pab,pb->pa", dm[:, j], db[:, l])
+                rhs2[:, p, :] -= np.einsum("pab,pb->pa", dm[:, l], db[:, j])
+                for a, lower, fac in self._ddsteps[p]:
+                    rhs2[:, p, a] += fac * inv_s2 * pe[:, lower]
+            coef[:, 1 + d :, :] = dsc[:, None, :] * solve(dsc[:, None, :] * rhs2)
         okf = ok & np.isfinite(coef).all(axis=(1, 2))
         if not okf.all():
             coef[~okf] = 0.0
@@ -492,8 +626,21 @@ class RKShapeFunctions:
         if deriv:
             for j in range(d):
                 out_dphi[..., j] = w * hc[:, :, 1 + j, :] + dw[j] * h0
+        if second:
+            # ddPsi_jl = phi ddb_jl.P_I + dphi_j db_l.P_I + dphi_l db_j.P_I + ddphi_jl b.P_I
+            for p, (j, l) in enumerate(self._pairs):
+                val = (
+                    w * hc[:, :, 1 + d + p, :]
+                    + dw[j] * hc[:, :, 1 + l, :]
+                    + dw[l] * hc[:, :, 1 + j, :]
+                    + ddw[p] * h0
+                )
+                out_ddphi[..., j, l] = val
+                if j != l:
+                    out_ddphi[..., l, j] = val
         okg = okf.reshape(g, q)
-        nb = (w > 0.0).sum(axis=2)
+        # neighbour counts are only needed to report failures
+        nb = (w > 0.0).sum(axis=2) if not okf.all() else np.zeros((g, q), dtype=np.int64)
         return okg, cond.reshape(g, q), nb
 
     def __call__(
@@ -503,12 +650,13 @@ class RKShapeFunctions:
 
         Args:
             x: Points, shape ``(n, d)``.
-            derivatives: 0 or 1.
+            derivatives: 0, 1 or 2.
             on_singular: ``"raise"`` or ``"mask"`` (see :meth:`evaluate`).
 
         Returns:
             ``(idx, values)``: ``idx (n, k)`` particle indices padded with -1, and
-            :class:`RKValues` with ``phi (n, k)``, ``dphi (n, k, d)``, ``ok (n,)``.
+            :class:`RKValues` with ``phi (n, k)``, ``dphi (n, k, d)``, ``ok (n,)`` and
+            ``ddphi (n, k, d, d)`` (if ``derivatives=2``).
         """
         xa = np.asarray(x, dtype=np.float64).reshape(-1, self.dim)
         idx = self.candidates(xa, 0.0)
@@ -517,6 +665,7 @@ class RKShapeFunctions:
             vals.phi[:, 0],
             None if vals.dphi is None else vals.dphi[:, 0],
             vals.ok[:, 0],
+            None if vals.ddphi is None else vals.ddphi[:, 0],
         )
 
     # ------------------------------------------------------------------------------------------
@@ -554,19 +703,21 @@ class RKShapeFunctions:
         else:
             sup = f"a in [{amin:.4g}, {amax:.4g}]"
         if np.isfinite(h) and h > 0:
-            sup += f", i.e. {amin / h:.3g}-{amax / h:.3g} x the median particle spacing {h:.3g}"
+            ratio = f"{amin / h:.3g}" if amin == amax else f"{amin / h:.3g}-{amax / h:.3g}"
+            sup += f", i.e. {ratio} x the median particle spacing {h:.3g}"
         finite = cond[np.isfinite(cond)]
         cond_txt = (
-            f"estimated cond up to {finite.max():.3g}" if finite.size else "singular"
-        ) + f" (limit cond_max = {self.cond_max:.3g})"
+            f"estimated condition number up to {finite.max():.3g}" if finite.size else "singular"
+        ) + f"; limit cond_max = {self.cond_max:.3g}"
+        nb_txt = f"{int(nb.min())}" if nb.min() == nb.max() else f"{int(nb.min())}-{int(nb.max())}"
         msg = (
             f"RK moment matrix singular or ill-conditioned at {nbad} of {n_total} evaluation "
-            f"points ({cond_txt}); e.g. at {examples}; bounding box of the bad points "
-            f"[{fmt(lo)}, {fmt(hi)}]. These points have {int(nb.min())}-{int(nb.max())} "
-            f"particles in support (median {np.median(nb):g}) versus basis size m = {self.m} "
-            f"(order {self.order}, d = {self.dim}; at least m particles not on a common "
-            f"degree-{self.order} curve are needed). Fix: increase `support` (currently {sup}), "
-            f"lower `order` (currently {self.order}), or add particles near "
-            f"[{fmt(lo)}, {fmt(hi)}]."
+            f"points ({cond_txt}), e.g. at {examples}; bounding box of the bad points "
+            f"[{fmt(lo)}, {fmt(hi)}]. These points have {nb_txt} particles in support "
+            f"(median {np.median(nb):g}) versus basis size m = {self.m} (order {self.order}, "
+            f"d = {self.dim}): at least m particles, not all on one polynomial curve/surface of "
+            f"degree {self.order}, are needed. Fix: increase `support` (currently {sup}), "
+            f"lower `order` (currently {self.order}), or add particles near the bad points "
+            f"(bounding box above)."
         )
         raise SingularMomentMatrixError(msg, pts, nb.astype(np.int64), cond)

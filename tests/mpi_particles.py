@@ -15,10 +15,9 @@ from mpi4py import MPI
 import numpy as np
 
 import dolfinx_meshfree  # noqa: F401
+from dolfinx import mesh
 from dolfinx_meshfree.geometry import PointsOutsideMeshError
 from dolfinx_meshfree.particles import Particles, sprinkle
-
-from dolfinx import mesh
 
 comm = MPI.COMM_WORLD
 
@@ -44,6 +43,7 @@ def sets():
         "quad_lattice_jitter": sprinkle(quad, 1 / 10, jitter=0.3),
         "quad_cells_jitter": sprinkle(quad, 1 / 12, pattern="cells", jitter=0.3),
         "tri_cells_graded": sprinkle(tri, lambda x: 0.04 + 0.1 * x[0], pattern="cells"),
+        "tri_cells_jitter": sprinkle(tri, 1 / 20, pattern="cells", jitter=0.45, seed=7),
         "tet_lattice": sprinkle(tet, 1 / 5, jitter=0.2),
         "tet_cells": sprinkle(tet, 1 / 6, pattern="cells", jitter=0.2),
     }

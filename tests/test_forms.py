@@ -311,6 +311,25 @@ def test_ds_robin_nitsche_subdomain():
     cells, lf = op.facets(g1)
     assert len(cells) == 4 and len(lf) == 4  # 4 boundary edges on x = 0
     assert len(op.facets(op.group("exterior_facet", 2))[0]) == 4
+    # the [(id, (cell, local_facet) pairs)] form of subdomain_data gives the same entities
+    ent = fem.compute_integration_domains(fem.IntegralType.exterior_facet, msh.topology, ft.find(1))
+    ds_list = ufl.Measure("ds", domain=msh, subdomain_data=[(1, ent)])
+    op_list = pointwise_bilinear(u * v * ds_list(1))
+    c2, l2 = op_list.facets(op_list.groups[0])
+    assert np.array_equal(c2, cells) and np.array_equal(l2, lf)
+
+
+@serial_only
+def test_nonlinear_jacobian():
+    """J = derivative(F, uh) of a quasi-linear residual: D depends on uh, not on du."""
+    msh = _tri()
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    uh = fem.Function(V)
+    uh.interpolate(lambda x: np.sin(2 * x[0]) + x[1])
+    v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
+    F = (1 + uh**2) * ufl.inner(ufl.grad(uh), ufl.grad(v)) * ufl.dx + uh**3 * v * ufl.dx
+    check_matrix(ufl.derivative(F, uh, du))
+    check_vector(F)
 
 
 @serial_only
@@ -515,6 +534,12 @@ def sample(msh, op):
 comm = MPI.COMM_WORLD
 msh, op = build(comm)
 loc = sample(msh, op)
+if comm.rank == 1:  # evaluation is not collective: a compile on one rank only must not hang
+    g = op.groups[0]
+    op.evaluate(g, op.cells(g)[:1], np.array([[0.11, 0.21]]))
+    gf = [g for g in op.groups if g.integral_type == "exterior_facet"][0]
+    c, lf = op.facets(gf)
+    op.evaluate_facets(gf, c[:1], lf[:1], np.array([[0.123]]))
 gathered = {k: (comm.gather(m, 0), comm.gather(d, 0)) for k, (m, d) in loc.items()}
 counts = {k: comm.allreduce(len(m), op=MPI.SUM) for k, (m, d) in loc.items()}
 if comm.rank == 0:
@@ -580,3 +605,19 @@ def test_facet_points_3d_permutations(cell):
     assert err < 1e-13
     msh.topology.create_entity_permutations()
     assert np.unique(msh.topology.get_facet_permutations()).size > 1
+
+
+@serial_only
+def test_tensor_valued_space():
+    """Blocked tensor space (value shape (2, 2), bs = 4): ξ uses the row-major flattening."""
+    msh = _tri(3)
+    V = fem.functionspace(msh, ("Lagrange", 1, (2, 2)))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    x = ufl.SpatialCoordinate(msh)
+    a = (
+        (1 + x[0]) * ufl.inner(u, v)
+        + ufl.inner(ufl.grad(u), ufl.grad(v))
+        + ufl.inner(ufl.div(u), ufl.dot(v, x))
+    ) * ufl.dx
+    op, _ = check_matrix(a)
+    assert op.nxi == 12

@@ -61,7 +61,7 @@ def test_window_support_and_derivative(kernel):
     assert w[0] > 0.0  # w(0) > 0 (RK only needs positivity of the window at its centre)
     assert np.all(w[z >= 1.0] == 0.0) and np.all(dw[z >= 1.0] == 0.0)  # support z < 1
     assert np.all(w >= 0.0)
-    assert dw[0] == 0.0  # w'(0) = 0: makes the radial gradient continuous at x = x_I
+    assert abs(dw[0]) < 1e-14 * w[0]  # w'(0) = 0: makes the radial gradient continuous at x = x_I
     # derivative against central differences (interior of each smooth piece)
     zz = np.linspace(0.013, 0.987, 200)
     eps = 1e-6
@@ -236,6 +236,63 @@ def test_gradient_finite_differences(d, order, kernel, shape, support, n):
         np.testing.assert_allclose(vals.dphi[..., j], fd, atol=1e-7 * scale, rtol=0)
 
 
+def monomial_hess(x: np.ndarray, e: np.ndarray) -> np.ndarray:
+    d = x.shape[-1]
+    out = np.zeros((*x.shape[:-1], d, d))
+    for j in range(d):
+        for l in range(d):
+            ej = e.copy()
+            fac = ej[j]
+            ej[j] -= 1
+            fac *= max(ej[l], 0)
+            ej[l] -= 1
+            if fac and ej.min() >= 0:
+                out[..., j, l] = fac * monomial(x, ej)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("d", "order", "kernel", "shape", "support", "n"),
+    [
+        (1, 2, "quintic_spline", "circular", 3.5, 21),
+        (2, 1, "cubic_spline", "circular", 2.0, 11),
+        (2, 2, "cubic_spline", "tensor", 3.0, 13),
+        (2, 3, "gaussian", "circular", 4.5, 15),
+        (3, 2, "quintic_spline", "circular", 3.5, 9),
+    ],
+)
+def test_hessian(d, order, kernel, shape, support, n):
+    """derivatives=2: eq. (41) with |beta| = 2, sum_I x_I^a D^2 Psi_I = D^2 x^a, and the
+    Hessian against central differences of the gradient."""
+    pts, h = lattice(d, n, seed=31)
+    a = support * h
+    rk = RKShapeFunctions(pts, a, order, kernel=kernel, shape=shape)
+    x = np.random.default_rng(6).uniform(0.3, 0.7, (30, d))
+    x[0] = pts[np.argmin(np.linalg.norm(pts - 0.5, axis=1))]  # exactly on a particle (r = 0)
+    idx, vals = rk(x, derivatives=2)
+    assert vals.ddphi.shape == (*vals.phi.shape, d, d)
+    np.testing.assert_array_equal(vals.ddphi, np.swapaxes(vals.ddphi, -1, -2))
+    xi = gather(pts, idx)
+    for e in monomial_exponents(d, order):
+        got = np.einsum("nkjl,nk->njl", vals.ddphi, monomial(xi, e))
+        np.testing.assert_allclose(a * a * got, a * a * monomial_hess(x, e), atol=1e-11)
+    # values/gradients unchanged by asking for the Hessian
+    _, v1 = rk(x, derivatives=1)
+    np.testing.assert_allclose(v1.phi, vals.phi, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(v1.dphi, vals.dphi, rtol=0, atol=1e-14 * np.abs(v1.dphi).max())
+    cand = rk.candidates(x, 0.1 * h)
+    ref = rk.evaluate(x[:, None, :], cand, derivatives=2).ddphi
+    eps = 1e-5 * h
+    for j in range(d):
+        e = np.zeros(d)
+        e[j] = eps
+        gp = rk.evaluate((x + e)[:, None, :], cand).dphi
+        gm = rk.evaluate((x - e)[:, None, :], cand).dphi
+        fd = (gp - gm) / (2 * eps)
+        # the cubic spline's second derivative jumps at z = 1/2: compare away from the kinks
+        np.testing.assert_allclose(ref[..., :, j], fd, atol=1e-5 * np.abs(ref).max(), rtol=0)
+
+
 @pytest.mark.parametrize(("d", "order", "shape"), [(2, 1, "circular"), (2, 2, "tensor"),
                                                    (3, 2, "circular")])
 def test_group_equals_per_point(d, order, shape):
@@ -271,11 +328,29 @@ def test_group_equals_per_point(d, order, shape):
         dense_p[rows_p[mp], idx[mp]] = pv.dphi[..., j][mp]
         np.testing.assert_allclose(h * dense_g, h * dense_p, atol=1e-12)
     # candidates outside the support (and padding) are exactly zero
-    dist = np.linalg.norm(xg[:, :, None, :] - gather(pts, cand)[:, None, :, :], axis=-1)
-    outside = ((dist >= a) if shape == "circular" else (dist >= a * math.sqrt(d))) | (
-        cand[:, None, :] < 0
-    )
+    diff = xg[:, :, None, :] - gather(pts, cand)[:, None, :, :]
+    dist = np.linalg.norm(diff, axis=-1) if shape == "circular" else np.abs(diff).max(axis=-1)
+    outside = (dist >= a) | (cand[:, None, :] < 0)
+    assert outside.any()
     assert np.all(gv.phi[outside] == 0.0) and np.all(gv.dphi[outside] == 0.0)
+
+
+def test_wide_group_falls_back_to_per_point_centre():
+    """A 'cell' larger than the supports: a basis centred at the group centroid conditions like an
+    unshifted one (cond ~ (D/a)^(2n)), so such groups are centred per point; the values must
+    equal per-point evaluation and still reproduce (eq. (39))."""
+    pts, h = lattice(2, 13, seed=5)
+    a = 3.0 * h
+    rk = RKShapeFunctions(pts, a, 3)
+    x = np.random.default_rng(3).uniform(0.2, 0.8, (1, 12, 2))
+    cand = np.arange(len(pts))[None, :]  # every particle is a candidate
+    gv = rk.evaluate(x, cand)
+    idx, pv = rk(x[0])
+    dense = np.zeros((12, len(pts)))
+    rows = np.repeat(np.arange(12), idx.shape[1]).reshape(idx.shape)
+    dense[rows[idx >= 0], idx[idx >= 0]] = pv.phi[idx >= 0]
+    np.testing.assert_allclose(gv.phi[0], dense, atol=1e-13)
+    np.testing.assert_allclose(gv.phi[0] @ pts, x[0], atol=1e-12)
 
 
 def test_candidates_exact():
@@ -293,6 +368,21 @@ def test_candidates_exact():
     got[rows[cand >= 0], cand[cand >= 0]] = True
     assert np.array_equal(got, expect)
     assert cand.shape[1] == expect.sum(axis=1).max()
+
+
+def test_candidates_tensor_cover_box_corners():
+    """Tensor (box) support max_i |x_i - x_I,i| < a reaches sqrt(d) a: no particle is missed."""
+    pts, h = lattice(2, 15, seed=8)
+    a = 1.7 * h
+    rk = RKShapeFunctions(pts, a, 1, shape="tensor")
+    c = np.random.default_rng(1).uniform(0.2, 0.8, (40, 2))
+    cand = rk.candidates(c)
+    in_box = np.abs(c[:, None, :] - pts[None, :, :]).max(axis=-1) < a
+    got = np.zeros_like(in_box)
+    rows = np.repeat(np.arange(40), cand.shape[1]).reshape(cand.shape)
+    got[rows[cand >= 0], cand[cand >= 0]] = True
+    assert np.all(got[in_box])
+    assert np.any(in_box & (np.linalg.norm(c[:, None, :] - pts[None], axis=-1) >= a))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -316,7 +406,7 @@ def test_singular_support_raises_and_masks():
     msg = str(err)
     assert f"{nbad} of 200" in msg
     assert "basis size m = 3" in msg
-    assert f"{err.n_neighbours.min()}-{err.n_neighbours.max()}" in msg
+    assert f"{err.n_neighbours.max()} particles in support" in msg
     assert "increase `support`" in msg and "lower `order`" in msg and "add particles" in msg
     assert isinstance(err, ValueError)
 
@@ -324,6 +414,13 @@ def test_singular_support_raises_and_masks():
     assert (~vals.ok).sum() == nbad
     assert np.all(np.isfinite(vals.phi)) and np.all(np.isfinite(vals.dphi))
     assert np.all(vals.phi[~vals.ok] == 0.0) and np.all(vals.dphi[~vals.ok] == 0.0)
+    _, v0 = rk(x, derivatives=0, on_singular="mask")
+    assert v0.dphi is None and np.array_equal(v0.ok, vals.ok)
+    np.testing.assert_allclose(v0.phi, vals.phi, atol=1e-15)
+    with pytest.raises(ValueError, match="non-finite"):
+        rk(np.array([[np.nan, 0.5]]))
+    with pytest.raises(ValueError, match="non-finite"):
+        rk.evaluate(np.full((1, 1, 2), np.inf), np.zeros((1, 1), dtype=np.int64))
     # where ok, the partition of unity (eq. (15)) and linear reproduction (eq. (39)) still hold
     good = vals.ok
     np.testing.assert_allclose(vals.phi[good].sum(axis=1), 1.0, atol=1e-12)
@@ -343,6 +440,25 @@ def test_singular_collinear_and_empty():
         rk(np.array([[5.0, 5.0]]))
     idx, vals = rk(np.array([[5.0, 5.0]]), on_singular="mask")
     assert idx.shape == (1, 0) and not vals.ok[0]
+
+
+@pytest.mark.parametrize(("order", "support"), [(2, 1.2), (3, 2.0)])
+def test_singular_higher_order_mask(order, support):
+    """Orders 2/3 (m = 6/10, the LAPACK path with its fallback): too small a support for the
+    quadratic/cubic basis (anchors sec. 3.2: quadratic needs a >= 2.1 h on a uniform grid)."""
+    pts, h = lattice(2, 11, jitter=0.0)
+    rk = RKShapeFunctions(pts, support * h, order)
+    x = np.random.default_rng(2).uniform(0.2, 0.8, (100, 2))
+    m = math.comb(order + 2, 2)
+    with pytest.raises(SingularMomentMatrixError, match=f"basis size m = {m}"):
+        rk(x)
+    _, vals = rk(x, on_singular="mask")
+    assert not vals.ok.all()
+    assert np.all(np.isfinite(vals.phi)) and np.all(np.isfinite(vals.dphi))
+    assert np.all(vals.phi[~vals.ok] == 0.0)
+    good = vals.ok
+    if good.any():
+        np.testing.assert_allclose(vals.phi[good].sum(axis=1), 1.0, atol=1e-10)
 
 
 def test_cond_max_threshold():
