@@ -15,7 +15,7 @@ import dolfinx
 from dolfinx import fem
 
 from .geometry import PointsOutsideMeshError, cell_geometry, pull_back, tabulate_basis
-from .quadrature import gauss
+from .quadrature import QuadratureRule, gauss
 
 if TYPE_CHECKING:
     from .space import EnrichedSpace
@@ -202,6 +202,7 @@ def error_norms(
     u_exact: Callable[[npt.NDArray], npt.NDArray],
     grad_exact: Callable[[npt.NDArray], npt.NDArray] | None = None,
     degree: int | None = None,
+    quadrature: QuadratureRule | None = None,
 ) -> dict[str, float]:
     r"""L2 and H1-seminorm errors, integrated with the enriched quadrature on enriched cells.
 
@@ -210,6 +211,7 @@ def error_norms(
         u_exact: x (gdim, n) -> (n,) scalar values or (bs, n).
         grad_exact: x (gdim, n) -> (gdim, n) for a scalar, (bs, gdim, n) for a vector field.
         degree: Gauss degree on FE-only cells (default 2p + 4).
+        quadrature: Rule on enriched cells (default: the space's enriched rule).
 
     Returns:
         ``{"L2": ||u - u_h||, "H1_semi": |u - u_h|_1, "H1": ..., "L2_exact": ||u||, ...}``
@@ -224,7 +226,7 @@ def error_norms(
     mask = np.zeros(ncells, dtype=bool)
     mask[W.cells] = True
     sums = np.zeros(4)
-    for cells, rule in ((np.flatnonzero(~mask), fe_rule), (np.flatnonzero(mask), W.quadrature)):
+    for cells, rule in ((np.flatnonzero(~mask), fe_rule), (np.flatnonzero(mask), quadrature or W.quadrature)):
         cells = cells.astype(np.int32)
         per = len(rule.weights) * (W.V.dofmap.list.shape[1] + 64) * bs * (gdim + 1)
         for s in _slices(len(cells), per):

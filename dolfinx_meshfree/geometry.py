@@ -428,6 +428,8 @@ def locate(
     out = np.full(n, -1, dtype=np.int32)
     if n == 0:
         return out
+    if candidates is not None and len(np.asarray(candidates)) == 0:
+        return out
     todo = np.arange(n)
     if cells_hint is not None:
         hint = np.asarray(cells_hint, dtype=np.int32)
@@ -492,7 +494,10 @@ def facet_geometry(
     ref_x = basix.geometry(ct)
     fverts = basix.topology(ct)[tdim - 1]
     v0 = np.array([ref_x[v[0]] for v in fverts])  # (nfacets, tdim), tiny per-facet-type loop
-    Jref = np.asarray(basix.cell.facet_jacobians(ct)).reshape(len(fverts), tdim, tdim - 1)
+    if tdim == 1:
+        Jref = np.zeros((len(fverts), 1, 0))
+    else:
+        Jref = np.asarray(basix.cell.facet_jacobians(ct)).reshape(len(fverts), tdim, tdim - 1)
     nref = np.asarray(basix.cell.facet_outward_normals(ct)).reshape(len(fverts), tdim)
     X = v0[lf][:, None, :] + np.einsum("cij,qj->cqi", Jref[lf], Xf)
     x, J, _, K = cell_geometry(msh, cells, X)

@@ -148,14 +148,25 @@ def _global_box(comm: MPI.Comm, msh: dolfinx.mesh.Mesh) -> npt.NDArray:
 
 
 def _in_boxes(x: npt.NDArray, boxes: npt.NDArray, pad: float | npt.NDArray) -> npt.NDArray:
-    """``(n, size)`` mask: point ``x[i]`` within distance ``pad[i]`` (Euclidean) of box ``r``."""
-    pad = np.broadcast_to(np.asarray(pad, dtype=np.float64), (len(x),))
-    lo = boxes[None, :, 0, :]
-    hi = boxes[None, :, 1, :]
-    gap = np.maximum(np.maximum(lo - x[:, None, :], x[:, None, :] - hi), 0.0)
-    with np.errstate(invalid="ignore"):
-        d2 = np.einsum("nrd,nrd->nr", gap, gap)
-    return d2 <= pad[:, None] ** 2
+    """``(n, size)`` mask: point ``x[i]`` within distance ``pad[i]`` (Euclidean) of box ``r``.
+
+    Processed in blocks of points so that the temporaries stay ``O(block * size)``.
+    """
+    n = len(x)
+    pad2 = np.broadcast_to(np.asarray(pad, dtype=np.float64), (n,)) ** 2
+    out = np.empty((n, len(boxes)), dtype=bool)
+    block = max(1, 2**22 // max(len(boxes), 1))
+    for s in range(0, n, block):  # loop over blocks of ~4M (point, rank) pairs
+        xb = x[s : s + block]
+        d2 = np.zeros((len(xb), len(boxes)))
+        for d in range(x.shape[1]):  # gdim <= 3
+            lo, hi = boxes[None, :, 0, d], boxes[None, :, 1, d]
+            xd = xb[:, d, None]
+            with np.errstate(invalid="ignore"):
+                g = np.maximum(np.maximum(lo - xd, xd - hi), 0.0)
+            d2 += g * g
+        out[s : s + block] = d2 <= pad2[s : s + block, None]
+    return out
 
 
 @dataclass
@@ -480,6 +491,10 @@ def _per_cell(
         b, A = reference_subcells(ct, int(s))  # (m, tdim), (m, tdim, tdim)
         m = len(b)
         Xc = b + A @ ref_mid  # sub-cell centroids (m, tdim)
+        keep = np.ones((len(grp), m), dtype=bool)
+        if where is not None:  # select on the unjittered positions
+            x0 = cell_geometry(msh, sel[grp], Xc)[0]
+            keep = np.asarray(where(x0.reshape(-1, gdim).T), dtype=bool).reshape(len(grp), m)
         X = np.broadcast_to(Xc, (len(grp), m, tdim)).copy()
         if jitter > 0.0:
             with np.errstate(over="ignore"):
@@ -488,17 +503,14 @@ def _per_cell(
             u = _uniform(keys.reshape(-1), tdim).reshape(len(grp), m, tdim)
             X += np.einsum("kij,ckj->cki", A, jscale * (2.0 * u - 1.0))
         x = cell_geometry(msh, sel[grp], X)[0]
-        xs.append(x.reshape(-1, gdim))
-        cs.append(np.repeat(sel[grp], m))
-        js.append(np.tile(np.arange(m), len(grp)))
-        vs.append(np.repeat(vol[grp] / m, m))
+        xs.append(x[keep])
+        cs.append(np.repeat(sel[grp], m)[keep.reshape(-1)])
+        js.append(np.tile(np.arange(m), len(grp))[keep.reshape(-1)])
+        vs.append(np.repeat(vol[grp] / m, m)[keep.reshape(-1)])
     if xs:
         x, c, j, v = (np.concatenate(a) for a in (xs, cs, js, vs))
     else:
         x, c, j, v = np.zeros((0, gdim)), np.zeros(0, np.int32), np.zeros(0, int), np.zeros(0)
-    if where is not None and len(x):
-        keep = np.asarray(where(x.T), dtype=bool).reshape(-1)
-        x, c, j, v = x[keep], c[keep], j[keep], v[keep]
     order = np.lexsort((j, c))
     return Particles(msh, x[order], v[order] ** (1.0 / tdim), v[order], c[order])
 

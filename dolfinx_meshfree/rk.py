@@ -581,7 +581,6 @@ class RKShapeFunctions:
         with np.errstate(divide="ignore", invalid="ignore"):
             cond = np.where(pmin > 0.0, lam_ub / np.where(pmin > 0.0, pmin, 1.0), np.inf)
         ok = good_diag.all(axis=1) & (pmin > 0.0) & (cond <= self.cond_max)
-        cond = np.where(ok | np.isfinite(cond), cond, np.inf)
         if use_lapack and not ok.all():
             amat = np.where(ok[:, None, None], amat, np.eye(m))
 

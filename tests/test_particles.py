@@ -95,8 +95,8 @@ def test_lattice_jitter(ct):
     assert moved > 40  # interior points move; boundary ones may fall back
     assert np.all(locate(msh, p.x) >= 0)
     q = sprinkle(msh, 1 / 8, jitter=j, seed=2)
-    assert COMM.allreduce(float(np.abs(np.sort(q.x, 0) - np.sort(p.x, 0)).sum())) > 0 or \
-        COMM.size > 1
+    dq = np.abs(q.x * 8 - np.round(q.x * 8))
+    assert abs(_sum(dq) - _sum(d)) > 1e-3  # another seed, another pattern
 
 
 def test_cells_pattern():
@@ -115,6 +115,9 @@ def test_cells_pattern():
     Xq = pull_back(msh, q.x, q.cells)
     assert Xq.min() > 0 and Xq.sum(1).max() < 1
     assert q.num_global == p.num_global
+    # `where` on the (unjittered) positions: the left half keeps exactly half (volume 1/2)
+    w = sprinkle(msh, 1 / 24, pattern="cells", jitter=0.4, where=lambda x: x[0] < 0.5)
+    assert w.num_global == 128 * 9 // 2 and abs(_sum(w.volume) - 0.5) < 1e-13
     # graded spacing: finer on the left; total volume still exact
     g = sprinkle(msh, lambda x: 0.02 + 0.2 * x[0], pattern="cells")
     assert abs(_sum(g.volume) - 1.0) < 1e-13
@@ -152,7 +155,7 @@ def test_from_points_and_outside_error():
     """User points: kept with cell volume / particles-in-cell; outside points raise with the
     count in the message."""
     msh = mesh.create_unit_square(COMM, 4, 4)
-    pts = np.array([[0.1, 0.1], [0.12, 0.08], [0.6, 0.7]]) if COMM.rank == 0 else \
+    pts = np.array([[0.15, 0.05], [0.2, 0.03], [0.6, 0.7]]) if COMM.rank == 0 else \
         np.zeros((0, 2))
     p = Particles.from_points(msh, pts)
     assert p.num_global == 3

@@ -327,6 +327,17 @@ def test_group_equals_per_point(d, order, shape):
         dense_g[rows_g[m], cols_g[m]] = gv.dphi[..., j][m]
         dense_p[rows_p[mp], idx[mp]] = pv.dphi[..., j][mp]
         np.testing.assert_allclose(h * dense_g, h * dense_p, atol=1e-12)
+    # Hessians (derivatives=2) as well, and the derivatives=2 call leaves phi/dphi unchanged
+    gv2 = rk.evaluate(xg, cand, derivatives=2)
+    _, pv2 = rk(xg.reshape(-1, d), derivatives=2)
+    np.testing.assert_allclose(gv2.phi, gv.phi, atol=1e-14)
+    for j in range(d):
+        for l in range(d):
+            dense_g[:] = 0.0
+            dense_p[:] = 0.0
+            dense_g[rows_g[m], cols_g[m]] = gv2.ddphi[..., j, l][m]
+            dense_p[rows_p[mp], idx[mp]] = pv2.ddphi[..., j, l][mp]
+            np.testing.assert_allclose(h * h * dense_g, h * h * dense_p, atol=1e-11)
     # candidates outside the support (and padding) are exactly zero
     diff = xg[:, :, None, :] - gather(pts, cand)[:, None, :, :]
     dist = np.linalg.norm(diff, axis=-1) if shape == "circular" else np.abs(diff).max(axis=-1)

@@ -1,0 +1,1 @@
+import dolfinx_meshfree  # noqa: F401  (imports dolfinx_solver before dolfinx)

@@ -1,0 +1,79 @@
+"""Manufactured problems shared by the enriched-space tests (smooth exact solutions)."""
+
+import dolfinx_meshfree as dmf
+from mpi4py import MPI
+
+import numpy as np
+
+import ufl
+from dolfinx import fem, mesh
+
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+
+
+def u_exact(x):
+    return np.exp(0.7 * x[0]) * np.sin(2.3 * x[1] + 0.4)
+
+
+def grad_exact(x):
+    e = np.exp(0.7 * x[0])
+    return np.array([0.7 * e * np.sin(2.3 * x[1] + 0.4), 2.3 * e * np.cos(2.3 * x[1] + 0.4)])
+
+
+def poisson(n, order=2, kernel="cubic_spline", enrich=True, dirichlet="nitsche", cell=mesh.CellType.triangle,
+            degree=1, support=2.5, jitter=0.2, neumann=True, comm=MPI.COMM_WORLD, opts=None):
+    """-Δu = f on the unit square, u = g on x=0, y=0, y=1 and ∇u·n = g_N on x=1 (ds(1))."""
+    msh = mesh.create_unit_square(comm, n, n, cell)
+    V = fem.functionspace(msh, ("Lagrange", degree))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+    f = -ufl.div(ufl.grad(ue))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    right = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[0], 1.0))
+    tags = mesh.meshtags(msh, 1, right, np.full(len(right), 1, dtype=np.int32))
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=tags)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = f * v * ufl.dx
+    if neumann:
+        n_ = ufl.FacetNormal(msh)
+        L = L + ufl.dot(ufl.grad(ue), n_) * v * ds(1)
+        where = lambda x: ~np.isclose(x[0], 1.0)  # noqa: E731
+    else:
+        where = lambda x: np.full(x.shape[1], True)  # noqa: E731
+    g = fem.Function(V)
+    g.interpolate(u_exact)
+    msh.topology.create_connectivity(1, 2)
+    bf = mesh.exterior_facet_indices(msh.topology)
+    mid = mesh.compute_midpoints(msh, 1, bf)
+    bf = bf[where(mid.T)]
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, bf))
+    if not enrich:
+        from dolfinx.fem.petsc import LinearProblem
+
+        p = LinearProblem(a, L, bcs=[bc], petsc_options_prefix="fe_",
+                          petsc_options=opts or DIRECT)
+        uh = p.solve()
+        return msh, uh, None
+    particles = dmf.sprinkle(msh, spacing=1.0 / n, jitter=jitter, seed=3)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(particles, order=order, support=support, kernel=kernel)])
+    problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
+                                petsc_options=opts or DIRECT, dirichlet_values=[u_exact],
+                                enrichment_dirichlet=dirichlet)
+    return msh, problem.solve(), problem
+
+
+def fe_errors(uh, degree=6):
+    """L2 and H1-seminorm errors of a plain dolfinx Function against u_exact."""
+    msh = uh.function_space.mesh
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+    dx = ufl.dx(metadata={"quadrature_degree": degree})
+    e2 = fem.assemble_scalar(fem.form((uh - ue) ** 2 * dx))
+    h2 = fem.assemble_scalar(fem.form(ufl.inner(ufl.grad(uh - ue), ufl.grad(uh - ue)) * dx))
+    e2, h2 = msh.comm.allreduce(e2), msh.comm.allreduce(h2)
+    return {"L2": np.sqrt(e2), "H1_semi": np.sqrt(h2)}
+
+
+def rates(errors, key):
+    e = np.array([r[key] for r in errors])
+    return np.log2(e[:-1] / e[1:])
