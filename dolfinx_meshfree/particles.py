@@ -259,6 +259,8 @@ class Particles:
         volume: Particle volumes :math:`V_I` ``(n_owned,)``.
         cells: Owned local cell containing each particle ``(n_owned,) int32``.
         global_index: ``(n_owned,) int64``; ``exscan(n_owned) + arange(n_owned)`` if omitted.
+        covers_mesh: True when sprinkled over the whole mesh (no ``where``/``cells``): the RK
+            enrichment then requires a regular moment matrix in every cell.
     """
 
     mesh: dolfinx.mesh.Mesh
@@ -267,6 +269,7 @@ class Particles:
     volume: npt.NDArray[np.float64]
     cells: npt.NDArray[np.int32]
     global_index: npt.NDArray[np.int64] | None = None
+    covers_mesh: bool = False
     _num_global: int = field(default=-1, init=False, repr=False)
 
     def __post_init__(self):
@@ -572,7 +575,10 @@ def sprinkle(
             raise ValueError("a graded (callable) spacing requires pattern='cells'")
         if not spacing > 0:
             raise ValueError("spacing must be positive")
-        return _lattice(msh, float(spacing), where, sel, float(jitter), int(seed))
-    if pattern == "cells":
-        return _per_cell(msh, spacing, where, sel, float(jitter), int(seed))
-    raise ValueError(f"unknown pattern {pattern!r} (use 'lattice' or 'cells')")
+        out = _lattice(msh, float(spacing), where, sel, float(jitter), int(seed))
+    elif pattern == "cells":
+        out = _per_cell(msh, spacing, where, sel, float(jitter), int(seed))
+    else:
+        raise ValueError(f"unknown pattern {pattern!r} (use 'lattice' or 'cells')")
+    out.covers_mesh = where is None and cells is None
+    return out

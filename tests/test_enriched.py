@@ -1,0 +1,259 @@
+"""Enriched spaces: FE block identity, brute-force enrichment blocks, null space, reproduction.
+
+Numbers asserted and where they come from:
+- the FE-FE block is dolfinx's own matrix (same code path: round-off 0);
+- the enrichment blocks equal a per-point loop written independently (round-off);
+- the null space has dimension dim(P_RK ∩ V_FE) x bs (nullspace.py; 3 for P1/Q1 + linear RK,
+  4 for Q1 + quadratic RK, 3 for P1 + quadratic RK in 2D);
+- the L2 projection of a polynomial of the RK order onto V + RK is exact (seed eq. 44).
+"""
+
+import dolfinx_meshfree as dmf
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+import pytest
+from manufactured import DIRECT
+
+import ufl
+from dolfinx import fem, mesh
+from dolfinx.fem.petsc import assemble_matrix
+
+serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="dense serial check")
+
+
+def _dense(A: PETSc.Mat) -> np.ndarray:
+    return A.convert("dense").getDenseArray().copy()
+
+
+def _poisson_forms(V, mass=0.0):
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    if mass:
+        a = a + mass * u * v * ufl.dx
+    return a, v * ufl.dx
+
+
+@serial
+def test_fe_block_is_dolfinx_matrix():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 6, 6)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    a, L = _poisson_forms(V)
+    g = fem.Function(V)
+    g.interpolate(lambda x: 1 + x[0] * x[1])
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology)))
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6, jitter=0.2), order=2)])
+    prob = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="t1_")
+    prob.assemble()
+    A = _dense(prob.A)
+    Afe = assemble_matrix(fem.form(a), bcs=[bc])
+    Afe.assemble()
+    nf = V.dofmap.index_map.size_local
+    ref = _dense(Afe)
+    assert np.abs(A[:nf, :nf] - ref).max() == 0.0
+    # coupling rows/columns of Dirichlet dofs are zero (dolfinx's convention for the FE block)
+    bcd = bc.dof_indices()[0]
+    assert np.abs(A[bcd, nf:]).max() == 0.0 and np.abs(A[nf:, bcd]).max() == 0.0
+
+
+def _p1_basis(xc, p):
+    """P1 basis values and gradients at p in the triangle xc (3, 2), by barycentric algebra."""
+    T = np.array([[1, 1, 1], [xc[0, 0], xc[1, 0], xc[2, 0]], [xc[0, 1], xc[1, 1], xc[2, 1]]])
+    Ti = np.linalg.inv(T)
+    lam = Ti @ np.array([1.0, p[0], p[1]])
+    return lam, Ti[:, 1:]
+
+
+@serial
+def test_enrichment_blocks_equal_brute_force_loop():
+    # tiny problem: 2x2 P1 mesh, linear RK on a jittered lattice, a = grad.grad + u v, no bcs
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 2, 2)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    a, L = _poisson_forms(V, mass=1.0)
+    parts = dmf.sprinkle(msh, 0.25, jitter=0.3, seed=1)
+    rk = dmf.RKEnrichment(parts, order=1, support=2.2)
+    W = dmf.EnrichedSpace(V, [rk], remove_null_space=False)
+    prob = dmf.LinearProblem(a, L, W, petsc_options_prefix="t2_", enrichment_dirichlet="none")
+    prob.assemble()
+    A = _dense(prob.A)
+    nf = V.dofmap.index_map.size_local
+    ne = W.im_enr.size_local
+    shape = rk._rk  # RK shape functions on the particles, evaluated point by point below
+    xp_of_dof = rk._local_to_halo
+    rule = W.quadrature
+    dofx = V.tabulate_dof_coordinates()[:, :2]
+    K = np.zeros((nf + ne, nf + ne))
+    for c in range(msh.topology.index_map(2).size_local):
+        xc = msh.geometry.x[msh.geometry.dofmaps[0][c], :2]
+        fe = V.dofmap.list[c]
+        J = np.column_stack([xc[1] - xc[0], xc[2] - xc[0]])
+        for X, w in zip(rule.points, rule.weights):
+            p = xc[0] + J @ X
+            N, dN = _p1_basis(xc, p)
+            idx, val = shape(p[None, :])
+            phi = np.zeros(len(shape.points))
+            dphi = np.zeros((len(shape.points), 2))
+            ok = idx[0] >= 0
+            phi[idx[0][ok]] = val.phi[0][ok]
+            dphi[idx[0][ok]] = val.dphi[0][ok]
+            # hierarchical: subtract the FE interpolant (values at the 3 cell nodes)
+            nidx, nval = shape(dofx[fe])
+            phin = np.zeros((3, len(shape.points)))
+            for j in range(3):
+                okj = nidx[j] >= 0
+                phin[j, nidx[j][okj]] = nval.phi[j][okj]
+            psi = phi - N @ phin
+            dpsi = dphi - (dN.T @ phin).T
+            vals = np.concatenate([N, psi[xp_of_dof]])
+            grads = np.concatenate([dN, dpsi[xp_of_dof]])
+            rows = np.concatenate([fe, nf + np.arange(ne)])
+            wd = w * abs(np.linalg.det(J))
+            K[np.ix_(rows, rows)] += wd * (grads @ grads.T + np.outer(vals, vals))
+    scale = np.abs(K).max()
+    assert np.abs(A[:nf, nf:] - K[:nf, nf:]).max() < 1e-13 * scale
+    assert np.abs(A[nf:, :nf] - K[nf:, :nf]).max() < 1e-13 * scale
+    assert np.abs(A[nf:, nf:] - K[nf:, nf:]).max() < 1e-13 * scale
+
+
+@serial
+@pytest.mark.parametrize(
+    "cell,order,expected",
+    [
+        (mesh.CellType.quadrilateral, 1, 3),  # Q1 ∩ P1 = span{1, x, y}
+        (mesh.CellType.quadrilateral, 2, 4),  # Q1 ∩ P2 = span{1, x, y, xy}
+        (mesh.CellType.triangle, 1, 3),
+        (mesh.CellType.triangle, 2, 3),  # P1 ∩ P2 = P1
+    ],
+)
+def test_null_space_dimension_exact(cell, order, expected):
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 5, 5, cell)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    a, L = _poisson_forms(V, mass=1.0)
+    parts = dmf.sprinkle(msh, 0.2, jitter=0.2)
+    sv = []
+    for remove in (False, True):
+        W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.5)],
+                              remove_null_space=remove)
+        prob = dmf.LinearProblem(a, L, W, petsc_options_prefix="t3_", enrichment_dirichlet="none")
+        prob.assemble()
+        s = np.linalg.svd(_dense(prob.A), compute_uv=False)
+        sv.append(s / s[0])
+    assert W.null_space.dimension == expected
+    assert np.sum(sv[0] < 1e-12) == expected  # exactly `expected` zero singular values ...
+    assert sv[0][-expected - 1] > 1e-7  # ... then a clear gap
+    assert sv[1].min() > 1e-7  # removing them leaves a regular matrix
+
+
+def test_mumps_and_cg_gamg_give_same_function():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 12, 12)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    x = ufl.SpatialCoordinate(msh)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = ufl.sin(3 * x[0]) * ufl.cos(2 * x[1]) * v * ufl.dx
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(0.0, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology)), V)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 12), order=2)])
+    u1 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="mumps_",
+                           petsc_options=DIRECT).solve()
+    v1 = u1.eval(np.random.default_rng(0).random((40, 2)))
+    iterative = {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-12, "ksp_max_it": 2000}
+    p2 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="gamg_",
+                           petsc_options=iterative)
+    u2 = p2.solve()
+    assert p2.solver.getConvergedReason() > 0
+    v2 = u2.eval(np.random.default_rng(0).random((40, 2)))
+    assert np.abs(v1 - v2).max() < 1e-9 * np.abs(v1).max()
+
+
+@pytest.mark.parametrize(
+    "dim,cell,order,degree",
+    [
+        (2, mesh.CellType.triangle, 2, 1),
+        (2, mesh.CellType.quadrilateral, 2, 1),
+        (2, mesh.CellType.triangle, 3, 2),  # P2 + cubic RK reproduces cubics
+        (2, mesh.CellType.quadrilateral, 3, 2),  # Q2 + cubic RK
+        (3, mesh.CellType.tetrahedron, 2, 1),
+        (3, mesh.CellType.hexahedron, 2, 1),
+    ],
+)
+def test_l2_projection_of_polynomial_is_exact(dim, cell, order, degree):
+    # seed eq. (44): V + RK reproduces every polynomial of the RK order, so its L2 projection
+    # (a Galerkin projection with a polynomial right-hand side) returns it to round-off.
+    comm = MPI.COMM_WORLD
+    if dim == 2:
+        msh = mesh.create_unit_square(comm, 4, 4, cell)
+        h = 1 / 4
+    else:
+        msh = mesh.create_unit_cube(comm, 2, 2, 2, cell)
+        h = 1 / 2
+    V = fem.functionspace(msh, ("Lagrange", degree))
+    x = ufl.SpatialCoordinate(msh)
+    coef = [0.3, -0.7, 1.1, 0.5][: order + 1]
+
+    def poly(x):
+        s = sum(x[i] * (i + 1) for i in range(dim))
+        return sum(c * (s - 0.4) ** k for k, c in enumerate(coef))
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = u * v * ufl.dx
+    L = poly(x) * v * ufl.dx
+    spacing = h / 2 if dim == 2 else h / 2
+    parts = dmf.sprinkle(msh, spacing, jitter=0.3, seed=5)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.2)])
+    uh = dmf.LinearProblem(a, L, W, petsc_options_prefix="proj_", petsc_options=DIRECT).solve()
+    err = dmf.error_norms(uh, lambda x: poly(x))
+    assert err["L2"] < 1e-10 * err["L2_exact"]
+    # plain FE cannot do this (the polynomial is not in V): the enrichment does the work
+    pts = np.random.default_rng(1).random((20, dim))
+    assert np.abs(uh.eval(pts)[:, 0] - poly(pts.T)).max() < 1e-9
+
+
+def test_blended_enrichment_reproduces_inside_cloud():
+    # Partial sprinkling: u^h = I_h p + R (p - I_h p) (eqs. 75, 77) with a_J = p(x_J), d_I = p(x_I)
+    # equals p exactly where the ramp R = 1 and stays continuous (H1-conforming) elsewhere.
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 10, 10)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    parts = dmf.sprinkle(msh, 0.05, where=lambda x: np.hypot(x[0] - 0.5, x[1] - 0.5) < 0.35,
+                         jitter=0.3)
+    rk = dmf.RKEnrichment(parts, order=2, support=2.5)
+    W = dmf.EnrichedSpace(V, [rk])
+    assert rk.num_blend_cells > 0 and rk.num_active_cells > rk.num_blend_cells
+
+    def p(x):
+        return 1 + x[0] - 2 * x[1] + 3 * x[0] ** 2 - x[0] * x[1] + 0.5 * x[1] ** 2
+
+    uh = dmf.EnrichedFunction(W)
+    uh.fe.interpolate(p)
+    xi = rk._x[rk._local_to_halo]
+    uh.enrichment[:] = p(xi.T)
+    full = rk.cells[rk._full[rk.cells]]
+    blend = rk.cells[~rk._full[rk.cells]]
+    X = np.array([[0.2, 0.3], [0.6, 0.1], [0.25, 0.25]])
+    from dolfinx_meshfree.geometry import cell_geometry
+
+    for cells, exact in ((full, True), (blend, False)):
+        val, _ = uh.values_on_cells(cells, X)
+        xq = cell_geometry(msh, cells, X)[0]
+        err = np.abs(val[..., 0] - p(np.moveaxis(xq, -1, 0))).max()
+        assert (err < 1e-12) if exact else (err > 1e-6)
+    # continuity across facets: evaluate on both sides of every interior facet of blend cells
+    from dolfinx_meshfree.geometry import pull_back
+
+    msh.topology.create_connectivity(2, 1)
+    msh.topology.create_connectivity(1, 2)
+    f2c = msh.topology.connectivity(1, 2)
+    c2f = msh.topology.connectivity(2, 1)
+    facets = np.unique(np.concatenate([c2f.links(c) for c in blend]))
+    pairs = [f2c.links(f) for f in facets if len(f2c.links(f)) == 2]
+    jumps = []
+    for c0, c1 in pairs:
+        f = np.intersect1d(c2f.links(c0), c2f.links(c1))[0]
+        fv = msh.geometry.x[mesh.entities_to_geometry(msh, 1, np.array([f], np.int32))[0], :2]
+        pt = (0.3 * fv[0] + 0.7 * fv[1])[None]
+        v0 = uh.values_on_cells(np.array([c0], np.int32), pull_back(msh, pt, np.array([c0]))[None])[0]
+        v1 = uh.values_on_cells(np.array([c1], np.int32), pull_back(msh, pt, np.array([c1]))[None])[0]
+        jumps.append(abs(v0 - v1).max())
+    assert max(jumps) < 1e-12
