@@ -56,7 +56,7 @@ _FACET_SUBDIVISIONS = 4
 
 @dataclass
 class NitscheData:
-    """Enrichment Dirichlet data for the Nitsche term on :math:`\\Gamma_D`.
+    r"""Enrichment Dirichlet data for the Nitsche term on :math:`\\Gamma_D`.
 
     Attributes:
         gamma: Dimensionless penalty :math:`\\gamma` (default 50).
@@ -417,7 +417,7 @@ class EnrichedAssembler:
             return
         for s in _chunks(len(cells), 4000):
             c, f = cells[s], lf[s]
-            fr, X, x, wq, n = self._facet_points(c, f)
+            fr, X, _x, wq, _n = self._facet_points(c, f)
             XiF, XiE, edofs = self._tables(c, X)
             blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs)}
             if kind == "a":
@@ -452,7 +452,7 @@ class EnrichedAssembler:
         gamma = self.nitsche.gamma
         for s in _chunks(len(cells), 4000):
             c, f, P = cells[s], lf[s], comp[s]
-            fr, X, x, wq, n = self._facet_points(c, f)
+            _fr, X, x, wq, n = self._facet_points(c, f)
             D = self._cell_operator_at(c, f, X)
             if D is None:
                 return

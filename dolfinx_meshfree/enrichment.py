@@ -1,10 +1,11 @@
-"""Enrichment functions added to a dolfinx space, and the RK particle enrichment.
+r"""Enrichment functions added to a dolfinx space, and the RK particle enrichment.
 
 An *enrichment* is a set of scalar functions :math:`\\psi_I` with local supports. The enriched
 approximation of a (possibly vector) field with block size ``bs`` is
 
 .. math::
-    u^h(x) = \\sum_J N_J(x)\\, a_J + \\sum_I \\psi_I(x)\\, d_I,\\qquad a_J, d_I \\in \\mathbb{R}^{bs}.
+    u^h(x) = \\sum_J N_J(x)\\, a_J + \\sum_I \\psi_I(x)\\, d_I,
+    \\qquad a_J, d_I \\in \\mathbb{R}^{bs}.
 
 Every enrichment tells the assembler on which owned cells it is active, which of its functions
 are non-zero on each such cell, and tabulates values and gradients at points of those cells.
@@ -123,7 +124,7 @@ def fe_polynomial_exponents(V: fem.FunctionSpace, order: int) -> npt.NDArray[np.
 
 
 class RKEnrichment(Enrichment):
-    """Reproducing-kernel particles as hierarchical enrichment of an FE space.
+    r"""Reproducing-kernel particles as hierarchical enrichment of an FE space.
 
     Args:
         particles: Particles from :func:`dolfinx_meshfree.sprinkle`.

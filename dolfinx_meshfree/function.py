@@ -226,7 +226,8 @@ def error_norms(
     mask = np.zeros(ncells, dtype=bool)
     mask[W.cells] = True
     sums = np.zeros(4)
-    for cells, rule in ((np.flatnonzero(~mask), fe_rule), (np.flatnonzero(mask), quadrature or W.quadrature)):
+    enr_rule = quadrature or W.quadrature
+    for cells, rule in ((np.flatnonzero(~mask), fe_rule), (np.flatnonzero(mask), enr_rule)):
         cells = cells.astype(np.int32)
         per = len(rule.weights) * (W.V.dofmap.list.shape[1] + 64) * bs * (gdim + 1)
         for s in _slices(len(cells), per):

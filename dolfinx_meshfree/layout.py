@@ -1,4 +1,4 @@
-"""Parallel layout of the enriched system: FE dofs followed by enrichment dofs on every rank.
+r"""Parallel layout of the enriched system: FE dofs followed by enrichment dofs on every rank.
 
 On rank ``p`` the monolithic global numbering is
 

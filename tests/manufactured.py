@@ -1,10 +1,10 @@
 """Manufactured problems shared by the enriched-space tests (smooth exact solutions)."""
 
-import dolfinx_meshfree as dmf
 from mpi4py import MPI
 
 import numpy as np
 
+import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
 
@@ -20,8 +20,20 @@ def grad_exact(x):
     return np.array([0.7 * e * np.sin(2.3 * x[1] + 0.4), 2.3 * e * np.cos(2.3 * x[1] + 0.4)])
 
 
-def poisson(n, order=2, kernel="cubic_spline", enrich=True, dirichlet="nitsche", cell=mesh.CellType.triangle,
-            degree=1, support=2.5, jitter=0.2, neumann=True, comm=MPI.COMM_WORLD, opts=None):
+def poisson(
+    n,
+    order=2,
+    kernel="cubic_spline",
+    enrich=True,
+    dirichlet="nitsche",
+    cell=mesh.CellType.triangle,
+    degree=1,
+    support=2.5,
+    jitter=0.2,
+    neumann=True,
+    comm=MPI.COMM_WORLD,
+    opts=None,
+):
     """-Δu = f on the unit square, u = g on x=0, y=0, y=1 and ∇u·n = g_N on x=1 (ds(1))."""
     msh = mesh.create_unit_square(comm, n, n, cell)
     V = fem.functionspace(msh, ("Lagrange", degree))
@@ -50,15 +62,23 @@ def poisson(n, order=2, kernel="cubic_spline", enrich=True, dirichlet="nitsche",
     if not enrich:
         from dolfinx.fem.petsc import LinearProblem
 
-        p = LinearProblem(a, L, bcs=[bc], petsc_options_prefix="fe_",
-                          petsc_options=opts or DIRECT)
+        p = LinearProblem(a, L, bcs=[bc], petsc_options_prefix="fe_", petsc_options=opts or DIRECT)
         uh = p.solve()
         return msh, uh, None
     particles = dmf.sprinkle(msh, spacing=1.0 / n, jitter=jitter, seed=3)
-    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(particles, order=order, support=support, kernel=kernel)])
-    problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
-                                petsc_options=opts or DIRECT, dirichlet_values=[u_exact],
-                                enrichment_dirichlet=dirichlet)
+    W = dmf.EnrichedSpace(
+        V, [dmf.RKEnrichment(particles, order=order, support=support, kernel=kernel)]
+    )
+    problem = dmf.LinearProblem(
+        a,
+        L,
+        W,
+        bcs=[bc],
+        petsc_options_prefix="enr_",
+        petsc_options=opts or DIRECT,
+        dirichlet_values=[u_exact],
+        enrichment_dirichlet=dirichlet,
+    )
     return msh, problem.solve(), problem
 
 

@@ -8,7 +8,6 @@ Numbers asserted and where they come from:
 - the L2 projection of a polynomial of the RK order onto V + RK is exact (seed eq. 44).
 """
 
-import dolfinx_meshfree as dmf
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -16,6 +15,7 @@ import numpy as np
 import pytest
 from manufactured import DIRECT
 
+import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
 from dolfinx.fem.petsc import assemble_matrix
@@ -43,7 +43,9 @@ def test_fe_block_is_dolfinx_matrix():
     g = fem.Function(V)
     g.interpolate(lambda x: 1 + x[0] * x[1])
     msh.topology.create_connectivity(1, 2)
-    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology)))
+    bc = fem.dirichletbc(
+        g, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+    )
     W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6, jitter=0.2), order=2)])
     prob = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="t1_")
     prob.assemble()
@@ -134,8 +136,9 @@ def test_null_space_dimension_exact(cell, order, expected):
     parts = dmf.sprinkle(msh, 0.2, jitter=0.2)
     sv = []
     for remove in (False, True):
-        W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.5)],
-                              remove_null_space=remove)
+        W = dmf.EnrichedSpace(
+            V, [dmf.RKEnrichment(parts, order=order, support=order + 1.5)], remove_null_space=remove
+        )
         prob = dmf.LinearProblem(a, L, W, petsc_options_prefix="t3_", enrichment_dirichlet="none")
         prob.assemble()
         s = np.linalg.svd(_dense(prob.A), compute_uv=False)
@@ -154,14 +157,16 @@ def test_mumps_and_cg_gamg_give_same_function():
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
     L = ufl.sin(3 * x[0]) * ufl.cos(2 * x[1]) * v * ufl.dx
     msh.topology.create_connectivity(1, 2)
-    bc = fem.dirichletbc(0.0, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology)), V)
+    bc = fem.dirichletbc(
+        0.0, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology)), V
+    )
     W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 12), order=2)])
-    u1 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="mumps_",
-                           petsc_options=DIRECT).solve()
+    u1 = dmf.LinearProblem(
+        a, L, W, bcs=[bc], petsc_options_prefix="mumps_", petsc_options=DIRECT
+    ).solve()
     v1 = u1.eval(np.random.default_rng(0).random((40, 2)))
     iterative = {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-12, "ksp_max_it": 2000}
-    p2 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="gamg_",
-                           petsc_options=iterative)
+    p2 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="gamg_", petsc_options=iterative)
     u2 = p2.solve()
     assert p2.solver.getConvergedReason() > 0
     v2 = u2.eval(np.random.default_rng(0).random((40, 2)))
@@ -200,7 +205,7 @@ def test_l2_projection_of_polynomial_is_exact(dim, cell, order, degree):
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = u * v * ufl.dx
     L = poly(x) * v * ufl.dx
-    spacing = h / 2 if dim == 2 else h / 2
+    spacing = h / 2
     parts = dmf.sprinkle(msh, spacing, jitter=0.3, seed=5)
     W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.2)])
     uh = dmf.LinearProblem(a, L, W, petsc_options_prefix="proj_", petsc_options=DIRECT).solve()
@@ -216,8 +221,9 @@ def test_blended_enrichment_reproduces_inside_cloud():
     # equals p exactly where the ramp R = 1 and stays continuous (H1-conforming) elsewhere.
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 10, 10)
     V = fem.functionspace(msh, ("Lagrange", 1))
-    parts = dmf.sprinkle(msh, 0.05, where=lambda x: np.hypot(x[0] - 0.5, x[1] - 0.5) < 0.35,
-                         jitter=0.3)
+    parts = dmf.sprinkle(
+        msh, 0.05, where=lambda x: np.hypot(x[0] - 0.5, x[1] - 0.5) < 0.35, jitter=0.3
+    )
     rk = dmf.RKEnrichment(parts, order=2, support=2.5)
     W = dmf.EnrichedSpace(V, [rk])
     assert rk.num_blend_cells > 0 and rk.num_active_cells > rk.num_blend_cells
@@ -253,7 +259,11 @@ def test_blended_enrichment_reproduces_inside_cloud():
         f = np.intersect1d(c2f.links(c0), c2f.links(c1))[0]
         fv = msh.geometry.x[mesh.entities_to_geometry(msh, 1, np.array([f], np.int32))[0], :2]
         pt = (0.3 * fv[0] + 0.7 * fv[1])[None]
-        v0 = uh.values_on_cells(np.array([c0], np.int32), pull_back(msh, pt, np.array([c0]))[None])[0]
-        v1 = uh.values_on_cells(np.array([c1], np.int32), pull_back(msh, pt, np.array([c1]))[None])[0]
+        v0 = uh.values_on_cells(np.array([c0], np.int32), pull_back(msh, pt, np.array([c0]))[None])[
+            0
+        ]
+        v1 = uh.values_on_cells(np.array([c1], np.int32), pull_back(msh, pt, np.array([c1]))[None])[
+            0
+        ]
         jumps.append(abs(v0 - v1).max())
     assert max(jumps) < 1e-12

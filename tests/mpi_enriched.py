@@ -1,0 +1,61 @@
+"""Solve enriched problems and save values at fixed points (run serially and under mpiexec).
+
+Usage: python mpi_enriched.py OUT.npy
+"""
+
+import sys
+
+from mpi4py import MPI
+
+import numpy as np
+from manufactured import DIRECT, grad_exact, poisson, u_exact
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+comm = MPI.COMM_WORLD
+pts = np.random.default_rng(7).random((60, 2))
+out = []
+
+# 1. Poisson, uniform sprinkling, Nitsche on Gamma_D, Neumann on x = 1
+msh, uh, prob = poisson(12, jitter=0.2)
+out.append(uh.eval(pts).ravel())
+out.append(uh.eval_gradient(pts).ravel())
+e = dmf.error_norms(uh, u_exact, grad_exact)
+out.append(np.array([e["L2"], e["H1_semi"], prob.W.null_space.dimension]))
+
+# 2. partial sprinkling (blended ramp), vector P1 elasticity-like system, iterative solver
+msh = mesh.create_unit_square(comm, 10, 10)
+V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+x = ufl.SpatialCoordinate(msh)
+
+
+def eps(w):
+    return ufl.sym(ufl.grad(w))
+
+
+a = (2.0 * ufl.inner(eps(u), eps(v)) + ufl.div(u) * ufl.div(v)) * ufl.dx
+L = ufl.inner(ufl.as_vector([ufl.sin(3 * x[1]), x[0] * x[1]]), v) * ufl.dx
+msh.topology.create_connectivity(1, 2)
+bc = fem.dirichletbc(
+    np.zeros(2), fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology)), V
+)
+parts = dmf.sprinkle(
+    msh, 0.05, where=lambda x: np.hypot(x[0] - 0.4, x[1] - 0.6) < 0.3, jitter=0.3, seed=2
+)
+W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2, support=2.5)])
+uh2 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="m2_", petsc_options=DIRECT).solve()
+out.append(uh2.eval(pts).ravel())
+out.append(np.array([W.num_enrichment_dofs, W.null_space.dimension]))
+vout = uh2.to_dolfinx()
+out.append(
+    np.array(
+        [np.sqrt(comm.allreduce(fem.assemble_scalar(fem.form(ufl.inner(vout, vout) * ufl.dx))))]
+    )
+)
+
+res = np.concatenate(out)
+if comm.rank == 0:
+    np.save(sys.argv[1], res)

@@ -1,0 +1,138 @@
+"""Convergence of P1 + quadratic RK on smooth problems (4 refinements, uniform sprinkling).
+
+Theory: an enriched space reproducing quadratics (seed eq. 44) approximates like P2, so the
+H1-seminorm error converges at rate 2 and the L2 error at rate 3; P1 alone gives 1 and 2. With the
+plain weak form (enrichment not constrained on Gamma_D) the rate is capped near 1 (the enrichment
+does not vanish between Dirichlet nodes); the Nitsche term restores the optimal rates.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from manufactured import DIRECT, fe_errors, grad_exact, poisson, rates, u_exact
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+SIZES = (8, 16, 32, 64)
+
+
+@pytest.fixture(scope="module")
+def poisson_runs():
+    enr = [dmf.error_norms(poisson(n, jitter=0.0)[1], u_exact, grad_exact) for n in SIZES]
+    fe = [fe_errors(poisson(n, enrich=False)[1]) for n in SIZES]
+    return enr, fe
+
+
+def test_poisson_p1_plus_quadratic_rk_rates(poisson_runs):
+    enr, fe = poisson_runs
+    r_h1, r_l2 = rates(enr, "H1_semi"), rates(enr, "L2")
+    print("P1+RK2 H1 rates", r_h1, "L2 rates", r_l2)
+    assert r_h1.min() >= 1.9
+    assert r_l2.min() >= 2.9
+    # P1 alone, measured in the same test: rates 1 and 2
+    f_h1, f_l2 = rates(fe, "H1_semi"), rates(fe, "L2")
+    print("P1 H1 rates", f_h1, "L2 rates", f_l2)
+    assert np.allclose(f_h1, 1.0, atol=0.05) and np.allclose(f_l2, 2.0, atol=0.1)
+    # and the enriched error is far smaller at equal mesh
+    assert enr[-1]["H1_semi"] < 0.02 * fe[-1]["H1_semi"]
+
+
+def test_plain_weak_form_caps_rate():
+    # without the Nitsche term on the enrichment the H1 rate stays near 1 (measured ~1.0-1.3)
+    e = [
+        dmf.error_norms(poisson(n, jitter=0.0, dirichlet="none")[1], u_exact, grad_exact)
+        for n in (16, 32, 64)
+    ]
+    r = rates(e, "H1_semi")
+    print("plain weak form H1 rates", r)
+    assert r[-1] < 1.5
+
+
+def _elasticity(n):
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    E, nu = 10.0, 0.3
+    mu, lmbda = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.as_vector(
+        [
+            ufl.sin(1.3 * x[0] + 0.2) * ufl.cos(0.9 * x[1]),
+            ufl.exp(0.5 * x[0]) * ufl.sin(1.1 * x[1] + 0.3),
+        ]
+    )
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    def sigma(w):
+        return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(sigma(u), eps(v)) * ufl.dx
+    L = ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx
+
+    def uex(x):
+        return np.array(
+            [
+                np.sin(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
+                np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
+            ]
+        )
+
+    def gex(x):
+        return np.array(
+            [
+                [
+                    1.3 * np.cos(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
+                    -0.9 * np.sin(1.3 * x[0] + 0.2) * np.sin(0.9 * x[1]),
+                ],
+                [
+                    0.5 * np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
+                    1.1 * np.exp(0.5 * x[0]) * np.cos(1.1 * x[1] + 0.3),
+                ],
+            ]
+        )
+
+    g = fem.Function(V)
+    g.interpolate(uex)
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(
+        g, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+    )
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1.0 / n), order=2, support=2.5)])
+    uh = dmf.LinearProblem(
+        a, L, W, bcs=[bc], petsc_options_prefix="el_", petsc_options=DIRECT, dirichlet_values=[uex]
+    ).solve()
+    assert W.null_space.dimension == 6  # P1 ∩ P2 = P1 (3 monomials) x 2 components
+    enr = dmf.error_norms(uh, uex, gex)
+    from dolfinx.fem.petsc import LinearProblem
+
+    uf = LinearProblem(a, L, bcs=[bc], petsc_options_prefix="elfe_", petsc_options=DIRECT).solve()
+    dx = ufl.dx(metadata={"quadrature_degree": 6})
+    fe = {
+        "L2": np.sqrt(
+            msh.comm.allreduce(fem.assemble_scalar(fem.form(ufl.inner(uf - ue, uf - ue) * dx)))
+        ),
+        "H1_semi": np.sqrt(
+            msh.comm.allreduce(
+                fem.assemble_scalar(fem.form(ufl.inner(ufl.grad(uf - ue), ufl.grad(uf - ue)) * dx))
+            )
+        ),
+    }
+    return enr, fe
+
+
+def test_elasticity_vector_p1_plus_quadratic_rk_rates():
+    runs = [_elasticity(n) for n in (4, 8, 16, 32)]
+    enr = [r[0] for r in runs]
+    fe = [r[1] for r in runs]
+    r_h1, r_l2 = rates(enr, "H1_semi"), rates(enr, "L2")
+    print("elasticity P1+RK2 H1 rates", r_h1, "L2 rates", r_l2)
+    assert r_h1[1:].min() >= 1.9  # pre-asymptotic first step reported, not asserted
+    assert r_l2[1:].min() >= 2.9
+    f_h1 = rates(fe, "H1_semi")
+    print("elasticity P1 H1 rates", f_h1)
+    assert np.allclose(f_h1[1:], 1.0, atol=0.1)

@@ -1,0 +1,130 @@
+"""Bad input raises an error that names the problem and the fix (never NaN, never a hang)."""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+
+@pytest.fixture(scope="module")
+def setup():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 6, 6)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    return msh, V
+
+
+def test_singular_moment_matrix_names_points_and_fix(setup):
+    msh, V = setup
+    parts = dmf.sprinkle(msh, 1 / 6, jitter=0.25)
+    # quadratic RK needs about 2.2 spacings at jitter 0.25 (meshfree-anchors.md); 1.2 is too small
+    with pytest.raises(dmf.SingularMomentMatrixError) as err:
+        dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2, support=1.2)])
+    msg = str(err.value)
+    assert "support" in msg and "order" in msg
+    assert "particles in support" in msg or "singular" in msg
+
+
+def test_singular_moment_matrix_at_given_points():
+    rk = dmf.RKShapeFunctions(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]), 3.0, order=1)
+    with pytest.raises(dmf.SingularMomentMatrixError) as err:
+        rk(np.array([[0.5, 0.5]]))  # collinear particles cannot reproduce y
+    assert "1 of 1" in str(err.value)
+    assert err.value.points.shape == (1, 2)
+
+
+def test_point_outside_mesh_in_eval(setup):
+    msh, V = setup
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=1, support=2.0)])
+    uh = dmf.EnrichedFunction(W)
+    with pytest.raises(dmf.PointsOutsideMeshError, match="1 evaluation point"):
+        uh.eval(np.array([[0.5, 0.5], [1.5, 0.5]]))
+
+
+def test_particles_outside_mesh(setup):
+    msh, _ = setup
+    pts = (
+        np.array([[0.5, 0.5], [2.0, 2.0], [-1.0, 0.3]]) if msh.comm.rank == 0 else np.zeros((0, 2))
+    )
+    with pytest.raises(dmf.PointsOutsideMeshError, match="2"):
+        dmf.Particles.from_points(msh, pts)
+
+
+@pytest.mark.parametrize("term", ["dS", "nonlinear", "hessian"])
+def test_unsupported_forms_name_the_term(setup, term):
+    msh, V = setup
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=1, support=2.0)])
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    uf = fem.Function(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    if term == "dS":
+        a = a + ufl.jump(u) * ufl.jump(v) * ufl.dS
+    elif term == "nonlinear":
+        a = a + uf * u * v * ufl.dx + ufl.inner(ufl.grad(u), ufl.grad(v)) * u * ufl.dx
+    else:
+        a = a + ufl.div(ufl.grad(u)) * ufl.div(ufl.grad(v)) * ufl.dx
+    with pytest.raises((dmf.UnsupportedFormError, ValueError)) as err:
+        dmf.LinearProblem(a, v * ufl.dx, W, petsc_options_prefix="bad_")
+    assert isinstance(err.value, dmf.UnsupportedFormError) or term == "nonlinear"
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        ({"order": 5}, "order"),
+        ({"support": 0.0}, "support"),
+        ({"kernel": "wendland"}, "cubic_spline"),
+        ({"shape": "hexagon"}, "circular"),
+    ],
+)
+def test_bad_rk_arguments(setup, kwargs, match):
+    msh, V = setup
+    with pytest.raises(ValueError, match=match):
+        dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), **kwargs)])
+
+
+def test_bad_problem_arguments(setup):
+    msh, V = setup
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=1, support=2.0)])
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    with pytest.raises(ValueError, match="nitsche"):
+        dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="penalty")
+    with pytest.raises(TypeError, match="EnrichedSpace"):
+        dmf.LinearProblem(a, v * ufl.dx, V)
+
+
+def test_particles_of_another_mesh(setup):
+    _msh, V = setup
+    other = mesh.create_unit_square(MPI.COMM_WORLD, 3, 3)
+    with pytest.raises(ValueError, match="different mesh"):
+        dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(other, 1 / 3), order=1)])
+
+
+def test_diverged_solver_raises_not_nan(setup):
+    msh, V = setup
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=2, support=2.5)])
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(
+        0.0, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology)), V
+    )
+    prob = dmf.LinearProblem(
+        a,
+        v * ufl.dx,
+        W,
+        bcs=[bc],
+        petsc_options_prefix="div_",
+        petsc_options={
+            "ksp_type": "cg",
+            "pc_type": "none",
+            "ksp_max_it": 2,
+            "ksp_error_if_not_converged": 0,
+        },
+    )
+    with pytest.raises(RuntimeError, match="diverged"):
+        prob.solve()
