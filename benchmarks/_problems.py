@@ -9,6 +9,12 @@ Problems (unit square, triangles):
   u = exp(0.7x) sin(2.3y + 0.4), Dirichlet on x=0, y=0, y=1, Neumann on x=1);
 * ``elasticity``: linear elasticity (E = 10, ν = 0.3), manufactured smooth displacement,
   clamped to the exact values on the whole boundary (as in ``tests/test_convergence.py``).
+
+Timer: CPU time of the process (``time.process_time``). Everything timed is single-threaded
+(BLAS threads are set to 1 here, PETSc/MUMPS run on one MPI rank without OpenMP), so on an idle
+core it equals wall time; on a shared machine (other jobs on the 2 cores) it is much less
+distorted than ``perf_counter`` (measured here: wall times up to 1.5-2x the CPU times under a
+load average of 4).
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import dolfinx_meshfree as dmf  # first: sets up PETSc/MPI for the dolfinx wheel
+
+_ = dmf  # (a statement: keeps isort from moving the import above below petsc4py)
 
 import pathlib
 import resource
@@ -39,7 +47,7 @@ from dolfinx.fem import petsc as fem_petsc
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 sys.path.insert(0, str(ROOT / "tests"))
-import manufactured  # noqa: E402  (tests/manufactured.py)
+import manufactured  # tests/manufactured.py
 
 DIRECT = dict(manufactured.DIRECT)
 _counter = [0]
@@ -51,14 +59,29 @@ def prefix(tag: str) -> str:
     return f"bench_{tag}{_counter[0]}_"
 
 
+def clock() -> float:
+    """The benchmarks' timer: CPU time of this process (see the module docstring)."""
+    return time.process_time()
+
+
 def best_of(fn, repeat: int) -> float:
-    """Best wall time of ``repeat`` calls."""
+    """Best time (:func:`clock`) of ``repeat`` calls."""
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, clock() - t0)
     return best
+
+
+def reset_peak_rss() -> bool:
+    """Reset the kernel's peak-RSS mark of this process (Linux clear_refs "5")."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
 
 
 def rss_mib() -> float:
@@ -162,30 +185,30 @@ def enriched(p: FEProblem, n: int, order: int, jitter: float = 0.0, seed: int = 
              support: float = 2.5, quadrature=None, opts=None, tag: str = "enr"):
     """Set up the P + RK problem with phase timings; returns (problem, times dict)."""
     t = {}
-    t0 = time.perf_counter()
+    t0 = clock()
     particles = dmf.sprinkle(p.msh, spacing=1.0 / n, jitter=jitter, seed=seed)
-    t1 = time.perf_counter()
+    t1 = clock()
     W = dmf.EnrichedSpace(p.V, [dmf.RKEnrichment(particles, order=order, support=support)],
                           quadrature=quadrature)
-    t2 = time.perf_counter()
+    t2 = clock()
     lp = dmf.LinearProblem(p.a, p.L, W, bcs=[p.bc], petsc_options_prefix=prefix(tag),
                            petsc_options=opts or DIRECT, dirichlet_values=[p.u_exact])
-    t3 = time.perf_counter()
+    t3 = clock()
     t.update(sprinkle=t1 - t0, space=t2 - t1, problem=t3 - t2, setup=t3 - t0)
     return lp, t
 
 
 def enriched_solve(lp) -> dict:
     """Assemble and solve an enriched LinearProblem, timed (mirrors ``LinearProblem.solve``)."""
-    t0 = time.perf_counter()
+    t0 = clock()
     lp.assemble()
-    t1 = time.perf_counter()
+    t1 = clock()
     lp.x.set(0.0)
     lp.solver.solve(lp.b, lp.x)
     assert lp.solver.getConvergedReason() > 0
     lp.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
     lp.u.set_from_system(lp.x)
-    t2 = time.perf_counter()
+    t2 = clock()
     return {"assembly": t1 - t0, "solve": t2 - t1}
 
 
@@ -193,7 +216,7 @@ class FESystem:
     """A plain dolfinx system (forms compiled, matrix/vector/KSP created), phase-timed."""
 
     def __init__(self, p: FEProblem, opts=None):
-        t0 = time.perf_counter()
+        t0 = clock()
         self.p = p
         self.a = fem.form(p.a)
         self.L = fem.form(p.L)
@@ -211,7 +234,7 @@ class FESystem:
         o.prefixPop()
         self.ksp.setFromOptions()
         self.uh = fem.Function(p.V)
-        self.t_setup = time.perf_counter() - t0
+        self.t_setup = clock() - t0
 
     def assemble_matrix(self):
         self.A.zeroEntries()
@@ -234,12 +257,12 @@ class FESystem:
             self.uh.x.array[:] = xl.array_r[: len(self.uh.x.array)]
 
     def run(self) -> dict:
-        t0 = time.perf_counter()
+        t0 = clock()
         self.assemble_matrix()
         self.assemble_vector()
-        t1 = time.perf_counter()
+        t1 = clock()
         self.solve()
-        t2 = time.perf_counter()
+        t2 = clock()
         return {"setup": self.t_setup, "assembly": t1 - t0, "solve": t2 - t1}
 
     def destroy(self):

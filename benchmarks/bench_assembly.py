@@ -3,9 +3,10 @@
 Cases: 2D scalar Poisson (the manufactured problem of ``tests/manufactured.py``) and 2D vector
 elasticity (vector P1), RK order 1 and 2, uniform particles at the mesh spacing (``sprinkle``
 lattice, no jitter), support 2.5 h, the space's default enriched-cell quadrature. Everything is
-measured in one run on one machine, single-threaded BLAS (``OPENBLAS_NUM_THREADS=1``), wall time
-(``time.perf_counter``). dolfinx forms and the plugin's Expressions are JIT-compiled (and cached)
-by a warm-up on a 4 x 4 mesh first, so no timing below contains compilation.
+measured in one run on one machine, single-threaded, as CPU time of the process
+(``time.process_time``, see ``_problems.py``: equals wall time on an idle core). dolfinx forms
+and the plugin's Expressions are JIT-compiled (and cached) by a warm-up on a 4 x 4 mesh first,
+so no timing below contains compilation.
 
 1. Throughput, in element-matrix entries per second:
 
@@ -33,8 +34,10 @@ by a warm-up on a 4 x 4 mesh first, so no timing below contains compilation.
    full pipelines.
 
 3. Memory: each variant (P1 + RK, plain P1 on the same mesh, P2 at equal dofs) in a fresh
-   subprocess; increase of the peak RSS (``getrusage``) over the RSS after mesh, space and UFL
-   forms exist, after set-up, assembly and solve; nnz of the matrix (``getInfo``).
+   subprocess; once mesh, space and UFL forms exist the kernel's peak-RSS mark is reset
+   (``/proc/self/clear_refs``; the import of dolfinx alone peaks higher than most variants),
+   then the increase of the peak RSS (``getrusage``) over that baseline after set-up, assembly
+   and solve is reported, plus the RSS retained at the end; nnz of the matrix (``getInfo``).
 
 Writes ``results/bench_assembly.csv``, ``results/bench_assembly_memory.csv``,
 ``results/bench_assembly.png`` and ``results/bench_assembly_profile.txt`` (cProfile of one
@@ -44,6 +47,8 @@ Writes ``results/bench_assembly.csv``, ``results/bench_assembly_memory.csv``,
 from __future__ import annotations
 
 import _problems as P  # first: BLAS threads, dolfinx_meshfree before dolfinx
+
+_ = P  # (a statement: keeps isort from moving the import above below numpy)
 
 import cProfile
 import gc
@@ -101,18 +106,18 @@ def timed_breakdown(asm, A, b) -> dict:
             continue
 
         def wrap(*args, _f=f, _n=name, **kw):
-            t0 = time.perf_counter()
+            t0 = P.clock()
             try:
                 return _f(*args, **kw)
             finally:
-                acc[_n] += time.perf_counter() - t0
+                acc[_n] += P.clock() - t0
 
         setattr(asm, name, wrap)
         wrapped.append(name)
     try:
-        t0 = time.perf_counter()
+        t0 = P.clock()
         asm.assemble_system(A, b)
-        total = time.perf_counter() - t0
+        total = P.clock() - t0
     finally:
         for name in wrapped:
             delattr(asm, name)
@@ -150,9 +155,11 @@ def memory_child(kind: str, variant: str, n: int, order: int) -> None:
     degree = 2 if variant == "p2" else 1
     p = P.build(kind, n, degree)
     gc.collect()
-    rss0, peak0 = P.rss_mib(), P.peak_rss_mib()
+    peak0 = P.peak_rss_mib()
+    reset = P.reset_peak_rss()
+    rss0 = P.rss_mib()
     out = {"kind": kind, "variant": variant, "n": n, "order": order if variant == "enr" else "",
-           "rss_baseline_MiB": rss0, "peak_before_MiB": peak0}
+           "rss_baseline_MiB": rss0, "peak_before_MiB": peak0, "peak_reset": reset}
     if variant == "enr":
         lp, _ = P.enriched(p, n, order)
         out["d_peak_setup_MiB"] = P.peak_rss_mib() - rss0
@@ -256,7 +263,7 @@ def run_case(kind: str, n: int, order: int, profile: bool = False) -> dict:
     e = dmf.error_norms(lp.u, p.u_exact, p.grad_exact)
     row["enr_L2"], row["enr_H1"] = e["L2"], e["H1_semi"]
     P.destroy_enriched(lp)
-    del lp, W, asm, A, b
+    lp = W = asm = A = b = None
     gc.collect()
     # -- dolfinx P2 throughput on the same mesh
     p2 = P.build(kind, n, 2)

@@ -50,7 +50,7 @@ from matplotlib.tri import Triangulation
 
 import dolfinx_meshfree as dmf
 import ufl
-from dolfinx import default_scalar_type, fem, io, mesh
+from dolfinx import default_scalar_type, fem, geometry, io
 from dolfinx.fem.petsc import LinearProblem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -71,6 +71,10 @@ H, H_HOLE = (0.8, 0.4) if QUICK else (0.5, 0.25)  # coarse FE mesh sizes (far, a
 RING = 2.4 * A  # particles where r < RING
 SPACING = H_HOLE / 2.5
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# Work-around (library issue, see the report): a few particles at the edge of the cloud get
+# enrichment functions that vanish (to round-off) on every quadrature point, which leaves zero
+# rows/columns in the matrix. MUMPS' null-pivot detection (ICNTL 24) solves through them.
+DIRECT_NULL_PIVOTS = DIRECT | {"mat_mumps_icntl_24": 1, "mat_mumps_cntl_3": 1e-12}
 
 
 # --- Kirsch solution (numpy: Dirichlet data, errors, plots) ---------------------------------------
@@ -85,15 +89,20 @@ def kirsch_stress(x):
     return sxx, syy, sxy
 
 
-def u_exact(x):
-    r = np.hypot(x[0], x[1])
-    th = np.arctan2(x[1], x[0])
+def kirsch_displacement(x, m=np):
+    """Kirsch displacement (plane stress) with math module m: numpy or ufl."""
+    r = m.sqrt(x[0] ** 2 + x[1] ** 2)
+    th = m.arctan2(x[1], x[0]) if m is np else m.atan2(x[1], x[0])
     c = S_INF * A / (8 * MU)
-    ux = c * (r / A * (KAPPA + 1) * np.cos(th) + 2 * A / r * ((1 + KAPPA) * np.cos(th)
-              + np.cos(3 * th)) - 2 * A**3 / r**3 * np.cos(3 * th))
-    uy = c * (r / A * (KAPPA - 3) * np.sin(th) + 2 * A / r * ((1 - KAPPA) * np.sin(th)
-              + np.sin(3 * th)) - 2 * A**3 / r**3 * np.sin(3 * th))
-    return np.array([ux, uy])
+    ux = c * (r / A * (KAPPA + 1) * m.cos(th) + 2 * A / r * ((1 + KAPPA) * m.cos(th)
+              + m.cos(3 * th)) - 2 * A**3 / r**3 * m.cos(3 * th))
+    uy = c * (r / A * (KAPPA - 3) * m.sin(th) + 2 * A / r * ((1 - KAPPA) * m.sin(th)
+              + m.sin(3 * th)) - 2 * A**3 / r**3 * m.sin(3 * th))
+    return ux, uy
+
+
+def u_exact(x):
+    return np.array(kirsch_displacement(x))
 
 
 def grad_exact(x, eps=1e-6):
@@ -106,12 +115,6 @@ def grad_exact(x, eps=1e-6):
     return g
 
 
-# --- mesh, the user's elasticity problem ----------------------------------------------------------
-msh, cell_tags, facet_tags = plate_with_hole(comm, H, radius=A, length=LENGTH, h_hole=H_HOLE)
-V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
-x = ufl.SpatialCoordinate(msh)
-
-
 def epsilon(u):
     return ufl.sym(ufl.grad(u))
 
@@ -120,84 +123,103 @@ def sigma(u):
     return 2 * MU * epsilon(u) + LMBDA * ufl.tr(epsilon(u)) * ufl.Identity(2)
 
 
-def kirsch_ufl():
-    r2 = x[0] ** 2 + x[1] ** 2
-    th = ufl.atan2(x[1], x[0])
-    q2, q4 = A**2 / r2, 1.5 * A**4 / r2**2
-    c2, c4, s2, s4 = ufl.cos(2 * th), ufl.cos(4 * th), ufl.sin(2 * th), ufl.sin(4 * th)
-    sxx = S_INF * (1 - q2 * (1.5 * c2 + c4) + q4 * c4)
-    syy = S_INF * (-q2 * (0.5 * c2 - c4) - q4 * c4)
-    sxy = S_INF * (-q2 * (0.5 * s2 + s4) + q4 * s4)
-    return ufl.as_matrix([[sxx, sxy], [sxy, syy]])
+# --- the user's elasticity problem: plain dolfinx/UFL ------------------------------------------
+def elasticity(h, h_hole):
+    """Mesh, vector P1 space, forms and symmetry bcs of the quarter-plate Kirsch problem."""
+    msh, _, facet_tags = plate_with_hole(comm, h, radius=A, length=LENGTH, h_hole=h_hole)
+    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.as_vector(kirsch_displacement(x, ufl))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    n = ufl.FacetNormal(msh)
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=facet_tags,
+                     metadata={"quadrature_degree": 6})
+    a = ufl.inner(sigma(u), epsilon(v)) * ufl.dx
+    L = ufl.dot(ufl.dot(sigma(ue), n), v) * (ds(RIGHT) + ds(TOP))  # exact Kirsch traction
+    fdim = msh.topology.dim - 1
+    msh.topology.create_connectivity(fdim, fdim + 1)
+    zero = default_scalar_type(0.0)
+    bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V.sub(i), fdim, facet_tags.find(t)),
+                           V.sub(i)) for i, t in ((0, LEFT), (1, BOTTOM))]
+    return msh, V, a, L, bcs, ue
 
 
-u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-n = ufl.FacetNormal(msh)
-ds = ufl.Measure("ds", domain=msh, subdomain_data=facet_tags, metadata={"quadrature_degree": 6})
-a = ufl.inner(sigma(u), epsilon(v)) * ufl.dx
-L = ufl.dot(ufl.dot(kirsch_ufl(), n), v) * (ds(RIGHT) + ds(TOP))
+def stress_from_gradient(g):
+    """(n, 3) [sxx, syy, sxy] from displacement gradients (n, 2, 2)."""
+    eps = 0.5 * (g + np.swapaxes(g, 1, 2))
+    tr = eps[:, 0, 0] + eps[:, 1, 1]
+    return np.column_stack([2 * MU * eps[:, 0, 0] + LMBDA * tr, 2 * MU * eps[:, 1, 1] + LMBDA * tr,
+                            2 * MU * eps[:, 0, 1]])
 
-fdim = msh.topology.dim - 1
-msh.topology.create_connectivity(fdim, fdim + 1)
-zero = default_scalar_type(0.0)
-bcs = [
-    fem.dirichletbc(zero, fem.locate_dofs_topological(V.sub(0), fdim, facet_tags.find(LEFT)),
-                    V.sub(0)),
-    fem.dirichletbc(zero, fem.locate_dofs_topological(V.sub(1), fdim, facet_tags.find(BOTTOM)),
-                    V.sub(1)),
-]
 
-# --- 1. plain vector P1 ------------------------------------------------------------------------
-t0 = time.perf_counter()
-u_p1 = LinearProblem(a, L, bcs=bcs, petsc_options_prefix="p1_", petsc_options=DIRECT).solve()
-t_p1 = time.perf_counter() - t0
+TOP_OF_HOLE = np.array([[1e-4 * A, A * (1 + 1e-4)]])  # just inside a cell at the hole top
+
+
+def solve_p1(h, h_hole, label):
+    """Plain dolfinx: solve, relative L2/H1 errors (UFL), sxx at the hole top."""
+    t0 = time.perf_counter()
+    msh, V, a, L, bcs, ue = elasticity(h, h_hole)
+    uh = LinearProblem(a, L, bcs=bcs, petsc_options_prefix=f"p1_{h}_",
+                       petsc_options=DIRECT).solve()
+    elapsed = time.perf_counter() - t0
+    dx = ufl.dx(metadata={"quadrature_degree": 8})
+    e = uh - ue
+    norms = [comm.allreduce(fem.assemble_scalar(fem.form(f * dx))) for f in
+             (ufl.inner(e, e), ufl.inner(ue, ue), ufl.inner(ufl.grad(e), ufl.grad(e)),
+              ufl.inner(ufl.grad(ue), ufl.grad(ue)))]
+    # sxx at the hole top: P1 gradient of the cell containing the point (serial evaluation)
+    p = np.zeros((1, 3))
+    p[0, :2] = TOP_OF_HOLE
+    tree = geometry.bb_tree(msh, 2)
+    cell = geometry.compute_colliding_cells(msh, geometry.compute_collisions_points(tree, p), p)
+    grad_u = fem.Expression(ufl.grad(uh), np.array([[1 / 3, 1 / 3]]))  # constant on a P1 cell
+    sxx = stress_from_gradient(grad_u.eval(msh, cell.links(0)[:1]).reshape(1, 2, 2))[0, 0]
+    dofs = V.dofmap.index_map.size_global * 2
+    return dict(label=label, dofs=dofs, L2=np.sqrt(norms[0] / norms[1]),
+                H1=np.sqrt(norms[2] / norms[3]), sxx=sxx, time=elapsed, uh=uh)
+
+
+# --- 1. plain vector P1 on the coarse mesh --------------------------------------------------------
+rows = [solve_p1(H, H_HOLE, "P1, coarse")]
 
 # --- 2. P1 + RK particles in a ring around the hole ---------------------------------------------
 t0 = time.perf_counter()
+msh, V, a, L, bcs, _ = elasticity(H, H_HOLE)
 particles = dmf.sprinkle(msh, SPACING, where=lambda x: np.hypot(x[0], x[1]) < RING, jitter=0.2,
                          seed=2)
 rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
 W = dmf.EnrichedSpace(V, [rk])
-problem = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="enr_", petsc_options=DIRECT,
+problem = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="enr_",
+                            petsc_options=DIRECT_NULL_PIVOTS,
                             dirichlet_values=[u_exact, u_exact])
 uh = problem.solve()
-t_rk = time.perf_counter() - t0
+elapsed = time.perf_counter() - t0
+err = dmf.error_norms(uh, u_exact, grad_exact)
+rows.insert(1, dict(label="P1 + RK, coarse", dofs=2 * V.dofmap.index_map.size_global
+                    + W.num_enrichment_dofs, L2=err["L2"] / err["L2_exact"],
+                    H1=err["H1_semi"] / err["H1_semi_exact"],
+                    sxx=stress_from_gradient(uh.eval_gradient(TOP_OF_HOLE))[0, 0], time=elapsed))
 
-# the P1 solution as an EnrichedFunction with zero enrichment: same evaluation/error code
+# --- 3. P1 on refined meshes (about the same dofs, and finer) -------------------------------------
+rows.append(solve_p1(H / 2, H_HOLE / 2, "P1, h/2"))
+if not QUICK:
+    rows.append(solve_p1(H / 4, H_HOLE / 4, "P1, h/4"))
+
+# the coarse P1 solution as an EnrichedFunction with zero enrichment, for the plots
 p1 = dmf.EnrichedFunction(W)
-p1.fe.x.array[:] = u_p1.x.array
+p1.fe.x.array[:] = rows[0]["uh"].x.array
 
-
-def stress_at(w, pts):
-    """(n, 3) [sxx, syy, sxy] of the discrete field w at physical points (n, 2)."""
-    g = w.eval_gradient(pts)  # (n, 2, 2)
-    eps = 0.5 * (g + np.swapaxes(g, 1, 2))
-    tr = eps[:, 0, 0] + eps[:, 1, 1]
-    s = 2 * MU * eps
-    s[:, 0, 0] += LMBDA * tr
-    s[:, 1, 1] += LMBDA * tr
-    return np.column_stack([s[:, 0, 0], s[:, 1, 1], s[:, 0, 1]])
-
-
-top = np.array([[1e-9, A + 1e-9]])  # hole top, just inside the mesh
-ndof_fe = V.dofmap.index_map.size_global * 2
-rows = []
-for label, w, t in (("P1", p1, t_p1), ("P1 + RK (order 2)", uh, t_rk)):
-    err = dmf.error_norms(w, u_exact, grad_exact)
-    dofs = ndof_fe + (W.num_enrichment_dofs if w is uh else 0)
-    rows.append((label, dofs, err["L2"] / err["L2_exact"], err["H1_semi"] / err["H1_semi_exact"],
-                 stress_at(w, top)[0, 0], t))
 if comm.rank == 0:
-    print(f"Kirsch plate, plane stress, a = {A}, L = {LENGTH}: {msh.topology.index_map(2).size_global}"
-          f" triangles, {particles.x.shape[0]} particles (rank 0), {rk.num_active_cells} enriched"
-          f" cells ({rk.num_blend_cells} blended), null-space dim {W.null_space.dimension}")
-    print(f"{'method':<20} {'dofs':>6} {'rel. L2':>9} {'rel. H1':>9} "
-          f"{'sxx(0,a)/s':>11} {'exact':>6} {'time [s]':>9}")
-    for label, dofs, l2, h1, sxx, t in rows:
-        print(f"{label:<20} {dofs:>6d} {l2:>9.2e} {h1:>9.2e} {sxx / S_INF:>11.3f} {3.0:>6.2f}"
-              f" {t:>9.2f}")
+    print(f"Kirsch plate, plane stress, a = {A}, L = {LENGTH}: coarse mesh "
+          f"{msh.topology.index_map(2).size_global} triangles, {particles.x.shape[0]} particles "
+          f"(rank 0), {rk.num_active_cells} enriched cells ({rk.num_blend_cells} blended)")
+    print(f"{'method':<16} {'dofs':>6} {'rel. L2':>9} {'rel. H1':>9} "
+          f"{'sxx(0,a)/s_inf':>15} {'time [s]':>9}   (exact sxx(0,a)/s_inf = 3)")
+    for r in rows:
+        print(f"{r['label']:<16} {r['dofs']:>6d} {r['L2']:>9.2e} {r['H1']:>9.2e} "
+              f"{r['sxx'] / S_INF:>15.3f} {r['time']:>9.2f}")
 
-# --- output: VTX of the enriched displacement ------------------------------------------------------
+# --- output: VTX of the enriched displacement ---------------------------------------------------
 u_out = uh.to_dolfinx()
 u_out.name = "displacement"
 with io.VTXWriter(comm, str(OUT / "plate_hole_displacement.bp"), [u_out], engine="BP4") as vtx:
@@ -208,12 +230,13 @@ ncells = msh.topology.index_map(2).size_local
 cells = msh.geometry.dofmaps[0][:ncells]
 xy = msh.geometry.x[:, :2]
 centroids = xy[cells].mean(axis=1)
-s_p1 = stress_at(p1, centroids)[:, 0]
-s_rk = stress_at(uh, centroids)[:, 0]
+s_p1 = stress_from_gradient(p1.eval_gradient(centroids))[:, 0]
+s_rk = stress_from_gradient(uh.eval_gradient(centroids))[:, 0]
 s_ex = kirsch_stress(centroids.T)[0]
 ys = np.linspace(A * (1 + 1e-6), LENGTH * (1 - 1e-6), 200)
 line = np.column_stack([np.full_like(ys, 1e-9), ys])
-line_p1, line_rk = stress_at(p1, line)[:, 0], stress_at(uh, line)[:, 0]
+line_p1 = stress_from_gradient(p1.eval_gradient(line))[:, 0]
+line_rk = stress_from_gradient(uh.eval_gradient(line))[:, 0]
 disp = uh.eval(xy)
 
 if comm.rank == 0:

@@ -244,10 +244,8 @@ class EnrichedAssembler:
         return [self.W.cells]
 
     def _enr_table_dofs(self, cells):
-        """Enrichment dofs per cell (no tabulation), from the enrichments' tables."""
-        rule = self.W.quadrature
-        X = rule.points[:1]
-        return self.W.tabulate(cells, X).dofs
+        """Enrichment dofs per cell (no tabulation)."""
+        return self.W.cell_dofs(cells)
 
     def _pivot_local(self) -> npt.NDArray[np.int32]:
         if self.W.null_space is None:

@@ -84,6 +84,10 @@ class Enrichment:
         """Default rule for cells where this enrichment is active."""
         raise NotImplementedError
 
+    def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+        """Local indices (nc, k) of the functions non-zero on ``cells`` (no tabulation)."""
+        raise NotImplementedError
+
     def polynomial_coefficients(
         self, exponents: npt.NDArray[np.int64]
     ) -> npt.NDArray[np.float64] | None:
@@ -322,12 +326,14 @@ class RKEnrichment(Enrichment):
         dofs = self._cand_dofs[rows]
         cand = self._cand_halo[rows].astype(np.int64)
         x = cell_geometry(msh, cells, X)[0]
-        val = self._rk.evaluate(x, cand, derivatives=1)
-        N, dN = tabulate_basis(V, cells, X)
         xn = self._dof_x[V.dofmap.list[cells]]
-        phin = self._rk.evaluate(xn, cand, derivatives=0).phi  # (nc, ndofs, k)
-        psi = val.phi - np.matmul(N, phin)
-        dpsi = val.dphi - np.einsum("cqjd,cjk->cqkd", dN, phin, optimize=True)
+        nq = x.shape[1]
+        # one evaluation at the quadrature points and the FE nodes (shared per-cell set-up)
+        val = self._rk.evaluate(np.concatenate([x, xn], axis=1), cand, derivatives=1)
+        phin = val.phi[:, nq:]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
+        N, dN = tabulate_basis(V, cells, X)
+        psi = val.phi[:, :nq] - np.matmul(N, phin)
+        dpsi = val.dphi[:, :nq] - np.einsum("cqjd,cjk->cqkd", dN, phin, optimize=True)
         ramp = ~self._full[cells]
         if np.any(ramp):
             rc = cells[ramp]
@@ -340,6 +346,13 @@ class RKEnrichment(Enrichment):
             psi[ramp] = R[..., None] * p
         del gdim
         return EnrichmentTable(dofs, psi, dpsi)
+
+    def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+        """Local indices (nc, k) of the functions non-zero on active ``cells``, -1 padded."""
+        rows = self._cell_row[cells]
+        if np.any(rows < 0):
+            raise ValueError("cell_dofs() called on cells where the RK enrichment is not active.")
+        return self._cand_dofs[rows]
 
     def polynomial_coefficients(
         self, exponents: npt.NDArray[np.int64]

@@ -213,9 +213,13 @@ def facet_rule(
 
 
 # (subdivisions, base degree) of the default enriched-cell rule, per cell type.
+# Measured (P1 + quadratic RK, support 2.5, triangles): 4 sub-triangles x degree 6 (48 points)
+# loses the H1 rate at 32 -> 64 cells per side (elasticity 1.47, Poisson with jitter 0.2: 1.54);
+# every rule with 16 sub-triangles (96-192 points) keeps 2.0-2.15. Sub-cell size matters more
+# than the degree, because the cubic-spline window has jumps in its third derivative.
 _ENRICHED_DEFAULTS: dict[basix.CellType, tuple[int, int]] = {
     basix.CellType.interval: (4, 5),
-    basix.CellType.triangle: (2, 5),  # 4 sub-triangles x 7 points
+    basix.CellType.triangle: (4, 3),  # 16 sub-triangles x 6 points (96) for RK order <= 2
     basix.CellType.quadrilateral: (4, 5),  # 16 sub-squares x 9 points
     basix.CellType.tetrahedron: (2, 4),  # 8 sub-tets x 14 points
     basix.CellType.hexahedron: (2, 5),  # 8 sub-cubes x 27 points
@@ -226,7 +230,7 @@ def enriched_rule(cell: basix.CellType | object | str, rk_order: int = 1) -> Qua
     """Default rule for cells touched by enrichment functions (the one place to tune it).
 
     Defaults (``s`` subdivisions per edge x Gauss degree ``p``) are the table
-    ``_ENRICHED_DEFAULTS`` of this module (e.g. triangle 2 x 5: 4 sub-triangles x 7 points;
+    ``_ENRICHED_DEFAULTS`` of this module (e.g. triangle 4 x 3: 16 sub-triangles x 6 points;
     tetrahedron 2 x 4: 8 sub-tets x 14 points). The degree is raised by
     ``max(0, rk_order - 1)`` for higher-order RK bases (the integrand of a stiffness matrix
     contains products of two degree-``rk_order`` corrections times a kernel).

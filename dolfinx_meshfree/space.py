@@ -114,6 +114,22 @@ class EnrichedSpace:
             np.concatenate([t.dpsi for t in tables], axis=2),
         )
 
+    def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+        """Enrichment functions (combined local numbering) non-zero on ``cells``, -1 padded."""
+        cells = np.asarray(cells, dtype=np.int32)
+        blocks = []
+        for e, lmap in zip(self.enrichments, self._enr_maps):
+            act = np.isin(cells, e.cells)
+            if not act.any():
+                continue
+            d = e.cell_dofs(cells[act])
+            out = -np.ones((len(cells), d.shape[1]), dtype=np.int32)
+            out[act] = np.where(d >= 0, lmap[np.maximum(d, 0)], -1)
+            blocks.append(out)
+        if not blocks:
+            return -np.ones((len(cells), 0), dtype=np.int32)
+        return np.concatenate(blocks, axis=1)
+
     def _null_space(self) -> NullSpace | None:
         """Closed-form null vectors and pivot dofs (see :mod:`dolfinx_meshfree.nullspace`)."""
         comm = self.mesh.comm
