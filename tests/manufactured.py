@@ -31,10 +31,14 @@ def poisson(
     support=2.5,
     jitter=0.2,
     neumann=True,
+    robin=0.0,
     comm=MPI.COMM_WORLD,
     opts=None,
 ):
-    """-Δu = f on the unit square, u = g on x=0, y=0, y=1 and ∇u·n = g_N on x=1 (ds(1))."""
+    """-Δu = f on the unit square, u = g on x=0, y=0, y=1 and ∇u·n + robin u = g_N on x=1.
+
+    The x=1 condition is a ds(1) term with MeshTags (Neumann, or Robin when ``robin`` > 0).
+    """
     msh = mesh.create_unit_square(comm, n, n, cell)
     V = fem.functionspace(msh, ("Lagrange", degree))
     x = ufl.SpatialCoordinate(msh)
@@ -48,7 +52,9 @@ def poisson(
     L = f * v * ufl.dx
     if neumann:
         n_ = ufl.FacetNormal(msh)
-        L = L + ufl.dot(ufl.grad(ue), n_) * v * ds(1)
+        L = L + (ufl.dot(ufl.grad(ue), n_) + robin * ue) * v * ds(1)
+        if robin:
+            a = a + robin * u * v * ds(1)
         where = lambda x: ~np.isclose(x[0], 1.0)  # noqa: E731
     else:
         where = lambda x: np.full(x.shape[1], True)  # noqa: E731

@@ -40,11 +40,20 @@ def test_poisson_p1_plus_quadratic_rk_rates(poisson_runs):
     assert enr[-1]["H1_semi"] < 0.02 * fe[-1]["H1_semi"]
 
 
+def test_robin_ds_term_keeps_rates():
+    # the bilinear ds(1) term (Robin, β = 3) enters the enrichment blocks through the same D
+    e = [dmf.error_norms(poisson(n, jitter=0.0, robin=3.0)[1], u_exact, grad_exact)
+         for n in (8, 16, 32)]
+    r_h1, r_l2 = rates(e, "H1_semi"), rates(e, "L2")
+    print("Robin H1 rates", r_h1, "L2 rates", r_l2)
+    assert r_h1.min() >= 1.9 and r_l2.min() >= 2.9
+
+
 def test_plain_weak_form_caps_rate():
-    # without the Nitsche term on the enrichment the H1 rate stays near 1 (measured ~1.0-1.3)
+    # without the Nitsche term on the enrichment the H1 rate stays near 1 (measured 0.91, 0.92)
     e = [
         dmf.error_norms(poisson(n, jitter=0.0, dirichlet="none")[1], u_exact, grad_exact)
-        for n in (16, 32, 64)
+        for n in (8, 16, 32)
     ]
     r = rates(e, "H1_semi")
     print("plain weak form H1 rates", r)
