@@ -267,3 +267,25 @@ def test_blended_enrichment_reproduces_inside_cloud():
         ]
         jumps.append(abs(v0 - v1).max())
     assert max(jumps) < 1e-12
+
+
+def test_fieldsplit_from_layout_matches_direct():
+    # PETSc fieldsplit gets the FE / enrichment index sets of the layout ("fe", "enr")
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 10, 10)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    a, L = _poisson_forms(V)
+    msh.topology.create_connectivity(1, 2)
+    dofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+    bc = fem.dirichletbc(0.0, dofs, V)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 0.1, jitter=0.2), order=2)])
+    u1 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="fsd_",
+                           petsc_options=DIRECT).solve()
+    opts = {"ksp_type": "gmres", "ksp_rtol": 1e-12, "pc_type": "fieldsplit",
+            "pc_fieldsplit_type": "multiplicative", "fieldsplit_fe_pc_type": "gamg",
+            "fieldsplit_enr_pc_type": "lu", "fieldsplit_enr_pc_factor_mat_solver_type": "mumps"}
+    p2 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="fs_", petsc_options=opts)
+    u2 = p2.solve()
+    names = [k.getOptionsPrefix() for k in p2.solver.getPC().getFieldSplitSubKSP()]
+    assert names == ["fs_fieldsplit_fe_", "fs_fieldsplit_enr_"]
+    pts = np.random.default_rng(3).random((30, 2))
+    assert np.abs(u1.eval(pts) - u2.eval(pts)).max() < 1e-9
