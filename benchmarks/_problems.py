@@ -92,7 +92,18 @@ def rss_mib() -> float:
 
 
 def peak_rss_mib() -> float:
-    """Peak resident set size of this process so far (MiB)."""
+    """Peak resident set size of this process (MiB): VmHWM, else ``getrusage``.
+
+    VmHWM (/proc/self/status) is the mark :func:`reset_peak_rss` resets; ``ru_maxrss`` also
+    keeps the peak recorded when a thread exits, so it may stay at the import peak.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 

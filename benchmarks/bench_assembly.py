@@ -36,7 +36,7 @@ so no timing below contains compilation.
 3. Memory: each variant (P1 + RK, plain P1 on the same mesh, P2 at equal dofs) in a fresh
    subprocess; once mesh, space and UFL forms exist the kernel's peak-RSS mark is reset
    (``/proc/self/clear_refs``; the import of dolfinx alone peaks higher than most variants),
-   then the increase of the peak RSS (``getrusage``) over that baseline after set-up, assembly
+   then the increase of the peak RSS (VmHWM) over that baseline after set-up, assembly
    and solve is reported, plus the RSS retained at the end; nnz of the matrix (``getInfo``).
 
 Writes ``results/bench_assembly.csv``, ``results/bench_assembly_memory.csv``,
@@ -68,8 +68,8 @@ import dolfinx_meshfree as dmf
 from dolfinx.fem import petsc as fp
 
 CASES = [  # (kind, n, RK order)
-    ("poisson", 64, 1),
-    ("poisson", 64, 2),
+    ("poisson", 48, 1),
+    ("poisson", 48, 2),
     ("elasticity", 48, 1),
     ("elasticity", 48, 2),
 ]
@@ -85,11 +85,10 @@ def enrichment_entries(W) -> tuple[int, float, float]:
     cells = W.cells
     nfe = W.V.dofmap.list.shape[1]
     nq = W.quadrature.num_points
-    kact = np.zeros(len(cells))
-    step = 4096
-    for i in range(0, len(cells), step):
-        t = W.tabulate(cells[i : i + step], W.quadrature.points[:1])
-        kact[i : i + step] = (t.dofs >= 0).sum(axis=1)
+    if hasattr(W, "cell_dofs"):
+        kact = (W.cell_dofs(cells) >= 0).sum(axis=1)
+    else:
+        kact = (W.tabulate(cells, W.quadrature.points[:1]).dofs >= 0).sum(axis=1)
     nf = (nfe + kact) * bs
     return int(np.sum(nf**2) * nq), float(nf.mean()), float(kact.mean())
 

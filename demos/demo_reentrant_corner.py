@@ -45,15 +45,18 @@ OUT.mkdir(parents=True, exist_ok=True)
 comm = MPI.COMM_WORLD
 
 N = 8 if QUICK else 16  # cells per unit length of the coarse mesh
-R_CLOUD = 0.6  # particles where r < R_CLOUD
-H_MIN, H_MAX = 0.1 / N, 0.5 / N  # particle spacing at the corner and at r = R_CLOUD
+R_CLOUD = 0.4  # particles where r < R_CLOUD
+H_MIN, H_MAX = 0.05 / N, 1.0 / N  # particle spacing at the corner and at r = R_CLOUD
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
 ALPHA = 2.0 / 3.0
 
 
 # --- exact solution ----------------------------------------------------------------------------
 def polar(x):
-    return np.hypot(x[0], x[1]), np.mod(np.arctan2(x[1], x[0]), 2 * np.pi)
+    """r and theta in [0, 3 pi/2]; the cut at theta = -pi/4 lies in the removed quadrant, so a
+    vertex at y = -1e-17 on the positive x-axis still gets theta ~ 0, not ~ 2 pi."""
+    th = np.arctan2(x[1], x[0])
+    return np.hypot(x[0], x[1]), np.where(th < -np.pi / 4, th + 2 * np.pi, th)
 
 
 def u_exact(x):
@@ -92,7 +95,7 @@ def laplace(n):
                                                         mesh.exterior_facet_indices(msh.topology)))
     x = ufl.SpatialCoordinate(msh)
     th = ufl.atan2(x[1], x[0])
-    th = ufl.conditional(ufl.lt(th, 0.0), th + 2 * np.pi, th)
+    th = ufl.conditional(ufl.lt(th, -np.pi / 4), th + 2 * np.pi, th)
     ue = (x[0] ** 2 + x[1] ** 2) ** (ALPHA / 2) * ufl.sin(ALPHA * th)
     return msh, V, a, L, bc, ue
 
@@ -125,7 +128,7 @@ def spacing(x):
 
 particles = dmf.sprinkle(msh, spacing, where=lambda x: np.hypot(x[0], x[1]) < R_CLOUD,
                          pattern="cells", jitter=0.2, seed=4)
-rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
+rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=3.0)
 W = dmf.EnrichedSpace(V, [rk])
 problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
                             petsc_options=DIRECT, dirichlet_values=[u_exact])

@@ -87,6 +87,8 @@ class EnrichedAssembler:
         nitsche: Options of the Dirichlet treatment of the enrichment.
         form_compiler_options: Passed to :func:`dolfinx.fem.form`.
         jit_options: Passed to :func:`dolfinx.fem.form`.
+        operator_degree: Degree of the Lagrange interpolation of D at per-cell quadrature
+            points (cut cells); see :meth:`_operator`.
     """
 
     def __init__(
@@ -98,6 +100,7 @@ class EnrichedAssembler:
         nitsche: NitscheData | None = None,
         form_compiler_options: dict | None = None,
         jit_options: dict | None = None,
+        operator_degree: int = 2,
     ):
         self.W = W
         self.V = W.V
@@ -126,6 +129,10 @@ class EnrichedAssembler:
             msh.topology.cell_name(), _FACET_DEGREE, subdivisions=_FACET_SUBDIVISIONS
         )
         self._facet_X = _facet_reference_points(msh, self._facet_rule.points)
+        self._lattice = basix.create_element(
+            basix.ElementFamily.P, msh.basix_cell(), operator_degree,
+            basix.LagrangeVariant.equispaced,
+        )
         self._warm_up()
 
     # -- index helpers ---------------------------------------------------------------------
@@ -364,24 +371,41 @@ class EnrichedAssembler:
             yield from self._nitsche_blocks(matrix, vector)
 
     def _cell_group(self, kind, P, grp, cells, rule):
-        X, w = rule.points, rule.weights
-        nq = len(w)
         if len(cells) == 0:
             return
-        nfun = self._fe_dofs(cells[:1]).shape[1] + 40 * self.W.bs
-        for s in _chunks(len(cells), nq * nfun * 8):
-            c = cells[s]
-            detJ = cell_geometry(self.V.mesh, c, X)[2]
-            wq = w[None, :] * detJ
-            XiF, XiE, edofs = self._tables(c, X)
-            blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs)}
-            if kind == "a":
-                D = P.evaluate(grp, c, X) * wq[:, :, None, None]
-                self._bilinear_blocks(blk, XiF, XiE, D)
-            else:
-                lv = P.evaluate(grp, c, X) * wq[:, :, None]
-                blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
-            yield blk
+        for cb, X, w in self.W.quadrature_batches(cells):
+            nq = X.shape[-2]
+            nfun = self._fe_dofs(cb[:1]).shape[1] + 40 * self.W.bs
+            for s in _chunks(len(cb), nq * nfun * 8):
+                c = cb[s]
+                Xc = X if X.ndim == 2 else X[s]
+                wc = w[None, :] if w.ndim == 1 else w[s]
+                wq = wc * cell_geometry(self.V.mesh, c, Xc)[2]
+                XiF, XiE, edofs = self._tables(c, Xc)
+                blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs)}
+                if kind == "a":
+                    D = self._operator(P, grp, c, Xc) * wq[:, :, None, None]
+                    self._bilinear_blocks(blk, XiF, XiE, D)
+                else:
+                    lv = self._operator(P, grp, c, Xc) * wq[:, :, None]
+                    blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
+                yield blk
+
+    def _operator(self, P, grp, cells, X):
+        """D (or l) at reference points: shared points directly, per-cell points interpolated.
+
+        ``fem.Expression`` compiles its points into the kernel, so for per-cell (runtime) points
+        D is evaluated at the Lagrange points of degree ``operator_degree`` and interpolated
+        with that Lagrange basis: exact when D is a polynomial of that degree on the reference
+        cell (constant or P1/P2 coefficients on affine cells), otherwise accurate to
+        O(h^(degree+1)).
+        """
+        if X.ndim == 2:
+            return P.evaluate(grp, cells, X)
+        Dn = P.evaluate(grp, cells, self._lattice.points)  # (nc, nn, ...)
+        nc, nq, tdim = X.shape
+        tab = self._lattice.tabulate(0, X.reshape(-1, tdim))[0, :, :, 0].reshape(nc, nq, -1)
+        return np.einsum("cqn,cn...->cq...", tab, Dn)
 
     def _bilinear_blocks(self, blk, XiF, XiE, D, ff: bool = False):
         DXiE = np.matmul(D, XiE)
@@ -404,6 +428,7 @@ class EnrichedAssembler:
             for grp in P.groups:
                 if grp.integral_type == "cell":
                     P.evaluate(grp, e, self.W.quadrature.points)
+                    P.evaluate(grp, e, self._lattice.points)
                     if P is self._pa and self.nitsche.enabled and self.bcs:
                         for Xf in self._facet_X:
                             P.evaluate(grp, e, Xf)

@@ -88,6 +88,10 @@ class Enrichment:
         """Local indices (nc, k) of the functions non-zero on ``cells`` (no tabulation)."""
         raise NotImplementedError
 
+    def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
+        """Per-cell rules ``(cells, X (nc,nq,tdim), w (nc,nq))`` this enrichment needs, if any."""
+        return []
+
     def polynomial_coefficients(
         self, exponents: npt.NDArray[np.int64]
     ) -> npt.NDArray[np.float64] | None:

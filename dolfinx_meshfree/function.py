@@ -226,15 +226,20 @@ def error_norms(
     mask = np.zeros(ncells, dtype=bool)
     mask[W.cells] = True
     sums = np.zeros(4)
-    enr_rule = quadrature or W.quadrature
-    for cells, rule in ((np.flatnonzero(~mask), fe_rule), (np.flatnonzero(mask), enr_rule)):
-        cells = cells.astype(np.int32)
-        per = len(rule.weights) * (W.V.dofmap.list.shape[1] + 64) * bs * (gdim + 1)
+    fe_cells = np.flatnonzero(~mask).astype(np.int32)
+    batches = [(fe_cells, fe_rule.points, fe_rule.weights)]
+    if quadrature is not None:
+        batches.append((W.cells, quadrature.points, quadrature.weights))
+    else:
+        batches += W.quadrature_batches(W.cells)
+    for cells, Xb, wb in batches:
+        per = Xb.shape[-2] * (W.V.dofmap.list.shape[1] + 64) * bs * (gdim + 1)
         for s in _slices(len(cells), per):
             c = cells[s]
-            x, _, detJ, _ = cell_geometry(msh, c, rule.points)
-            wq = rule.weights[None, :] * detJ
-            v, g = uh.values_on_cells(c, rule.points, gradient=grad_exact is not None)
+            X = Xb if Xb.ndim == 2 else Xb[s]
+            x, _, detJ, _ = cell_geometry(msh, c, X)
+            wq = (wb[None, :] if wb.ndim == 1 else wb[s]) * detJ
+            v, g = uh.values_on_cells(c, X, gradient=grad_exact is not None)
             pts = x.reshape(-1, gdim).T
             ue = np.asarray(u_exact(pts), dtype=np.float64).reshape(bs, -1).T.reshape(v.shape)
             sums[0] += np.einsum("cq,cqb->", wq, (v - ue) ** 2)

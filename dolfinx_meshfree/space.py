@@ -114,6 +114,27 @@ class EnrichedSpace:
             np.concatenate([t.dpsi for t in tables], axis=2),
         )
 
+    def quadrature_batches(
+        self, cells: npt.NDArray[np.int32]
+    ) -> list[tuple[npt.NDArray[np.int32], npt.NDArray[np.float64], npt.NDArray[np.float64]]]:
+        """Quadrature on enriched ``cells``, as batches ``(cells, X, w)``.
+
+        ``X`` is (nq, tdim) with ``w`` (nq,) for the shared enriched rule, or (nc, nq, tdim) with
+        ``w`` (nc, nq) for per-cell rules supplied by enrichments (e.g. cells cut by a crack);
+        weights are on the reference cell (multiply by |det J|).
+        """
+        cells = np.asarray(cells, dtype=np.int32)
+        taken = np.zeros(len(cells), dtype=bool)
+        batches = []
+        for e in self.enrichments:
+            for cb, X, w in e.cell_rules(cells[~taken]):
+                taken |= np.isin(cells, cb)
+                batches.append((np.asarray(cb, dtype=np.int32), X, w))
+        rest = cells[~taken]
+        if len(rest):
+            batches.insert(0, (rest, self.quadrature.points, self.quadrature.weights))
+        return batches
+
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """Enrichment functions (combined local numbering) non-zero on ``cells``, -1 padded."""
         cells = np.asarray(cells, dtype=np.int32)

@@ -289,3 +289,35 @@ def test_fieldsplit_from_layout_matches_direct():
     assert names == ["fs_fieldsplit_fe_", "fs_fieldsplit_enr_"]
     pts = np.random.default_rng(3).random((30, 2))
     assert np.abs(u1.eval(pts) - u2.eval(pts)).max() < 1e-9
+
+
+@serial
+def test_per_cell_rules_match_shared_rule():
+    # Per-cell (runtime) rules, as cut cells will use, interpolate D from degree-2 Lagrange points:
+    # exact for kappa = 1 + x^2 + xy on affine cells, so the matrix equals the shared-rule one.
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 6, 6)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    kappa = 1 + x[0] ** 2 + x[0] * x[1]
+    a = kappa * ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = x[1] * v * ufl.dx
+    parts = dmf.sprinkle(msh, 1 / 6, jitter=0.2)
+
+    class PerCell(dmf.RKEnrichment):
+        def cell_rules(self, cells):
+            sel = cells[cells % 2 == 0]
+            r = self.quadrature_rule()
+            X = np.broadcast_to(r.points, (len(sel), *r.points.shape)).copy()
+            w = np.broadcast_to(r.weights, (len(sel), len(r.weights))).copy()
+            return [(sel, X, w)]
+
+    mats = []
+    for cls in (dmf.RKEnrichment, PerCell):
+        W = dmf.EnrichedSpace(V, [cls(parts, order=2)])
+        prob = dmf.LinearProblem(a, L, W, petsc_options_prefix="pc_")
+        prob.assemble()
+        mats.append((_dense(prob.A), prob.b.array.copy()))
+    scale = np.abs(mats[0][0]).max()
+    assert np.abs(mats[0][0] - mats[1][0]).max() < 1e-12 * scale
+    assert np.abs(mats[0][1] - mats[1][1]).max() < 1e-12 * np.abs(mats[0][1]).max()
