@@ -87,6 +87,7 @@ class LinearProblem:
         for k, v in (petsc_options or {}).items():
             opts[k] = v
         opts.prefixPop()
+        self._option_keys = [petsc_options_prefix + k for k in (petsc_options or {})]
         self._ksp.setFromOptions()
         self._A.setFromOptions()
         self._b.setFromOptions()
@@ -94,6 +95,15 @@ class LinearProblem:
         if pc.getType() == "fieldsplit":
             fe, en = W.layout.index_sets()
             pc.setFieldSplitIS(("fe", fe), ("enr", en))
+
+    def __del__(self):
+        """Remove this problem's options from the PETSc database (as dolfinx does)."""
+        try:
+            opts = PETSc.Options()
+            for k in self._option_keys:
+                opts.delValue(k)
+        except Exception:
+            pass
 
     @property
     def A(self) -> PETSc.Mat:
