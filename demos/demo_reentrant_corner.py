@@ -46,7 +46,7 @@ comm = MPI.COMM_WORLD
 
 N = 8 if QUICK else 16  # cells per unit length of the coarse mesh
 R_CLOUD = 0.4  # particles where r < R_CLOUD
-H_MIN, H_MAX = 0.05 / N, 1.0 / N  # particle spacing at the corner and at r = R_CLOUD
+H_MIN, H_MAX = 0.003, 0.0625  # particle spacing at the corner and at r = R_CLOUD
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
 ALPHA = 2.0 / 3.0
 
@@ -71,7 +71,7 @@ def grad_exact(x):
                                                 np.cos((ALPHA - 1) * th)])
 
 
-# --- the user's problem: L-shaped mesh, P1, Laplace with exact Dirichlet data ----------------------
+# --- the user's problem: L-shaped mesh, P1, Laplace with exact Dirichlet data ------------------
 def l_shape(n):
     """Uniform mesh of (-1, 1)^2 with the quadrant x > 0, y < 0 removed (via a submesh)."""
     square = mesh.create_rectangle(comm, [[-1.0, -1.0], [1.0, 1.0]], [2 * n, 2 * n])
@@ -139,7 +139,7 @@ ndofs = V.dofmap.index_map.size_global + W.num_enrichment_dofs
 rows.append(dict(label=f"P1 + graded RK, h = 1/{N}", dofs=ndofs, L2=err["L2"],
                  H1=err["H1_semi"], time=elapsed))
 
-# --- uniform refinement: about the same dofs, and finer ---------------------------------------------
+# --- uniform refinement: about the same dofs, and finer -----------------------------------------
 n_same = max(N + 1, round(np.sqrt(ndofs / 3)))  # L-shape with h = 1/n: ~3 n^2 vertices
 rows.append(solve_p1(n_same, f"P1, h = 1/{n_same}"))
 rows.append(solve_p1(4 * N, f"P1, h = 1/{4 * N}"))

@@ -187,13 +187,55 @@ class EnrichedAssembler:
     # -- element kernels --------------------------------------------------------------------
     def _tables(self, cells, X):
         """ξ-tables of FE and enrichment functions and enrichment dofs on ``cells`` at ``X``."""
-        gdim, bs = self.V.mesh.geometry.dim, self.W.bs
+        SF, SE, edofs = self._scalar_tables(cells, X)
+        return self._xi(SF), self._xi(SE), edofs
+
+    def _scalar_tables(self, cells, X):
+        """Scalar tables S = [N; ∇N] (nc, nq, 1+gdim, n) of FE and enrichment functions."""
         N, dN = tabulate_basis(self.V, cells, X)
         N = np.broadcast_to(N, dN.shape[:3])
         t = self.W.tabulate(cells, X)
-        XiF = eta_basis(bs, gdim, N, dN)
-        XiE = eta_basis(bs, gdim, t.psi, t.dpsi)
-        return XiF, XiE, t.dofs
+        SF = np.concatenate([N[:, :, None, :], np.swapaxes(dN, 2, 3)], axis=2)
+        SE = np.concatenate([t.psi[:, :, None, :], np.swapaxes(t.dpsi, 2, 3)], axis=2)
+        return SF, SE, t.dofs
+
+    def _xi(self, S):
+        """ξ-table (nc, nq, nξ, n*bs) of the blocked functions from a scalar table."""
+        gdim = S.shape[2] - 1
+        return eta_basis(self.W.bs, gdim, S[:, :, 0, :], np.swapaxes(S[:, :, 1:, :], 2, 3))
+
+    def _component_rows(self, gdim: int) -> list[npt.NDArray[np.int64]]:
+        """Rows of ξ belonging to component c: its value and its gradient."""
+        bs = self.W.bs
+        return [np.array([c] + [bs + c * gdim + d for d in range(gdim)]) for c in range(bs)]
+
+    def _blocked_matrix(self, S_test, D, S_trial):
+        """K[c, k*bs+a, l*bs+b] = Σ_q S_test[:, k]ᵀ D[rows_a, rows_b] S_trial[:, l].
+
+        Exploits the block structure of vector fields: each pair of components uses its
+        (1+gdim)² sub-block of D, instead of contracting mostly-zero ξ-tables.
+        """
+        bs = self.W.bs
+        if bs == 1:
+            return self._contract(S_test, np.matmul(D, S_trial))
+        nc, nt, ns = S_test.shape[0], S_test.shape[-1], S_trial.shape[-1]
+        rows = self._component_rows(S_test.shape[2] - 1)
+        K = np.empty((nc, nt * bs, ns * bs))
+        for a in range(bs):
+            Da = D[:, :, rows[a], :]
+            for b in range(bs):
+                Dab = Da[:, :, :, rows[b]]
+                K[:, a::bs, b::bs] = self._contract(S_test, np.matmul(Dab, S_trial))
+        return K
+
+    def _blocked_vector(self, S_test, lv):
+        """b[c, k*bs+a] = Σ_q S_test[:, k]ᵀ l[rows_a] (weights already in ``lv``)."""
+        bs = self.W.bs
+        rows = self._component_rows(S_test.shape[2] - 1)
+        out = np.empty((S_test.shape[0], S_test.shape[-1] * bs))
+        for a in range(bs):
+            out[:, a::bs] = np.einsum("cqa,cqak->ck", lv[:, :, rows[a]], S_test)
+        return out
 
     @staticmethod
     def _contract(Xi_test, DXi):
@@ -381,14 +423,16 @@ class EnrichedAssembler:
                 Xc = X if X.ndim == 2 else X[s]
                 wc = w[None, :] if w.ndim == 1 else w[s]
                 wq = wc * cell_geometry(self.V.mesh, c, Xc)[2]
-                XiF, XiE, edofs = self._tables(c, Xc)
+                SF, SE, edofs = self._scalar_tables(c, Xc)
                 blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs)}
                 if kind == "a":
                     D = self._operator(P, grp, c, Xc) * wq[:, :, None, None]
-                    self._bilinear_blocks(blk, XiF, XiE, D)
+                    blk["FE"] = self._blocked_matrix(SF, D, SE)
+                    blk["EF"] = self._blocked_matrix(SE, D, SF)
+                    blk["EE"] = self._blocked_matrix(SE, D, SE)
                 else:
                     lv = self._operator(P, grp, c, Xc) * wq[:, :, None]
-                    blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
+                    blk["bE"] = self._blocked_vector(SE, lv)
                 yield blk
 
     def _operator(self, P, grp, cells, X):
