@@ -139,9 +139,13 @@ class FEProblem:
     grad_exact: object
 
 
-def build(kind: str, n: int, degree: int, comm=MPI.COMM_WORLD) -> FEProblem:
-    """Mesh, Lagrange space of ``degree``, forms and Dirichlet bc of problem ``kind``."""
-    msh = mesh.create_unit_square(comm, n, n, mesh.CellType.triangle)
+def unit_square(n: int, comm=MPI.COMM_WORLD) -> mesh.Mesh:
+    return mesh.create_unit_square(comm, n, n, mesh.CellType.triangle)
+
+
+def build(kind: str, n: int, degree: int, comm=MPI.COMM_WORLD, msh=None) -> FEProblem:
+    """Mesh (unless given), Lagrange space of ``degree``, forms and Dirichlet bc of ``kind``."""
+    msh = unit_square(n, comm) if msh is None else msh
     x = ufl.SpatialCoordinate(msh)
     msh.topology.create_connectivity(1, 2)
     bf = mesh.exterior_facet_indices(msh.topology)

@@ -66,11 +66,10 @@ def rule_of(spec):
 
 def run_fe(n: int, degree: int) -> dict:
     """dolfinx LinearProblem on P``degree``: one timed pipeline."""
-    msh = P.build("poisson", n, degree).msh  # mesh only; rebuilt below inside the timer
-    del msh
+    msh = P.unit_square(n)
     gc.collect()
     c0, w0 = P.clock(), time.perf_counter()
-    p = P.build("poisson", n, degree)
+    p = P.build("poisson", n, degree, msh=msh)
     c1 = P.clock()
     lp = LinearProblem(p.a, p.L, bcs=[p.bc], petsc_options_prefix=P.prefix("fe"),
                        petsc_options=P.DIRECT)
@@ -87,9 +86,10 @@ def run_fe(n: int, degree: int) -> dict:
 def run_enriched(n: int, order: int = 2, jitter: float = 0.0, quadrature=None,
                  error_rule=None, check_rule=None) -> dict:
     """P1 + RK: one timed pipeline (build is inside the timer, as for the FE runs)."""
+    msh = P.unit_square(n)
     gc.collect()
     c0, w0 = P.clock(), time.perf_counter()
-    p = P.build("poisson", n, 1)
+    p = P.build("poisson", n, 1, msh=msh)
     c1 = P.clock()
     lp, t = P.enriched(p, n, order, jitter=jitter, quadrature=quadrature)
     r = P.enriched_solve(lp)
@@ -98,7 +98,8 @@ def run_enriched(n: int, order: int = 2, jitter: float = 0.0, quadrature=None,
     row = {"method": f"P1+RK{order}", "n": n, "dofs": lp.A.getSize()[0],
            "L2": e["L2"], "H1": e["H1_semi"], "time": c2 - c0, "time_build": c1 - c0,
            "wall": w2 - w0, "setup": t["setup"], "assembly": r["assembly"], "solve": r["solve"],
-           "nq": lp.W.quadrature.num_points}
+           "nq": lp.W.quadrature.num_points, "rule_s": lp.W.quadrature.subdivisions,
+           "rule_degree": lp.W.quadrature.degree}
     if check_rule is not None:
         ec = dmf.error_norms(lp.u, p.u_exact, p.grad_exact, quadrature=check_rule)
         row["H1_check"] = ec["H1_semi"]
@@ -153,11 +154,7 @@ def quadrature_study() -> list[dict]:
             check = CHECK_RULE if (spec is None and n == NS_QUAD[-1]) else None
             r = run_enriched(n, jitter=0.2, quadrature=rule_of(spec), error_rule=ERROR_RULE,
                              check_rule=check)
-            r["rule"] = label
-            r["subdivisions"], r["degree"] = spec if spec else (None, None)
-            if spec is None:
-                # the default rule as the space resolved it
-                q = dmf.EnrichedSpace.__init__.__defaults__  # noqa: F841 (documentation only)
+            r["rule"] = label if spec else f"default ({r['rule_s']},{r['rule_degree']})"
             part.append(r)
         add_rates(part, "L2")
         add_rates(part, "H1")
@@ -204,8 +201,8 @@ def plot_quadrature(rows: list[dict]) -> None:
 
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.8))
     for label, _ in RULES:
-        rs = [r for r in rows if r["rule"] == label]
-        lab = f"{label}, nq={rs[0]['nq']}"
+        rs = [r for r in rows if r["rule"].split(" (")[0] == label.split(" (")[0]]
+        lab = f"{rs[0]['rule']}, nq={rs[0]['nq']}"
         n = [r["n"] for r in rs]
         ax[0].loglog(n, [r["H1"] for r in rs], "o-", label=lab)
         ax[1].loglog([r["time"] for r in rs], [r["H1"] for r in rs], "o-", label=lab)
@@ -214,7 +211,7 @@ def plot_quadrature(rows: list[dict]) -> None:
         ax[0].annotate(f"{last.get('rate_H1', float('nan')):.2f}", (last["n"], last["H1"]),
                        fontsize=7, textcoords="offset points", xytext=(4, 0))
     n = np.array(NS_QUAD, dtype=float)
-    ref = [r for r in rows if r["rule"] == "default"][0]["H1"]
+    ref = [r for r in rows if r["rule"].startswith("default")][0]["H1"]
     ax[0].loglog(n, ref * (n / n[0]) ** -2.0, "k:", label="slope 2")
     ax[0].set_xlabel("n (cells per side)")
     ax[0].set_ylabel("H1 seminorm error (labels: rate 32 -> 64)")

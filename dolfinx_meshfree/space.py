@@ -126,7 +126,9 @@ class EnrichedSpace:
         cells = np.asarray(cells, dtype=np.int32)
         taken = np.zeros(len(cells), dtype=bool)
         batches = []
-        for e in self.enrichments:
+        # the most demanding rule wins (crack tip > cut cell > default)
+        ranked = sorted(self.enrichments, key=lambda e: -getattr(e, "rule_priority", 0))
+        for e in ranked:
             for cb, X, w in e.cell_rules(cells[~taken]):
                 taken |= np.isin(cells, cb)
                 batches.append((np.asarray(cb, dtype=np.int32), X, w))

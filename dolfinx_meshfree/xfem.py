@@ -1,0 +1,233 @@
+r"""X-FEM enrichments on the FE partition of unity: Heaviside and crack-tip branch functions.
+
+Both are *shifted* partition-of-unity enrichments (seed eqs. 45–47): for an enriched FE node J
+with shape function :math:`N_J` and an enrichment function :math:`F`,
+
+.. math::
+    \psi_{J}(x) = N_J(x)\,\bigl(F(x) - F(x_J)\bigr),
+
+so :math:`\psi_J(x_K) = 0` at every FE node and the FE coefficients keep the meaning of nodal
+displacements (Dirichlet conditions on FE dofs apply unchanged). For the Heaviside enrichment
+:math:`F = H(\phi)` with :math:`\phi` the signed distance to the crack and H = ±1; for the tip
+enrichment F runs over the four branch functions of seed eq. (34),
+
+.. math::
+    \{\sqrt r\sin\tfrac\theta2,\ \sqrt r\cos\tfrac\theta2,\ \sqrt r\sin\tfrac\theta2\sin\theta,
+      \ \sqrt r\cos\tfrac\theta2\sin\theta\}.
+
+Enrichment dofs live on FE nodes, so their parallel layout is a sub-map of the FE node index map
+(owned where the node is owned).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+import dolfinx
+from dolfinx import fem
+
+from .enrichment import Enrichment, EnrichmentTable
+from .geometry import cell_geometry, tabulate_basis
+from .quadrature import QuadratureRule, enriched_rule
+
+__all__ = ["CrackTip", "Heaviside"]
+
+_TAG = 7303
+
+
+def _node_enrichment_map(
+    V: fem.FunctionSpace, nodes: npt.NDArray[np.int32], nfun: int
+) -> tuple[dolfinx.cpp.common.IndexMap, npt.NDArray[np.int32]]:
+    """Index map of ``nfun`` dofs per enriched FE node (ownership follows the FE node).
+
+    Args:
+        V: FE space.
+        nodes: Enriched blocked local dofs (owned and ghost), the same set on every rank that
+            holds the node.
+        nfun: Functions per node.
+
+    Returns:
+        The map (global index = nfun * node index in the node sub-map + l) and the FE node of
+        every local node-map entry (owned, then ghost).
+    """
+    imFE = V.dofmap.index_map
+    nodes = np.unique(np.asarray(nodes, dtype=np.int32))
+    im_nodes, sub2parent = dolfinx.cpp.common.create_sub_index_map(imFE, nodes, False)
+    sub2parent = np.asarray(sub2parent, dtype=np.int32)
+    if nfun == 1:
+        return im_nodes, sub2parent
+    ghosts = np.asarray(im_nodes.ghosts, dtype=np.int64)
+    owners = np.asarray(im_nodes.owners, dtype=np.int32)
+    gl = (ghosts[:, None] * nfun + np.arange(nfun)).ravel()
+    im = dolfinx.cpp.common.IndexMap(
+        imFE.comm, im_nodes.size_local * nfun, gl, np.repeat(owners, nfun), _TAG
+    )
+    return im, sub2parent
+
+
+class _NodeEnrichment(Enrichment):
+    """Shared machinery: ``nfun`` functions :math:`N_J (F_l - F_l(x_J))` per enriched node."""
+
+    nfun: int = 1
+    rule_priority: int = 1
+
+    def _bind_nodes(self, V: fem.FunctionSpace, nodes: npt.NDArray[np.int32]) -> None:
+        self.V = V
+        msh = V.mesh
+        tdim = msh.topology.dim
+        self.index_map, self._nodes = _node_enrichment_map(V, nodes, self.nfun)
+        nloc = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
+        node_id = -np.ones(nloc, dtype=np.int64)
+        node_id[self._nodes] = np.arange(len(self._nodes))
+        ncells = msh.topology.index_map(tdim).size_local
+        dm = V.dofmap.list[:ncells]
+        table = node_id[dm]  # (ncells, ndofs): node-map index of each cell node, or -1
+        active = (table >= 0).any(axis=1)
+        self.cells = np.flatnonzero(active).astype(np.int32)
+        self._cell_row = -np.ones(ncells, dtype=np.int64)
+        self._cell_row[self.cells] = np.arange(len(self.cells))
+        self._table = table[active]
+        self._dof_x = V.tabulate_dof_coordinates()[:, : msh.geometry.dim]
+
+    def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+        """Enrichment dofs (nc, ndofs*nfun) per cell, column j*nfun+l for cell node j."""
+        t = self._table[self._cell_row[cells]]
+        d = t[:, :, None] * self.nfun + np.arange(self.nfun)
+        return np.where(t[:, :, None] >= 0, d, -1).reshape(len(cells), -1).astype(np.int32)
+
+    def quadrature_rule(self) -> QuadratureRule:
+        """Default rule on enriched cells that no special rule claims."""
+        return enriched_rule(self.V.mesh.topology.cell_name(), 1)
+
+    def _functions(self, x: npt.NDArray[np.float64]):
+        """F (n, nfun) and grad F (n, nfun, gdim) at physical points x (n, gdim)."""
+        raise NotImplementedError
+
+    def _node_values(self, xn: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """F at the FE nodes (n, nfun) (the shift of the shifted enrichment)."""
+        return self._functions(xn)[0]
+
+    def tabulate(
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+    ) -> EnrichmentTable:
+        r"""Values and gradients of :math:`N_J (F_l - F_l(x_J))` on ``cells`` at ``X``."""
+        V, msh = self.V, self.V.mesh
+        gdim = msh.geometry.dim
+        nc = len(cells)
+        x = cell_geometry(msh, cells, X)[0]
+        nq = x.shape[1]
+        N, dN = tabulate_basis(V, cells, X)
+        N = np.broadcast_to(N, dN.shape[:3])
+        F, dF = self._functions(x.reshape(-1, gdim))
+        F = F.reshape(nc, nq, self.nfun)
+        dF = dF.reshape(nc, nq, self.nfun, gdim)
+        xn = self._dof_x[V.dofmap.list[cells]]
+        Fn = self._node_values(xn.reshape(-1, gdim)).reshape(nc, -1, self.nfun)
+        shift = F[:, :, None, :] - Fn[:, None, :, :]  # (nc, nq, ndofs, nfun)
+        psi = N[..., None] * shift
+        dpsi = dN[:, :, :, None, :] * shift[..., None] + N[..., None, None] * dF[:, :, None]
+        dofs = self.cell_dofs(cells)
+        psi = psi.reshape(nc, nq, -1)
+        dpsi = dpsi.reshape(nc, nq, -1, gdim)
+        on = (dofs >= 0).astype(np.float64)  # columns of non-enriched cell nodes are zero
+        psi *= on[:, None, :]
+        dpsi *= on[:, None, :, None]
+        return EnrichmentTable(dofs, psi, dpsi)
+
+
+class Heaviside(_NodeEnrichment):
+    r"""Shifted Heaviside enrichment of the nodes whose support the crack cuts (seed eq. 47).
+
+    Args:
+        crack: The crack geometry.
+        min_fraction: Nodes whose support is cut with a smaller side than this fraction of the
+            support area are not enriched (their function is nearly zero: they only spoil the
+            conditioning; the FE space already represents the field there to that accuracy).
+        degree: Gauss degree on each sub-triangle of a cut cell.
+    """
+
+    nfun = 1
+    rule_priority = 1
+
+    def __init__(self, crack, min_fraction: float = 1e-4, degree: int = 4):
+        self.crack = crack
+        self.min_fraction = float(min_fraction)
+        self.degree = int(degree)
+
+    def setup(self, V: fem.FunctionSpace) -> None:
+        """Attach one dof per component to every node with a cut support."""
+        nodes = self.crack.heaviside_nodes(V, min_fraction=self.min_fraction)
+        self._bind_nodes(V, nodes)
+
+    def _functions(self, x):
+        phi = self.crack.signed_distance(x)
+        H = np.where(phi >= 0.0, 1.0, -1.0)
+        return H[:, None], np.zeros((len(x), 1, x.shape[1]))
+
+    def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
+        """Cut cells are split along the crack into sub-triangles."""
+        from .cutquad import split_cells
+
+        cut = np.intersect1d(cells, self.crack.cut_cells(self.V.mesh))
+        if len(cut) == 0:
+            return []
+        r = split_cells(self.V.mesh, cut.astype(np.int32), self.crack, degree=self.degree)
+        return [(r.cells, r.X, r.w)]
+
+
+class CrackTip(_NodeEnrichment):
+    r"""The four branch functions of seed eq. (34) on the nodes near a crack tip.
+
+    Args:
+        crack: The crack geometry (every tip inside the domain is enriched).
+        radius: Geometric zone: all nodes within ``radius`` of the tip (optimal rates); None for
+            the topological zone (the nodes of the cell containing the tip).
+        n_radial: Radial Gauss points of the almost-polar rule in tip cells.
+        n_angular: Angular Gauss points per sub-triangle of tip cells.
+    """
+
+    nfun = 4
+    rule_priority = 2
+
+    def __init__(self, crack, radius: float | None = None, n_radial: int = 8, n_angular: int = 8):
+        self.crack = crack
+        self.radius = radius
+        self.n_radial = int(n_radial)
+        self.n_angular = int(n_angular)
+
+    def setup(self, V: fem.FunctionSpace) -> None:
+        """Attach four dofs per component to the tip nodes of every tip."""
+        from .williams import branch_functions, branch_gradients  # noqa: F401
+
+        self._tips = self.crack.tips(V.mesh)
+        if len(self._tips) != 1:
+            raise NotImplementedError("CrackTip enriches a crack with exactly one interior tip")
+        self._tip = self._tips[0]
+        nodes = self.crack.tip_nodes(V, radius=self.radius)
+        self._bind_nodes(V, nodes)
+
+    def _functions(self, x):
+        from .williams import branch_functions, branch_gradients
+
+        t = self._tip
+        return (
+            branch_functions(x, t.position, t.direction),
+            branch_gradients(x, t.position, t.direction),
+        )
+
+    def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
+        """Almost-polar rule in the tip cell, sub-triangles in cut cells of the zone."""
+        from .cutquad import split_cells, tip_rule
+
+        msh = self.V.mesh
+        out = []
+        tipc = np.intersect1d(cells, self.crack.tip_cells(msh, self._tip))
+        if len(tipc):
+            r = tip_rule(msh, tipc.astype(np.int32), self._tip, self.n_radial, self.n_angular)
+            out.append((r.cells, r.X, r.w))
+        cut = np.setdiff1d(np.intersect1d(cells, self.crack.cut_cells(msh)), tipc)
+        if len(cut):
+            r = split_cells(msh, cut.astype(np.int32), self.crack, degree=6)
+            out.append((r.cells, r.X, r.w))
+        return out
