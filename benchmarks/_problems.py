@@ -318,7 +318,7 @@ def table(rows: list[dict], cols: list[str], fmt: dict | None = None) -> str:
     fmt = fmt or {}
 
     def f(c, v):
-        if c in fmt:
+        if c in fmt and isinstance(v, (int, float)):
             return format(v, fmt[c])
         if isinstance(v, float):
             return f"{v:.4g}"

@@ -37,6 +37,7 @@ import _problems as P  # first: BLAS threads, dolfinx_meshfree before dolfinx
 _ = P  # (a statement: keeps isort from moving the import above below numpy)
 
 import gc
+import itertools
 import os
 import time
 
@@ -116,7 +117,7 @@ def best(fn, repeat: int) -> dict:
 
 
 def add_rates(rows: list[dict], key: str) -> None:
-    for a, b in zip(rows, rows[1:]):
+    for a, b in itertools.pairwise(rows):
         b[f"rate_{key}"] = float(np.log(a[key] / b[key]) / np.log(b["n"] / a["n"]))
 
 
@@ -211,7 +212,7 @@ def plot_quadrature(rows: list[dict]) -> None:
         ax[0].annotate(f"{last.get('rate_H1', float('nan')):.2f}", (last["n"], last["H1"]),
                        fontsize=7, textcoords="offset points", xytext=(4, 0))
     n = np.array(NS_QUAD, dtype=float)
-    ref = [r for r in rows if r["rule"].startswith("default")][0]["H1"]
+    ref = next(r for r in rows if r["rule"].startswith("default"))["H1"]
     ax[0].loglog(n, ref * (n / n[0]) ** -2.0, "k:", label="slope 2")
     ax[0].set_xlabel("n (cells per side)")
     ax[0].set_ylabel("H1 seminorm error (labels: rate 32 -> 64)")

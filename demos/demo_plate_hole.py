@@ -71,10 +71,6 @@ H, H_HOLE = (0.8, 0.4) if QUICK else (0.5, 0.25)  # coarse FE mesh sizes (far, a
 RING = 2.4 * A  # particles where r < RING
 SPACING = H_HOLE / 2.5
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-# Work-around (library issue, see the report): a few particles at the edge of the cloud get
-# enrichment functions that vanish (to round-off) on every quadrature point, which leaves zero
-# rows/columns in the matrix. MUMPS' null-pivot detection (ICNTL 24) solves through them.
-DIRECT_NULL_PIVOTS = DIRECT | {"mat_mumps_icntl_24": 1, "mat_mumps_cntl_3": 1e-12}
 
 
 # --- Kirsch solution (numpy: Dirichlet data, errors, plots) ---------------------------------------
@@ -190,7 +186,7 @@ particles = dmf.sprinkle(msh, SPACING, where=lambda x: np.hypot(x[0], x[1]) < RI
 rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
 W = dmf.EnrichedSpace(V, [rk])
 problem = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="enr_",
-                            petsc_options=DIRECT_NULL_PIVOTS,
+                            petsc_options=DIRECT,
                             dirichlet_values=[u_exact, u_exact])
 uh = problem.solve()
 elapsed = time.perf_counter() - t0

@@ -130,12 +130,10 @@ particles = dmf.sprinkle(msh, spacing, where=lambda x: np.hypot(x[0], x[1]) < R_
                          pattern="cells", jitter=0.2, seed=4)
 rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=3.0)
 W = dmf.EnrichedSpace(V, [rk])
-# Nitsche penalty: the library scales it by gamma / (cell diameter), but at the corner the
-# particles are ~20x finer than the cells, so the default gamma = 50 is too weak there (the
-# H1 error near the corner then grows instead of shrinking on coarse meshes); 500 is robust.
+# The Nitsche penalty on Gamma_D scales with the finest particle spacing on each boundary cell,
+# so the graded cloud (particles ~20x finer than the cells at the corner) needs no tuning.
 problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
-                            petsc_options=DIRECT, dirichlet_values=[u_exact],
-                            nitsche_penalty=500.0)
+                            petsc_options=DIRECT, dirichlet_values=[u_exact])
 uh = problem.solve()
 elapsed = time.perf_counter() - t0
 err = dmf.error_norms(uh, u_exact, grad_exact)

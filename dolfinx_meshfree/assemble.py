@@ -116,9 +116,11 @@ class EnrichedAssembler:
         self._nfl = (im.size_local + im.num_ghosts) * bs
         self._bc_mask = np.zeros(self._nfl, dtype=bool)
         self._g = np.zeros(self._nfl)
-        for bc in self.bcs:
+        self._bc_index = -np.ones(self._nfl, dtype=np.int64)  # first bc constraining a dof
+        for i, bc in enumerate(self.bcs):
             dofs = bc.dof_indices()[0]
             self._bc_mask[dofs] = True
+            self._bc_index[dofs] = np.where(self._bc_index[dofs] < 0, i, self._bc_index[dofs])
             bc.set(self._g)
         self._pivot_mask = np.zeros((W.im_enr.size_local + W.im_enr.num_ghosts) * bs, dtype=bool)
         if W.null_space is not None:
@@ -181,7 +183,9 @@ class EnrichedAssembler:
         d = self.V.dofmap.list[cells][np.arange(len(cells))[:, None], clos[lf]]
         bs = self.W.bs
         comp = np.stack([self._bc_mask[d * bs + c].all(axis=1) for c in range(bs)], axis=1)
+        which = np.stack([self._bc_index[d[:, 0] * bs + c] for c in range(bs)], axis=1)
         keep = comp.any(axis=1)
+        self._nitsche_bc = np.where(comp, which, -1)[keep]  # bc of each facet and component
         return cells[keep], lf[keep], comp[keep].astype(np.float64)
 
     # -- element kernels --------------------------------------------------------------------
@@ -529,7 +533,7 @@ class EnrichedAssembler:
             Dgt = D[:, :, :, bs:].reshape(nc, nq, -1, bs, gdim)
             Ts = np.einsum("cqd,cqaed->cqea", n, Dgt)  # t*(v) = Ts xi(v)
             kap = np.abs(np.diagonal(D[:, :, bs:, bs:], axis1=2, axis2=3)).max(axis=2)
-            beta = gamma * kap / cell_diameters(msh, c)[:, None]
+            beta = gamma * kap / self._nitsche_length(c)[:, None]
             XiF, XiE, edofs = self._tables(c, X)
             Xi = np.concatenate([XiF, XiE], axis=3)
             Vv = Xi[:, :, :bs, :]
@@ -550,7 +554,7 @@ class EnrichedAssembler:
                 blk["EF"] = K[:, nF:, :nF]
                 blk["EE"] = K[:, nF:, nF:]
             if vector:
-                g = self._nitsche_values(c, X, x)
+                g = self._nitsche_values(c, X, x, self._nitsche_bc[s])
                 Pg = P[:, None, :] * g
                 rhs = -np.einsum("cqai,cqa->ci", Tsv, wq[:, :, None] * Pg) + np.einsum(
                     "cqai,cqa->ci", PV, (wq * beta)[:, :, None] * Pg
@@ -559,20 +563,50 @@ class EnrichedAssembler:
                 blk["bE"] = rhs[:, nF:]
             yield blk
 
-    def _nitsche_values(self, cells, X, x):
-        """Dirichlet data at facet points: exact callables if given, else the bc values."""
+    def _nitsche_length(self, cells):
+        """Length h of the Nitsche penalty: the cell diameter, or less for finer enrichment.
+
+        The inverse inequality behind the penalty scales with the finest function on the
+        cell; with particles finer than the cells (graded clouds) that is √d times the
+        smallest particle spacing.
+        """
+        h = cell_diameters(self.V.mesh, cells)
+        d = self.V.mesh.geometry.dim
+        for e in self.W.enrichments:
+            hs = e.length_scale(cells)
+            if hs is not None:
+                h = np.minimum(h, np.sqrt(d) * hs)
+        return h
+
+    def _nitsche_values(self, cells, X, x, which):
+        """Dirichlet data at facet points, per component from the bc that constrains it.
+
+        Components whose bc has an exact callable in ``NitscheData.values`` use it (it returns
+        all ``bs`` components, of which the constrained ones are taken); the others use the
+        bc's own values interpolated with the FE basis.
+        """
         bs = self.W.bs
         N, _ = tabulate_basis(self.V, cells, X)
         N = np.broadcast_to(N, (*X.shape[:2], N.shape[-1]))
         gl = self._g[self._fe_dofs(cells)].reshape(len(cells), -1, bs)  # (nc, ndofs, bs)
         g = np.einsum("cqj,cjb->cqb", N, gl)
         vals = self.nitsche.values
-        if vals is not None:
-            fn = [v for v in vals if v is not None]
-            if fn:
-                pts = x.reshape(-1, x.shape[-1]).T
-                gv = np.asarray(fn[0](pts), dtype=np.float64).reshape(bs, -1).T
-                g = gv.reshape(*x.shape[:2], bs)
+        if vals is None:
+            return g
+        if len(vals) != len(self.bcs):
+            raise ValueError(
+                f"dirichlet_values has {len(vals)} entries for {len(self.bcs)} bcs: give one "
+                "callable (or None) per bc, in the order of `bcs`."
+            )
+        for i, fn in enumerate(vals):
+            sel = which == i  # (nc, bs)
+            if fn is None or not sel.any():
+                continue
+            rows = np.flatnonzero(sel.any(axis=1))
+            pts = x[rows].reshape(-1, x.shape[-1]).T
+            gv = np.asarray(fn(pts), dtype=np.float64).reshape(bs, -1).T
+            gv = gv.reshape(len(rows), x.shape[1], bs)
+            g[rows] = np.where(sel[rows][:, None, :], gv, g[rows])
         return g
 
     # -- vector -----------------------------------------------------------------------------

@@ -88,6 +88,14 @@ class Enrichment:
         """Local indices (nc, k) of the functions non-zero on ``cells`` (no tabulation)."""
         raise NotImplementedError
 
+    def dof_coordinates(self) -> npt.NDArray[np.float64] | None:
+        """A point per local function (owned then ghost), e.g. its particle; None if none."""
+        return None
+
+    def length_scale(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.float64] | None:
+        """Resolution of the enrichment on ``cells`` (None: that of the cells)."""
+        return None
+
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
         """Per-cell rules ``(cells, X (nc,nq,tdim), w (nc,nq))`` this enrichment needs, if any."""
         return []
@@ -194,27 +202,115 @@ class RKEnrichment(Enrichment):
             cand = -np.ones((ncells, 1), dtype=np.int64)
         # exact test: the support ball meets the cell
         cand = self._filter_by_distance(msh, owned, cand)
-        has = (cand >= 0).any(axis=1)
 
-        # Cells whose RK moment matrix is regular at the FE nodes and the centroid
-        capable = np.zeros(ncells, dtype=bool)
-        test_cells = owned[has]
         dof_x = V.tabulate_dof_coordinates()[:, :gdim]
-        if len(test_cells):
-            scalar_dofs = V.dofmap.list[test_cells]
-            pts = np.concatenate([dof_x[scalar_dofs], centres[test_cells, None]], axis=1)
-            ok = self._rk.evaluate(pts, cand[test_cells], derivatives=0, on_singular="mask").ok
-            capable[test_cells] = ok.all(axis=1)
-
-        # Ramp indicator r_v on the P1 vertex space: 1 where no adjacent cell is incapable
+        covers = bool(getattr(self.particles, "covers_mesh", False))
         V1 = fem.functionspace(msh, ("Lagrange", 1))
         d1 = V1.dofmap.list[:ncells]
-        r = _vertex_all(V1, d1, capable)
-        self._V1, self._r = V1, r
+        ghosts = np.asarray(halo.global_index[n_own:], dtype=np.int64)
+        owners = np.asarray(halo.owner[n_own:], dtype=np.int32)
+        im0 = dolfinx.cpp.common.IndexMap(comm, n_own, ghosts, owners, _TAG)
+        vec = dolfinx.la.vector(im0, 1)
+        # The ramp and the active cells come from the cells whose moment matrix is regular.
+        r, active = self._regular_cells(msh, V, V1, d1, cand, centres, dof_x, covers)
+        full = np.zeros(ncells, dtype=bool)
+        full[active] = r[d1][active].min(axis=1) > 0.0
+        # The dofs are the particles whose support meets a fully enriched cell (on any rank):
+        # these are all the functions the reproduction in such a cell needs (eq. 44). A particle
+        # touching only blend cells is scaled by a small ramp there, nearly zero, and would
+        # leave a (near-)singular row; it is not a dof, but it stays in the moment matrices, so
+        # the RK functions of the others do not change.
+        used = np.zeros(len(self._x), dtype=np.float64)
+        used[cand[(cand >= 0) & full[:, None]]] = 1.0
+        # ... and, for thin clouds without fully enriched cells, the particles whose support
+        # holds a vertex where the ramp is 1.
+        ac = np.flatnonzero(active)
+        if len(ac):
+            xv = V1.tabulate_dof_coordinates()[d1[ac], :gdim]
+            ca = cand[ac]
+            xp = self._x[np.maximum(ca, 0)]
+            d2v = ((xp[:, :, None, :] - xv[:, None, :, :]) ** 2).sum(axis=-1)
+            hit = (d2v < self._rk.radii[np.maximum(ca, 0)][..., None] ** 2) & (r[d1[ac]] > 0)[
+                :, None, :
+            ]
+            sel = (ca >= 0) & hit.any(axis=2)
+            used[ca[sel]] = 1.0
+        vec.array[:] = used
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        vec.array[:n_own] = vec.array[:n_own] > 0.0
+        vec.scatter_forward()
+        alive = vec.array > 0.0
+        self._V1, self._r, self._full = V1, r, full
+        self.cells = owned[active]
+        keep_own = alive[:n_own]
+        n_new = int(keep_own.sum())
+        if comm.allreduce(n_new) == 0:
+            raise SingularMomentMatrixError(
+                "No RK particle reaches a fully enriched cell: the particle cloud is too small "
+                f"for order {self.order} with support {self.support} spacings. Sprinkle over a "
+                "larger region, increase `support`, or lower `order`.",
+                np.zeros((0, gdim)), np.zeros(0, np.int64), np.zeros(0),
+            )
+        off = comm.exscan(n_new) if comm.size > 1 else 0
+        off = 0 if off is None else off
+        newg = -np.ones(n_own, dtype=np.float64)
+        newg[keep_own] = off + np.arange(n_new)
+        vec.array[:n_own] = newg
+        vec.scatter_forward()
+        new_global = vec.array.copy()
+        act_cand = cand[active]
+        in_use = np.zeros(len(self._x), dtype=bool)
+        in_use[act_cand[act_cand >= 0]] = True
+        keep_ghost = in_use[n_own:] & (new_global[n_own:] >= 0)
+        self.index_map = dolfinx.cpp.common.IndexMap(
+            comm, n_new,
+            new_global[n_own:][keep_ghost].astype(np.int64), owners[keep_ghost], _TAG,
+        )
+        old_to_new = -np.ones(len(self._x) + 1, dtype=np.int64)  # last entry: padding -1
+        old_own = np.flatnonzero(keep_own)
+        old_to_new[old_own] = np.arange(n_new)
+        old_gh = n_own + np.flatnonzero(keep_ghost)
+        old_to_new[old_gh] = n_new + np.arange(len(old_gh))
+        self._local_to_halo = np.concatenate([old_own, old_gh]).astype(np.int64)
+        # candidate tables on active cells: every candidate enters the moment matrix; the
+        # particles that are not dofs have dof -1 (tabulated, then ignored)
+        ac = act_cand.copy()
+        order = np.argsort(ac < 0, axis=1, kind="stable")
+        ac = np.take_along_axis(ac, order, axis=1)
+        k = max(int((ac >= 0).sum(axis=1).max(initial=0)), 1)
+        ac = ac[:, :k]
+        self._cell_row = -np.ones(ncells, dtype=np.int64)
+        self._cell_row[self.cells] = np.arange(len(self.cells))
+        self._cand_halo = ac
+        self._cand_dofs = old_to_new[np.where(ac >= 0, ac, -1)].astype(np.int32)
+        self._dof_x = dof_x
+        # diagnostics
+        self.num_blend_cells = int(comm.allreduce(int(active.sum() - self._full.sum())))
+        self.num_active_cells = int(comm.allreduce(int(active.sum())))
+        self.num_dropped = int(comm.allreduce(int(n_own - n_new)))
 
-        # Where the particles were meant to cover the whole mesh, every cell must have a regular
-        # moment matrix: a failure there is a wrong support or order, not the edge of a cloud.
-        covers = bool(getattr(self.particles, "covers_mesh", False))
+    def _regular_cells(self, msh, V, V1, d1, cand, centres, dof_x, covers):
+        """The ramp r_v and the active cells, from the cells with a regular moment matrix.
+
+        A cell is regular if the moment matrix is regular at its FE nodes and centroid (and, at
+        the edge of a partial cloud, at its quadrature points, tested on the active cells until
+        the ramp is stable). ``r_v = 1`` at vertices all of whose cells are regular.
+        """
+        comm = msh.comm
+        gdim = msh.geometry.dim
+        ncells = len(centres)
+        owned = np.arange(ncells, dtype=np.int32)
+        has = (cand >= 0).any(axis=1)
+        capable = np.zeros(ncells, dtype=bool)
+        test_cells = owned[has]
+        if len(test_cells):
+            pts = np.concatenate(
+                [dof_x[V.dofmap.list[test_cells]], centres[test_cells, None]], axis=1
+            )
+            ok = self._rk.evaluate(pts, cand[test_cells], derivatives=0, on_singular="mask").ok
+            capable[test_cells] = ok.all(axis=1)
+        # Where the particles were meant to cover the whole mesh, every cell must be regular:
+        # a failure there is a wrong support or order, not the edge of a cloud.
         bad = np.flatnonzero(~capable) if covers else np.zeros(0, np.int64)
         nbad = comm.allreduce(len(bad))
         ncap = comm.allreduce(int(capable.sum()))
@@ -229,60 +325,37 @@ class RKEnrichment(Enrichment):
                 + ". Increase `support`, lower `order`, or add particles.",
                 np.zeros((0, gdim)), np.zeros(0, np.int64), np.zeros(0),
             )
-        rc = r[d1]
-        active = rc.max(axis=1) > 0.0
-        self._full = np.zeros(ncells, dtype=bool)
-        self._full[active] = rc[active].min(axis=1) > 0.0
-        self.cells = owned[active]
+        Xq = self.quadrature_rule().points
+        for _ in range(4):
+            r = _vertex_all(V1, d1, capable)
+            active = r[d1].max(axis=1) > 0.0
+            if covers:
+                break
+            chk = owned[active]
+            failed = np.zeros(0, np.int64)
+            if len(chk):
+                xq = cell_geometry(msh, chk, Xq)[0]
+                okq = self._rk.evaluate(xq, cand[chk], derivatives=0, on_singular="mask").ok
+                failed = chk[~okq.all(axis=1)]
+            if comm.allreduce(len(failed)) == 0:
+                break
+            capable[failed] = False
+        return r, active
 
-        # Keep only the particles that are non-zero on some active cell (of any rank)
-        used = np.zeros(len(self._x), dtype=np.float64)
-        act_cand = cand[active]
-        used[act_cand[act_cand >= 0]] = 1.0
-        ghosts = np.asarray(halo.global_index[n_own:], dtype=np.int64)
-        owners = np.asarray(halo.owner[n_own:], dtype=np.int32)
-        im0 = dolfinx.cpp.common.IndexMap(comm, n_own, ghosts, owners, _TAG)
-        vec = dolfinx.la.vector(im0, 1)
-        vec.array[:] = used
-        vec.scatter_reverse(dolfinx.la.InsertMode.add)
-        keep_own = vec.array[:n_own] > 0.0
-        n_new = int(keep_own.sum())
-        off = comm.exscan(n_new) if comm.size > 1 else 0
-        off = 0 if off is None else off
-        newg = -np.ones(n_own, dtype=np.float64)
-        newg[keep_own] = off + np.arange(n_new)
-        vec.array[:n_own] = newg
-        vec.scatter_forward()
-        new_global = vec.array.copy()
-        keep_ghost = used[n_own:] > 0.0
-        if np.any(new_global[n_own:][keep_ghost] < 0):
-            raise RuntimeError("Inconsistent particle ownership in the RK halo exchange.")
-        self.index_map = dolfinx.cpp.common.IndexMap(
-            comm, n_new,
-            new_global[n_own:][keep_ghost].astype(np.int64), owners[keep_ghost], _TAG,
+    def _distances(
+        self, msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], cand: npt.NDArray[np.int64]
+    ) -> npt.NDArray[np.float64]:
+        """Squared distances (nc, k) from each candidate particle to the cell (inf if padded)."""
+        d2 = np.full(cand.shape, np.inf)
+        rows, cols = np.nonzero(cand >= 0)
+        if len(rows) == 0:
+            return d2
+        p = np.zeros((len(rows), 3))
+        p[:, : self._x.shape[1]] = self._x[cand[rows, cols]]
+        d2[rows, cols] = dolfinx.geometry.squared_distance(
+            msh, msh.topology.dim, cells[rows].astype(np.int32), p
         )
-        old_to_new = -np.ones(len(self._x) + 1, dtype=np.int64)  # last entry: padding -1
-        old_own = np.flatnonzero(keep_own)
-        old_to_new[old_own] = np.arange(n_new)
-        old_gh = n_own + np.flatnonzero(keep_ghost)
-        old_to_new[old_gh] = n_new + np.arange(len(old_gh))
-        self._local_to_halo = np.concatenate([old_own, old_gh]).astype(np.int64)
-        # candidate tables on active cells, in the new local numbering, compacted
-        ac = act_cand.copy()
-        new = old_to_new[np.where(ac >= 0, ac, -1)]
-        order = np.argsort(new < 0, axis=1, kind="stable")
-        new = np.take_along_axis(new, order, axis=1)
-        ac = np.take_along_axis(ac, order, axis=1)
-        k = int((new >= 0).sum(axis=1).max(initial=0))
-        k = max(k, 1)
-        self._cell_row = -np.ones(ncells, dtype=np.int64)
-        self._cell_row[self.cells] = np.arange(len(self.cells))
-        self._cand_dofs = new[:, :k].astype(np.int32)
-        self._cand_halo = np.where(self._cand_dofs >= 0, ac[:, :k], -1)
-        self._dof_x = dof_x
-        # diagnostics
-        self.num_blend_cells = int(comm.allreduce(int(active.sum() - self._full.sum())))
-        self.num_active_cells = int(comm.allreduce(int(active.sum())))
+        return d2
 
     def _filter_by_distance(
         self, msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], cand: npt.NDArray[np.int64]
@@ -290,21 +363,11 @@ class RKEnrichment(Enrichment):
         """Drop candidates whose support ball does not meet the cell (exact point-cell distance)."""
         if cand.size == 0 or self._rk is None:
             return cand
-        rows, cols = np.nonzero(cand >= 0)
-        if len(rows) == 0:
-            return cand
-        tdim = msh.topology.dim
-        p = np.zeros((len(rows), 3))
-        pid = cand[rows, cols]
-        p[:, : self._x.shape[1]] = self._x[pid]
-        d2 = dolfinx.geometry.squared_distance(msh, tdim, cells[rows].astype(np.int32), p)
-        radii = self._rk.radii[pid]
+        d2 = self._distances(msh, cells, cand)
+        radii = self._rk.radii[np.maximum(cand, 0)]
         if self.shape == "tensor":
             radii = radii * np.sqrt(self._x.shape[1])
-        out = cand.copy()
-        drop = d2 >= radii**2
-        out[rows[drop], cols[drop]] = -1
-        return out
+        return np.where(d2 < radii**2, cand, -1)
 
     # -- evaluation -------------------------------------------------------------------------
     def quadrature_rule(self) -> QuadratureRule:
@@ -350,6 +413,20 @@ class RKEnrichment(Enrichment):
             psi[ramp] = R[..., None] * p
         del gdim
         return EnrichmentTable(dofs, psi, dpsi)
+
+    def dof_coordinates(self) -> npt.NDArray[np.float64]:
+        """Particle coordinates of the local functions (owned then ghost)."""
+        return self._x[self._local_to_halo]
+
+    def length_scale(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.float64]:
+        """Smallest particle spacing among the functions on each cell (inf if none)."""
+        rows = self._cell_row[cells]
+        out = np.full(len(cells), np.inf)
+        ok = rows >= 0
+        c = self._cand_halo[rows[ok]]
+        h = np.where(c >= 0, self._rk.radii[np.maximum(c, 0)] / self.support, np.inf)
+        out[ok] = h.min(axis=1)
+        return out
 
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """Local indices (nc, k) of the functions non-zero on active ``cells``, -1 padded."""

@@ -49,19 +49,25 @@ def select_pivots(
     comm: MPI.Comm,
     Z_owned: npt.NDArray[np.float64],
     global_offset: int,
+    keys: npt.NDArray[np.float64] | None = None,
     rtol: float = 1e-8,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
     """Choose rows of a row-distributed matrix forming a well-conditioned square sub-matrix.
 
-    Gaussian elimination with complete pivoting, distributed over rows: at every step the
-    entry of largest magnitude among the remaining columns is found with one ``allreduce``,
-    its row is broadcast from its owner and eliminated from the other columns. Only m rows of
-    length m travel, whatever the number of rows.
+    Gaussian elimination with complete pivoting, distributed over rows: at every step each rank
+    proposes its entry of largest magnitude among the remaining columns, the proposals (one
+    small tuple per rank) are all-gathered and the same winner is picked everywhere; its row
+    is broadcast and eliminated from the other columns. Only m rows of length m travel.
+
+    Ties (equal magnitudes to 1e-9, e.g. the constant polynomial) are broken by ``keys`` (e.g.
+    the coordinates of the function, then its component), so the chosen rows do not depend on
+    the partition or the numbering.
 
     Args:
         comm: Communicator.
         Z_owned: (n_owned, m) owned rows.
         global_offset: Global index of the first owned row.
+        keys: (n_owned, nk) tie-breaking keys, smaller first (default: the global row index).
         rtol: Pivots below ``rtol`` times the first pivot end the elimination (the columns are
             linearly dependent on the remaining ones).
 
@@ -70,28 +76,37 @@ def select_pivots(
         (independent columns; fewer than m if Z is rank deficient).
     """
     Z = np.array(Z_owned, dtype=np.float64, copy=True)
-    m = Z.shape[1]
+    n, m = Z.shape
+    if keys is None:
+        keys = (global_offset + np.arange(n, dtype=np.float64))[:, None]
+    keys = np.asarray(keys, dtype=np.float64).reshape(n, -1)
+    scale = comm.allreduce(float(np.abs(Z).max(initial=0.0)), op=MPI.MAX)
     free = np.ones(m, dtype=bool)
     rows, cols = [], []
     first = None
     for _ in range(m):
-        A = np.abs(Z[:, free]) if Z.shape[0] else np.zeros((0, int(free.sum())))
-        if A.size:
-            i, jj = np.unravel_index(int(np.argmax(A)), A.shape)
-            best = float(A[i, jj])
-        else:
-            i, jj, best = 0, 0, -1.0
-        val, owner = comm.allreduce((best, comm.rank), op=MPI.MAXLOC)
+        prop = None
+        if n:
+            A = np.abs(Z[:, free])
+            q = np.round(A / max(scale, 1e-300), 9)
+            best = q.max()
+            ii, jj = np.nonzero(q == best)
+            fc = np.flatnonzero(free)[jj]
+            order = np.lexsort((fc, *keys[ii].T[::-1]))
+            i, j = int(ii[order[0]]), int(fc[order[0]])
+            prop = (float(best), tuple(keys[i]), j, comm.rank, i)
+        props = [p for p in comm.allgather(prop) if p is not None]
+        if not props:
+            break
+        best = max(p[0] for p in props)
+        win = min((p for p in props if p[0] == best), key=lambda p: (p[1], p[2]))
+        val, _, j, owner, i = win
         if first is None:
             first = val
         if val <= rtol * max(first, 1e-300):
             break
-        if comm.rank == owner:
-            j = int(np.flatnonzero(free)[jj])
-            msg = (int(global_offset + i), j, Z[i].copy())
-        else:
-            msg = None
-        gi, j, row = comm.bcast(msg, root=owner)
+        msg = (int(global_offset + i), Z[i].copy()) if comm.rank == owner else None
+        gi, row = comm.bcast(msg, root=owner)
         rows.append(gi)
         cols.append(j)
         # eliminate column j's contribution from the other free columns

@@ -181,7 +181,17 @@ class EnrichedSpace:
             Zu[c::bs, c * m : (c + 1) * m] = Zs
         n_own = self.im_enr.size_local * bs
         off = self.im_enr.local_range[0] * bs
-        rows, keep = select_pivots(comm, Zu[:n_own], off)
+        # tie-breaking keys: coordinates of the function, enrichment index, component
+        gdim = self.mesh.geometry.dim
+        kx = np.full((n_local, gdim + 1), np.inf)
+        for j, (e, lmap) in enumerate(zip(self.enrichments, self._enr_maps)):
+            xe = e.dof_coordinates()
+            if xe is not None:
+                kx[lmap, :gdim] = xe
+                kx[lmap, gdim] = j
+        keys = np.concatenate([np.repeat(kx, bs, axis=0), np.tile(np.arange(bs), n_local)[:, None]],
+                              axis=1)
+        rows, keep = select_pivots(comm, Zu[:n_own], off, keys=keys[:n_own])
         Zu = Zu[:, np.sort(keep)]
         ghosts = np.asarray(self.im_enr.ghosts, dtype=np.int64)
         glob = np.concatenate(

@@ -1,4 +1,4 @@
-r"""Exact LEFM crack fields (isotropic, 2D): Williams near-tip fields, branch functions, Westergaard.
+r"""Exact 2D isotropic LEFM crack fields: Williams near-tip fields, branch functions, Westergaard.
 
 Everything is built on the Kolosov–Muskhelishvili representation with two holomorphic
 potentials :math:`\varphi(z), \psi(z)` of :math:`z = x_1 + i x_2` (a local frame),
@@ -112,9 +112,10 @@ def shear_modulus(E: float, nu: float) -> float:
 
 
 def hooke(grad: npt.ArrayLike, E: float, nu: float, plane: str = "strain") -> Array:
-    r"""In-plane isotropic Hooke law :math:`\sigma = \lambda^* \operatorname{tr}\varepsilon\, I +
-    2\mu\varepsilon`, :math:`\varepsilon = \operatorname{sym} \nabla u`.
+    r"""In-plane isotropic Hooke law.
 
+    :math:`\sigma = \lambda^* \operatorname{tr}\varepsilon\, I + 2\mu\varepsilon`,
+    :math:`\varepsilon = \operatorname{sym} \nabla u`, with
     :math:`\lambda^* = \lambda = 2\mu\nu/(1 - 2\nu)` in plane strain and
     :math:`\lambda^* = 2\mu\nu/(1-\nu)` in plane stress (:math:`\sigma_{33} = 0`).
 
@@ -153,8 +154,11 @@ def _local(x: npt.ArrayLike, tip: npt.ArrayLike, direction: npt.ArrayLike):
     """``(z, R)``: local complex coordinates of points ``x`` (n, >=2) and the rotation."""
     t, R = _frame(tip, direction)
     x = np.asarray(x, dtype=np.float64)
-    xl = (x.reshape(-1, x.shape[-1])[:, :2] - t) @ R
-    return xl[:, 0] + 1j * xl[:, 1], R
+    x = x.reshape(-1, x.shape[-1])
+    dx, dy = x[:, 0] - t[0], x[:, 1] - t[1]
+    # x' = R^T (x - t), R = [[c, -s], [s, c]]
+    c, s = R[0, 0], R[1, 0]
+    return (c * dx + s * dy) + 1j * (c * dy - s * dx), R
 
 
 def _kolosov(
@@ -182,10 +186,24 @@ def _kolosov(
     return out
 
 
+def _rotate_tensor(A: Array, R: Array) -> Array:
+    """``R A R^T`` for stacked 2x2 ``A`` (elementwise, much faster than batched matmul)."""
+    if R[0, 0] == 1.0 and R[1, 0] == 0.0:
+        return A
+    out = np.empty_like(A)
+    for i in range(2):
+        for j in range(2):
+            out[..., i, j] = (
+                R[i, 0] * (A[..., 0, 0] * R[j, 0] + A[..., 0, 1] * R[j, 1])
+                + R[i, 1] * (A[..., 1, 0] * R[j, 0] + A[..., 1, 1] * R[j, 1])
+            )
+    return out
+
+
 def _to_global(local: Array, R: Array, what: str) -> Array:
     if what == "u":
         return local @ R.T
-    return R @ local @ R.T
+    return _rotate_tensor(local, R)
 
 
 def _field(x, tip, direction, pot, E, nu, plane, what) -> Array:

@@ -1,0 +1,551 @@
+r"""Quadrature on cells cut by a crack polyline and on cells containing a crack tip (2D).
+
+Both rules split the *physical* (straight-sided) cell polygon into convex pieces that lie on one
+side of the crack, fan every piece into triangles and map a rule onto each triangle. The result
+is a padded per-cell rule (:class:`CutRule`) with reference points (for tabulating the FE basis)
+and **physical weights** ``wdet``:
+
+.. math::
+
+    \int_T f\,dx \approx \sum_q \mathtt{wdet}_{cq}\, f(x_{cq}), \qquad
+    \mathtt{wdet}_{cq} = \mathtt{w}_{cq}\, |\det J(X_{cq})| .
+
+``wdet`` is exact for polynomials (in physical coordinates) of the rule's degree on every
+triangle, so :math:`\sum_q \mathtt{wdet}_{cq}` is the cell area (padding weight 0). The
+reference weights ``w = wdet / |det J(X)|`` sum to the reference area exactly for affine cells
+(triangles); for bilinear quads, whose reference image of a straight crack is curved, they sum
+to it only up to the quadrature error of the rational integrand :math:`1/|\det J|`.
+
+Splitting (:func:`split_cells`): the cell polygon (triangle, or the convex quadrilateral; the
+vertices of P2/Q2 cells are used, i.e. the cells are assumed straight sided) is clipped
+successively by the *lines* of the crack segments that touch the cell, and by the line of an
+end segment if the ray extending the crack beyond that end crosses the cell (the sign of the
+signed distance flips across that ray). Clipping a convex polygon by a line gives two convex
+polygons, so after all lines every piece is a convex cell of the line arrangement; its interior
+does not meet the crack, hence :math:`\operatorname{sign}\phi` is constant on it. Pieces are
+fanned from their first vertex into triangles carrying a Gauss rule of the requested degree. A
+kink inside a cell simply adds lines (and pieces). Vertices whose distance to a line is below
+``snap * h_T`` are moved onto the line (no sliver pieces are created), and triangles of area
+below ``1e-14 |T|`` are dropped.
+
+Tip cells (:func:`tip_rule`): the polygon is first fanned into triangles with the tip as the
+common vertex, the triangles are clipped by the segment lines as above (a line through the tip
+keeps the tip a vertex of both pieces), every piece is rotated so that its vertex at the tip
+comes first and is fanned from it. Fan triangles whose opposite edge passes close to the tip
+(relative to its length) are split geometrically towards the foot of the perpendicular (see
+``_refine_fans``), which keeps the angular integrand smooth. Each triangle
+:math:`(v_0 = x_{tip}, v_1, v_2)` carries the collapsed (Duffy, "almost polar") rule
+
+.. math::
+
+    x(s, t) = v_0 + s^2\left[(1-t)(v_1 - v_0) + t (v_2 - v_0)\right],\qquad
+    dx = 4 A\, s^3\, ds\, dt,\quad (s, t) \in [0,1]^2,
+
+with Gauss-Legendre in :math:`s` (``n_radial``) and in :math:`t` (``n_angular``); :math:`A` is
+the triangle area. The radial variable :math:`u = s^2` is the collapsed Duffy coordinate
+(:math:`r \propto u`, Jacobian :math:`\propto u`), and the quadratic grading :math:`u = s^2`
+makes :math:`\sqrt r`, :math:`r^{-1/2}` and :math:`r^{-1}` (times smooth angular factors)
+polynomials in :math:`s`: :math:`r^{-1/2}\,dx \propto s^2\,ds`. A polynomial of degree
+:math:`d` in :math:`x` is integrated exactly if ``n_radial >= d + 2`` and
+``2 n_angular - 1 >= d``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import numpy.typing as npt
+
+import basix
+import dolfinx
+
+from .geometry import cell_geometry, cell_node_coordinates, pull_back
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .crack import Crack, Tip
+
+__all__ = ["CutRule", "cell_polygons", "segments_touch_polygons", "split_cells", "tip_rule"]
+
+#: Triangles whose area is below this fraction of the cell area are dropped.
+AREA_TOL = 1e-14
+
+
+@dataclass(frozen=True)
+class CutRule:
+    """A padded per-cell quadrature rule on cut or tip cells.
+
+    Attributes:
+        cells: Local cell indices ``(nc,)``.
+        X: Reference points ``(nc, nq_max, 2)`` (padding: the reference midpoint).
+        x: Physical points ``(nc, nq_max, 2)``.
+        wdet: Physical weights ``(nc, nq_max)`` (``w |det J|``); padding 0.
+        w: Reference weights ``(nc, nq_max)`` (``wdet / |det J(X)|``); padding 0.
+        side: ``(nc, nq_max)`` int8, ``+1`` where the crack's signed distance is ``>= 0``,
+            ``-1`` where it is negative (padding ``+1``).
+        num_points: Number of real (non-padding) points per cell ``(nc,)``.
+    """
+
+    cells: npt.NDArray[np.int32]
+    X: npt.NDArray[np.float64]
+    x: npt.NDArray[np.float64]
+    wdet: npt.NDArray[np.float64]
+    w: npt.NDArray[np.float64]
+    side: npt.NDArray[np.int8]
+    num_points: npt.NDArray[np.int64]
+
+
+# --------------------------------------------------------------------------------------------
+# polygons and intersection tests
+# --------------------------------------------------------------------------------------------
+def _cross(a: npt.NDArray, b: npt.NDArray) -> npt.NDArray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def cell_polygons(msh: dolfinx.mesh.Mesh, cells: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Counter-clockwise vertex polygons of triangle or quadrilateral cells.
+
+    Only the cell vertices are used (straight-sided P1/P2 triangles, Q1/Q2 quadrilaterals);
+    basix numbers quadrilateral vertices ``(0,0), (1,0), (0,1), (1,1)``, so the boundary cycle
+    is ``0, 1, 3, 2``.
+
+    Args:
+        msh: A 2D mesh of triangles or quadrilaterals.
+        cells: Local cell indices ``(nc,)``.
+
+    Returns:
+        ``(nc, nv, 2)`` vertex coordinates (``nv = 3`` or ``4``), counter-clockwise.
+    """
+    ct = msh.topology.cell_type
+    xc = cell_node_coordinates(msh, cells)[..., :2]
+    if ct == dolfinx.mesh.CellType.triangle:
+        P = xc[:, :3]
+    elif ct == dolfinx.mesh.CellType.quadrilateral:
+        P = xc[:, [0, 1, 3, 2]]
+    else:
+        raise NotImplementedError(f"crack geometry supports triangles and quads, not {ct.name}")
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    area2 = np.sum(_cross(P, np.roll(P, -1, axis=1)), axis=1)
+    P[area2 < 0] = P[area2 < 0, ::-1]
+    return P
+
+
+def segments_touch_polygons(
+    P: npt.NDArray[np.float64],
+    a: npt.ArrayLike,
+    b: npt.ArrayLike,
+    tol: npt.ArrayLike,
+) -> npt.NDArray[np.bool_]:
+    r"""Whether the segment ``[a, b]`` meets each closed convex polygon, up to ``tol``.
+
+    Separating-axis test: two convex sets are disjoint iff their projections on one of the
+    edge normals (of the polygon, or the segment's normal) are disjoint. The projections are
+    compared with a margin ``tol`` (a length), so touching within ``tol`` counts as meeting.
+    ``a == b`` tests a point.
+
+    Args:
+        P: Polygons ``(nc, nv, 2)`` (any orientation, convex).
+        a: Segment start ``(2,)``.
+        b: Segment end ``(2,)``.
+        tol: Margin, scalar or ``(nc,)``.
+
+    Returns:
+        ``(nc,)`` bool.
+    """
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    tol = np.broadcast_to(np.asarray(tol, np.float64), P.shape[:1])
+    e = np.roll(P, -1, axis=1) - P  # (nc, nv, 2)
+    nrm = np.stack([-e[..., 1], e[..., 0]], axis=-1)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-300)
+    seg = b - a
+    L = np.linalg.norm(seg)
+    if L > 0:
+        ns = np.array([-seg[1], seg[0]]) / L
+        nrm = np.concatenate([nrm, np.broadcast_to(ns, (P.shape[0], 1, 2))], axis=1)
+    pp = np.einsum("cvi,cai->cav", P, nrm)  # (nc, naxes, nv)
+    pa = np.einsum("cai,i->ca", nrm, a)
+    pb = np.einsum("cai,i->ca", nrm, b)
+    smin, smax = np.minimum(pa, pb), np.maximum(pa, pb)
+    sep = (pp.max(axis=2) < smin - tol[:, None]) | (smax < pp.min(axis=2) - tol[:, None])
+    return ~np.any(sep, axis=1)
+
+
+def _clip(
+    P: npt.NDArray[np.float64],
+    nv: npt.NDArray[np.int64],
+    a: npt.NDArray[np.float64],
+    n: npt.NDArray[np.float64],
+    tol: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray, npt.NDArray]:
+    r"""Split convex polygons by lines (vectorised Sutherland-Hodgman on padded arrays).
+
+    Polygon ``m`` (first ``nv[m]`` rows of ``P[m]``) is split by the line
+    :math:`d(x) = (x - a_m)\cdot n_m = 0`; vertex distances :math:`|d| < tol_m` are set to 0.
+
+    Returns:
+        ``(Pp, nvp, Pm, nvm)``: the parts with :math:`d \ge 0` and :math:`d \le 0`, padded to
+        ``nv_max + 1`` vertices; counts below 3 mean an empty part.
+    """
+    m, V, _ = P.shape
+    d = np.einsum("mvi,mi->mv", P - a[:, None, :], n)
+    d[np.abs(d) < tol[:, None]] = 0.0
+    out = [np.zeros((m, V + 1, 2)), np.zeros((m, V + 1, 2))]
+    cnt = [np.zeros(m, np.int64), np.zeros(m, np.int64)]
+    rows = np.arange(m)
+    for i in range(V):
+        valid = i < nv
+        j = np.where(i + 1 < nv, i + 1, 0)
+        pi, pj = P[:, i], P[rows, j]
+        di, dj = d[:, i], d[rows, j]
+        cross = valid & (di * dj < 0.0)
+        t = np.where(cross, di / np.where(cross, di - dj, 1.0), 0.0)
+        q = pi + t[:, None] * (pj - pi)
+        for k, keep in enumerate((valid & (di >= 0.0), valid & (di <= 0.0))):
+            r = rows[keep]
+            out[k][r, cnt[k][keep]] = pi[keep]
+            cnt[k] += keep
+            r = rows[cross]
+            out[k][r, cnt[k][cross]] = q[cross]
+            cnt[k] += cross
+    return out[0], cnt[0], out[1], cnt[1]
+
+
+def _line_frames(crack: Crack) -> tuple[npt.NDArray, npt.NDArray]:
+    """Point and unit normal of every segment line, ``(k, 2)`` each."""
+    return crack.points[:-1], crack.normals
+
+
+def _active_lines(P: npt.NDArray, crack: Crack, tol: npt.NDArray, rays: bool) -> npt.NDArray:
+    """``(nc, k)``: the line of segment ``j`` must split the polygon of cell ``c``.
+
+    A segment touching the closed polygon activates its line; with ``rays``, so does the ray
+    extending an end segment beyond the crack end (the sign of the distance flips across it).
+    """
+    pts = crack.points
+    k = len(pts) - 1
+    act = np.zeros((P.shape[0], k), dtype=bool)
+    for j in range(k):  # few segments; vectorised over cells
+        act[:, j] = segments_touch_polygons(P, pts[j], pts[j + 1], tol)
+    if rays and len(P):
+        ext = np.ptp(P.reshape(-1, 2), axis=0).max() + np.ptp(pts, axis=0).max()
+        far = 4.0 * ext + 1.0
+        d0 = -crack.tangents[0]
+        d1 = crack.tangents[-1]
+        act[:, 0] |= segments_touch_polygons(P, pts[0], pts[0] + far * d0, tol)
+        act[:, -1] |= segments_touch_polygons(P, pts[-1], pts[-1] + far * d1, tol)
+    return act
+
+
+def _split_by_lines(
+    P: npt.NDArray, nv: npt.NDArray, owner: npt.NDArray, act: npt.NDArray, crack: Crack,
+    tol: npt.NDArray,
+) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray]:
+    """Clip polygons successively by the active segment lines of their cell.
+
+    Args:
+        P: Polygons ``(m, V, 2)``.
+        nv: Their vertex counts ``(m,)``.
+        owner: Their cell row ``(m,)``.
+        act: ``(nc, k)`` active lines per cell row.
+        crack: The crack.
+        tol: ``(nc,)`` snapping distances per cell row.
+
+    Returns:
+        ``(P, nv, owner)`` of the non-empty convex pieces.
+    """
+    A, N = _line_frames(crack)
+    for j in range(A.shape[0]):
+        on = act[owner, j]
+        if not on.any():
+            continue
+        Pj, nvj, oj = P[on], nv[on], owner[on]
+        Pp, nvp, Pm, nvm = _clip(Pj, nvj, np.broadcast_to(A[j], (len(oj), 2)),
+                                 np.broadcast_to(N[j], (len(oj), 2)), tol[oj])
+        Vn = Pp.shape[1]
+        keep = np.zeros((P[~on].shape[0], Vn, 2))
+        keep[:, : P.shape[1]] = P[~on]
+        P = np.concatenate([keep, Pp[nvp >= 3], Pm[nvm >= 3]])
+        nv = np.concatenate([nv[~on], nvp[nvp >= 3], nvm[nvm >= 3]])
+        owner = np.concatenate([owner[~on], oj[nvp >= 3], oj[nvm >= 3]])
+    return P, nv, owner
+
+
+def _fan(P: npt.NDArray, nv: npt.NDArray, owner: npt.NDArray) -> tuple[npt.NDArray, npt.NDArray]:
+    """Fan convex polygons from their first vertex: triangles ``(nt, 3, 2)`` and owners."""
+    tris, own = [], []
+    for i in range(1, P.shape[1] - 1):  # small fixed vertex count
+        ok = i + 1 < nv
+        tris.append(np.stack([P[ok, 0], P[ok, i], P[ok, i + 1]], axis=1))
+        own.append(owner[ok])
+    if not tris:
+        return np.zeros((0, 3, 2)), np.zeros(0, np.int64)
+    return np.concatenate(tris), np.concatenate(own)
+
+
+def _tri_area(T: npt.NDArray) -> npt.NDArray:
+    return 0.5 * _cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+
+
+def _poly_area(P: npt.NDArray) -> npt.NDArray:
+    return 0.5 * np.sum(_cross(P, np.roll(P, -1, axis=1)), axis=1)
+
+
+def _cell_tol(P: npt.NDArray, snap: float) -> npt.NDArray:
+    diam = np.linalg.norm(P[:, :, None] - P[:, None], axis=-1).max(axis=(1, 2))
+    return snap * diam
+
+
+def side_areas(
+    P: npt.NDArray[np.float64], crack: Crack, snap: float | None = None
+) -> npt.NDArray[np.float64]:
+    """Areas of the parts of each polygon on the ``+`` and ``-`` side of the crack.
+
+    Args:
+        P: Counter-clockwise cell polygons ``(nc, nv, 2)`` (:func:`cell_polygons`).
+        crack: The crack.
+        snap: Relative snapping tolerance (default ``crack.snap``).
+
+    Returns:
+        ``(nc, 2)``: areas with ``phi >= 0`` and ``phi < 0`` (phi at piece centroids).
+    """
+    snap = crack.snap if snap is None else float(snap)
+    T, own, side = _split_cells_triangles(P, crack, snap)
+    out = np.zeros((P.shape[0], 2))
+    np.add.at(out, (own, (side < 0).astype(np.int64)), _tri_area(T))
+    return out
+
+
+def _split_cells_triangles(
+    P: npt.NDArray, crack: Crack, snap: float
+) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray]:
+    """Triangles of the crack-split polygons, their owner rows and sides (by piece centroid)."""
+    nc, V, _ = P.shape
+    tol = _cell_tol(P, snap)
+    act = _active_lines(P, crack, tol, rays=True)
+    Q, nv, owner = _split_by_lines(P, np.full(nc, V, np.int64), np.arange(nc), act, crack, tol)
+    # side from the piece centroid (mean of its vertices: interior for a convex piece)
+    mask = np.arange(Q.shape[1])[None, :] < nv[:, None]
+    cen = (Q * mask[..., None]).sum(axis=1) / nv[:, None]
+    pside = np.where(crack.signed_distance(cen) >= 0.0, 1, -1).astype(np.int8)
+    T, town = _fan(Q, nv, np.arange(len(nv)))
+    keep = _tri_area(T) > AREA_TOL * np.abs(_poly_area(P))[owner[town]]
+    T, town = T[keep], town[keep]
+    return T, owner[town], pside[town]
+
+
+# --------------------------------------------------------------------------------------------
+# rules
+# --------------------------------------------------------------------------------------------
+def _assemble(
+    msh: dolfinx.mesh.Mesh,
+    cells: npt.NDArray[np.int32],
+    x: npt.NDArray[np.float64],
+    wdet: npt.NDArray[np.float64],
+    tri_owner: npt.NDArray[np.int64],
+    crack: Crack,
+) -> CutRule:
+    """Pad per-triangle points ``(nt, nqt, 2)`` into a per-cell :class:`CutRule`."""
+    nc = len(cells)
+    nt, nqt = wdet.shape
+    order = np.argsort(tri_owner, kind="stable")
+    x, wdet, tri_owner = x[order], wdet[order], tri_owner[order]
+    ntri = np.bincount(tri_owner, minlength=nc)
+    start = np.concatenate([[0], np.cumsum(ntri)[:-1]])
+    rank = np.arange(nt) - start[tri_owner]
+    nq = ntri * nqt
+    nq_max = max(int(nq.max()) if nc else 0, 1)
+    mid = basix.geometry(msh.basix_cell()).mean(axis=0)
+    X = np.broadcast_to(mid, (nc, nq_max, 2)).copy()
+    xs = np.zeros((nc, nq_max, 2))
+    W = np.zeros((nc, nq_max))
+    col = (rank[:, None] * nqt + np.arange(nqt)[None, :]).ravel()
+    row = np.repeat(tri_owner, nqt)
+    xs[row, col] = x.reshape(-1, 2)
+    W[row, col] = wdet.ravel()
+    real = np.arange(nq_max)[None, :] < nq[:, None]
+    rr, cc = np.nonzero(real)
+    if len(rr):
+        if msh.topology.cell_type == dolfinx.mesh.CellType.triangle and (
+            msh.geometry.cmaps[0].degree == 1
+        ):
+            v = cell_node_coordinates(msh, cells[rr])[:, :3, :2]
+            J = np.stack([v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]], axis=-1)
+            X[rr, cc] = np.linalg.solve(J, (xs[rr, cc] - v[:, 0])[..., None])[..., 0]
+        else:
+            X[rr, cc] = pull_back(msh, xs[rr, cc], cells[rr])
+    if nc:
+        xg, _, detJ, _ = cell_geometry(msh, cells, X)
+        xs = np.where(real[..., None], xs, xg[..., :2])
+    else:
+        detJ = np.zeros((0, nq_max))
+    w = np.where(real, W / np.where(real, detJ, 1.0), 0.0)
+    side = np.ones((nc, nq_max), dtype=np.int8)
+    if len(rr):
+        side[rr, cc] = np.where(crack.signed_distance(xs[rr, cc]) >= 0.0, 1, -1)
+    return CutRule(cells, X, xs, W, w, side, nq.astype(np.int64))
+
+
+def split_cells(
+    msh: dolfinx.mesh.Mesh,
+    cells: npt.ArrayLike,
+    crack: Crack,
+    degree: int = 2,
+    snap: float | None = None,
+) -> CutRule:
+    """Quadrature on cells split by the crack (see the module docstring for the method).
+
+    Args:
+        msh: 2D mesh of triangles or quadrilaterals (straight sided).
+        cells: Local cells to split ``(nc,)`` (typically ``classify(msh).cut``; any cell is
+            accepted: an uncut cell is simply fanned into triangles).
+        crack: The :class:`~dolfinx_meshfree.crack.Crack`.
+        degree: Degree of the Gauss rule on each sub-triangle (exact for physical
+            polynomials of that degree on each side).
+        snap: Relative snapping tolerance (default ``crack.snap``).
+
+    Returns:
+        The padded :class:`CutRule`; ``side`` is the sign of the signed distance at each point.
+    """
+    cells = np.asarray(cells, dtype=np.int32).ravel()
+    snap = crack.snap if snap is None else float(snap)
+    P = cell_polygons(msh, cells)
+    T, own, _ = _split_cells_triangles(P, crack, snap)
+    Xg, wg = basix.make_quadrature(basix.CellType.triangle, max(int(degree), 0))
+    A = _tri_area(T)
+    x = (T[:, None, 0] + Xg[None, :, 0, None] * (T[:, None, 1] - T[:, None, 0])
+         + Xg[None, :, 1, None] * (T[:, None, 2] - T[:, None, 0]))
+    wdet = 2.0 * A[:, None] * wg[None, :]
+    return _assemble(msh, cells, x, wdet, own, crack)
+
+
+def _duffy(n_radial: int, n_angular: int) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray]:
+    """Collapsed rule on ``[0,1]^2``: ``s`` (radial), ``t`` (angular) and weights ``4 s^3``."""
+    gs, ws = np.polynomial.legendre.leggauss(int(n_radial))
+    gt, wt = np.polynomial.legendre.leggauss(int(n_angular))
+    s, ws = 0.5 * (gs + 1.0), 0.5 * ws
+    t, wt = 0.5 * (gt + 1.0), 0.5 * wt
+    S, Tt = np.meshgrid(s, t, indexing="ij")
+    W = (4.0 * s**3 * ws)[:, None] * wt[None, :]
+    return S.ravel(), Tt.ravel(), W.ravel()
+
+
+def _refine_fans(
+    T: npt.NDArray, own: npt.NDArray, delta_min: float = 0.25, sigma: float = 0.25,
+    max_levels: int = 80,
+) -> tuple[npt.NDArray, npt.NDArray]:
+    r"""Split fan triangles whose opposite edge passes close to the tip (angular grading).
+
+    For :math:`(v_0, v_1, v_2)` with :math:`e = v_2 - v_1`, :math:`L = |e|`, the foot of the
+    perpendicular from the tip :math:`v_0` is :math:`v_1 + t_F e` at distance :math:`p`. The
+    angular integrand :math:`|v_1 + t e - v_0|^{-1/2}` has complex singularities at
+    :math:`t = t_F \pm i p / L`; Gauss converges fast when their relative distance
+    :math:`\delta = \sqrt{(p/L)^2 + \operatorname{dist}(t_F, [0,1])^2}` is not small. While
+    :math:`\delta < \delta_{min}` the edge is split at the foot (if interior) or at the
+    fraction ``sigma`` from the endpoint nearest to it (geometric refinement towards the
+    foot). The pieces are again triangles with the tip as vertex 0, so polynomial exactness is
+    kept.
+    """
+    done_T, done_o = [], []
+    for _ in range(max_levels):
+        v0, v1, v2 = T[:, 0], T[:, 1], T[:, 2]
+        e = v2 - v1
+        L2 = np.maximum(np.einsum("ti,ti->t", e, e), 1e-300)
+        tF = np.einsum("ti,ti->t", v0 - v1, e) / L2
+        p2 = np.abs(_cross(e, v0 - v1)) ** 2 / L2
+        dt = np.maximum(0.0, np.maximum(-tF, tF - 1.0))
+        bad = p2 / L2 + dt**2 < delta_min**2
+        done_T.append(T[~bad])
+        done_o.append(own[~bad])
+        if not bad.any():
+            break
+        T, own, tF = T[bad], own[bad], tF[bad]
+        v1, e = T[:, 1], T[:, 2] - T[:, 1]
+        ts = np.where((tF > 0.02) & (tF < 0.98), tF, np.where(tF < 0.5, sigma, 1.0 - sigma))
+        Q = v1 + ts[:, None] * e
+        T = np.concatenate([np.stack([T[:, 0], T[:, 1], Q], axis=1),
+                            np.stack([T[:, 0], Q, T[:, 2]], axis=1)])
+        own = np.concatenate([own, own])
+    else:
+        done_T.append(T)
+        done_o.append(own)
+    return np.concatenate(done_T), np.concatenate(done_o)
+
+
+def tip_rule(
+    msh: dolfinx.mesh.Mesh,
+    cells: npt.ArrayLike,
+    tip: Tip,
+    n_radial: int = 8,
+    n_angular: int = 8,
+    crack: Crack | None = None,
+    snap: float | None = None,
+) -> CutRule:
+    """Singular (collapsed, almost-polar) quadrature on cells containing a crack tip.
+
+    Args:
+        msh: 2D mesh of triangles or quadrilaterals (straight sided).
+        cells: Local cells containing the tip (``classify(msh).tip_cells[i]``); the tip may
+            lie inside, on an edge or at a vertex of the cell.
+        tip: The :class:`~dolfinx_meshfree.crack.Tip`; its ``crack`` is used unless ``crack``
+            is given.
+        n_radial: Gauss-Legendre points in the graded radial variable ``s``.
+        n_angular: Gauss-Legendre points across each fan triangle.
+        crack: The crack (default ``tip.crack``).
+        snap: Relative snapping tolerance (default ``crack.snap``).
+
+    Returns:
+        The padded :class:`CutRule` (``side`` = sign of the signed distance; ahead of the tip
+        it is the side of the extended end segment).
+
+    Raises:
+        ValueError: If the tip does not lie in (or on the boundary of) every given cell.
+    """
+    crack = tip.crack if crack is None else crack
+    if crack is None:
+        raise ValueError("tip_rule needs the crack (Tip.crack is None): pass crack=...")
+    cells = np.asarray(cells, dtype=np.int32).ravel()
+    snap = crack.snap if snap is None else float(snap)
+    P = cell_polygons(msh, cells)
+    nc, V, _ = P.shape
+    tol = _cell_tol(P, snap)
+    p0 = np.asarray(tip.position, np.float64)
+    inside = segments_touch_polygons(P, p0, p0, tol)
+    if not inside.all():
+        raise ValueError(
+            f"tip_rule: the tip {p0} does not lie in cells {cells[~inside][:5].tolist()}; pass "
+            "the tip's cells (Crack.classify(msh).tip_cells[i])"
+        )
+    # 1. fan the cell polygon from the tip (tip = vertex 0 of every fan triangle)
+    F = np.stack([np.broadcast_to(p0, (nc, V, 2)), P, np.roll(P, -1, axis=1)], axis=2)
+    F = F.reshape(nc * V, 3, 2)
+    fown = np.repeat(np.arange(nc), V)
+    ok = np.abs(_tri_area(F)) > AREA_TOL * np.abs(_poly_area(P))[fown]
+    F, fown = F[ok], fown[ok]
+    # 2. clip by the segment lines touching the cell (the tip segment's line passes the tip)
+    act = _active_lines(P, crack, tol, rays=True)
+    Q, nv, owner = _split_by_lines(F, np.full(len(F), 3, np.int64), fown, act, crack, tol)
+    # 3. rotate the vertex at the tip (if any) to position 0
+    mask = np.arange(Q.shape[1])[None, :] < nv[:, None]
+    dist = np.where(mask, np.linalg.norm(Q - p0, axis=-1), np.inf)
+    k0 = np.argmin(dist, axis=1)
+    k0 = np.where(dist[np.arange(len(k0)), k0] <= tol[owner], k0, 0)
+    idx = (np.arange(Q.shape[1])[None, :] + k0[:, None]) % nv[:, None]
+    Q = Q[np.arange(len(Q))[:, None], idx]
+    T, town = _fan(Q, nv, owner)
+    A = _tri_area(T)
+    keep = A > AREA_TOL * np.abs(_poly_area(P))[town]
+    T, town = T[keep], town[keep]
+    at_tip = np.linalg.norm(T[:, 0] - p0, axis=1) <= tol[town]
+    Tr, tr_own = _refine_fans(T[at_tip], town[at_tip])
+    T = np.concatenate([Tr, T[~at_tip]])
+    town = np.concatenate([tr_own, town[~at_tip]])
+    A = _tri_area(T)
+    s, t, wq = _duffy(n_radial, n_angular)
+    e = (1.0 - t)[None, :, None] * (T[:, None, 1] - T[:, None, 0]) + t[None, :, None] * (
+        T[:, None, 2] - T[:, None, 0]
+    )
+    x = T[:, None, 0] + (s**2)[None, :, None] * e
+    wdet = A[:, None] * wq[None, :]
+    return _assemble(msh, cells, x, wdet, town, crack)
