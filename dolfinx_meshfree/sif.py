@@ -26,7 +26,11 @@ fields, and only cells whose vertex values of :math:`q` differ have :math:`\nabl
 only those are integrated. The cells around the tip have :math:`q \equiv 1` when
 :math:`R_{in}` exceeds their size, so the singular tip cell is never integrated. Any such
 :math:`q` gives the same :math:`I` for an exact (equilibrated, traction-free-faced) field:
-that is the domain independence the tests check.
+that is the domain independence the tests check. For a general Lipschitz :math:`q` the domain
+integral equals :math:`q(x_{tip})` times the contour integral; when :math:`R_{in}` is below
+the tip cell size (e.g. ``inner_radius=0``, a cone) the interpolant is below 1 at the tip and
+the result is divided by :math:`q_h(x_{tip})` (the singular tip cells are then integrated by the
+plain rule: expect ~1e-3 instead of ~1e-10 for exact fields; a warning is issued).
 
 **Radius.** Default :math:`R = 4 h_{tip}` (:math:`h_{tip}` the largest diameter of the cells
 touching the tip), :math:`R_{in} = R/2`. :math:`R` is clipped to the distance from the tip to
@@ -39,8 +43,10 @@ responsibility (choose ``radius`` smaller than the distance to them).
 tip along the direction), the cell is split along it into three triangles, each with a Gauss
 rule of degree ``DEFAULT_DEGREE``, so fields discontinuous across a straight crack inside a
 cell are integrated accurately; other cells get a sub-cell Gauss rule
-(``DEFAULT_SUBDIVISIONS`` per edge, degree ``DEFAULT_DEGREE``). Curved cracks or other cuts:
-pass ``rule``.
+(``DEFAULT_SUBDIVISIONS`` per edge, degree ``DEFAULT_DEGREE``; one sub-cell for cells farther
+than ``FAR_RATIO`` diameters from the tip). Quadrilaterals and curved (P2-geometry) cells are
+not split. Curved cracks, kinks or other cuts inside the annulus: pass ``rule``. Cells are
+processed in vectorised blocks of ``CHUNK``.
 
 **MPI.** Sums over owned cells, then one ``allreduce``; the tip cell size and the boundary
 distance are reduced as well, so every rank returns the same values, the same on any number
@@ -257,7 +263,15 @@ def _groups(msh, cells, rule, t, R, h):
         yield every, rule.points, rule.weights
         return
     if rule is not None:
-        X, w = rule(cells)
+        out = rule(cells)
+        if isinstance(out, list):  # [(rows, X, w), ...] partitioning the cells
+            rows = np.concatenate([np.asarray(g[0], np.int64) for g in out]) if out else []
+            if not np.array_equal(np.sort(rows), every):
+                raise ValueError("rule(cells) groups must cover every cell exactly once")
+            for r, X, w in out:
+                yield np.asarray(r, np.int64), np.asarray(X, np.float64), np.asarray(w, np.float64)
+            return
+        X, w = out
         yield every, np.asarray(X, np.float64), np.asarray(w, np.float64)
         return
     ct = msh.basix_cell()
@@ -380,10 +394,14 @@ def interaction_integral(
             boundary distance).
         rule: Quadrature on the integrated cells: a reference ``QuadratureRule`` for all of
             them, or ``rule(cells) -> (X, w)`` with ``X (nc, nq, 2)`` and ``w (nc, nq)`` (or
-            shared ``(nq, 2)``/``(nq,)``) reference points and weights; default: crack-split
-            Gauss rules (module docstring).
-        cells: Optional subset of owned local cells to integrate over (default: all owned
-            cells); cells outside the annulus are skipped anyway.
+            shared ``(nq, 2)``/``(nq,)``) reference points and weights, or
+            ``rule(cells) -> [(rows, X, w), ...]`` groups (``rows`` index ``cells``, each
+            cell in exactly one group; per-group ``nq``); default: crack-split Gauss rules
+            (module docstring).
+        cells: Optional subset of owned local cells to consider (default: all owned cells).
+            It must contain every cell of the annulus where :math:`\nabla q \ne 0`,
+            otherwise the result is not the interaction integral; cells outside the
+            annulus are skipped anyway.
         inner_radius: Radius :math:`R_{in}` of the plateau :math:`q = 1` (default ``R/2``).
 
     Returns:

@@ -323,6 +323,7 @@ def _polar_ref(P, p, f=lambda R: 2.0 / 3.0 * R**1.5):
     return val
 
 
+@pytest.mark.skipif(COMM.size > 1, reason="uses the two cells of a serial 1 x 1 mesh")
 def test_tip_rule_singular_triangle_vertex():
     """Tip at the right-angle vertex of a reference-like triangle (a single fan triangle)."""
     msh = _square(1, TRI)  # two triangles; (0,0) is a vertex of both

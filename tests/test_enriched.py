@@ -321,3 +321,25 @@ def test_per_cell_rules_match_shared_rule():
     scale = np.abs(mats[0][0]).max()
     assert np.abs(mats[0][0] - mats[1][0]).max() < 1e-12 * scale
     assert np.abs(mats[0][1] - mats[1][1]).max() < 1e-12 * np.abs(mats[0][1]).max()
+
+
+@serial
+@pytest.mark.parametrize("seed", [0, 1])
+def test_partial_cloud_has_no_spurious_near_null_space(seed):
+    # Particles at the edge of a partial cloud whose functions only touch blend cells would be
+    # scaled by a tiny ramp and leave near-zero singular values (seen: 4 below 1e-13 beside the
+    # 3 exact ones). They are not dofs; after removing the exact null space the mass matrix is
+    # regular (measured smallest/largest singular value ~1e-7, the hierarchical scale).
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 10, 10)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    parts = dmf.sprinkle(msh, 0.04, where=lambda x: np.hypot(x[0] - 0.45, x[1] - 0.55) < 0.3,
+                         jitter=0.2, seed=seed)
+    rk = dmf.RKEnrichment(parts, order=2, support=2.5)
+    W = dmf.EnrichedSpace(V, [rk])
+    assert rk.num_dropped > 0
+    prob = dmf.LinearProblem(u * v * ufl.dx, v * ufl.dx, W, petsc_options_prefix="pc2_",
+                             enrichment_dirichlet="none")
+    prob.assemble()
+    s = np.linalg.svd(_dense(prob.A), compute_uv=False)
+    assert s[-1] / s[0] > 1e-9

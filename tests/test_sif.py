@@ -258,9 +258,23 @@ def test_exact_williams_quadrilaterals_and_rules():
         msh = _rect(cell=cell)
         g = sif.analytic_gradient(msh, lambda x: W.displacement_gradient(x, tip, d, KI, KII, E,
                                                                           NU, "strain"))
-        for rule in (None, subcell_rule(msh.basix_cell(), 6, 3)):
+        r63 = subcell_rule(msh.basix_cell(), 6, 3)
+        r81 = subcell_rule(msh.basix_cell(), 8, 1)
+
+        def per_cell(c):  # (nc, nq, 2) / (nc, nq) arrays
+            return np.broadcast_to(r63.points, (len(c), *r63.points.shape)), np.broadcast_to(
+                r63.weights, (len(c), len(r63.weights)))
+
+        def groups(c):  # two groups with different rules
+            half = np.arange(len(c)) % 2 == 0
+            return [(np.flatnonzero(half), r63.points, r63.weights),
+                    (np.flatnonzero(~half), r81.points, r81.weights)]
+
+        for rule in (None, r63, per_cell, groups):
             res = sif.interaction_integral(msh, g, tip, d, E, NU, rule=rule, radius=0.3)
             assert abs(res["K_I"] - KI) <= 1e-6 and abs(res["K_II"] - KII) <= 1e-6, res
+        with pytest.raises(ValueError, match="exactly once"):
+            sif.interaction_integral(msh, g, tip, d, E, NU, rule=lambda c: groups(c)[:1])
 
 
 @pytest.mark.parametrize("beta_deg", [30.0, 60.0])
