@@ -49,7 +49,13 @@ import numpy.typing as npt
 
 import dolfinx
 
-from .cutquad import cell_polygons, segments_touch_polygons, side_areas
+from .cutquad import (
+    cell_polygons,
+    polygon_boxes,
+    polygon_diameters,
+    segments_touch_polygons,
+    side_areas,
+)
 from .geometry import locate
 
 __all__ = ["Crack", "CrackCells", "Tip", "nodes_within"]
@@ -76,12 +82,14 @@ def _owned_cells(msh: dolfinx.mesh.Mesh) -> npt.NDArray[np.int32]:
     return np.arange(msh.topology.index_map(msh.topology.dim).size_local, dtype=np.int32)
 
 
-def _global_h(msh: dolfinx.mesh.Mesh) -> float:
-    """Largest vertex-to-vertex cell diameter over the whole mesh (collective)."""
+def _check_2d(msh: dolfinx.mesh.Mesh) -> None:
     if msh.topology.dim != 2 or msh.geometry.dim < 2:
         raise ValueError("Crack supports 2D meshes (triangles, quadrilaterals) only")
-    P = cell_polygons(msh, _owned_cells(msh))
-    h = np.linalg.norm(P[:, :, None] - P[:, None], axis=-1).max() if len(P) else 0.0
+
+
+def _global_h(msh: dolfinx.mesh.Mesh, P: npt.NDArray) -> float:
+    """Largest vertex-to-vertex diameter of the owned cell polygons ``P``, over all ranks."""
+    h = polygon_diameters(P).max() if len(P) else 0.0
     return float(msh.comm.allreduce(float(h), op=MPI.MAX))
 
 
@@ -223,10 +231,11 @@ class Crack:
     # ----------------------------------------------------------------------------------------
     # mesh queries (collective)
     # ----------------------------------------------------------------------------------------
-    def _touching(self, msh: dolfinx.mesh.Mesh, P: npt.NDArray, tol: float) -> npt.NDArray:
+    def _touching(self, P: npt.NDArray, tol: float, boxes: tuple | None = None) -> npt.NDArray:
         hit = np.zeros(P.shape[0], dtype=bool)
+        boxes = polygon_boxes(P) if boxes is None else boxes
         for j in range(self.num_segments):  # few segments; vectorised over cells
-            hit |= segments_touch_polygons(P, self.points[j], self.points[j + 1], tol)
+            hit |= segments_touch_polygons(P, self.points[j], self.points[j + 1], tol, boxes)
         return hit
 
     def _check_inside(self, msh: dolfinx.mesh.Mesh, hit: npt.NDArray) -> None:
@@ -253,9 +262,10 @@ class Crack:
         Raises:
             ValueError: If the crack misses the mesh ("crack outside the domain").
         """
-        h = _global_h(msh)
+        _check_2d(msh)
         P = cell_polygons(msh, _owned_cells(msh))
-        self._check_inside(msh, self._touching(msh, P, self.snap * h))
+        h = _global_h(msh, P)
+        self._check_inside(msh, self._touching(P, self.snap * h))
         return self._tips(msh, h)
 
     def _tips(self, msh: dolfinx.mesh.Mesh, h: float) -> list[Tip]:
@@ -297,14 +307,17 @@ class Crack:
         Raises:
             ValueError: If the crack misses the mesh ("crack outside the domain").
         """
+        _check_2d(msh)
         cells = _owned_cells(msh)
         P = cell_polygons(msh, cells)
-        h = _global_h(msh)
+        h = _global_h(msh, P)
         tol = self.snap * h
-        hit = self._touching(msh, P, tol)
+        boxes = polygon_boxes(P)
+        hit = self._touching(P, tol, boxes)
         self._check_inside(msh, hit)
         tips = self._tips(msh, h)
-        tip_cells = [cells[segments_touch_polygons(P, t.position, t.position, tol)] for t in tips]
+        tip_cells = [cells[segments_touch_polygons(P, t.position, t.position, tol, boxes)]
+                     for t in tips]
         is_tip = np.zeros(len(cells), dtype=bool)
         for tc in tip_cells:
             is_tip[tc] = True
@@ -313,7 +326,7 @@ class Crack:
         phi = self.signed_distance(Pc.reshape(-1, 2), h).reshape(Pc.shape[:2])
         change = (phi.min(axis=1) < 0.0) & (phi.max(axis=1) > 0.0)
         if len(cand):
-            hc = np.linalg.norm(Pc[:, :, None] - Pc[:, None], axis=-1).max(axis=(1, 2))
+            hc = polygon_diameters(Pc)
             areas = side_areas(Pc, self)
             two = np.all(areas > self.snap * hc[:, None] ** 2, axis=1)
         else:

@@ -66,7 +66,16 @@ from .geometry import cell_geometry, cell_node_coordinates, pull_back
 if TYPE_CHECKING:  # pragma: no cover
     from .crack import Crack, Tip
 
-__all__ = ["CutRule", "cell_polygons", "segments_touch_polygons", "split_cells", "tip_rule"]
+__all__ = [
+    "CutRule",
+    "cell_polygons",
+    "polygon_boxes",
+    "polygon_diameters",
+    "segments_touch_polygons",
+    "side_areas",
+    "split_cells",
+    "tip_rule",
+]
 
 #: Triangles whose area is below this fraction of the cell area are dropped.
 AREA_TOL = 1e-14
@@ -131,11 +140,18 @@ def cell_polygons(msh: dolfinx.mesh.Mesh, cells: npt.ArrayLike) -> npt.NDArray[n
     return P
 
 
+def polygon_boxes(P: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
+    """Bounding boxes ``(lo, hi)``, each ``(nc, 2)``, of polygons ``(nc, nv, 2)``."""
+    cols = [P[:, i] for i in range(P.shape[1])]
+    return np.minimum.reduce(cols), np.maximum.reduce(cols)
+
+
 def segments_touch_polygons(
     P: npt.NDArray[np.float64],
     a: npt.ArrayLike,
     b: npt.ArrayLike,
     tol: npt.ArrayLike,
+    boxes: tuple[npt.NDArray, npt.NDArray] | None = None,
 ) -> npt.NDArray[np.bool_]:
     r"""Whether the segment ``[a, b]`` meets each closed convex polygon, up to ``tol``.
 
@@ -149,6 +165,8 @@ def segments_touch_polygons(
         a: Segment start ``(2,)``.
         b: Segment end ``(2,)``.
         tol: Margin, scalar or ``(nc,)``.
+        boxes: Optional precomputed bounding boxes ``(lo, hi)``, each ``(nc, 2)``
+            (:func:`polygon_boxes`).
 
     Returns:
         ``(nc,)`` bool.
@@ -156,20 +174,29 @@ def segments_touch_polygons(
     a = np.asarray(a, np.float64)
     b = np.asarray(b, np.float64)
     tol = np.broadcast_to(np.asarray(tol, np.float64), P.shape[:1])
-    e = np.roll(P, -1, axis=1) - P  # (nc, nv, 2)
+    # bounding-box pre-filter (cheap), then the exact test on the few survivors
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    plo, phi = polygon_boxes(P) if boxes is None else boxes
+    out = np.all((plo <= hi + tol[:, None]) & (phi >= lo - tol[:, None]), axis=1)
+    idx = np.flatnonzero(out)
+    if len(idx) == 0:
+        return out
+    Pc, tc = P[idx], tol[idx]
+    e = np.roll(Pc, -1, axis=1) - Pc  # (nc, nv, 2)
     nrm = np.stack([-e[..., 1], e[..., 0]], axis=-1)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-300)
     seg = b - a
     L = np.linalg.norm(seg)
     if L > 0:
         ns = np.array([-seg[1], seg[0]]) / L
-        nrm = np.concatenate([nrm, np.broadcast_to(ns, (P.shape[0], 1, 2))], axis=1)
-    pp = np.einsum("cvi,cai->cav", P, nrm)  # (nc, naxes, nv)
+        nrm = np.concatenate([nrm, np.broadcast_to(ns, (Pc.shape[0], 1, 2))], axis=1)
+    pp = np.einsum("cvi,cai->cav", Pc, nrm)  # (nc, naxes, nv)
     pa = np.einsum("cai,i->ca", nrm, a)
     pb = np.einsum("cai,i->ca", nrm, b)
     smin, smax = np.minimum(pa, pb), np.maximum(pa, pb)
-    sep = (pp.max(axis=2) < smin - tol[:, None]) | (smax < pp.min(axis=2) - tol[:, None])
-    return ~np.any(sep, axis=1)
+    sep = (pp.max(axis=2) < smin - tc[:, None]) | (smax < pp.min(axis=2) - tc[:, None])
+    out[idx] = ~np.any(sep, axis=1)
+    return out
 
 
 def _clip(
@@ -292,9 +319,16 @@ def _poly_area(P: npt.NDArray) -> npt.NDArray:
     return 0.5 * np.sum(_cross(P, np.roll(P, -1, axis=1)), axis=1)
 
 
+def polygon_diameters(P: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Largest vertex-to-vertex distance of each polygon ``(nc, nv, 2) -> (nc,)``."""
+    nv = P.shape[1]
+    i, j = np.triu_indices(nv, 1)
+    d = P[:, i] - P[:, j]
+    return np.sqrt(np.einsum("cpi,cpi->cp", d, d).max(axis=1)) if len(P) else np.zeros(0)
+
+
 def _cell_tol(P: npt.NDArray, snap: float) -> npt.NDArray:
-    diam = np.linalg.norm(P[:, :, None] - P[:, None], axis=-1).max(axis=(1, 2))
-    return snap * diam
+    return snap * polygon_diameters(P)
 
 
 def side_areas(

@@ -262,18 +262,39 @@ def _groups(msh, cells, rule, t, R, h):
     if isinstance(rule, QuadratureRule):
         yield every, rule.points, rule.weights
         return
-    if rule is not None:
-        out = rule(cells)
-        if isinstance(out, list):  # [(rows, X, w), ...] partitioning the cells
-            rows = np.concatenate([np.asarray(g[0], np.int64) for g in out]) if out else []
-            if not np.array_equal(np.sort(rows), every):
-                raise ValueError("rule(cells) groups must cover every cell exactly once")
-            for r, X, w in out:
-                yield np.asarray(r, np.int64), np.asarray(X, np.float64), np.asarray(w, np.float64)
-            return
+    if rule is None:
+        yield from _default_groups(msh, cells, t, R, h)
+        return
+    out = rule(cells)
+    if not isinstance(out, list):
         X, w = out
         yield every, np.asarray(X, np.float64), np.asarray(w, np.float64)
         return
+    # [(group_cells, X, w), ...]: these cells get the given rules, the others the default
+    order = np.argsort(cells, kind="stable")
+    covered = np.zeros(len(cells), dtype=bool)
+    for gcells, X, w in out:
+        gcells = np.asarray(gcells, dtype=np.int32).reshape(-1)
+        X, w = np.asarray(X, np.float64), np.asarray(w, np.float64)
+        pos = np.minimum(np.searchsorted(cells[order], gcells), max(len(cells) - 1, 0))
+        keep = (cells[order][pos] == gcells) if len(cells) else np.zeros(len(gcells), bool)
+        rows = order[pos[keep]]
+        if covered[rows].any() or len(np.unique(rows)) != len(rows):
+            raise ValueError("rule(cells) groups must not repeat a cell")
+        covered[rows] = True
+        if X.ndim == 3:
+            X = X[keep]
+        if w.ndim == 2:
+            w = w[keep]
+        yield rows, X, w
+    rest = every[~covered]
+    for idx, X, w in _default_groups(msh, cells[rest], t, R, h):
+        yield rest[idx], X, w
+
+
+def _default_groups(msh, cells, t, R, h):
+    """The default rule (module docstring) as ``(idx, X, w)`` groups."""
+    every = np.arange(len(cells))
     ct = msh.basix_cell()
     affine_tri = ct == basix.CellType.triangle and msh.geometry.cmaps[0].degree == 1
     cut = np.zeros(len(cells), dtype=bool)
@@ -395,9 +416,10 @@ def interaction_integral(
         rule: Quadrature on the integrated cells: a reference ``QuadratureRule`` for all of
             them, or ``rule(cells) -> (X, w)`` with ``X (nc, nq, 2)`` and ``w (nc, nq)`` (or
             shared ``(nq, 2)``/``(nq,)``) reference points and weights, or
-            ``rule(cells) -> [(rows, X, w), ...]`` groups (``rows`` index ``cells``, each
-            cell in exactly one group; per-group ``nq``); default: crack-split Gauss rules
-            (module docstring).
+            ``rule(cells) -> [(group_cells, X, w), ...]`` (local cell ids, per-group
+            ``nq``, zero-weight padding allowed; e.g. the cut-cell/tip rules of the X-FEM
+            enrichments) for some of the cells, the others getting the default;
+            default: crack-split Gauss rules (module docstring).
         cells: Optional subset of owned local cells to consider (default: all owned cells).
             It must contain every cell of the annulus where :math:`\nabla q \ne 0`,
             otherwise the result is not the interaction integral; cells outside the

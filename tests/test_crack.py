@@ -13,6 +13,10 @@ Where the reference numbers come from:
   ``int_T r^{-1/2} dx = 2/3 int R(theta)^{3/2} d theta`` with ``R`` the distance to the cell
   boundary along the ray; the smooth 1D integral is evaluated by adaptive ``scipy.integrate.quad``
   with break points at the vertex angles (1e-13);
+* classification: every cell that the crack divides into two sides of non-zero area (measured
+  with the rule itself and, in generic position, with the independent clipping) must be a cut
+  or a tip cell; hostile cases (tip on a node / on an edge / within 1e-9 of a node, crack along
+  an edge, through a vertex, kink on a vertex) must give finite rules summing to the cell area;
 * node sets: counted by hand on a 4 x 4 quadrilateral mesh;
 * MPI: this file run as a script under ``mpiexec -n 2`` and ``-n 3`` must give the same marked
   node coordinates and side areas as in serial.
@@ -489,7 +493,10 @@ def test_empty_and_invalid_inputs():
     r = split_cells(msh, np.zeros(0, np.int32), c)
     assert r.X.shape[0] == 0 and r.wdet.shape[0] == 0
     cc = c.classify(msh)
-    far = np.setdiff1d(np.arange(msh.topology.index_map(2).size_local), cc.tip_cells[0])[:1]
+    allc = np.arange(msh.topology.index_map(2).size_local, dtype=np.int32)
+    far = allc[cell_polygons(msh, allc).mean(axis=1)[:, 1] > 0.75][:1]
+    if len(far) == 0:
+        return
     with pytest.raises(ValueError, match="does not lie in"):
         tip_rule(msh, far, cc.tips[0])
     # an uncut cell passed to split_cells is just fanned (all one side)

@@ -265,16 +265,17 @@ def test_exact_williams_quadrilaterals_and_rules():
             return np.broadcast_to(r63.points, (len(c), *r63.points.shape)), np.broadcast_to(
                 r63.weights, (len(c), len(r63.weights)))
 
-        def groups(c):  # two groups with different rules
-            half = np.arange(len(c)) % 2 == 0
-            return [(np.flatnonzero(half), r63.points, r63.weights),
-                    (np.flatnonzero(~half), r81.points, r81.weights)]
+        def groups(c):  # cell-id groups for a third of the cells (+ one unused id), default
+            c3 = np.append(c[::3], 10**6)  # for the rest
+            X = np.broadcast_to(r81.points, (len(c3), *r81.points.shape))
+            return [(c[1::3], r63.points, r63.weights), (c3, X, r81.weights)]
 
         for rule in (None, r63, per_cell, groups):
             res = sif.interaction_integral(msh, g, tip, d, E, NU, rule=rule, radius=0.3)
             assert abs(res["K_I"] - KI) <= 1e-6 and abs(res["K_II"] - KII) <= 1e-6, res
-        with pytest.raises(ValueError, match="exactly once"):
-            sif.interaction_integral(msh, g, tip, d, E, NU, rule=lambda c: groups(c)[:1])
+        with pytest.raises(ValueError, match="repeat a cell"):
+            sif.interaction_integral(msh, g, tip, d, E, NU,
+                                     rule=lambda c: [(c[:3], r63.points, r63.weights)] * 2)
 
 
 @pytest.mark.parametrize("beta_deg", [30.0, 60.0])
