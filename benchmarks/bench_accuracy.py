@@ -203,19 +203,17 @@ def plot_quadrature(rows: list[dict]) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.8))
     for label, _ in RULES:
         rs = [r for r in rows if r["rule"].split(" (")[0] == label.split(" (")[0]]
-        lab = f"{rs[0]['rule']}, nq={rs[0]['nq']}"
+        lab = (f"{rs[0]['rule']}, nq={rs[0]['nq']}, H1 rate "
+               f"{rs[-1].get('rate_H1', float('nan')):.2f}")
         n = [r["n"] for r in rs]
         ax[0].loglog(n, [r["H1"] for r in rs], "o-", label=lab)
         ax[1].loglog([r["time"] for r in rs], [r["H1"] for r in rs], "o-", label=lab)
         ax[2].loglog(n, [r["L2"] for r in rs], "o-", label=lab)
-        last = rs[-1]
-        ax[0].annotate(f"{last.get('rate_H1', float('nan')):.2f}", (last["n"], last["H1"]),
-                       fontsize=7, textcoords="offset points", xytext=(4, 0))
     n = np.array(NS_QUAD, dtype=float)
     ref = next(r for r in rows if r["rule"].startswith("default"))["H1"]
     ax[0].loglog(n, ref * (n / n[0]) ** -2.0, "k:", label="slope 2")
     ax[0].set_xlabel("n (cells per side)")
-    ax[0].set_ylabel("H1 seminorm error (labels: rate 32 -> 64)")
+    ax[0].set_ylabel("H1 seminorm error (legend: rate 32 -> 64)")
     ax[1].set_xlabel("time: set-up + assembly + solve (s, CPU, 1 core)")
     ax[1].set_ylabel("H1 seminorm error")
     ax[2].set_xlabel("n (cells per side)")

@@ -33,7 +33,8 @@ so no timing below contains compilation.
    MUMPS (best of 3). Ratio ``enr_setup_asm / p2_asm_solve`` as the issue asks, and the ratio of
    full pipelines.
 
-3. Memory: each variant (P1 + RK, plain P1 on the same mesh, P2 at equal dofs) in a fresh
+3. Memory: each variant (P1 + RK at the highest RK order, plain P1 on the same mesh, P2 at
+   equal dofs) in a fresh
    subprocess; once mesh, space and UFL forms exist the kernel's peak-RSS mark is reset
    (``/proc/self/clear_refs``; the import of dolfinx alone peaks higher than most variants),
    then the increase of the peak RSS (VmHWM) over that baseline after set-up, assembly
@@ -74,6 +75,7 @@ CASES = [  # (kind, n, RK order)
     ("elasticity", 48, 2),
 ]
 REPEAT_ENR = 2  # enriched assemblies are seconds long; the dolfinx ones are repeated more
+# (assemble_system: the first run + the timed breakdown run; assemble_matrix: REPEAT_ENR - 1)
 REPEAT_FE = 7
 TARGET = 3.0
 
@@ -93,26 +95,47 @@ def enrichment_entries(W) -> tuple[int, float, float]:
     return int(np.sum(nf**2) * nq), float(nf.mean()), float(kact.mean())
 
 
+# internal steps of EnrichedAssembler timed by the breakdown: category -> method names (the
+# first existing name of "tabulate" only, since _tables calls _scalar_tables)
+_STEPS = {
+    "fe_block": ["_fe_matrix_begin"],
+    "mat_finalize": ["_fe_matrix_end"],
+    "vector_finish": ["_finish_vector"],
+    "tabulate": ["_scalar_tables", "_tables"],
+    "operator": ["_operator"],
+    "contract": ["_blocked_matrix", "_blocked_vector", "_bilinear_blocks"],
+    "insert": ["_insert"],
+    "accumulate": ["_accumulate"],
+}
+
+
 def timed_breakdown(asm, A, b) -> dict:
-    """One ``assemble_system`` with timers around the assembler's internal steps."""
-    names = ["_fe_matrix_begin", "_fe_matrix_end", "_finish_vector", "_tables", "_insert",
-             "_accumulate", "_bilinear_blocks"]
+    """One ``assemble_system`` with timers around the assembler's internal steps.
+
+    The steps are private methods of ``EnrichedAssembler`` (wrapped on the instance, restored
+    afterwards); a step whose method no longer exists is reported as NaN.
+    """
     acc = defaultdict(float)
     wrapped = []
-    for name in names:
-        f = getattr(asm, name, None)
-        if f is None:
-            continue
+    found = set()
+    for cat, names in _STEPS.items():
+        for name in names:
+            f = getattr(asm, name, None)
+            if f is None:
+                continue
 
-        def wrap(*args, _f=f, _n=name, **kw):
-            t0 = P.clock()
-            try:
-                return _f(*args, **kw)
-            finally:
-                acc[_n] += P.clock() - t0
+            def wrap(*args, _f=f, _c=cat, **kw):
+                t0 = P.clock()
+                try:
+                    return _f(*args, **kw)
+                finally:
+                    acc[_c] += P.clock() - t0
 
-        setattr(asm, name, wrap)
-        wrapped.append(name)
+            setattr(asm, name, wrap)
+            wrapped.append(name)
+            found.add(cat)
+            if cat == "tabulate":
+                break
     try:
         t0 = P.clock()
         asm.assemble_system(A, b)
@@ -120,18 +143,12 @@ def timed_breakdown(asm, A, b) -> dict:
     finally:
         for name in wrapped:
             delattr(asm, name)
-    fe = acc["_fe_matrix_begin"] + acc["_fe_matrix_end"] + acc["_finish_vector"]
-    return {
-        "bd_total": total,
-        "bd_fe_block": acc["_fe_matrix_begin"],
-        "bd_mat_finalize": acc["_fe_matrix_end"],
-        "bd_vector_finish": acc["_finish_vector"],
-        "bd_enrichment": total - fe,
-        "bd_tabulate": acc["_tables"],
-        "bd_contract": acc["_bilinear_blocks"],
-        "bd_insert": acc["_insert"],
-        "bd_accumulate": acc["_accumulate"],
-    }
+    out = {"bd_total": total}
+    for cat in _STEPS:
+        out[f"bd_{cat}"] = acc[cat] if cat in found else float("nan")
+    fe = acc["fe_block"] + acc["mat_finalize"] + acc["vector_finish"]
+    out["bd_enrichment"] = total - fe
+    return out
 
 
 def warm_up() -> None:
@@ -202,10 +219,9 @@ def run_case(kind: str, n: int, order: int, profile: bool = False) -> dict:
     first = P.enriched_solve(lp)
     W, asm = lp.W, lp.assembler
     A, b = lp.A, lp.b
-    t_sys = min([first["assembly"]]
-                + [P.best_of(lambda: asm.assemble_system(A, b), 1) for _ in range(REPEAT_ENR - 1)])
-    t_mat = P.best_of(lambda: asm.assemble_matrix(A), REPEAT_ENR)
-    bd = timed_breakdown(asm, A, b)
+    bd = timed_breakdown(asm, A, b)  # also the second timing of assemble_system
+    t_sys = min(first["assembly"], bd["bd_total"])
+    t_mat = P.best_of(lambda: asm.assemble_matrix(A), REPEAT_ENR - 1)
     if profile:
         pr = cProfile.Profile()
         pr.enable()
@@ -335,17 +351,18 @@ def plot(rows, mem_rows) -> None:
         bottom += v
     ax[1].set_xticks(x, [f"{lab}\n{r['dofs_enr']} / {r['dofs_p2']} dofs"
                          for lab, r in zip(labels, rows)], fontsize=7)
-    ax[1].set_ylabel("wall time (s)")
+    ax[1].set_ylabel("time (s, CPU, 1 core)")
     ax[1].set_title("equal dofs: P1+RK (left) vs P2 (right)")
     ax[1].legend(fontsize=7)
-    mem = {(m["kind"], m["variant"], m["order"]): m for m in mem_rows}
-    ve = [mem[(r["kind"], "enr", r["order"])]["d_peak_solve_MiB"] for r in rows]
-    v1 = [mem[(r["kind"], "p1", "")]["d_peak_solve_MiB"] for r in rows]
-    v2 = [mem[(r["kind"], "p2", "")]["d_peak_solve_MiB"] for r in rows]
-    ax[2].bar(x - w, ve, w, label="P1+RK")
-    ax[2].bar(x, v1, w, label="P1 (same mesh)")
-    ax[2].bar(x + w, v2, w, label="P2 (equal dofs)")
-    ax[2].set_xticks(x, labels)
+    kinds = list(dict.fromkeys(m["kind"] for m in mem_rows))
+    xm = np.arange(len(kinds))
+    for j, (var, lab) in enumerate((("enr", "P1+RK"), ("p1", "P1 (same mesh)"),
+                                    ("p2", "P2 (equal dofs)"))):
+        v = [next(m["d_peak_solve_MiB"] for m in mem_rows
+                  if m["kind"] == k and m["variant"] == var) for k in kinds]
+        ax[2].bar(xm + (j - 1) * w, v, w, label=lab)
+    ax[2].set_xticks(xm, [f"{k} n={next(m['n'] for m in mem_rows if m['kind'] == k)}"
+                          for k in kinds])
     ax[2].set_ylabel("peak RSS increase (MiB), through solve")
     ax[2].set_title("memory")
     ax[2].legend(fontsize=7)
@@ -366,8 +383,8 @@ def main() -> None:
         m = next(r["p2_m"] for r in rows if r["kind"] == kind)
         mem_rows.append(memory(kind, "p1", n, 0))
         mem_rows.append(memory(kind, "p2", m, 0))
-        for order in sorted({c[2] for c in CASES if c[0] == kind}):
-            mem_rows.append(memory(kind, "enr", n, order))
+        # the sparsity does not depend on the RK order: the highest order only
+        mem_rows.append(memory(kind, "enr", n, max(c[2] for c in CASES if c[0] == kind)))
     P.RESULTS.mkdir(exist_ok=True)
     path = P.save_csv("bench_assembly.csv", rows)
     mpath = P.save_csv("bench_assembly_memory.csv", mem_rows)
@@ -379,9 +396,9 @@ def main() -> None:
     print("\n   matrix only (assemble_matrix - dolfinx assemble_matrix) and the in-call breakdown")
     print(P.table(rows, ["kind", "order", "t_assemble_matrix", "t_enr_matrix", "thr_enr_matrix",
                          "ratio_thr_matrix", "bd_total", "bd_fe_block", "bd_mat_finalize",
-                         "bd_vector_finish", "bd_enrichment", "bd_tabulate", "bd_contract",
-                         "bd_insert", "bd_accumulate", "ratio_thr_breakdown"]))
-    print("\n2. Equal dofs: P1+RK (n x n) vs dolfinx P2 (m x m), wall time (s)")
+                         "bd_vector_finish", "bd_enrichment", "bd_tabulate", "bd_operator",
+                         "bd_contract", "bd_insert", "bd_accumulate", "ratio_thr_breakdown"]))
+    print("\n2. Equal dofs: P1+RK (n x n) vs dolfinx P2 (m x m), CPU time (s)")
     print(P.table(rows, ["kind", "order", "n", "dofs_enr", "p2_m", "dofs_p2", "enr_sprinkle",
                          "enr_space", "enr_problem", "enr_assembly", "enr_solve", "p2_setup",
                          "p2_assembly", "p2_solve", "enr_setup_asm", "p2_asm_solve",

@@ -48,7 +48,9 @@ class EnrichedSpace:
             raise NotImplementedError("Only continuous Lagrange spaces can be enriched.")
         self.V = V
         self.mesh = V.mesh
-        self.enrichments = list(enrichments)
+        self.enrichments = []
+        for e in enrichments:  # e.g. one crack-tip enrichment per tip
+            self.enrichments += e.expand(V) if hasattr(e, "expand") else [e]
         self.bs = V.dofmap.index_map_bs
         for e in self.enrichments:
             e.setup(V)

@@ -24,12 +24,13 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+import basix
 import dolfinx
 from dolfinx import fem
 
 from .enrichment import Enrichment, EnrichmentTable
-from .geometry import cell_geometry, tabulate_basis
-from .quadrature import QuadratureRule, enriched_rule
+from .geometry import cell_geometry, cell_volumes, tabulate_basis
+from .quadrature import QuadratureRule, enriched_rule, gauss, subcell_rule
 
 __all__ = ["CrackTip", "Heaviside"]
 
@@ -139,40 +140,102 @@ class _NodeEnrichment(Enrichment):
 class Heaviside(_NodeEnrichment):
     r"""Shifted Heaviside enrichment of the nodes whose support the crack cuts (seed eq. 47).
 
+    The nodes of cells containing a tip (and, with ``tip_radius``, the nodes of the geometric
+    tip zone) are left to the tip enrichment, as in standard X-FEM.
+
     Args:
         crack: The crack geometry.
+        tip_radius: Radius of the geometric tip zone whose nodes are not Heaviside-enriched
+            (use the ``radius`` of the :class:`CrackTip` enrichment; None: topological zone).
         min_fraction: Nodes whose support is cut with a smaller side than this fraction of the
-            support area are not enriched (their function is nearly zero: they only spoil the
-            conditioning; the FE space already represents the field there to that accuracy).
+            support area are not enriched (their function is nearly zero: it only spoils the
+            conditioning, while the FE space represents the field there to that accuracy).
         degree: Gauss degree on each sub-triangle of a cut cell.
     """
 
     nfun = 1
     rule_priority = 1
 
-    def __init__(self, crack, min_fraction: float = 1e-4, degree: int = 4):
+    def __init__(
+        self, crack, tip_radius: float | None = None, min_fraction: float = 1e-4,
+        degree: int = 4,
+    ):
         self.crack = crack
+        self.tip_radius = tip_radius
         self.min_fraction = float(min_fraction)
         self.degree = int(degree)
 
     def setup(self, V: fem.FunctionSpace) -> None:
         """Attach one dof per component to every node with a cut support."""
-        nodes = self.crack.heaviside_nodes(V, min_fraction=self.min_fraction)
+        msh = V.mesh
+        self._cc = self.crack.classify(msh)
+        nodes = self._cc.heaviside_nodes(V, tip_radius=self.tip_radius)
+        nodes = self._drop_small_cuts(V, nodes)
+        self._cut_rule = None
         self._bind_nodes(V, nodes)
+
+    def _drop_small_cuts(self, V, nodes):
+        """Remove nodes whose support is cut with a side smaller than ``min_fraction``."""
+        from .cutquad import split_cells
+
+        msh = V.mesh
+        cut = self._cc.cut
+        nloc = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
+        area = dolfinx.la.vector(V.dofmap.index_map, 2)  # (+ side, - side) per node
+        area.array[:] = 0.0
+        arr = area.array.reshape(nloc, 2)
+        ncells = msh.topology.index_map(msh.topology.dim).size_local
+        dm_all = V.dofmap.list[:ncells]
+        marked = np.zeros(nloc, dtype=bool)
+        marked[nodes] = True
+        patch = np.flatnonzero(marked[dm_all].any(axis=1)).astype(np.int32)
+        uncut = np.setdiff1d(patch, cut).astype(np.int32)
+        if len(uncut):  # whole cells, on the side of their centroid
+            mid = basix.geometry(msh.basix_cell()).mean(axis=0)[None, :]
+            xc = cell_geometry(msh, uncut, mid)[0][:, 0]
+            plus = self.crack.signed_distance(xc) >= 0.0
+            vol = cell_volumes(msh, uncut)
+            dm = dm_all[uncut]
+            np.add.at(arr[:, 0], dm.ravel(), np.repeat(np.where(plus, vol, 0.0), dm.shape[1]))
+            np.add.at(arr[:, 1], dm.ravel(), np.repeat(np.where(plus, 0.0, vol), dm.shape[1]))
+        if len(cut):
+            r = split_cells(msh, cut, self.crack, degree=1)
+            plus = np.where(r.side > 0, r.wdet, 0.0).sum(axis=1)
+            minus = np.where(r.side < 0, r.wdet, 0.0).sum(axis=1)
+            dm = V.dofmap.list[r.cells]
+            np.add.at(arr[:, 0], dm.ravel(), np.repeat(plus, dm.shape[1]))
+            np.add.at(arr[:, 1], dm.ravel(), np.repeat(minus, dm.shape[1]))
+        area.scatter_reverse(dolfinx.la.InsertMode.add)
+        area.scatter_forward()
+        arr = area.array.reshape(nloc, 2)
+        tot = arr.sum(axis=1)
+        frac = np.divide(arr.min(axis=1), tot, out=np.zeros(nloc), where=tot > 0)
+        keep = frac[nodes] >= self.min_fraction
+        own = nodes < V.dofmap.index_map.size_local
+        self.num_dropped = int(msh.comm.allreduce(int((~keep & own).sum())))
+        return nodes[keep]
 
     def _functions(self, x):
         phi = self.crack.signed_distance(x)
         H = np.where(phi >= 0.0, 1.0, -1.0)
         return H[:, None], np.zeros((len(x), 1, x.shape[1]))
 
+    def _node_values(self, xn):
+        phi = self.crack.signed_distance(xn, h=self._cc.h)
+        return np.where(phi >= 0.0, 1.0, -1.0)[:, None]
+
+    def quadrature_rule(self) -> QuadratureRule:
+        """Uncut cells of the support: the functions are FE polynomials there."""
+        return gauss(self.V.mesh.topology.cell_name(), 2 * self.V.element.basix_element.degree)
+
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
         """Cut cells are split along the crack into sub-triangles."""
         from .cutquad import split_cells
 
-        cut = np.intersect1d(cells, self.crack.cut_cells(self.V.mesh))
+        cut = np.intersect1d(cells, self._cc.cut).astype(np.int32)
         if len(cut) == 0:
             return []
-        r = split_cells(self.V.mesh, cut.astype(np.int32), self.crack, degree=self.degree)
+        r = split_cells(self.V.mesh, cut, self.crack, degree=self.degree)
         return [(r.cells, r.X, r.w)]
 
 
@@ -180,31 +243,52 @@ class CrackTip(_NodeEnrichment):
     r"""The four branch functions of seed eq. (34) on the nodes near a crack tip.
 
     Args:
-        crack: The crack geometry (every tip inside the domain is enriched).
+        crack: The crack geometry.
         radius: Geometric zone: all nodes within ``radius`` of the tip (optimal rates); None for
-            the topological zone (the nodes of the cell containing the tip).
+            the topological zone (the nodes of the cells containing the tip).
+        tip: Index of the tip among ``crack.tips(mesh)``; None enriches every tip (the
+            enrichment is split into one per tip by :class:`EnrichedSpace`).
         n_radial: Radial Gauss points of the almost-polar rule in tip cells.
         n_angular: Angular Gauss points per sub-triangle of tip cells.
+        degree: Gauss degree on the sub-triangles of cut cells of the zone.
     """
 
     nfun = 4
     rule_priority = 2
 
-    def __init__(self, crack, radius: float | None = None, n_radial: int = 8, n_angular: int = 8):
+    def __init__(
+        self, crack, radius: float | None = None, tip: int | None = None, n_radial: int = 8,
+        n_angular: int = 8, degree: int = 6,
+    ):
         self.crack = crack
         self.radius = radius
+        self.tip = tip
         self.n_radial = int(n_radial)
         self.n_angular = int(n_angular)
+        self.degree = int(degree)
+
+    def expand(self, V: fem.FunctionSpace) -> list[CrackTip]:
+        """One enrichment per tip of the crack inside the mesh (collective)."""
+        if self.tip is not None:
+            return [self]
+        tips = self.crack.tips(V.mesh)
+        return [
+            CrackTip(self.crack, self.radius, i, self.n_radial, self.n_angular, self.degree)
+            for i in range(len(tips))
+        ]
 
     def setup(self, V: fem.FunctionSpace) -> None:
-        """Attach four dofs per component to the tip nodes of every tip."""
-        from .williams import branch_functions, branch_gradients  # noqa: F401
-
-        self._tips = self.crack.tips(V.mesh)
-        if len(self._tips) != 1:
-            raise NotImplementedError("CrackTip enriches a crack with exactly one interior tip")
-        self._tip = self._tips[0]
-        nodes = self.crack.tip_nodes(V, radius=self.radius)
+        """Attach four dofs per component to the nodes of the tip zone."""
+        self._cc = self.crack.classify(V.mesh)
+        if self.tip is None:
+            if len(self._cc.tips) != 1:
+                raise ValueError(
+                    f"The crack has {len(self._cc.tips)} tips inside the mesh; pass the "
+                    "CrackTip to EnrichedSpace (it makes one per tip) or choose `tip=`."
+                )
+            self.tip = 0
+        self._tip = self._cc.tips[self.tip]
+        nodes = self._cc.tip_nodes(V, radius=self.radius, tip=self.tip)
         self._bind_nodes(V, nodes)
 
     def _functions(self, x):
@@ -216,18 +300,22 @@ class CrackTip(_NodeEnrichment):
             branch_gradients(x, t.position, t.direction),
         )
 
+    def quadrature_rule(self) -> QuadratureRule:
+        """Uncut zone cells away from the tip: smooth but non-polynomial functions."""
+        return subcell_rule(self.V.mesh.topology.cell_name(), 6, 2)
+
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
-        """Almost-polar rule in the tip cell, sub-triangles in cut cells of the zone."""
+        """Almost-polar rule in the tip cells, sub-triangles in cut cells of the zone."""
         from .cutquad import split_cells, tip_rule
 
         msh = self.V.mesh
         out = []
-        tipc = np.intersect1d(cells, self.crack.tip_cells(msh, self._tip))
+        tipc = np.intersect1d(cells, self._cc.tip_cells[self.tip]).astype(np.int32)
         if len(tipc):
-            r = tip_rule(msh, tipc.astype(np.int32), self._tip, self.n_radial, self.n_angular)
+            r = tip_rule(msh, tipc, self._tip, self.n_radial, self.n_angular, crack=self.crack)
             out.append((r.cells, r.X, r.w))
-        cut = np.setdiff1d(np.intersect1d(cells, self.crack.cut_cells(msh)), tipc)
+        cut = np.setdiff1d(np.intersect1d(cells, self._cc.cut), tipc).astype(np.int32)
         if len(cut):
-            r = split_cells(msh, cut.astype(np.int32), self.crack, degree=6)
+            r = split_cells(msh, cut, self.crack, degree=self.degree)
             out.append((r.cells, r.X, r.w))
         return out

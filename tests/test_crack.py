@@ -306,8 +306,12 @@ def test_split_higher_order_geometry(ct):
 # --------------------------------------------------------------------------------------------
 # tip rule
 # --------------------------------------------------------------------------------------------
-def _polar_ref(P, p, f=lambda R: 2.0 / 3.0 * R**1.5):
-    """int over the convex CCW polygon P of r^{-1/2} about p = int f(R(theta)) d theta."""
+def _polar_ref(P, p, f=lambda R: 2.0 / 3.0 * R**1.5, g=None, d=(1.0, 0.0)):
+    """int over the convex CCW polygon P of r^{-1/2} about p = int f(R(theta)) d theta.
+
+    With ``g``, integrates ``g(theta) f(R(theta))`` for ``theta`` in (-pi, pi) measured from the
+    direction ``d`` (break points at the vertex angles and at 0, i.e. the crack behind ``p``).
+    """
     P = np.asarray(P)
     e = np.roll(P, -1, axis=0) - P
     n = np.stack([e[:, 1], -e[:, 0]], axis=1)  # outward for CCW
@@ -321,6 +325,14 @@ def _polar_ref(P, p, f=lambda R: 2.0 / 3.0 * R**1.5):
             r = np.where(nu > 1e-15, h / np.where(nu > 1e-15, nu, 1.0), np.inf)
         return max(0.0, r.min())
 
+    if g is not None:
+        a0 = math.atan2(d[1], d[0])
+        rel = np.mod(np.arctan2(*(P - p)[:, ::-1].T) - a0 + math.pi, 2 * math.pi) - math.pi
+        brk = np.sort(np.concatenate([rel, [0.0]]))
+        val, _ = integrate.quad(lambda th: g(th) * f(R(th + a0)), -math.pi, math.pi,
+                                points=brk[np.abs(np.abs(brk) - math.pi) > 1e-12], limit=400,
+                                epsabs=1e-14, epsrel=1e-14)
+        return val
     ang = np.sort(np.mod(np.arctan2(*(P - p)[:, ::-1].T), 2 * math.pi))
     val, _ = integrate.quad(lambda th: f(R(th)), 0.0, 2 * math.pi, points=ang[ang > 0], limit=400,
                               epsabs=1e-14, epsrel=1e-14)
@@ -371,6 +383,14 @@ def test_tip_rule(ct, pts):
     got = np.einsum("cq,cq->c", rule.wdet, np.where(rule.wdet > 0, r, 1.0) ** -0.5)
     ref = np.array([_polar_ref(p, tip.position) for p in P])
     assert np.allclose(got, ref, rtol=1e-8, atol=0)
+    # a stiffness-like integrand of the tip functions, sin(theta/2) / r: discontinuous across
+    # the crack and ~1/r; in polar form int sin(theta/2) R(theta) d theta
+    rr, th = c.polar(rule.x.reshape(-1, 2), tip)
+    val = np.sin(th / 2) / np.where(rr > 0, rr, 1.0)
+    got = np.einsum("cq,cq->c", rule.wdet, val.reshape(rule.wdet.shape))
+    ref = np.array([_polar_ref(p, tip.position, f=lambda R: R, g=lambda t: math.sin(t / 2),
+                               d=tip.direction) for p in P])
+    assert np.allclose(got, ref, rtol=1e-8, atol=1e-12)
     # polynomials exact per side: + side = cell on the left of the tip segment's line (the
     # sign ahead of the tip follows the extended segment) and left of earlier segments
     if len(pts) == 2:
