@@ -15,6 +15,7 @@ try:  # the PyPI dolfinx wheel must set up PETSc/MPI before dolfinx or petsc4py 
 except ImportError:  # another dolfinx >= 0.11 installation
     pass
 
+from .crack import Crack
 from .enrichment import Enrichment, RKEnrichment
 from .forms import UnsupportedFormError
 from .function import EnrichedFunction, error_norms
@@ -23,12 +24,17 @@ from .particles import Particles, sprinkle
 from .problem import LinearProblem
 from .quadrature import QuadratureRule, gauss, subcell_rule
 from .rk import RKShapeFunctions, SingularMomentMatrixError
+from .sif import interaction_integral, stress_intensity_factors
 from .space import EnrichedSpace
+from .xfem import CrackTip, Heaviside
 
 __all__ = [
+    "Crack",
+    "CrackTip",
     "EnrichedFunction",
     "EnrichedSpace",
     "Enrichment",
+    "Heaviside",
     "LinearProblem",
     "Particles",
     "PointsOutsideMeshError",
@@ -39,6 +45,8 @@ __all__ = [
     "UnsupportedFormError",
     "error_norms",
     "gauss",
+    "interaction_integral",
     "sprinkle",
+    "stress_intensity_factors",
     "subcell_rule",
 ]

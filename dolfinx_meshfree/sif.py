@@ -85,6 +85,7 @@ __all__ = [
     "effective_modulus",
     "fe_gradient",
     "interaction_integral",
+    "stress_intensity_factors",
 ]
 
 #: ``grad_u(cells, X) -> (nc, nq, 2, 2)``: displacement gradients ``du_i/dx_j`` at reference
@@ -504,3 +505,48 @@ def interaction_integral(
         "h_tip": float(h_tip),
         "num_cells": round(float(sums[3])),
     }
+
+
+def stress_intensity_factors(
+    uh,
+    crack,
+    E: float,
+    nu: float,
+    plane: str = "strain",
+    radius: float | None = None,
+) -> list[dict]:
+    r"""K_I, K_II and J at every tip of ``crack`` inside the mesh, from an enriched solution.
+
+    Runs :func:`interaction_integral` per tip with the displacement gradient of ``uh`` (FE plus
+    Heaviside/tip enrichment) and the enriched space's own rules on cut and tip cells, so the
+    discontinuous and singular fields are integrated as in the assembly.
+
+    Args:
+        uh: An :class:`~dolfinx_meshfree.function.EnrichedFunction` (vector, 2D) or a dolfinx
+            Function.
+        crack: The :class:`~dolfinx_meshfree.crack.Crack`.
+        E: Young's modulus.
+        nu: Poisson ratio.
+        plane: ``"strain"`` or ``"stress"``.
+        radius: Radius of the q-function disc (default: chosen from the mesh, see
+            :func:`interaction_integral`).
+
+    Returns:
+        One dict per tip (in the order of ``crack.tips(mesh)``) with ``K_I``, ``K_II``, ``J``,
+        ``tip`` (position), ``direction`` and the integral's diagnostics.
+    """
+    W = getattr(uh, "W", None)
+    msh = W.mesh if W is not None else uh.function_space.mesh
+
+    def rule(cells):
+        if W is None:
+            return []
+        return [b for b in W.quadrature_batches(cells) if b[1].ndim == 3]
+
+    out = []
+    for t in crack.tips(msh):
+        r = interaction_integral(msh, fe_gradient(uh), t.position, t.direction, E, nu, plane,
+                                 radius=radius, rule=rule)
+        r["tip"], r["direction"] = t.position, t.direction
+        out.append(r)
+    return out

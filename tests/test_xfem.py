@@ -1,0 +1,140 @@
+"""X-FEM Heaviside and crack-tip enrichment of vector P1 elasticity (work towards issue 3).
+
+Numbers asserted and where they come from:
+- a body split by a through crack moving rigidly is in the Heaviside-enriched space: reproduced
+  to round-off (Galerkin exactness);
+- the exact Williams field imposed on a square patch: energy-norm rate about 0.5 with the
+  topological tip zone (the singularity limits it) and about 1 with a geometric zone (Laborde et
+  al. 2005; measured here 0.44 and 0.996 at 33 -> 65 cells per side);
+- K_I, K_II from the interaction integral of the enriched solution converge to the imposed ones;
+- the inclined centre crack (Westergaard, a = 0.25, beta = 30°): both tips within 0.1 % at
+  about 10k dofs (measured 0.023 % / 0.081 %).
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from manufactured import DIRECT
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+from dolfinx_meshfree import williams
+
+E, NU = 1.0, 0.3
+
+
+def _elasticity(msh, plane="strain"):
+    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    mu, lmbda = E / (2 * (1 + NU)), E * NU / ((1 + NU) * (1 - 2 * NU))
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    def sigma(w):
+        return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(sigma(u), eps(v)) * ufl.dx
+    L = ufl.inner(fem.Constant(msh, np.zeros(2)), v) * ufl.dx
+    return V, a, L
+
+
+def _boundary_bc(msh, V, g_exact):
+    g = fem.Function(V)
+    g.interpolate(g_exact)
+    msh.topology.create_connectivity(1, 2)
+    dofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+    return fem.dirichletbc(g, dofs)
+
+
+def test_heaviside_reproduces_rigid_split():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 9, 9)
+    V, a, L = _elasticity(msh)
+    crack = dmf.Crack([[-0.1, 0.47], [1.1, 0.53]])  # ends outside: cuts the body in two
+
+    def u_exact(x):
+        up = crack.signed_distance(x[:2].T) >= 0
+        return np.array([np.where(up, 0.1, 0.0), np.where(up, 0.2, 0.0)])
+
+    bot = fem.locate_dofs_geometrical(V, lambda x: np.isclose(x[1], 0))
+    top = fem.locate_dofs_geometrical(V, lambda x: np.isclose(x[1], 1))
+    bcs = [fem.dirichletbc(np.zeros(2), bot, V), fem.dirichletbc(np.array([0.1, 0.2]), top, V)]
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack)])
+    uh = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="hs_", petsc_options=DIRECT,
+                           dirichlet_values=[u_exact, u_exact]).solve()
+    e = dmf.error_norms(uh, u_exact, lambda x: np.zeros((2, 2, x.shape[1])))
+    assert e["L2"] < 1e-12 * e["L2_exact"]
+    assert e["H1_semi"] < 1e-12
+
+
+TIP = np.array([0.013, 0.007])
+DIR = np.array([1.0, 0.05]) / np.linalg.norm([1.0, 0.05])
+KI, KII = 1.0, 0.6
+
+
+def _tip_patch(n, radius):
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[-1, -1], [1, 1]], [n, n])
+    V, a, L = _elasticity(msh)
+    crack = dmf.Crack([TIP - 2.0 * DIR, TIP])
+
+    def u_exact(x):
+        return williams.displacement(x[:2].T, TIP, DIR, KI, KII, E, NU, "strain").T
+
+    def g_exact(x):
+        g = williams.displacement_gradient(x[:2].T, TIP, DIR, KI, KII, E, NU, "strain")
+        return np.moveaxis(g, 0, -1)
+
+    bc = _boundary_bc(msh, V, u_exact)
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=radius),
+                              dmf.CrackTip(crack, radius=radius)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="tip_",
+                           petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
+    e = dmf.error_norms(uh, u_exact, g_exact)
+    K = dmf.stress_intensity_factors(uh, crack, E, NU, "strain", radius=0.5)[0]
+    return e["H1_semi"] / e["H1_semi_exact"], K
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_near_tip_field_rates_topological_and_geometric():
+    topo = [_tip_patch(n, None) for n in (17, 33)]
+    r_topo = np.log2(topo[0][0] / topo[1][0]) / np.log2(33 / 17)
+    geo = [_tip_patch(n, 0.3) for n in (33, 65)]
+    r_geo = np.log2(geo[0][0] / geo[1][0]) / np.log2(65 / 33)
+    print("energy-norm rates: topological", r_topo, "geometric", r_geo)
+    assert 0.35 < r_topo < 0.65  # the tip singularity limits the topological zone to ~1/2
+    assert r_geo >= 0.95  # geometric zone: optimal P1 rate
+    K = geo[1][1]
+    print("K_I, K_II", K["K_I"], K["K_II"])
+    assert abs(K["K_I"] / KI - 1) < 2e-3 and abs(K["K_II"] / KII - 1) < 2e-3
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_inclined_centre_crack_sifs():
+    a_, beta, sigma = 0.25, np.radians(30.0), 1.0
+    c = np.array([0.5, 0.5])
+    (t0, _), (t1, _) = williams.centre_crack_tips(a_, beta, c)
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 64, 64)
+    V, a, L = _elasticity(msh)
+    crack = dmf.Crack([t0, t1])
+
+    def u_exact(x):
+        return williams.centre_crack_displacement(x[:2].T, a_, beta, sigma, E, NU, "strain",
+                                                  centre=c).T
+
+    bc = _boundary_bc(msh, V, u_exact)
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.1),
+                              dmf.CrackTip(crack, radius=0.1)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cc_",
+                           petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
+    ndofs = V.dofmap.index_map.size_global * 2 + W.num_enrichment_dofs
+    assert ndofs <= 17000
+    KI_ex = sigma * np.sqrt(np.pi * a_) * np.cos(beta) ** 2
+    KII_ex = sigma * np.sqrt(np.pi * a_) * np.sin(beta) * np.cos(beta)
+    Ks = dmf.stress_intensity_factors(uh, crack, E, NU, "strain")
+    assert len(Ks) == 2
+    for K in Ks:
+        print("tip", K["tip"], "K_I err", K["K_I"] / KI_ex - 1, "K_II err", K["K_II"] / KII_ex - 1)
+        assert abs(K["K_I"] / KI_ex - 1) < 1e-3
+        assert abs(K["K_II"] / KII_ex - 1) < 1e-3
