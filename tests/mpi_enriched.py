@@ -56,6 +56,40 @@ out.append(
     )
 )
 
+# 3. X-FEM: inclined centre crack, Heaviside + geometric tip zones, K at both tips
+import warnings  # noqa: E402
+
+from dolfinx_meshfree import williams  # noqa: E402
+
+c = np.array([0.5, 0.5])
+(t0, _), (t1, _) = williams.centre_crack_tips(0.25, np.radians(30.0), c)
+msh = mesh.create_unit_square(comm, 24, 24)
+V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+a = (0.7 * ufl.inner(eps(u), eps(v)) + 0.6 * ufl.div(u) * ufl.div(v)) * ufl.dx
+L = ufl.inner(fem.Constant(msh, np.zeros(2)), v) * ufl.dx
+crack = dmf.Crack([t0, t1])
+
+
+def u_cc(x):
+    return williams.centre_crack_displacement(x[:2].T, 0.25, np.radians(30.0), 1.0, 1.0, 0.3,
+                                              "strain", centre=c).T
+
+
+g = fem.Function(V)
+g.interpolate(u_cc)
+msh.topology.create_connectivity(1, 2)
+bdofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+bc = fem.dirichletbc(g, bdofs)
+W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.15), dmf.CrackTip(crack, radius=0.15)])
+uh3 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="m3_", petsc_options=DIRECT,
+                        dirichlet_values=[u_cc]).solve()
+out.append(uh3.eval(pts).ravel())
+with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    Ks = dmf.stress_intensity_factors(uh3, crack, 1.0, 0.3, "strain")
+out.append(np.array([[k["K_I"], k["K_II"]] for k in Ks]).ravel())
+
 res = np.concatenate(out)
 if comm.rank == 0:
     np.save(sys.argv[1], res)
