@@ -7,8 +7,9 @@ Numbers asserted and where they come from:
   topological tip zone (the singularity limits it) and about 1 with a geometric zone (Laborde et
   al. 2005; measured here 0.44 and 0.996 at 33 -> 65 cells per side);
 - K_I, K_II from the interaction integral of the enriched solution converge to the imposed ones;
-- the inclined centre crack (Westergaard, a = 0.25, beta = 30°): both tips within 0.1 % at
-  about 10k dofs (measured 0.023 % / 0.081 %).
+- the inclined centre crack (Westergaard, a = 0.25, beta = 30° and 60°, geometric zone 0.15,
+  64 x 64 P1, 13.1k dofs): both tips within 0.1 % (measured K_I / K_II errors 0.078 % / 0.051 %
+  at 30°, 0.096 % / 0.030 % at 60°).
 """
 
 from mpi4py import MPI
@@ -111,8 +112,10 @@ def test_near_tip_field_rates_topological_and_geometric():
 
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
-def test_inclined_centre_crack_sifs():
-    a_, beta, sigma = 0.25, np.radians(30.0), 1.0
+@pytest.mark.parametrize("beta_deg", [30.0, 60.0])
+def test_inclined_centre_crack_sifs(beta_deg):
+    # issue target: 0.1 % at <= 17 000 dofs (GetFEM 5.4: 0.035 % / 0.032 % at 16.5k dofs)
+    a_, beta, sigma = 0.25, np.radians(beta_deg), 1.0
     c = np.array([0.5, 0.5])
     (t0, _), (t1, _) = williams.centre_crack_tips(a_, beta, c)
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 64, 64)
@@ -124,8 +127,8 @@ def test_inclined_centre_crack_sifs():
                                                   centre=c).T
 
     bc = _boundary_bc(msh, V, u_exact)
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.1),
-                              dmf.CrackTip(crack, radius=0.1)])
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.15),
+                              dmf.CrackTip(crack, radius=0.15)])
     uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cc_",
                            petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
     ndofs = V.dofmap.index_map.size_global * 2 + W.num_enrichment_dofs
