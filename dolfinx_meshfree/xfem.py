@@ -221,7 +221,10 @@ class Heaviside(_NodeEnrichment):
         return H[:, None], np.zeros((len(x), 1, x.shape[1]))
 
     def _node_values(self, xn):
-        phi = self.crack.signed_distance(xn, h=self._cc.h)
+        # The geometric side of the node, not a snapped one: at a node the FE coefficient is
+        # the limit of u^h from the side where H = H(x_J), so this must be the side the
+        # Dirichlet data of a node near the crack come from (nodes exactly on it: +).
+        phi = self.crack.signed_distance(xn)
         return np.where(phi >= 0.0, 1.0, -1.0)[:, None]
 
     def quadrature_rule(self) -> QuadratureRule:

@@ -141,3 +141,71 @@ def test_inclined_centre_crack_sifs(beta_deg):
         print("tip", K["tip"], "K_I err", K["K_I"] / KI_ex - 1, "K_II err", K["K_II"] / KII_ex - 1)
         assert abs(K["K_I"] / KI_ex - 1) < 1e-3
         assert abs(K["K_II"] / KII_ex - 1) < 1e-3
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize(
+    "name,tip,direction",
+    [
+        ("tip on a node, crack along element edges", [0.0, 0.0], [1.0, 0.0]),
+        ("tip on an edge", [0.0625, 0.0], [1.0, 0.3]),
+        ("crack through a vertex", [0.05, 0.02], [1.0, 0.4]),
+        ("crack 1e-7 above a row of nodes (tiny cut fractions)", [0.01, 1e-7], [1.0, 0.0]),
+        ("crack 1e-7 below a row of nodes", [0.01, -1e-7], [1.0, 0.0]),
+    ],
+)
+def test_hostile_crack_positions(name, tip, direction):
+    # Every case must give a finite solution as accurate as a generic position (measured on a
+    # 16 x 16 patch, geometric zone 0.3: relative H1 error 0.086, K errors ~1 %).
+    global TIP, DIR
+    saved = TIP, DIR
+    TIP, DIR = np.array(tip), np.array(direction) / np.linalg.norm(direction)
+    try:
+        err, K = _tip_patch(16, 0.3)
+    finally:
+        TIP, DIR = saved
+    print(name, err, K["K_I"], K["K_II"])
+    assert np.isfinite(err) and err < 0.11
+    assert abs(K["K_I"] / KI - 1) < 0.03 and abs(K["K_II"] / KII - 1) < 0.03
+
+
+def test_crack_outside_domain_is_a_named_error():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    V, _, _ = _elasticity(msh)
+    crack = dmf.Crack([[2.0, 2.0], [3.0, 2.5]])
+    with pytest.raises(ValueError, match="outside the domain"):
+        dmf.EnrichedSpace(V, [dmf.Heaviside(crack)])
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_edge_crack_matches_tada():
+    # a/W = 0.5 in a W x 2W plate, remote tension sigma on top and bottom, plane strain:
+    # Tada's K_I = C sigma sqrt(pi a), C = 1.12 - 0.231 r + 10.55 r^2 - 21.72 r^3 + 30.39 r^4
+    # (good to ~0.5 %); measured -0.42 % at 64 x 129 cells, -0.28 % at 80 x 161.
+    nx = 64
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [1, 2]], [nx, 2 * nx + 1])
+    V, a, _ = _elasticity(msh)
+    v = ufl.TestFunction(V)
+    top = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], 2))
+    bot = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], 0))
+    ids = np.concatenate([np.full(len(top), 1), np.full(len(bot), 2)]).astype(np.int32)
+    tags = mesh.meshtags(msh, 1, np.concatenate([top, bot]).astype(np.int32), ids)
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=tags)
+    L = (ufl.inner(fem.Constant(msh, np.array([0.0, 1.0])), v) * ds(1)
+         + ufl.inner(fem.Constant(msh, np.array([0.0, -1.0])), v) * ds(2))
+    pin = fem.locate_dofs_geometrical(V, lambda x: np.isclose(x[0], 1) & np.isclose(x[1], 0))
+    V0, _ = V.sub(0).collapse()
+    px = fem.locate_dofs_geometrical(
+        (V.sub(0), V0), lambda x: np.isclose(x[0], 1) & np.isclose(x[1], 2))
+    bcs = [fem.dirichletbc(np.zeros(2), pin, V), fem.dirichletbc(0.0, px[0], V.sub(0))]
+    crack = dmf.Crack([[-0.1, 1.0], [0.5, 1.0]])  # the mouth lies outside: an edge crack
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.15),
+                              dmf.CrackTip(crack, radius=0.15)])
+    uh = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="edge_",
+                           petsc_options=DIRECT).solve()
+    (K,) = dmf.stress_intensity_factors(uh, crack, E, NU, "strain")
+    r = 0.5
+    tada = (1.12 - 0.231 * r + 10.55 * r**2 - 21.72 * r**3 + 30.39 * r**4) * np.sqrt(np.pi * 0.5)
+    print("edge crack K_I", K["K_I"], "Tada", tada, "K_II", K["K_II"])
+    assert abs(K["K_I"] / tada - 1) < 5e-3
+    assert abs(K["K_II"]) < 1e-3 * tada  # symmetric loading: pure mode I
