@@ -397,27 +397,37 @@ class EnrichedAssembler:
     def _element_blocks(self, matrix: bool, vector: bool):
         """Yield dicts of element blocks for every enriched integral (cells, ds, Nitsche)."""
         msh = self.V.mesh
-        rule = self.W.quadrature
         enr = self.W.cells
         enriched = np.zeros(msh.topology.index_map(msh.topology.dim).size_local, dtype=bool)
         enriched[enr] = True
-        # cell integrals of a and L
+        # cell integrals of a and L: one tabulation per batch of cells, shared by all groups
+        yield from self._cell_blocks(matrix, vector, enr)
         for kind, P in (("a", self._pa), ("L", self._pl)):
             if (kind == "a" and not matrix) or (kind == "L" and not vector):
                 continue
             for grp in P.groups:
-                if grp.integral_type == "cell":
-                    cells = np.intersect1d(P.cells(grp), enr).astype(np.int32)
-                    yield from self._cell_group(kind, P, grp, cells, rule)
-                elif grp.integral_type == "exterior_facet":
+                if grp.integral_type == "exterior_facet":
                     c, lf = P.facets(grp)
                     keep = enriched[c]
                     yield from self._facet_group(kind, P, grp, c[keep], lf[keep])
         if self._nitsche_facets is not None:
             yield from self._nitsche_blocks(matrix, vector)
 
-    def _cell_group(self, kind, P, grp, cells, rule):
+    def _cell_blocks(self, matrix: bool, vector: bool, cells):
+        """Element blocks of all cell integrals (of ``a`` and ``L``) on enriched ``cells``."""
         if len(cells) == 0:
+            return
+        ncells = self.V.mesh.topology.index_map(self.V.mesh.topology.dim).size_local
+        groups = []
+        for kind, P in (("a", self._pa), ("L", self._pl)):
+            if (kind == "a" and not matrix) or (kind == "L" and not vector):
+                continue
+            for grp in P.groups:
+                if grp.integral_type == "cell":
+                    member = np.zeros(ncells, dtype=bool)
+                    member[P.cells(grp)] = True
+                    groups.append((kind, P, grp, member))
+        if not groups:
             return
         for cb, X, w in self.W.quadrature_batches(cells):
             nq = X.shape[-2]
@@ -428,16 +438,27 @@ class EnrichedAssembler:
                 wc = w[None, :] if w.ndim == 1 else w[s]
                 wq = wc * cell_geometry(self.V.mesh, c, Xc)[2]
                 SF, SE, edofs = self._scalar_tables(c, Xc)
-                blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs)}
-                if kind == "a":
-                    D = self._operator(P, grp, c, Xc) * wq[:, :, None, None]
-                    blk["FE"] = self._blocked_matrix(SF, D, SE)
-                    blk["EF"] = self._blocked_matrix(SE, D, SF)
-                    blk["EE"] = self._blocked_matrix(SE, D, SE)
-                else:
-                    lv = self._operator(P, grp, c, Xc) * wq[:, :, None]
-                    blk["bE"] = self._blocked_vector(SE, lv)
-                yield blk
+                fe, en = self._fe_dofs(c), self._enr_dofs(edofs)
+                for kind, P, grp, member in groups:
+                    rows = member[c]
+                    if not rows.any():
+                        continue
+                    if not rows.all():
+                        r = np.flatnonzero(rows)
+                        cc, Xr, wr = c[r], (Xc if Xc.ndim == 2 else Xc[r]), wq[r]
+                        sf, se, blk = SF[r], SE[r], {"fe": fe[r], "en": en[r]}
+                    else:
+                        cc, Xr, wr, sf, se = c, Xc, wq, SF, SE
+                        blk = {"fe": fe, "en": en}
+                    if kind == "a":
+                        D = self._operator(P, grp, cc, Xr) * wr[:, :, None, None]
+                        blk["FE"] = self._blocked_matrix(sf, D, se)
+                        blk["EF"] = self._blocked_matrix(se, D, sf)
+                        blk["EE"] = self._blocked_matrix(se, D, se)
+                    else:
+                        lv = self._operator(P, grp, cc, Xr) * wr[:, :, None]
+                        blk["bE"] = self._blocked_vector(se, lv)
+                    yield blk
 
     def _operator(self, P, grp, cells, X):
         """D (or l) at reference points: shared points directly, per-cell points interpolated.

@@ -584,10 +584,13 @@ class RKShapeFunctions:
         if use_lapack and not ok.all():
             amat = np.where(ok[:, None, None], amat, np.eye(m))
 
+        # factor once: the (symmetric) inverse serves every right-hand side below
+        ainv = np.linalg.inv(amat) if use_lapack else None
+
         def solve(rhs: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
             """Solve the scaled system for a stack of right-hand sides ``(P, r, m)``."""
             if use_lapack:
-                return np.linalg.solve(amat, rhs.transpose(0, 2, 1)).transpose(0, 2, 1)
+                return np.matmul(rhs, ainv)
             return _cho_solve(low, rhs)
 
         # b = M^{-1} P(x)

@@ -223,9 +223,11 @@ class Heaviside(_NodeEnrichment):
     def _node_values(self, xn):
         # The geometric side of the node, not a snapped one: at a node the FE coefficient is
         # the limit of u^h from the side where H = H(x_J), so this must be the side the
-        # Dirichlet data of a node near the crack come from (nodes exactly on it: +).
+        # Dirichlet data of a node near the crack come from. Nodes on the crack (to round-off,
+        # 1e-12 h, so that every rank decides alike) count as +.
         phi = self.crack.signed_distance(xn)
-        return np.where(phi >= 0.0, 1.0, -1.0)[:, None]
+        on = np.abs(phi) <= 1e-12 * self._cc.h
+        return np.where(on | (phi >= 0.0), 1.0, -1.0)[:, None]
 
     def quadrature_rule(self) -> QuadratureRule:
         """Uncut cells of the support: the functions are FE polynomials there."""
