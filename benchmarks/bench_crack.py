@@ -20,9 +20,10 @@ Baseline on the same mesh: plain dolfinx vector P1 (``dolfinx.fem.petsc.LinearPr
 boundary data, no crack), setup = construction, "asm+solve" = ``solve()``; ratio = enriched
 total / dolfinx asm+solve (also / dolfinx setup+asm+solve in the CSV). Every run builds fresh
 objects (so the MUMPS symbolic factorisation is always included); the best of ``REPEAT`` runs
-(by total) is kept. JIT compilation is excluded by a warm-up on a small mesh (FFCx disk cache).
+(by wall total) is kept, the repeats being separate passes over all cases. JIT compilation is
+excluded by a warm-up on a small mesh (FFCx disk cache).
 
-Timers: wall time (``time.perf_counter``, what the brief asks and what GetFEM's ~1 s refers to)
+Timers: wall time (``time.perf_counter``, the measure of the target and of GetFEM's ~1 s)
 and CPU time of the single-threaded process (``_problems.clock``, the house timer of the other
 benchmarks, less disturbed by other jobs on the 2 cores); both are printed and in the CSV.
 
@@ -184,17 +185,17 @@ def best(runs, total) -> Stopwatch:
 ENR_PHASES = ("space", "problem", "assembly", "solve", "sif")
 
 
-def run_case(n: int, beta_deg: float, r: float, fe: dict) -> dict:
+def case_row(n: int, beta_deg: float, r: float, runs: list, fe: dict) -> dict:
+    """The CSV row of one configuration from its ``REPEAT`` runs (best by wall total)."""
     beta = np.radians(beta_deg)
-    pb = build(n, beta)
-    runs = [enriched_run(pb, r) for _ in range(REPEAT)]
     sw = best([s for s, _ in runs], ENR_PHASES)
     res = runs[0][1]
+    tips = williams.centre_crack_tips(A_HALF, beta, CENTRE)
     KI_ex, KII_ex = exact_k(beta)
     row = {"beta_deg": beta_deg, "r": r, "n": n, "dofs": res["dofs"],
            "enr_dofs": res["enr_dofs"], "enr_cells": res["enr_cells"], "nnz": res["nnz"],
            "KI_exact": KI_ex, "KII_exact": KII_ex}
-    t_right = pb["tips"][0]
+    t_right = tips[0][0]
     errs = []
     for K in res["K"]:
         side = "R" if np.linalg.norm(np.asarray(K["tip"])[:2] - t_right) < 1e-9 else "L"
@@ -220,10 +221,9 @@ def run_case(n: int, beta_deg: float, r: float, fe: dict) -> dict:
     return row
 
 
-def fe_case(n: int) -> dict:
-    pb = build(n, np.radians(BETAS[0]))
-    sw = best([fe_run(pb) for _ in range(REPEAT)], ("setup", "asm_solve"))
-    out = {"dofs": pb["V"].dofmap.index_map.size_global * 2}
+def fe_row(n: int, runs: list) -> dict:
+    sw = best(runs, ("setup", "asm_solve"))
+    out = {"dofs": 2 * (n + 1) ** 2}
     for k in ("setup", "asm_solve", "assembly"):
         out[f"t_{k}"], out[f"cpu_{k}"] = sw.wall[k], sw.cpu[k]
     return out
@@ -319,16 +319,22 @@ def main() -> None:
     version = library_version()
     print(f"library: {version}, REPEAT = {REPEAT}", flush=True)
     warm_up()
-    fe = {}
-    for n in SIZES:
-        fe[n] = fe_case(n)
-    rows = []
-    for beta in BETAS:
-        for r in RADII:
+    # repeats outermost: a burst of load from other jobs hits one repeat of a case, not all
+    fe_runs = {n: [] for n in SIZES}
+    enr_runs = {(b, r, n): [] for b in BETAS for r in RADII for n in SIZES}
+    for rep in range(REPEAT):
+        for n in SIZES:
+            fe_runs[n].append(fe_run(build(n, np.radians(BETAS[0]))))
+        for beta in BETAS:
             for n in SIZES:
-                rows.append({**run_case(n, beta, r, fe[n]), "library": version})
-            print(f"  done β = {beta:g}°, r = {r:g} ({time.perf_counter() - t_start:.0f} s)",
-                  flush=True)
+                pb = build(n, np.radians(beta))
+                for r in RADII:
+                    enr_runs[beta, r, n].append(enriched_run(pb, r))
+        print(f"  pass {rep + 1}/{REPEAT} done ({time.perf_counter() - t_start:.0f} s)",
+              flush=True)
+    fe = {n: fe_row(n, fe_runs[n]) for n in SIZES}
+    rows = [{**case_row(n, b, r, enr_runs[b, r, n], fe[n]), "library": version}
+            for b in BETAS for r in RADII for n in SIZES]
     P.RESULTS.mkdir(exist_ok=True)
     path = P.save_csv("bench_crack.csv", rows)
     pct = {k: ".3f" for k in ("eI_R_%", "eII_R_%", "eI_L_%", "eII_L_%", "err_%")}
@@ -368,6 +374,11 @@ def main() -> None:
                   f"{b['dofs']} dofs, err {100 * b['err_max']:.3f} %, {b['t_total']:.3f} s wall "
                   f"({b['cpu_total']:.3f} s CPU) -> target "
                   f"{'met' if b['t_total'] < TARGET_TIME else 'NOT met'}")
+            near = [x for x in ok if x is not b and x["t_total"] < 1.1 * b["t_total"]]
+            for x in near:
+                print(f"    within 10 % of that time: r = {x['r']:g}, n = {x['n']}, "
+                      f"err {100 * x['err_max']:.3f} %, {x['t_total']:.3f} s wall "
+                      f"({x['cpu_total']:.3f} s CPU)")
         else:
             print(f"β = {beta:g}°: 0.1 % not reached in the sweep")
     ref = [x for x in rows if x["r"] == 0.1 and x["n"] == 80]

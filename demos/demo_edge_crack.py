@@ -26,7 +26,7 @@ with the Heaviside :math:`H = \pm 1` of the signed distance to the crack on the 
 support the crack cuts, and the four branch functions
 :math:`F_l \in \{\sqrt r\sin\frac\theta2, \sqrt r\cos\frac\theta2, \sqrt r\sin\frac\theta2
 \sin\theta, \sqrt r\cos\frac\theta2\sin\theta\}` on all nodes within a fixed (geometric)
-radius :math:`r_e = 0.1` of the tip. The weak form is plain UFL:
+radius :math:`r_e = 0.2` of the tip. The weak form is plain UFL:
 :math:`\int\sigma(u):\varepsilon(v)\,dx = \int_{\Gamma_{top}} \sigma v_y\,ds
 - \int_{\Gamma_{bot}} \sigma v_y\,ds` (facet tags). The load is self-equilibrated, so the rigid
 motions are removed by pinning a corner (:math:`u = 0` at :math:`(W, -W)`) and one component at
@@ -65,10 +65,10 @@ comm = MPI.COMM_WORLD
 
 WIDTH, A_CRACK, SIGMA = 1.0, 0.5, 1.0
 E, NU, PLANE = 1.0, 0.3, "strain"
-R_TIP = 0.1  # geometric tip-enrichment radius
+R_TIP = 0.2  # geometric tip-enrichment radius
 TOP, BOTTOM = 1, 2
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-MESHES = (11, 21) if QUICK else (21, 41, 81)  # cells across the width (odd: tip mid-cell)
+MESHES = (11, 21) if QUICK else (21, 41, 81, 161)  # cells across the width (odd: tip mid-cell)
 
 
 def tada(a_w):
@@ -136,18 +136,23 @@ def main():
         print(f"{'h':>8} {'dofs':>7} {'K_I':>8} {'K_I/Tada-1':>11} {'K_II':>9} {'time[s]':>8}")
         for h, nd, ki, kii, t in rows:
             print(f"{h:8.4f} {nd:7d} {ki:8.4f} {ki / K_REF - 1:+11.2e} {kii:+9.1e} {t:8.2f}")
+        if len(rows) >= 3:  # Richardson extrapolation with the observed order
+            k1, k2, k3 = (r[2] for r in rows[-3:])
+            p = np.log(abs((k2 - k1) / (k3 - k2))) / np.log(rows[-2][0] / rows[-1][0])
+            k_inf = k3 + (k3 - k2) / ((rows[-2][0] / rows[-1][0]) ** p - 1)
+            print(f"extrapolated (order {p:.2f}): K_I = {k_inf:.4f} ({k_inf / K_REF - 1:+.2e})")
     t0 = time.perf_counter()
     output.write_cracked(uh, crack, OUT / "edge_crack.bp", refine=1)
     fig, axs = plt.subplots(1, 2, figsize=(11, 5.5))
     scale = 0.02 / np.abs(uh.fe.x.array).max()  # the largest displacement drawn as 2 % of W
-    kw = {"field": "syy", "E": E, "nu": NU, "plane": PLANE, "refine": 1}
+    kw = {"field": "syy", "E": E, "nu": NU, "plane": PLANE}
     output.plot_cracked(uh, crack, None, scale=scale, ax=axs[0] if comm.rank == 0 else None,
-                        edges=True, title=f"σ_yy, deformed (displacement x {scale:.3g})", **kw)
-    zoom = 0.15
-    output.plot_cracked(uh, crack, None, scale=0.0, ax=axs[1] if comm.rank == 0 else None,
+                        title=f"σ_yy, deformed (displacement x {scale:.3g})", **kw)
+    zoom = 0.06
+    output.plot_cracked(uh, crack, None, scale=0.2 * scale, ax=axs[1] if comm.rank == 0 else None,
                         xlim=(A_CRACK - zoom, A_CRACK + zoom), ylim=(-zoom, zoom), edges=True,
-                        refine=3, title="σ_yy near the tip (undeformed)",
-                        **{k: v for k, v in kw.items() if k != "refine"})
+                        refine=2, title=f"σ_yy at the tip (displacement x {0.2 * scale:.3g})",
+                        **kw)
     if comm.rank == 0:
         fig.tight_layout()
         fig.savefig(OUT / "edge_crack.png", dpi=150)

@@ -96,6 +96,11 @@ class Enrichment:
         """Resolution of the enrichment on ``cells`` (None: that of the cells)."""
         return None
 
+    def dof_groups(self) -> npt.NDArray[np.int64]:
+        """Group id of every local function: functions scaled together (default: alone)."""
+        n = self.index_map.size_local + self.index_map.num_ghosts
+        return np.arange(n, dtype=np.int64)
+
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
         """Per-cell rules ``(cells, X (nc,nq,tdim), w (nc,nq))`` this enrichment needs, if any."""
         return []

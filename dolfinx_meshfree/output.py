@@ -13,8 +13,9 @@ the crack touches is split into sub-triangles whose interiors do not meet the cr
   crosses the cell (the sign of the signed distance flips across it). Clipping a convex
   polygon by a line gives two convex polygons, so every piece lies on one side of the crack and
   is fanned into triangles; vertices within ``crack.snap * diam`` of a line are put onto it;
-* optionally (``refine``) the sub-triangles of the split cells are subdivided uniformly
-  (each into four), which resolves the :math:`\sqrt r` field near a tip.
+* optionally (``refine``) the sub-triangles of the split cells and of the other enriched cells
+  are subdivided uniformly (each into four per level), which resolves the non-polynomial
+  enriched field (e.g. :math:`\sqrt r` near a tip).
 
 Untouched cells are kept (quadrilaterals are fanned into two triangles). All cells get their
 own copies of their vertices (a discontinuous mesh). The value at a sub-cell vertex :math:`v` is
@@ -25,8 +26,8 @@ crack-face vertex carry the two lips' displacements, and ParaView's *Warp By Vec
 open crack.
 
 **MPI.** Only owned cells are split and evaluated; :func:`cracked_mesh` builds a dolfinx mesh on
-the same communicator from every rank's own sub-cells (a partitioner that keeps each cell on
-its rank, no gathering), so :func:`write_cracked` writes one VTX file collectively.
+the same communicator from every rank's own sub-cells (each rank keeps its cells; no vertex is
+shared, nothing is gathered), so :func:`write_cracked` writes one VTX file collectively.
 :func:`plot_cracked` draws a PNG with matplotlib: in parallel it gathers its (small) plotting
 arrays to rank 0, which draws the whole field; nothing else is gathered.
 """
@@ -219,19 +220,22 @@ def _subdivide(T: npt.NDArray, own: npt.NDArray, levels: int) -> tuple[npt.NDArr
 
 
 def crack_subcells(
-    msh: dolfinx.mesh.Mesh, crack, refine: int = 0, pull: float = 1e-9
+    msh: dolfinx.mesh.Mesh, crack, refine: int = 0, refine_cells: npt.ArrayLike | None = None,
+    pull: float = 1e-9,
 ) -> CrackedSubcells:
     """Split the owned cells along the crack (see the module docstring; collective).
 
     Args:
         msh: 2D mesh of triangles or quadrilaterals (straight sided).
         crack: The :class:`~dolfinx_meshfree.crack.Crack`.
-        refine: Uniform refinement levels of the sub-triangles of the cells the crack touches.
+        refine: Uniform refinement levels of the sub-triangles of the cells the crack touches
+            and of ``refine_cells``.
+        refine_cells: Further owned cells to refine (e.g. all enriched cells ``W.cells``).
         pull: Relative distance by which vertices are moved towards their triangle's centroid
             before evaluation (selects the side of the crack).
 
     Returns:
-        The :class:`CrackedSubcells` (untouched cells first, in cell order).
+        The :class:`CrackedSubcells` (unrefined untouched cells first, in cell order).
     """
     tdim = msh.topology.dim
     ncells = msh.topology.index_map(tdim).size_local
@@ -243,16 +247,20 @@ def crack_subcells(
     touched = np.union1d(cc.cut, cc.all_tip_cells()).astype(np.int32)
     mask = np.zeros(ncells, dtype=bool)
     mask[touched] = True
+    fine = np.zeros(ncells, dtype=bool)
+    if refine_cells is not None:
+        fine[np.asarray(refine_cells, dtype=np.int32)] = True
     plain = np.flatnonzero(~mask).astype(np.int32)
     P = cell_polygons(msh, plain)
     T0, o0 = _fan(P, np.full(len(P), P.shape[1]), np.arange(len(P)))
-    T0 = T0.reshape(-1, 3, 2)
+    f0 = fine[plain[o0]]
+    Tf, of = _subdivide(T0[f0], o0[f0], refine)
     Pt = cell_polygons(msh, touched)
     T1, o1 = _split_polygons(Pt, crack, [tip_of.get(int(c)) for c in touched])
     T1, o1 = _subdivide(T1, o1, refine)
-    T = np.concatenate([T0, T1])
-    parents = np.concatenate([plain[o0], touched[o1]]).astype(np.int32)
-    split = np.concatenate([np.zeros(len(T0), bool), np.ones(len(T1), bool)])
+    T = np.concatenate([T0[~f0], Tf, T1])
+    parents = np.concatenate([plain[o0[~f0]], plain[of], touched[o1]]).astype(np.int32)
+    split = np.concatenate([np.zeros(len(T) - len(T1), bool), np.ones(len(T1), bool)])
     neg = _tri_area(T) < 0.0
     T[neg] = T[neg][:, ::-1]
     cen = T.mean(axis=1)
@@ -271,17 +279,44 @@ def _keep_on_rank(comm, nparts, cell_types, cells):
     return dolfinx.graph.adjacencylist(np.full(n, comm.rank, dtype=np.int32))._cpp_object
 
 
-def _subcell_mesh(comm: MPI.Comm, T: npt.NDArray) -> tuple[dolfinx.mesh.Mesh, npt.NDArray]:
+def _subcell_mesh(
+    comm: MPI.Comm, T: npt.NDArray, direct: bool = True
+) -> tuple[dolfinx.mesh.Mesh, npt.NDArray]:
     """Discontinuous triangle mesh of ``T (nt, 3, 2)`` (own vertices per triangle; collective).
+
+    ``direct``: build the topology and geometry directly, as :func:`dolfinx.mesh.create_point_mesh`
+    does (every rank keeps its cells, nothing is shared, no ghosts). Otherwise (or if that
+    fails) use :func:`dolfinx.mesh.create_mesh` with a partitioner that keeps every cell on its
+    rank: same mesh, but its cell reordering costs O(nt^2) for a mesh with no shared vertices
+    (about 1.4 s for 40k and 15 s for 130k triangles).
 
     Returns:
         The mesh and, per geometry node, the row of ``T.reshape(-1, 2)`` it comes from.
     """
-    x = np.ascontiguousarray(T.reshape(-1, 2))
+    nt = len(T)
+    x = np.ascontiguousarray(T.reshape(-1, 2), dtype=np.float64)
+    el = basix.ufl.element("Lagrange", "triangle", 1, shape=(2,), dtype=np.float64)
+    if direct:
+        try:
+            cpp = dolfinx.cpp
+            vmap = cpp.common.IndexMap(comm, 3 * nt)
+            cmap = cpp.common.IndexMap(comm, nt)
+            cells = np.arange(3 * nt, dtype=np.int32).reshape(nt, 3)
+            topo = cpp.mesh.Topology(
+                cell_type=cpp.mesh.CellType.triangle, vertex_map=vmap, cell_map=cmap,
+                cells=cpp.graph.AdjacencyList_int32(cells),
+                original_index=np.arange(nt, dtype=np.int64) + cmap.local_range[0])
+            igi = np.arange(3 * nt, dtype=np.int64) + vmap.local_range[0]
+            geo = dolfinx.mesh.create_geometry(vmap, cells, fem.coordinate_element(
+                el.basix_element), x, igi)
+            msub = dolfinx.mesh.Mesh(cpp.mesh.Mesh_float64(comm, topo, geo._cpp_object),
+                                     ufl.Mesh(el))
+            return msub, np.arange(3 * nt, dtype=np.int64)
+        except (AttributeError, TypeError):  # pragma: no cover  (other dolfinx versions)
+            pass
     offset = comm.exscan(len(x)) if comm.size > 1 else 0
     offset = offset or 0
     cells = (offset + np.arange(len(x), dtype=np.int64)).reshape(-1, 3)
-    el = basix.ufl.element("Lagrange", "triangle", 1, shape=(2,), dtype=np.float64)
     part = _keep_on_rank if comm.size > 1 else None
     msub = dolfinx.mesh.create_mesh(comm, cells, ufl.Mesh(el), x, partitioner=part)
     src = np.asarray(msub.geometry.input_global_indices, dtype=np.int64) - offset
@@ -298,7 +333,8 @@ def cracked_mesh(
     Args:
         uh: The :class:`~dolfinx_meshfree.function.EnrichedFunction` (scalar or vector).
         crack: The crack.
-        refine: Refinement levels of the split cells (:func:`crack_subcells`).
+        refine: Refinement levels of the split and all other enriched cells
+            (:func:`crack_subcells`).
         name: Name of the output function (default ``uh.name``).
 
     Returns:
@@ -308,7 +344,7 @@ def cracked_mesh(
         sub-cell vertex, evaluated inside that sub-cell.
     """
     msh = uh.W.mesh
-    sub = crack_subcells(msh, crack, refine)
+    sub = crack_subcells(msh, crack, refine, refine_cells=uh.W.cells)
     vals, _ = uh.values_on_cells(sub.parents, sub.X, gradient=False)
     msub, src = _subcell_mesh(msh.comm, sub.triangles)
     bs = uh.W.bs
@@ -336,7 +372,7 @@ def write_cracked(
         scale: None: the undeformed sub-cell mesh (use ParaView's *Warp By Vector* on ``u``).
             A number: the written geometry is the *deformed* one, ``x + scale * u`` (any viewer
             shows the open crack; the field is still written).
-        refine: Refinement levels of the split cells.
+        refine: Refinement levels of the split and all other enriched cells.
         engine: ADIOS2 engine.
 
     Returns:
@@ -418,7 +454,7 @@ def plot_cracked(
         E: Young's modulus (stresses).
         nu: Poisson ratio (stresses).
         plane: ``"strain"`` or ``"stress"``.
-        refine: Refinement levels of the split cells.
+        refine: Refinement levels of the split and all other enriched cells.
         xlim: Axis limits (e.g. a zoom on the tip).
         ylim: Axis limits.
         clim: Colour limits; default the 1st and 99th percentiles of the values of the sub-cells
@@ -440,7 +476,7 @@ def plot_cracked(
         raise ValueError(f"field must be one of {FIELDS}, got {field!r}")
     msh = uh.W.mesh
     comm = msh.comm
-    sub = crack_subcells(msh, crack, refine)
+    sub = crack_subcells(msh, crack, refine, refine_cells=uh.W.cells)
     vals, _ = uh.values_on_cells(sub.parents, sub.X, gradient=False)
     c, per_vertex = _field_values(field, uh, sub, vals, E, nu, plane)
     Td = sub.triangles + scale * vals[..., :2]
@@ -473,7 +509,7 @@ def plot_cracked(
     else:
         pc = ax.tripcolor(tri, facecolors=c, **kw)
     if show_crack:
-        ax.plot(crack.points[:, 0], crack.points[:, 1], "w--", linewidth=0.8)
+        ax.plot(crack.points[:, 0], crack.points[:, 1], "--", color="0.5", linewidth=0.8)
     fig.colorbar(pc, ax=ax, shrink=0.8)
     ax.set_aspect("equal")
     if xlim is not None:

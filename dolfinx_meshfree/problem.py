@@ -13,6 +13,7 @@ from dolfinx import fem
 
 from .assemble import EnrichedAssembler, NitscheData
 from .function import EnrichedFunction
+from .scaling import block_scaling, condition_estimate
 from .space import EnrichedSpace
 
 __all__ = ["LinearProblem"]
@@ -41,6 +42,9 @@ class LinearProblem:
             form: only the FE nodes carry the data).
         form_compiler_options: Passed to dolfinx.
         jit_options: Passed to dolfinx.
+        scaling: ``"block"``: solve with Béchet's block scaling of the enrichment dofs
+            (:mod:`dolfinx_meshfree.scaling`), ``"none"``: solve A x = b as assembled. Default:
+            block scaling when node-attached (X-FEM) enrichments are present.
     """
 
     def __init__(
@@ -56,7 +60,10 @@ class LinearProblem:
         enrichment_dirichlet: str = "nitsche",
         form_compiler_options: dict | None = None,
         jit_options: dict | None = None,
+        scaling: str | None = None,
     ):
+        if scaling not in (None, "block", "none"):
+            raise ValueError(f"scaling must be 'block', 'none' or None, got {scaling!r}")
         if enrichment_dirichlet not in ("nitsche", "none"):
             raise ValueError(
                 f"enrichment_dirichlet must be 'nitsche' or 'none', got {enrichment_dirichlet!r}"
@@ -76,6 +83,10 @@ class LinearProblem:
         self._b = W.layout.create_vector()
         self._x = W.layout.create_vector()
         self.u = EnrichedFunction(W)
+        if scaling is None:
+            scaling = "block" if any(hasattr(e, "nfun") for e in W.enrichments) else "none"
+        self.scaling = scaling
+        self._T = None
         self._ksp = PETSc.KSP().create(W.mesh.comm)
         self._ksp.setOperators(self._A)
         self._prefix = petsc_options_prefix
@@ -129,11 +140,37 @@ class LinearProblem:
         """Assemble A and b (done by :meth:`solve`)."""
         self.assembler.assemble_system(self._A, self._b)
 
+    def _scaled_system(self):
+        """T and T^T A T for the block scaling (rebuilt at every assembly)."""
+        lay = self.W.layout
+        T = block_scaling(self._A, lay.offset, lay.n_fe_owned, self.W.owned_dof_groups())
+        As = self._A.PtAP(T)
+        return T, As
+
+    @property
+    def operator(self) -> PETSc.Mat:
+        """The matrix the KSP solves with (T^T A T with block scaling, else A)."""
+        return self._ksp.getOperators()[0]
+
+    def condition_number(self) -> float:
+        """Condition estimate of the solved operator (see :func:`scaling.condition_estimate`)."""
+        return condition_estimate(self.operator)
+
     def solve(self) -> EnrichedFunction:
         """Assemble, solve, and return the enriched solution."""
         self.assemble()
         self._x.set(0.0)
-        self._ksp.solve(self._b, self._x)
+        if self.scaling == "block":
+            T, As = self._scaled_system()
+            self._T = T
+            self._ksp.setOperators(As)
+            bs = self._b.duplicate()
+            T.multTranspose(self._b, bs)
+            y = self._x.duplicate()
+            self._ksp.solve(bs, y)
+            T.mult(y, self._x)
+        else:
+            self._ksp.solve(self._b, self._x)
         reason = self._ksp.getConvergedReason()
         if reason < 0:
             raise RuntimeError(

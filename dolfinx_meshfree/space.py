@@ -139,6 +139,18 @@ class EnrichedSpace:
             batches.insert(0, (rest, self.quadrature.points, self.quadrature.weights))
         return batches
 
+    def owned_dof_groups(self) -> npt.NDArray[np.int64]:
+        """Group id (rank-local) of every owned unrolled enrichment row (for block scaling)."""
+        n_own = self.im_enr.size_local
+        gid = np.zeros(n_own, dtype=np.int64)
+        base = 0
+        for e, lmap in zip(self.enrichments, self._enr_maps):
+            g = e.dof_groups()
+            own = lmap < n_own
+            gid[lmap[own]] = base + g[own]
+            base += int(g.max(initial=-1)) + 1
+        return np.repeat(gid, self.bs)
+
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """Enrichment functions (combined local numbering) non-zero on ``cells``, -1 padded."""
         cells = np.asarray(cells, dtype=np.int32)

@@ -91,6 +91,10 @@ class _NodeEnrichment(Enrichment):
         self._table = table[active]
         self._dof_x = V.tabulate_dof_coordinates()[:, : msh.geometry.dim]
 
+    def dof_groups(self) -> npt.NDArray[np.int64]:
+        """The ``nfun`` functions of a node form one group (Béchet's block scaling)."""
+        return np.repeat(np.arange(len(self._nodes), dtype=np.int64), self.nfun)
+
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """Enrichment dofs (nc, ndofs*nfun) per cell, column j*nfun+l for cell node j."""
         t = self._table[self._cell_row[cells]]

@@ -209,3 +209,38 @@ def test_edge_crack_matches_tada():
     print("edge crack K_I", K["K_I"], "Tada", tada, "K_II", K["K_II"])
     assert abs(K["K_I"] / tada - 1) < 5e-3
     assert abs(K["K_II"]) < 1e-3 * tada  # symmetric loading: pure mode I
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_block_scaling_restores_conditioning_and_iterative_solves():
+    # Geometric tip zones make A very ill-conditioned (measured cond 3.3e7 at 16 x 16 and 4.1e8
+    # at 24 x 24); Béchet's block scaling T^T A T brings it to the FE level (2.9e2, 5.4e2).
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[-1, -1], [1, 1]], [16, 16])
+    V, a, L = _elasticity(msh)
+    crack = dmf.Crack([TIP - 2.0 * DIR, TIP])
+
+    def u_exact(x):
+        return williams.displacement(x[:2].T, TIP, DIR, KI, KII, E, NU, "strain").T
+
+    bc = _boundary_bc(msh, V, u_exact)
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.3),
+                              dmf.CrackTip(crack, radius=0.3)])
+    direct = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="bsd_",
+                               petsc_options=DIRECT, dirichlet_values=[u_exact])
+    u1 = direct.solve()
+    assert direct.scaling == "block"
+    if MPI.COMM_WORLD.size == 1:
+        c_plain = dmf.scaling.condition_estimate(direct.A)
+        c_scaled = direct.condition_number()
+        print("cond A", c_plain, "cond T^T A T", c_scaled)
+        assert c_plain > 1e6 and c_scaled < 1e3
+    opts = {"ksp_type": "cg", "pc_type": "gamg", "ksp_rtol": 1e-12, "ksp_max_it": 3000}
+    it = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="bsi_", petsc_options=opts,
+                           dirichlet_values=[u_exact])
+    u2 = it.solve()
+    print("CG + GAMG iterations", it.solver.getIterationNumber())
+    pts = np.random.default_rng(2).uniform(-0.9, 0.9, (40, 2))
+    assert np.abs(u1.eval(pts) - u2.eval(pts)).max() < 1e-8 * np.abs(u1.eval(pts)).max()
+    K1 = dmf.stress_intensity_factors(u1, crack, E, NU, "strain")[0]
+    K2 = dmf.stress_intensity_factors(u2, crack, E, NU, "strain")[0]
+    assert abs(K1["K_I"] - K2["K_I"]) < 1e-8 and abs(K1["K_II"] - K2["K_II"]) < 1e-8
