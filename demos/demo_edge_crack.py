@@ -150,7 +150,7 @@ def main():
                         title=f"σ_yy, deformed (displacement x {scale:.3g})", **kw)
     zoom = 0.06
     output.plot_cracked(uh, crack, None, scale=0.2 * scale, ax=axs[1] if comm.rank == 0 else None,
-                        xlim=(A_CRACK - zoom, A_CRACK + zoom), ylim=(-zoom, zoom), edges=True,
+                        xlim=(A_CRACK - zoom, A_CRACK + zoom), ylim=(-zoom, zoom),
                         refine=2, title=f"σ_yy at the tip (displacement x {0.2 * scale:.3g})",
                         **kw)
     if comm.rank == 0:

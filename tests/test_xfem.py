@@ -244,3 +244,34 @@ def test_block_scaling_restores_conditioning_and_iterative_solves():
     K1 = dmf.stress_intensity_factors(u1, crack, E, NU, "strain")[0]
     K2 = dmf.stress_intensity_factors(u2, crack, E, NU, "strain")[0]
     assert abs(K1["K_I"] - K2["K_I"]) < 1e-8 and abs(K1["K_II"] - K2["K_II"]) < 1e-8
+
+
+def test_two_cracks_three_rigid_pieces():
+    # two through cracks split the square into three pieces; each piece translates rigidly:
+    # the field is in the space spanned by FE + both Heaviside enrichments (round-off)
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 12, 12)
+    V, a, L = _elasticity(msh)
+    c1 = dmf.Crack([[-0.1, 0.31], [1.1, 0.36]])
+    c2 = dmf.Crack([[-0.1, 0.71], [0.45, 0.69], [1.1, 0.66]])  # kinked
+
+    def u_exact(x):
+        p = x[:2].T
+        up1 = c1.signed_distance(p) >= 0
+        up2 = c2.signed_distance(p) >= 0
+        ux = np.where(up2, 0.3, np.where(up1, 0.1, 0.0))
+        uy = np.where(up2, -0.2, np.where(up1, 0.05, 0.0))
+        return np.array([ux, uy])
+
+    bot = fem.locate_dofs_geometrical(V, lambda x: np.isclose(x[1], 0))
+    top = fem.locate_dofs_geometrical(V, lambda x: np.isclose(x[1], 1))
+    # the middle piece is held at two nodes (one node would leave its rotation free)
+    mid = fem.locate_dofs_geometrical(
+        V, lambda x: (np.isclose(x[0], 0) | np.isclose(x[0], 1)) & np.isclose(x[1], 0.5)
+    )
+    bcs = [fem.dirichletbc(np.zeros(2), bot, V), fem.dirichletbc(np.array([0.3, -0.2]), top, V),
+           fem.dirichletbc(np.array([0.1, 0.05]), mid, V)]
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(c1), dmf.Heaviside(c2)])
+    uh = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="two_", petsc_options=DIRECT,
+                           dirichlet_values=[u_exact] * 3).solve()
+    e = dmf.error_norms(uh, u_exact, lambda x: np.zeros((2, 2, x.shape[1])))
+    assert e["L2"] < 1e-12 * e["L2_exact"] and e["H1_semi"] < 1e-11
