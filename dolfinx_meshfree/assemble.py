@@ -257,33 +257,47 @@ class EnrichedAssembler:
         tdim = msh.topology.dim
         nown = msh.topology.index_map(tdim).size_local
         keys = []
-        n_loc = len(lay.local_to_global)
+        bs = self.W.bs
+        # The pattern is built on blocks (one per node / function, all components together):
+        # the combined local index of component c of a block is bs * block + c.
+        n_blk = len(lay.local_to_global) // bs
 
         def add(rows, cols):
             r = rows[:, :, None]
             c = cols[:, None, :]
-            k = (r.astype(np.int64) * n_loc + c).ravel()
+            k = (r.astype(np.int64) * n_blk + c).ravel()
             ok = np.broadcast_to((r >= 0) & (c >= 0), (len(rows), rows.shape[1], cols.shape[1]))
             keys.append(np.unique(k[ok.ravel()]))
 
+        def fe_blocks(cells):
+            return lay.fe_to_local[self.V.dofmap.list[cells].astype(np.int64) * bs] // bs
+
+        def enr_blocks(edofs):
+            e = edofs.astype(np.int64)
+            return np.where(e >= 0, lay.enr_to_local[np.maximum(e, 0) * bs] // bs, -1)
+
         allc = np.arange(nown, dtype=np.int32)
-        for s in _chunks(nown, self._fe_dofs(allc[:1]).shape[1] ** 2 if nown else 1):
-            fl = self._to_local(self._fe_dofs(allc[s]), None)
+        nd = self.V.dofmap.list.shape[1]
+        for s in _chunks(nown, nd**2):
+            fl = fe_blocks(allc[s])
             add(fl, fl)
         for cells in self._enriched_cell_sets():
             edofs = self._enr_table_dofs(cells)
-            for s in _chunks(len(cells), (edofs.shape[1] * self.W.bs + 8) ** 2):
-                fl = self._to_local(self._fe_dofs(cells[s]), None)
-                el = self._to_local(None, self._enr_dofs(edofs[s]))
+            for s in _chunks(len(cells), (edofs.shape[1] + nd) ** 2):
+                fl = fe_blocks(cells[s])
+                el = enr_blocks(edofs[s])
                 add(fl, el)
                 add(el, fl)
                 add(el, el)
-        piv = self._pivot_local()
+        piv = self._pivot_local() // bs
         if len(piv):
-            keys.append(piv.astype(np.int64) * n_loc + piv)
+            keys.append(piv.astype(np.int64) * n_blk + piv)
         key = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
-        I = (key // n_loc).astype(PETSc.IntType)
-        J = (key % n_loc).astype(PETSc.IntType)
+        comp = np.arange(bs)
+        I = ((key // n_blk)[:, None, None] * bs + comp[:, None]).repeat(bs, axis=2)
+        J = ((key % n_blk)[:, None, None] * bs + comp[None, :]).repeat(bs, axis=1)
+        I = I.ravel().astype(PETSc.IntType)
+        J = J.ravel().astype(PETSc.IntType)
         A = PETSc.Mat().create(comm=lay.comm)
         A.setSizes(((lay.n_owned, lay.n_global), (lay.n_owned, lay.n_global)))
         A.setType("aij")
