@@ -343,3 +343,32 @@ def test_partial_cloud_has_no_spurious_near_null_space(seed):
     prob.assemble()
     s = np.linalg.svd(_dense(prob.A), compute_uv=False)
     assert s[-1] / s[0] > 1e-9
+
+
+@serial
+def test_subdomain_integrals_match_piecewise_coefficient():
+    # a = 2 grad.grad dx(1) + 5 grad.grad dx(2) with cell tags equals kappa grad.grad dx with a
+    # DG0 kappa of the same values: the enriched matrices agree to round-off.
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    tdim = msh.topology.dim
+    ncells = msh.topology.index_map(tdim).size_local
+    mid = mesh.compute_midpoints(msh, tdim, np.arange(ncells, dtype=np.int32))
+    values = np.where(mid[:, 0] < 0.45, 1, 2).astype(np.int32)
+    tags = mesh.meshtags(msh, tdim, np.arange(ncells, dtype=np.int32), values)
+    dx = ufl.Measure("dx", domain=msh, subdomain_data=tags)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    g = ufl.inner(ufl.grad(u), ufl.grad(v))
+    Q = fem.functionspace(msh, ("DG", 0))
+    kappa = fem.Function(Q)
+    kappa.x.array[:] = np.where(values == 1, 2.0, 5.0)
+    parts = dmf.sprinkle(msh, 1 / 8, jitter=0.2)
+    mats = []
+    for a, L in ((2.0 * g * dx(1) + 5.0 * g * dx(2), v * dx(1) + 4 * v * dx(2)),
+                 (kappa * g * ufl.dx, (kappa - 1.0) * v * ufl.dx)):
+        W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
+        prob = dmf.LinearProblem(a, L, W, petsc_options_prefix="sd_")
+        prob.assemble()
+        mats.append((_dense(prob.A), prob.b.array.copy()))
+    assert np.abs(mats[0][0] - mats[1][0]).max() < 1e-12 * np.abs(mats[0][0]).max()
+    assert np.abs(mats[0][1] - mats[1][1]).max() < 1e-12 * np.abs(mats[0][1]).max()
