@@ -68,7 +68,7 @@ E, NU, PLANE = 1.0, 0.3, "strain"
 R_TIP = 0.2  # geometric tip-enrichment radius
 TOP, BOTTOM = 1, 2
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-MESHES = (11, 21) if QUICK else (21, 41, 81, 161)  # cells across the width (odd: tip mid-cell)
+MESHES = (21, 41) if QUICK else (21, 41, 81, 161)  # cells across the width (odd: tip mid-cell)
 
 
 def tada(a_w):
@@ -144,7 +144,8 @@ def main():
     t0 = time.perf_counter()
     output.write_cracked(uh, crack, OUT / "edge_crack.bp", refine=1)
     fig, axs = plt.subplots(1, 2, figsize=(11, 5.5))
-    scale = 0.02 / np.abs(uh.fe.x.array).max()  # the largest displacement drawn as 2 % of W
+    umax = comm.allreduce(np.abs(uh.fe.x.array).max(), op=MPI.MAX)
+    scale = 0.02 / umax  # the largest nodal displacement drawn as 2 % of W
     kw = {"field": "syy", "E": E, "nu": NU, "plane": PLANE}
     output.plot_cracked(uh, crack, None, scale=scale, ax=axs[0] if comm.rank == 0 else None,
                         title=f"σ_yy, deformed (displacement x {scale:.3g})", **kw)

@@ -62,8 +62,11 @@ A_HALF, BETA, SIGMA = 0.25, np.radians(30.0), 1.0
 CENTRE = np.array([0.5, 0.5])
 E, NU, PLANE = 1.0, 0.3, "strain"
 R_TIP = 0.1
+# Heaviside nodes whose support the crack cuts with a side below this area fraction are not
+# enriched (library default 1e-8; a dropped node leaves an error of about |jump| sqrt(fraction)).
+MIN_FRACTION = 1e-8
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-MESHES = (16, 32) if QUICK else (32, 64, 128)
+MESHES = (32, 64) if QUICK else (32, 64, 128, 256)
 KI_EX = SIGMA * np.sqrt(np.pi * A_HALF) * np.cos(BETA) ** 2
 KII_EX = SIGMA * np.sqrt(np.pi * A_HALF) * np.sin(BETA) * np.cos(BETA)
 
@@ -101,7 +104,7 @@ def solve(n):
     g.interpolate(u_exact)
     msh.topology.create_connectivity(1, 2)
     dofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=R_TIP),
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=R_TIP, min_fraction=MIN_FRACTION),
                               dmf.CrackTip(crack, radius=R_TIP)])
     uh = dmf.LinearProblem(a, L, W, bcs=[fem.dirichletbc(g, dofs)], petsc_options=DIRECT,
                            petsc_options_prefix="inclined_", dirichlet_values=[u_exact]).solve()
@@ -131,15 +134,17 @@ def main():
     t0 = time.perf_counter()
     output.write_cracked(uh, crack, OUT / "inclined_crack.bp", refine=1)
     fig, axs = plt.subplots(1, 2, figsize=(11, 5.5))
-    scale = 0.03 / np.abs(uh.fe.x.array).max()
+    scale = 0.03 / comm.allreduce(np.abs(uh.fe.x.array).max(), op=MPI.MAX)
     kw = {"field": "syy", "E": E, "nu": NU, "plane": PLANE, "refine": 1}
     output.plot_cracked(uh, crack, None, scale=scale, ax=axs[0] if comm.rank == 0 else None,
                         title=f"σ_yy, deformed (displacement x {scale:.3g})", **kw)
     zoom = 0.06
     tip = max((TIP0, TIP1), key=lambda p: p[1])
-    output.plot_cracked(uh, crack, None, scale=scale, ax=axs[1] if comm.rank == 0 else None,
-                        xlim=(tip[0] - zoom, tip[0] + zoom), ylim=(tip[1] - zoom, tip[1] + zoom),
-                        edges=True, title="σ_yy at the upper tip (sub-cells)", **kw)
+    output.plot_cracked(uh, crack, None, scale=0.3 * scale,
+                        ax=axs[1] if comm.rank == 0 else None, xlim=(tip[0] - zoom, tip[0] + zoom),
+                        ylim=(tip[1] - zoom, tip[1] + zoom), edges=True,
+                        title=f"σ_yy at the upper tip (displacement x {0.3 * scale:.3g})",
+                        **kw)
     if comm.rank == 0:
         fig.tight_layout()
         fig.savefig(OUT / "inclined_crack.png", dpi=150)

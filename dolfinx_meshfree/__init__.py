@@ -15,6 +15,7 @@ try:  # the PyPI dolfinx wheel must set up PETSc/MPI before dolfinx or petsc4py 
 except ImportError:  # another dolfinx >= 0.11 installation
     pass
 
+from . import output
 from .crack import Crack
 from .enrichment import Enrichment, RKEnrichment
 from .forms import UnsupportedFormError
@@ -46,6 +47,7 @@ __all__ = [
     "error_norms",
     "gauss",
     "interaction_integral",
+    "output",
     "sprinkle",
     "stress_intensity_factors",
     "subcell_rule",

@@ -153,7 +153,10 @@ class Heaviside(_NodeEnrichment):
             (use the ``radius`` of the :class:`CrackTip` enrichment; None: topological zone).
         min_fraction: Nodes whose support is cut with a smaller side than this fraction of the
             support area are not enriched (their function is nearly zero: it only spoils the
-            conditioning, while the FE space represents the field there to that accuracy).
+            conditioning). Dropping a node leaves an error of about the opening times
+            sqrt(fraction), so the default 1e-8 is small; with Béchet's block scaling (the
+            default) such nodes are harmless down to that level (1e-4 left a mesh-independent
+            floor in K at 256² cells).
         degree: Gauss degree on each sub-triangle of a cut cell.
     """
 
@@ -161,7 +164,7 @@ class Heaviside(_NodeEnrichment):
     rule_priority = 1
 
     def __init__(
-        self, crack, tip_radius: float | None = None, min_fraction: float = 1e-4,
+        self, crack, tip_radius: float | None = None, min_fraction: float = 1e-8,
         degree: int = 4,
     ):
         self.crack = crack

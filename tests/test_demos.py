@@ -1,4 +1,4 @@
-"""The headline demo runs to completion (small size) and writes its figures."""
+"""The demos run to completion (small sizes) and write their figures and fields."""
 
 import os
 import subprocess
@@ -23,3 +23,16 @@ def test_demo_poisson_layer_quick(tmp_path):
         png = tmp_path / f"poisson_layer_{name}.png"
         assert png.is_file() and png.stat().st_size > 0
     assert (tmp_path / "poisson_layer_enriched.bp").is_dir()
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
+@pytest.mark.parametrize("demo,stem", [("demo_edge_crack.py", "edge_crack"),
+                                       ("demo_inclined_crack.py", "inclined_crack")])
+def test_crack_demos_quick(tmp_path, demo, stem):
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / demo)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    png = tmp_path / f"{stem}.png"
+    assert png.is_file() and png.stat().st_size > 0
+    assert (tmp_path / f"{stem}.bp").is_dir()
