@@ -6,7 +6,7 @@ infinite-plate (Westergaard/Muskhelishvili) displacement ``dmf.williams.centre_c
 is imposed on the whole boundary, so the exact K_I = σ√(πa) cos²β, K_II = σ√(πa) sinβ cosβ
 hold at both tips (``dmf.williams.centre_crack_tips``) and there is no finite-width error.
 Vector P1 on n x n triangles (n = 24, 32, 48, 64, 80), enriched by
-``dmf.Heaviside(crack, tip_radius=r)`` + ``dmf.CrackTip(crack, radius=r)`` (geometric tip
+``dmf.Heaviside(crack)`` + ``dmf.CrackTip(crack, radius=r)`` (geometric tip
 zone, r = 0.1 is the reference, r = 0.15, 0.2 the variants); MUMPS; K by
 ``dmf.stress_intensity_factors(uh, crack, E, ν, "strain")`` (interaction integral with the
 library's default disc; its radii are in the CSV: ``sif_radius``, ``sif_inner_radius``).
@@ -127,7 +127,7 @@ def enriched_run(pb: dict, r: float) -> tuple[dict, dict]:
     gc.collect()
     sw = Stopwatch()
     crack = pb["crack"]
-    W = dmf.EnrichedSpace(pb["V"], [dmf.Heaviside(crack, tip_radius=r),
+    W = dmf.EnrichedSpace(pb["V"], [dmf.Heaviside(crack),
                                     dmf.CrackTip(crack, radius=r)])
     sw.lap("space")
     lp = dmf.LinearProblem(pb["a"], pb["L"], W, bcs=[pb["bc"]],

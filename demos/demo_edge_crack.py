@@ -114,7 +114,7 @@ def solve(n):
     bcs = [fem.dirichletbc(zero, fem.locate_dofs_topological(V.sub(i), 0, pin), V.sub(i))
            for i in (0, 1)]
     bcs.append(fem.dirichletbc(zero, fem.locate_dofs_topological(V.sub(0), 0, roller), V.sub(0)))
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=R_TIP),
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack),
                               dmf.CrackTip(crack, radius=R_TIP)])
     uh = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options=DIRECT,
                            petsc_options_prefix="edge_").solve()

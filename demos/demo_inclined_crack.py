@@ -104,7 +104,7 @@ def solve(n):
     g.interpolate(u_exact)
     msh.topology.create_connectivity(1, 2)
     dofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=R_TIP, min_fraction=MIN_FRACTION),
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, min_fraction=MIN_FRACTION),
                               dmf.CrackTip(crack, radius=R_TIP)])
     uh = dmf.LinearProblem(a, L, W, bcs=[fem.dirichletbc(g, dofs)], petsc_options=DIRECT,
                            petsc_options_prefix="inclined_", dirichlet_values=[u_exact]).solve()

@@ -140,16 +140,35 @@ class EnrichedSpace:
         return batches
 
     def owned_dof_groups(self) -> npt.NDArray[np.int64]:
-        """Group id (rank-local) of every owned unrolled enrichment row (for block scaling)."""
+        """Group id (rank-local) of every owned unrolled enrichment row (for block scaling).
+
+        Enrichments with the same ``group_namespace`` (e.g. ``"fe_node"``) share group ids;
+        the others get their own range.
+        """
         n_own = self.im_enr.size_local
         gid = np.zeros(n_own, dtype=np.int64)
-        base = 0
+        start: dict[str, int] = {}
+        nxt = 0
         for e, lmap in zip(self.enrichments, self._enr_maps):
             g = e.dof_groups()
+            ns = getattr(e, "group_namespace", None)
+            if ns is None:
+                off, nxt = nxt, nxt + int(g.max(initial=-1)) + 1
+            elif ns in start:
+                off = start[ns]
+            else:
+                off = start[ns] = nxt
+                nxt += self._namespace_size(ns)
             own = lmap < n_own
-            gid[lmap[own]] = base + g[own]
-            base += int(g.max(initial=-1)) + 1
+            gid[lmap[own]] = off + g[own]
         return np.repeat(gid, self.bs)
+
+    def _namespace_size(self, ns: str) -> int:
+        """Number of group ids a namespace can use on this rank."""
+        if ns == "fe_node":
+            im = self.V.dofmap.index_map
+            return im.size_local + im.num_ghosts
+        raise ValueError(f"unknown group namespace {ns!r}")
 
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """Enrichment functions (combined local numbering) non-zero on ``cells``, -1 padded."""

@@ -91,9 +91,16 @@ class _NodeEnrichment(Enrichment):
         self._table = table[active]
         self._dof_x = V.tabulate_dof_coordinates()[:, : msh.geometry.dim]
 
+    #: groups are FE nodes, shared by every node-attached enrichment of the space
+    group_namespace = "fe_node"
+
     def dof_groups(self) -> npt.NDArray[np.int64]:
-        """The ``nfun`` functions of a node form one group (Béchet's block scaling)."""
-        return np.repeat(np.arange(len(self._nodes), dtype=np.int64), self.nfun)
+        """The functions of a node form one group (Béchet's block scaling): the FE node index.
+
+        All node-attached enrichments use the FE node as group, so a node carrying Heaviside
+        and branch functions is scaled as one block (they are nearly dependent there).
+        """
+        return np.repeat(self._nodes.astype(np.int64), self.nfun)
 
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """Enrichment dofs (nc, ndofs*nfun) per cell, column j*nfun+l for cell node j."""
@@ -149,8 +156,10 @@ class Heaviside(_NodeEnrichment):
 
     Args:
         crack: The crack geometry.
-        tip_radius: Radius of the geometric tip zone whose nodes are not Heaviside-enriched
-            (use the ``radius`` of the :class:`CrackTip` enrichment; None: topological zone).
+        tip_radius: Radius of a zone around each tip whose nodes are not Heaviside-enriched;
+            None (default, recommended): only the nodes of the cells containing a tip, so the
+            zone nodes of a geometric :class:`CrackTip` carry both (measured: 2.5x smaller K
+            errors on the inclined centre crack than with ``tip_radius`` = the tip radius).
         min_fraction: Nodes whose support is cut with a smaller side than this fraction of the
             support area are not enriched (their function is nearly zero: it only spoils the
             conditioning). Dropping a node leaves an error of about the opening times

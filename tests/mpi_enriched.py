@@ -81,7 +81,7 @@ g.interpolate(u_cc)
 msh.topology.create_connectivity(1, 2)
 bdofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
 bc = fem.dirichletbc(g, bdofs)
-W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.15), dmf.CrackTip(crack, radius=0.15)])
+W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.15)])
 uh3 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="m3_", petsc_options=DIRECT,
                         dirichlet_values=[u_cc]).solve()
 out.append(uh3.eval(pts).ravel())

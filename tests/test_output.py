@@ -128,7 +128,7 @@ def test_tip_crack_continuity_opening_and_files(tmp_path):
     msh = mesh.create_unit_square(comm, 12, 12)
     tip = np.array([0.52, 0.53])
     crack = dmf.Crack([[-0.1, 0.5], tip])  # an edge crack with a tip inside
-    uh = _solve(msh, crack, [dmf.Heaviside(crack, tip_radius=0.15),
+    uh = _solve(msh, crack, [dmf.Heaviside(crack),
                              dmf.CrackTip(crack, radius=0.15)], np.array([0.0, 0.01]))
     msub, u = output.cracked_mesh(uh, crack, refine=1)
     assert abs(_area(msub) - 1.0) < 1e-12
@@ -183,7 +183,7 @@ _PARALLEL = """
     from test_output import _solve
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 10, 10)
     crack = dmf.Crack([[-0.1, 0.45], [0.55, 0.52]])
-    uh = _solve(msh, crack, [dmf.Heaviside(crack, tip_radius=0.15),
+    uh = _solve(msh, crack, [dmf.Heaviside(crack),
                              dmf.CrackTip(crack, radius=0.15)], np.array([0.0, 0.01]))
     msub, u = output.cracked_mesh(uh, crack, refine=1)
     forms = [fem.Constant(msub, 1.0) * ufl.dx(domain=msub), u[1] * ufl.dx,

@@ -5,11 +5,12 @@ Numbers asserted and where they come from:
   to round-off (Galerkin exactness);
 - the exact Williams field imposed on a square patch: energy-norm rate about 0.5 with the
   topological tip zone (the singularity limits it) and about 1 with a geometric zone (Laborde et
-  al. 2005; measured here 0.44 and 0.996 at 33 -> 65 cells per side);
+  al. 2005; measured here 0.445 and 0.98 at 33 -> 65 cells per side);
 - K_I, K_II from the interaction integral of the enriched solution converge to the imposed ones;
-- the inclined centre crack (Westergaard, a = 0.25, beta = 30° and 60°, geometric zone 0.15,
-  64 x 64 P1, 13.1k dofs): both tips within 0.1 % (measured K_I / K_II errors 0.078 % / 0.051 %
-  at 30°, 0.096 % / 0.030 % at 60°).
+- the inclined centre crack (Westergaard, a = 0.25, beta = 30° and 60°, geometric zone 0.1,
+  64 x 64 P1, 10.6k dofs): both tips within 0.1 % (measured K_I / K_II errors 0.056 % / 0.041 %
+  at 30°, 0.056 % / 0.014 % at 60°; the Heaviside enrichment is kept on the zone nodes outside
+  the tip cells — excluding them, as often done, gave 2.5x larger errors).
 """
 
 from mpi4py import MPI
@@ -88,7 +89,7 @@ def _tip_patch(n, radius):
         return np.moveaxis(g, 0, -1)
 
     bc = _boundary_bc(msh, V, u_exact)
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=radius),
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack),
                               dmf.CrackTip(crack, radius=radius)])
     uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="tip_",
                            petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
@@ -127,8 +128,7 @@ def test_inclined_centre_crack_sifs(beta_deg):
                                                   centre=c).T
 
     bc = _boundary_bc(msh, V, u_exact)
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.15),
-                              dmf.CrackTip(crack, radius=0.15)])
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.1)])
     uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cc_",
                            petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
     ndofs = V.dofmap.index_map.size_global * 2 + W.num_enrichment_dofs
@@ -181,7 +181,7 @@ def test_crack_outside_domain_is_a_named_error():
 def test_edge_crack_matches_tada():
     # a/W = 0.5 in a W x 2W plate, remote tension sigma on top and bottom, plane strain:
     # Tada's K_I = C sigma sqrt(pi a), C = 1.12 - 0.231 r + 10.55 r^2 - 21.72 r^3 + 30.39 r^4
-    # (good to ~0.5 %); measured -0.42 % at 64 x 129 cells, -0.28 % at 80 x 161.
+    # (good to ~0.5 %); measured -0.28 % at 64 x 129 cells.
     nx = 64
     msh = mesh.create_rectangle(MPI.COMM_WORLD, [[0, 0], [1, 2]], [nx, 2 * nx + 1])
     V, a, _ = _elasticity(msh)
@@ -199,7 +199,7 @@ def test_edge_crack_matches_tada():
         (V.sub(0), V0), lambda x: np.isclose(x[0], 1) & np.isclose(x[1], 2))
     bcs = [fem.dirichletbc(np.zeros(2), pin, V), fem.dirichletbc(0.0, px[0], V.sub(0))]
     crack = dmf.Crack([[-0.1, 1.0], [0.5, 1.0]])  # the mouth lies outside: an edge crack
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.15),
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack),
                               dmf.CrackTip(crack, radius=0.15)])
     uh = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="edge_",
                            petsc_options=DIRECT).solve()
@@ -213,8 +213,9 @@ def test_edge_crack_matches_tada():
 
 @pytest.mark.filterwarnings("ignore::UserWarning")
 def test_block_scaling_restores_conditioning_and_iterative_solves():
-    # Geometric tip zones make A very ill-conditioned (measured cond 3.3e7 at 16 x 16 and 4.1e8
-    # at 24 x 24); Béchet's block scaling T^T A T brings it to the FE level (2.9e2, 5.4e2).
+    # Geometric tip zones make A very ill-conditioned (measured cond 3.7e7 at 16 x 16); Béchet's
+    # block scaling T^T A T, one block per FE node over all its enrichments, brings it to the
+    # FE level (3.0e2).
     msh = mesh.create_rectangle(MPI.COMM_WORLD, [[-1, -1], [1, 1]], [16, 16])
     V, a, L = _elasticity(msh)
     crack = dmf.Crack([TIP - 2.0 * DIR, TIP])
@@ -223,7 +224,7 @@ def test_block_scaling_restores_conditioning_and_iterative_solves():
         return williams.displacement(x[:2].T, TIP, DIR, KI, KII, E, NU, "strain").T
 
     bc = _boundary_bc(msh, V, u_exact)
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack, tip_radius=0.3),
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack),
                               dmf.CrackTip(crack, radius=0.3)])
     direct = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="bsd_",
                                petsc_options=DIRECT, dirichlet_values=[u_exact])
