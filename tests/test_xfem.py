@@ -27,8 +27,8 @@ from dolfinx_meshfree import williams
 E, NU = 1.0, 0.3
 
 
-def _elasticity(msh, plane="strain"):
-    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+def _elasticity(msh, plane="strain", degree=1):
+    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
     mu, lmbda = E / (2 * (1 + NU)), E * NU / ((1 + NU) * (1 - 2 * NU))
 
     def eps(w):
@@ -276,3 +276,30 @@ def test_two_cracks_three_rigid_pieces():
                            dirichlet_values=[u_exact] * 3).solve()
     e = dmf.error_norms(uh, u_exact, lambda x: np.zeros((2, 2, x.shape[1])))
     assert e["L2"] < 1e-12 * e["L2_exact"] and e["H1_semi"] < 1e-11
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("degree,cell,tol", [(2, mesh.CellType.triangle, 2e-4),
+                                             (1, mesh.CellType.quadrilateral, 1e-3)])
+def test_centre_crack_p2_and_quadrilaterals(degree, cell, tol):
+    # same benchmark on 32 x 32 cells: vector P2 triangles (10.7k dofs; measured K errors
+    # 0.003 % / 0.009 %) and Q1 quadrilaterals (2.8k dofs; 0.075 % / 0.072 %)
+    a_, beta = 0.25, np.radians(30.0)
+    c = np.array([0.5, 0.5])
+    (t0, _), (t1, _) = williams.centre_crack_tips(a_, beta, c)
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 32, 32, cell)
+    V, a, L = _elasticity(msh, degree=degree)
+    crack = dmf.Crack([t0, t1])
+
+    def u_exact(x):
+        return williams.centre_crack_displacement(x[:2].T, a_, beta, 1.0, E, NU, "strain",
+                                                  centre=c).T
+
+    bc = _boundary_bc(msh, V, u_exact)
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.1)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="pq_",
+                           petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
+    KI_ex = np.sqrt(np.pi * a_) * np.cos(beta) ** 2
+    KII_ex = np.sqrt(np.pi * a_) * np.sin(beta) * np.cos(beta)
+    for K in dmf.stress_intensity_factors(uh, crack, E, NU, "strain"):
+        assert abs(K["K_I"] / KI_ex - 1) < tol and abs(K["K_II"] / KII_ex - 1) < tol
