@@ -30,6 +30,7 @@ lint: venv
 
 test: venv lint
 	cd tests && ../$(PY) -m pytest -q -x --durations=15 .
+	cd tests && ../$(VENV)/bin/mpiexec -n 2 ../$(PY) -m pytest -q -x -p no:cacheprovider .
 
 demo: venv
 	$(PY) demos/demo_poisson_layer.py

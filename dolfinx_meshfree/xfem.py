@@ -89,7 +89,16 @@ class _NodeEnrichment(Enrichment):
         self._cell_row = -np.ones(ncells, dtype=np.int64)
         self._cell_row[self.cells] = np.arange(len(self.cells))
         self._table = table[active]
-        self._dof_x = V.tabulate_dof_coordinates()[:, : msh.geometry.dim]
+        # The shifts F(x_J), decided by the owner of each node and sent to the ghosts: ghost
+        # coordinates can differ from the owner's at round-off, and a node on the crack would
+        # otherwise get different sides (a non-conforming function) on different ranks.
+        im = V.dofmap.index_map
+        shift = dolfinx.la.vector(im, self.nfun)
+        xo = V.tabulate_dof_coordinates()[: im.size_local, : msh.geometry.dim]
+        arr = shift.array.reshape(-1, self.nfun)
+        arr[: im.size_local] = self._node_values(xo)
+        shift.scatter_forward()
+        self._shift = shift.array.reshape(-1, self.nfun).copy()
 
     #: groups are FE nodes, shared by every node-attached enrichment of the space
     group_namespace = "fe_node"
@@ -134,8 +143,7 @@ class _NodeEnrichment(Enrichment):
         F, dF = self._functions(x.reshape(-1, gdim))
         F = F.reshape(nc, nq, self.nfun)
         dF = dF.reshape(nc, nq, self.nfun, gdim)
-        xn = self._dof_x[V.dofmap.list[cells]]
-        Fn = self._node_values(xn.reshape(-1, gdim)).reshape(nc, -1, self.nfun)
+        Fn = self._shift[V.dofmap.list[cells]]  # (nc, ndofs, nfun)
         shift = F[:, :, None, :] - Fn[:, None, :, :]  # (nc, nq, ndofs, nfun)
         psi = N[..., None] * shift
         dpsi = dN[:, :, :, None, :] * shift[..., None] + N[..., None, None] * dF[:, :, None]
@@ -239,11 +247,10 @@ class Heaviside(_NodeEnrichment):
     def _node_values(self, xn):
         # The geometric side of the node, not a snapped one: at a node the FE coefficient is
         # the limit of u^h from the side where H = H(x_J), so this must be the side the
-        # Dirichlet data of a node near the crack come from. Nodes on the crack (to round-off,
-        # 1e-12 h, so that every rank decides alike) count as +.
+        # Dirichlet data of a node near the crack come from (on the crack: +). Evaluated by
+        # the owner of the node only (see _bind_nodes).
         phi = self.crack.signed_distance(xn)
-        on = np.abs(phi) <= 1e-12 * self._cc.h
-        return np.where(on | (phi >= 0.0), 1.0, -1.0)[:, None]
+        return np.where(phi >= 0.0, 1.0, -1.0)[:, None]
 
     def quadrature_rule(self) -> QuadratureRule:
         """Uncut cells of the support: the functions are FE polynomials there."""

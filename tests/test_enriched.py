@@ -253,7 +253,9 @@ def test_blended_enrichment_reproduces_inside_cloud():
     f2c = msh.topology.connectivity(1, 2)
     c2f = msh.topology.connectivity(2, 1)
     facets = np.unique(np.concatenate([c2f.links(c) for c in blend]))
-    pairs = [f2c.links(f) for f in facets if len(f2c.links(f)) == 2]
+    nown = msh.topology.index_map(2).size_local  # values_on_cells takes owned cells
+    pairs = [f2c.links(f) for f in facets
+             if len(f2c.links(f)) == 2 and f2c.links(f).max() < nown]
     jumps = []
     for c0, c1 in pairs:
         f = np.intersect1d(c2f.links(c0), c2f.links(c1))[0]

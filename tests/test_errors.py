@@ -40,7 +40,7 @@ def test_point_outside_mesh_in_eval(setup):
     msh, V = setup
     W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=1, support=2.0)])
     uh = dmf.EnrichedFunction(W)
-    with pytest.raises(dmf.PointsOutsideMeshError, match="1 evaluation point"):
+    with pytest.raises(dmf.PointsOutsideMeshError, match=r"\d+ evaluation point"):
         uh.eval(np.array([[0.5, 0.5], [1.5, 0.5]]))
 
 
