@@ -21,6 +21,7 @@ from .enrichment import Enrichment, RKEnrichment
 from .forms import UnsupportedFormError
 from .function import EnrichedFunction, error_norms
 from .geometry import PointsOutsideMeshError
+from .meshfree import MeshfreeSpace, boundary_layer
 from .particles import Particles, sprinkle
 from .problem import LinearProblem
 from .quadrature import QuadratureRule, gauss, subcell_rule
@@ -37,6 +38,7 @@ __all__ = [
     "Enrichment",
     "Heaviside",
     "LinearProblem",
+    "MeshfreeSpace",
     "Particles",
     "PointsOutsideMeshError",
     "QuadratureRule",
@@ -44,6 +46,7 @@ __all__ = [
     "RKShapeFunctions",
     "SingularMomentMatrixError",
     "UnsupportedFormError",
+    "boundary_layer",
     "error_norms",
     "gauss",
     "interaction_integral",

@@ -104,7 +104,9 @@ class EnrichedAssembler:
     ):
         self.W = W
         self.V = W.V
-        self.bcs = list(bcs)
+        self.user_bcs = list(bcs)
+        # FE dofs the space itself fixes to zero (the interior of a meshfree region)
+        self.bcs = self.user_bcs + list(W.fe_constraints())
         self.nitsche = nitsche if nitsche is not None else NitscheData()
         self._pa = pointwise_bilinear(a, self.V)
         self._pl = pointwise_linear(L, self.V)
@@ -116,11 +118,12 @@ class EnrichedAssembler:
         self._nfl = (im.size_local + im.num_ghosts) * bs
         self._bc_mask = np.zeros(self._nfl, dtype=bool)
         self._g = np.zeros(self._nfl)
-        self._bc_index = -np.ones(self._nfl, dtype=np.int64)  # first bc constraining a dof
+        self._bc_index = -np.ones(self._nfl, dtype=np.int64)  # first user bc of a dof
         for i, bc in enumerate(self.bcs):
             dofs = bc.dof_indices()[0]
             self._bc_mask[dofs] = True
-            self._bc_index[dofs] = np.where(self._bc_index[dofs] < 0, i, self._bc_index[dofs])
+            if i < len(self.user_bcs):
+                self._bc_index[dofs] = np.where(self._bc_index[dofs] < 0, i, self._bc_index[dofs])
             bc.set(self._g)
         self._pivot_mask = np.zeros((W.im_enr.size_local + W.im_enr.num_ghosts) * bs, dtype=bool)
         if W.null_space is not None:
@@ -165,7 +168,7 @@ class EnrichedAssembler:
         msh = self.V.mesh
         tdim = msh.topology.dim
         fdim = tdim - 1
-        if not self.bcs or len(self.W.cells) == 0:
+        if not self.user_bcs or len(self.W.cells) == 0:
             return None
         msh.topology.create_connectivity(fdim, tdim)
         ext = dolfinx.mesh.exterior_facet_indices(msh.topology)
@@ -182,7 +185,8 @@ class EnrichedAssembler:
         cells, lf = dom[:, 0].astype(np.int32), dom[:, 1].astype(np.int32)
         d = self.V.dofmap.list[cells][np.arange(len(cells))[:, None], clos[lf]]
         bs = self.W.bs
-        comp = np.stack([self._bc_mask[d * bs + c].all(axis=1) for c in range(bs)], axis=1)
+        user = self._bc_index >= 0  # Γ_D: facets of the user's bcs (not the space's zeros)
+        comp = np.stack([user[d * bs + c].all(axis=1) for c in range(bs)], axis=1)
         which = np.stack([self._bc_index[d[:, 0] * bs + c] for c in range(bs)], axis=1)
         keep = comp.any(axis=1)
         self._nitsche_bc = np.where(comp, which, -1)[keep]  # bc of each facet and component
@@ -512,7 +516,7 @@ class EnrichedAssembler:
                 if grp.integral_type == "cell":
                     P.evaluate(grp, e, self.W.quadrature.points)
                     P.evaluate(grp, e, self._lattice.points)
-                    if P is self._pa and self.nitsche.enabled and self.bcs:
+                    if P is self._pa and self.nitsche.enabled and self.user_bcs:
                         for Xf in self._facet_X:
                             P.evaluate(grp, e, Xf)
                 else:
@@ -628,9 +632,9 @@ class EnrichedAssembler:
         vals = self.nitsche.values
         if vals is None:
             return g
-        if len(vals) != len(self.bcs):
+        if len(vals) != len(self.user_bcs):
             raise ValueError(
-                f"dirichlet_values has {len(vals)} entries for {len(self.bcs)} bcs: give one "
+                f"dirichlet_values has {len(vals)} entries for {len(self.user_bcs)} bcs: give one "
                 "callable (or None) per bc, in the order of `bcs`."
             )
         for i, fn in enumerate(vals):

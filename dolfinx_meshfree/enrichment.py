@@ -155,6 +155,11 @@ class RKEnrichment(Enrichment):
         support: Support radius in local particle spacings, :math:`a_I = \\text{support}\\,h_I`.
         shape: ``"circular"`` (spherical) or ``"tensor"`` (box) supports.
         cond_max: Largest admitted condition number of the scaled moment matrix.
+        fe_nodes: Blocked local FE dofs (owned and ghost) whose interpolant is removed,
+            :math:`\bar\Phi_I = \Phi_I - \sum_{J\in B} N_J\Phi_I(x_J)` (seed eq. 77 with B
+            these nodes). None: all FE nodes (hierarchical enrichment). A boundary layer B with
+            the other FE dofs fixed to zero gives a meshfree interior with an FE necklace
+            (eq. 76, :class:`dolfinx_meshfree.MeshfreeSpace`).
     """
 
     def __init__(
@@ -165,6 +170,7 @@ class RKEnrichment(Enrichment):
         support: float = 2.5,
         shape: str = "circular",
         cond_max: float = 1e12,
+        fe_nodes: npt.NDArray[np.int32] | None = None,
     ):
         if support <= 0:
             raise ValueError(f"support must be positive (in particle spacings), got {support}")
@@ -174,6 +180,7 @@ class RKEnrichment(Enrichment):
         self.support = float(support)
         self.shape = shape
         self.cond_max = cond_max
+        self.fe_nodes = None if fe_nodes is None else np.asarray(fe_nodes, dtype=np.int32)
         self.V: fem.FunctionSpace | None = None
 
     # -- set-up -----------------------------------------------------------------------------
@@ -289,6 +296,11 @@ class RKEnrichment(Enrichment):
         self._cand_halo = ac
         self._cand_dofs = old_to_new[np.where(ac >= 0, ac, -1)].astype(np.int32)
         self._dof_x = dof_x
+        self._node_mask = None
+        if self.fe_nodes is not None:
+            im = V.dofmap.index_map
+            self._node_mask = np.zeros(im.size_local + im.num_ghosts)
+            self._node_mask[self.fe_nodes] = 1.0
         # diagnostics
         self.num_blend_cells = int(comm.allreduce(int(active.sum() - self._full.sum())))
         self.num_active_cells = int(comm.allreduce(int(active.sum())))
@@ -403,6 +415,8 @@ class RKEnrichment(Enrichment):
         # one evaluation at the quadrature points and the FE nodes (shared per-cell set-up)
         val = self._rk.evaluate(np.concatenate([x, xn], axis=1), cand, derivatives=1)
         phin = val.phi[:, nq:]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
+        if self._node_mask is not None:  # eq. 77 over the nodes B only
+            phin = phin * self._node_mask[V.dofmap.list[cells]][:, :, None]
         N, dN = tabulate_basis(V, cells, X)
         psi = val.phi[:, :nq] - np.matmul(N, phin)
         dpsi = val.dphi[:, :nq] - np.einsum("cqjd,cjk->cqkd", dN, phin, optimize=True)
@@ -448,6 +462,8 @@ class RKEnrichment(Enrichment):
         By reproduction (seed eq. 38) :math:`\sum_I q(x_I)\bar\Phi_I = q - I_h q`, which is zero
         when the FE space contains q; these are the null vectors of the enriched system.
         """
+        if self.fe_nodes is not None:  # no polynomial null space without the full interpolant
+            return None
         exponents = np.asarray(exponents)
         exponents = exponents[exponents.sum(axis=1) <= self.order]
         if len(exponents) == 0:

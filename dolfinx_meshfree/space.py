@@ -71,6 +71,10 @@ class EnrichedSpace:
         self.quadrature = quadrature
         self.null_space = self._null_space() if remove_null_space else None
 
+    def fe_constraints(self) -> list[fem.DirichletBC]:
+        """FE dofs the space fixes (none here; see :class:`MeshfreeSpace`)."""
+        return []
+
     @property
     def num_enrichment_dofs(self) -> int:
         """Global number of (unrolled) enrichment dofs."""

@@ -1,0 +1,72 @@
+"""Meshfree regions: RK particles everywhere, FE only in a boundary layer (seed eqs. 76-77).
+
+Theory (asserted): with the boundary flux in the weak form (Nitsche term on the RK part) the FE
+layer and pure RK both converge at the optimal rates, L2 n+1 and H1 n for RK order n (measured
+L2/H1 rates on 8, 16, 32: layer order 1: 1.93, 1.98 / 0.98, 0.99; order 2: 3.26, 3.32 / 2.28,
+2.25; pure RK order 1: 2.07, 2.03 / 1.04, 1.02; order 2: 3.35, 3.38 / 2.32, 2.30). With the plain
+weak form the quadratic RK is capped near H1 rate 1 (the RK part does not vanish between the
+layer nodes on Gamma_D).
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from manufactured import DIRECT, grad_exact, rates, u_exact
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+
+def _solve(n, layers, order, dirichlet="nitsche"):
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(u_exact)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    layer = dmf.boundary_layer(msh, facets, layers)
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n), V, fe_layer=layer, order=order,
+                          support=order + 0.5)
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="mf_", petsc_options=DIRECT,
+                           dirichlet_values=[u_exact], enrichment_dirichlet=dirichlet).solve()
+    return W, uh, dmf.error_norms(uh, u_exact, grad_exact)
+
+
+@pytest.mark.parametrize("layers", [1, 0])
+@pytest.mark.parametrize("order", [1, 2])
+def test_fe_layer_and_pure_rk_optimal_rates(layers, order):
+    e = [_solve(n, layers, order)[2] for n in (8, 16, 32)]
+    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    print(f"layers={layers} order={order} L2 rates {r_l2} H1 rates {r_h1}")
+    assert r_l2.min() >= order + 1 - 0.1
+    assert r_h1.min() >= order - 0.1
+
+
+def test_layer_nodes_carry_dirichlet_data_exactly():
+    # the RK part vanishes at the layer nodes (eq. 77): u^h(x_J) = g(x_J) on Gamma_D nodes
+    W, uh, _ = _solve(8, 1, 2)
+    msh = W.mesh
+    V = W.V
+    msh.topology.create_connectivity(1, 2)
+    bd = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+    nown = V.dofmap.index_map.size_local
+    xb = V.tabulate_dof_coordinates()[bd[bd < nown]]
+    vals = uh.eval(xb)[:, 0] if len(xb) else np.zeros(0)
+    assert np.abs(vals - u_exact(xb.T)).max(initial=0.0) < 1e-12
+    # and the FE dofs outside the layer are zero
+    assert np.abs(uh.fe.x.array[W._fixed]).max(initial=0.0) == 0.0
+
+
+def test_plain_weak_form_caps_quadratic_rk():
+    e = [_solve(n, 1, 2, dirichlet="none")[2] for n in (8, 16, 32)]
+    r = rates(e, "H1_semi")
+    print("FE layer, plain weak form, H1 rates", r)
+    assert r[-1] < 1.6
