@@ -59,13 +59,19 @@ class NitscheData:
     r"""Enrichment Dirichlet data for the Nitsche term on :math:`\\Gamma_D`.
 
     Attributes:
-        gamma: Dimensionless penalty :math:`\\gamma` (default 50).
+        gamma: Dimensionless Nitsche penalty :math:`\\gamma` (default 50).
+        method: ``"nitsche"`` (symmetric, penalty γκ/h), ``"penalty"`` (α ∫ u·v = α ∫ g·v only,
+            seed eqs. 62–66; variationally inconsistent) or ``"flux"`` (only the boundary flux
+            -∫ v·t(u), the non-symmetric consistent weak form of an FE boundary layer).
+        alpha: Penalty α of ``method="penalty"`` (absolute).
         values: Optional exact Dirichlet data, a callable x (gdim, n) -> (bs, n) or (n,); one per
             bc in ``bcs`` order (None entries use the bc's own values, i.e. the FE interpolant).
         enabled: Switch the Nitsche term off (plain weak form: rates capped, see module doc).
     """
 
     gamma: float = 50.0
+    method: str = "nitsche"
+    alpha: float = 1e6
     values: Sequence[Callable | None] | None = None
     enabled: bool = True
     facets: dict = field(default_factory=dict)
@@ -582,12 +588,17 @@ class EnrichedAssembler:
             w = wq[:, :, None, None]
             blk = {"fe": self._fe_dofs(c), "en": self._enr_dofs(edofs), "nitsche": True}
             nF = XiF.shape[3]
+            method = self.nitsche.method
+            if method == "penalty":  # seed eqs. 62-66: alpha ∫ u·v, alpha ∫ g·v
+                beta = np.full_like(beta, self.nitsche.alpha)
             if matrix or vector:
-                K = (
-                    -self._contract(PV, w * Tu)
-                    - self._contract(Tsv, w * PV)
-                    + self._contract(PV, (w * beta[:, :, None, None]) * PV)
-                )
+                K = np.zeros((nc, Xi.shape[3], Xi.shape[3]))
+                if method in ("nitsche", "flux"):
+                    K -= self._contract(PV, w * Tu)
+                if method == "nitsche":
+                    K -= self._contract(Tsv, w * PV)
+                if method in ("nitsche", "penalty"):
+                    K += self._contract(PV, (w * beta[:, :, None, None]) * PV)
                 blk["FF"] = K[:, :nF, :nF]
                 blk["FE"] = K[:, :nF, nF:]
                 blk["EF"] = K[:, nF:, :nF]
@@ -595,9 +606,11 @@ class EnrichedAssembler:
             if vector:
                 g = self._nitsche_values(c, X, x, self._nitsche_bc[s])
                 Pg = P[:, None, :] * g
-                rhs = -np.einsum("cqai,cqa->ci", Tsv, wq[:, :, None] * Pg) + np.einsum(
-                    "cqai,cqa->ci", PV, (wq * beta)[:, :, None] * Pg
-                )
+                rhs = np.zeros((nc, Xi.shape[3]))
+                if method == "nitsche":
+                    rhs -= np.einsum("cqai,cqa->ci", Tsv, wq[:, :, None] * Pg)
+                if method in ("nitsche", "penalty"):
+                    rhs += np.einsum("cqai,cqa->ci", PV, (wq * beta)[:, :, None] * Pg)
                 blk["bF"] = rhs[:, :nF]
                 blk["bE"] = rhs[:, nF:]
             yield blk

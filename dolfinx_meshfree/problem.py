@@ -38,8 +38,11 @@ class LinearProblem:
         dirichlet_values: Optional exact Dirichlet data per bc, callables x (gdim, n) -> values,
             used by the Nitsche term of the enrichment on Gamma_D (default: the bc's values).
         nitsche_penalty: Dimensionless Nitsche penalty (see :mod:`dolfinx_meshfree.assemble`).
-        enrichment_dirichlet: ``"nitsche"`` (default, optimal rates) or ``"none"`` (plain weak
-            form: only the FE nodes carry the data).
+        enrichment_dirichlet: How the enrichment meets Γ_D: ``"nitsche"`` (default, optimal
+            rates), ``"penalty"`` (α ∫ (u - g)·v, seed eqs. 62–66, α = ``penalty``), ``"flux"``
+            (boundary flux term only: the consistent weak form of an FE layer) or ``"none"``
+            (plain weak form: only the FE nodes carry the data).
+        penalty: α of the penalty method.
         form_compiler_options: Passed to dolfinx.
         jit_options: Passed to dolfinx.
         scaling: ``"block"``: solve with Béchet's block scaling of the enrichment dofs
@@ -57,6 +60,7 @@ class LinearProblem:
         petsc_options: dict | None = None,
         dirichlet_values: Sequence[Callable | None] | None = None,
         nitsche_penalty: float = 50.0,
+        penalty: float = 1e6,
         enrichment_dirichlet: str = "nitsche",
         form_compiler_options: dict | None = None,
         jit_options: dict | None = None,
@@ -64,16 +68,19 @@ class LinearProblem:
     ):
         if scaling not in (None, "block", "none"):
             raise ValueError(f"scaling must be 'block', 'none' or None, got {scaling!r}")
-        if enrichment_dirichlet not in ("nitsche", "none"):
+        methods = ("nitsche", "penalty", "flux", "none")
+        if enrichment_dirichlet not in methods:
             raise ValueError(
-                f"enrichment_dirichlet must be 'nitsche' or 'none', got {enrichment_dirichlet!r}"
+                f"enrichment_dirichlet must be one of {methods}, got {enrichment_dirichlet!r}"
             )
         if not isinstance(W, EnrichedSpace):
             raise TypeError("W must be a dolfinx_meshfree.EnrichedSpace (wrap V with it).")
         self.W = W
         nitsche = NitscheData(
             gamma=nitsche_penalty, values=dirichlet_values,
-            enabled=enrichment_dirichlet == "nitsche",
+            enabled=enrichment_dirichlet != "none",
+            method=enrichment_dirichlet if enrichment_dirichlet != "none" else "nitsche",
+            alpha=penalty,
         )
         self.assembler = EnrichedAssembler(
             W, a, L, bcs, nitsche, form_compiler_options=form_compiler_options,

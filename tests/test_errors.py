@@ -92,7 +92,7 @@ def test_bad_problem_arguments(setup):
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
     with pytest.raises(ValueError, match="nitsche"):
-        dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="penalty")
+        dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="lagrange")
     with pytest.raises(TypeError, match="EnrichedSpace"):
         dmf.LinearProblem(a, v * ufl.dx, V)
 

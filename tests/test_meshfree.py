@@ -70,3 +70,40 @@ def test_plain_weak_form_caps_quadratic_rk():
     r = rates(e, "H1_semi")
     print("FE layer, plain weak form, H1 rates", r)
     assert r[-1] < 1.6
+
+
+def test_fe_layer_with_flux_term_only_is_optimal():
+    # the non-symmetric consistent weak form (-∫ v ∂n u on Γ_D, no penalty) with the FE layer:
+    # measured L2 3.34, 3.34 and H1 2.32, 2.26 for quadratic RK
+    e = [_solve(n, 1, 2, dirichlet="flux")[2] for n in (8, 16, 32)]
+    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    print("FE layer + flux term: L2", r_l2, "H1", r_h1)
+    assert r_l2.min() >= 2.9 and r_h1.min() >= 1.9
+
+
+def test_penalty_method_has_an_optimal_alpha():
+    # penalty (seed eqs. 62-66) is variationally inconsistent: a small alpha leaves an O(1/alpha)
+    # error, a large one over-constrains the RK space on Gamma_D (locking) and ill-conditions
+    # the system. Measured, pure RK, n = 16, H1: 9.4e-2, 3.8e-3, 1.4e-2 for 1e2, 1e4, 1e6.
+    errs = []
+    for alpha in (1e2, 1e4, 1e6):
+        msh_e = _solve_penalty(16, alpha)
+        errs.append(msh_e["H1_semi"])
+    print("penalty H1 errors", errs)
+    assert errs[1] < errs[0] and errs[1] < errs[2]
+
+
+def _solve_penalty(n, alpha):
+    import dolfinx_meshfree.problem as P
+
+    orig = P.LinearProblem.__init__
+
+    def init(self, *args, **kw):
+        kw["penalty"] = alpha
+        orig(self, *args, **kw)
+
+    P.LinearProblem.__init__ = init
+    try:
+        return _solve(n, 0, 2, dirichlet="penalty")[2]
+    finally:
+        P.LinearProblem.__init__ = orig
