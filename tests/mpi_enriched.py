@@ -90,6 +90,26 @@ with warnings.catch_warnings():
     Ks = dmf.stress_intensity_factors(uh3, crack, 1.0, 0.3, "strain")
 out.append(np.array([[k["K_I"], k["K_II"]] for k in Ks]).ravel())
 
+# 4. meshfree region: RK everywhere, FE boundary layer (eqs. 76-77) and pure RK, Nitsche
+for layers in (1, 0):
+    msh = mesh.create_unit_square(comm, 10, 10)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(u_exact)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 0.1, jitter=0.2, seed=4), V,
+                          fe_layer=dmf.boundary_layer(msh, facets, layers), order=2)
+    uh4 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="m4_", petsc_options=DIRECT,
+                            dirichlet_values=[u_exact]).solve()
+    out.append(uh4.eval(pts).ravel())
+
 res = np.concatenate(out)
 if comm.rank == 0:
     np.save(sys.argv[1], res)
