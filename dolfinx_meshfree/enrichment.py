@@ -32,10 +32,11 @@ from mpi4py import MPI
 import numpy as np
 import numpy.typing as npt
 
+import basix
 import dolfinx
 from dolfinx import fem
 
-from .geometry import cell_geometry, tabulate_basis
+from .geometry import cell_geometry, pull_back, tabulate_basis
 from .particles import Particles
 from .quadrature import QuadratureRule, enriched_rule
 from .rk import RKShapeFunctions, SingularMomentMatrixError, monomial_exponents
@@ -160,6 +161,10 @@ class RKEnrichment(Enrichment):
             these nodes). None: all FE nodes (hierarchical enrichment). A boundary layer B with
             the other FE dofs fixed to zero gives a meshfree interior with an FE necklace
             (eq. 76, :class:`dolfinx_meshfree.MeshfreeSpace`).
+        integration: ``"gauss"`` (sub-cell Gauss rule on the cells, default) or ``"nodal"``
+            (direct nodal integration, seed section 3.3.6: the particles are the quadrature
+            points with their volumes as weights; cheap but rank deficient — it has spurious
+            zero-energy modes, kept to show that instability).
     """
 
     def __init__(
@@ -171,6 +176,7 @@ class RKEnrichment(Enrichment):
         shape: str = "circular",
         cond_max: float = 1e12,
         fe_nodes: npt.NDArray[np.int32] | None = None,
+        integration: str = "gauss",
     ):
         if support <= 0:
             raise ValueError(f"support must be positive (in particle spacings), got {support}")
@@ -181,6 +187,10 @@ class RKEnrichment(Enrichment):
         self.shape = shape
         self.cond_max = cond_max
         self.fe_nodes = None if fe_nodes is None else np.asarray(fe_nodes, dtype=np.int32)
+        if integration not in ("gauss", "nodal"):
+            raise ValueError(f"integration must be 'gauss' or 'nodal', got {integration!r}")
+        self.integration = integration
+        self.rule_priority = 3 if integration == "nodal" else 0
         self.V: fem.FunctionSpace | None = None
 
     # -- set-up -----------------------------------------------------------------------------
@@ -446,6 +456,33 @@ class RKEnrichment(Enrichment):
         h = np.where(c >= 0, self._rk.radii[np.maximum(c, 0)] / self.support, np.inf)
         out[ok] = h.min(axis=1)
         return out
+
+    def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
+        """Direct nodal integration: the owned particles of each cell are its points."""
+        if self.integration != "nodal" or len(cells) == 0:
+            return []
+        msh = self.V.mesh
+        pc = np.asarray(self.particles.cells, dtype=np.int64)
+        order = np.argsort(pc, kind="stable")
+        cnt = np.bincount(pc, minlength=int(cells.max()) + 1)[cells]
+        nq = max(int(cnt.max(initial=0)), 1)
+        tdim = msh.topology.dim
+        X = np.tile(basix.geometry(msh.basix_cell()).mean(axis=0), (len(cells), nq, 1))
+        w = np.zeros((len(cells), nq))
+        has = np.flatnonzero(cnt > 0)
+        if len(has):
+            start = np.concatenate([[0], np.cumsum(np.bincount(pc, minlength=int(pc.max()) + 1))])
+            first = start[cells[has]]
+            tot = int(cnt[has].sum())
+            slot = np.arange(tot) - np.repeat(np.cumsum(cnt[has]) - cnt[has], cnt[has])
+            rows = np.repeat(has, cnt[has])
+            pid = order[np.repeat(first, cnt[has]) + slot]
+            xp = np.asarray(self.particles.x, dtype=np.float64)[pid]
+            Xp = pull_back(msh, xp, cells[rows].astype(np.int32))
+            X[rows, slot] = Xp[:, :tdim]
+            detJ = cell_geometry(msh, cells[rows].astype(np.int32), Xp[:, None, :tdim])[2][:, 0]
+            w[rows, slot] = np.asarray(self.particles.volume, dtype=np.float64)[pid] / detJ
+        return [(cells, X, w)]
 
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """Local indices (nc, k) of the functions non-zero on active ``cells``, -1 padded."""

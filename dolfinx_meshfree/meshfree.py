@@ -85,6 +85,8 @@ class MeshfreeSpace(EnrichedSpace):
         kernel: RK window.
         support: Support in particle spacings.
         quadrature: Rule on the cells (default: the RK default).
+        integration: ``"gauss"`` or ``"nodal"`` (direct nodal integration, unstable: shown in
+            the tests).
 
     The FE dofs outside the layer are fixed to zero by the space (``fe_constraints``), so Dirichlet
     data are given exactly as in dolfinx, with ``fem.dirichletbc`` on the layer's boundary dofs.
@@ -99,6 +101,7 @@ class MeshfreeSpace(EnrichedSpace):
         kernel: str = "cubic_spline",
         support: float = 2.5,
         quadrature: QuadratureRule | None = None,
+        integration: str = "gauss",
     ):
         im = V.dofmap.index_map
         nloc = im.size_local + im.num_ghosts
@@ -113,7 +116,7 @@ class MeshfreeSpace(EnrichedSpace):
         self.layer_nodes = np.flatnonzero(in_layer).astype(np.int32)
         self._fixed = np.flatnonzero(~in_layer).astype(np.int32)
         rk = RKEnrichment(particles, order=order, kernel=kernel, support=support,
-                          fe_nodes=self.layer_nodes)
+                          fe_nodes=self.layer_nodes, integration=integration)
         super().__init__(V, [rk], quadrature=quadrature, remove_null_space=False)
         bs = V.dofmap.index_map_bs
         zero = np.zeros(bs) if bs > 1 else 0.0

@@ -107,3 +107,36 @@ def _solve_penalty(n, alpha):
         return _solve(n, 0, 2, dirichlet="penalty")[2]
     finally:
         P.LinearProblem.__init__ = orig
+
+
+def test_direct_nodal_integration_does_not_converge():
+    # Direct nodal integration (particles as quadrature points, seed 3.3.6) under-integrates
+    # the stiffness (shape-function gradients nearly vanish at the nodes): measured H1 errors
+    # 0.65, 0.64, 0.54 on n = 8, 16, 32 (rates 0.02, 0.24) against Gauss 0.073, 0.032, 0.016.
+    errs = {}
+    for integ in ("gauss", "nodal"):
+        errs[integ] = []
+        for n in (8, 16, 32):
+            msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+            V = fem.functionspace(msh, ("Lagrange", 1))
+            x = ufl.SpatialCoordinate(msh)
+            ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+            u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+            a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+            L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
+            msh.topology.create_connectivity(1, 2)
+            facets = mesh.exterior_facet_indices(msh.topology)
+            g = fem.Function(V)
+            g.interpolate(u_exact)
+            bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+            W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n, jitter=0.2), V, fe_layer=None,
+                                  order=1, support=2.0, integration=integ)
+            uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="dni_",
+                                   petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
+            fine = dmf.subcell_rule("triangle", 4, 4)
+            errs[integ].append(dmf.error_norms(uh, u_exact, grad_exact, quadrature=fine))
+    r_gauss = rates(errs["gauss"], "H1_semi")
+    r_nodal = rates(errs["nodal"], "H1_semi")
+    print("H1 rates gauss", r_gauss, "nodal", r_nodal)
+    assert r_gauss.min() >= 0.9
+    assert r_nodal.max() < 0.5 and errs["nodal"][-1]["H1_semi"] > 10 * errs["gauss"][-1]["H1_semi"]
