@@ -41,6 +41,7 @@ import gc
 import time
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
 
@@ -115,7 +116,11 @@ def try_solve(lp) -> dict:
 
 
 def dense(A) -> np.ndarray:
-    return A.convert("dense").getDenseArray().copy()
+    """Dense copy of A (``Mat.convert`` without ``out`` converts A itself in place)."""
+    D = A.convert("dense", PETSc.Mat())
+    out = D.getDenseArray().copy()
+    D.destroy()
+    return out
 
 
 def rk_block(lp, Ad: np.ndarray) -> np.ndarray:
@@ -138,7 +143,9 @@ def study_penalty() -> list[dict]:
         r = {"alpha": alpha, "n": N_PENALTY, "dofs": lp.A.getSize()[0], **try_solve(lp)}
         Ad = dense(lp.A)
         r["sym_err"] = float(np.abs(Ad - Ad.T).max() / np.abs(Ad).max())
-        r["cond_A"] = dmf.scaling.condition_estimate(lp.A)
+        Ac = lp.A.copy()  # condition_estimate converts its argument to dense in place
+        r["cond_A"] = dmf.scaling.condition_estimate(Ac)
+        Ac.destroy()
         r["cond_RK"] = cond2(rk_block(lp, Ad))
         rows.append(r)
         P.destroy_enriched(lp)
@@ -150,7 +157,7 @@ def study_nitsche() -> list[dict]:
     p = Poisson(N_NITSCHE)
     for gamma in GAMMAS:
         lp = meshfree(p, 0, "nitsche", nitsche_penalty=gamma)
-        lp.assemble()
+        e = try_solve(lp)  # assembles A
         Ad = dense(lp.A)
         sym = float(np.abs(Ad - Ad.T).max() / np.abs(Ad).max())
         lam = np.linalg.eigvalsh(0.5 * (Ad + Ad.T))
@@ -158,7 +165,7 @@ def study_nitsche() -> list[dict]:
         r = {"gamma": gamma, "n": N_NITSCHE, "dofs": len(lam), "sym_err": sym,
              "neg_eigs": int((lam < 0).sum()), "lam_min": float(lam.min()),
              "cond_A": float(alam.max() / alam.min()) if alam.min() > 0 else np.inf}
-        r.update(try_solve(lp))
+        r.update(e)
         rows.append(r)
         P.destroy_enriched(lp)
     return rows
@@ -295,7 +302,7 @@ def plot(pen, nit, sup, cost, alpha_best) -> None:
         a.scatter(s[ok], np.full(ok.sum(), order), marker="o", color=f"C{i}",
                   label=f"order {order}: works")
         a.scatter(s[~ok], np.full((~ok).sum(), order), marker="x", color="C3",
-                  label=f"order {order}: SingularMomentMatrixError" if i == 0 else None)
+                  label="SingularMomentMatrixError" if i == 0 else None)
         a.axvline(ANCHOR[order], color=f"C{i}", ls=":", label=f"anchor {ANCHOR[order]}")
     a.set_yticks([1, 2])
     a.set_ylim(0.5, 2.5)

@@ -106,8 +106,8 @@ def condition_estimate(A: PETSc.Mat, dense_limit: int = 4000) -> float:
     """
     n = A.getSize()[0]
     comm = A.getComm()
-    if comm.getSize() == 1 and n <= dense_limit:
-        s = np.linalg.svd(A.convert("dense").getDenseArray(), compute_uv=False)
+    if comm.getSize() == 1 and n <= dense_limit:  # convert into a new Mat: A stays as it is
+        s = np.linalg.svd(A.convert("dense", PETSc.Mat()).getDenseArray(), compute_uv=False)
         return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
     ksp = PETSc.KSP().create(comm)
     ksp.setOperators(A)

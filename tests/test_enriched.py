@@ -24,7 +24,7 @@ serial = pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="dense serial check"
 
 
 def _dense(A: PETSc.Mat) -> np.ndarray:
-    return A.convert("dense").getDenseArray().copy()
+    return A.convert("dense", PETSc.Mat()).getDenseArray().copy()
 
 
 def _poisson_forms(V, mass=0.0):

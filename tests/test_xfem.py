@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from manufactured import DIRECT
 
+import dolfinx.fem.petsc  # noqa: F401
 import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
@@ -303,3 +304,14 @@ def test_centre_crack_p2_and_quadrilaterals(degree, cell, tol):
     KII_ex = np.sqrt(np.pi * a_) * np.sin(beta) * np.cos(beta)
     for K in dmf.stress_intensity_factors(uh, crack, E, NU, "strain"):
         assert abs(K["K_I"] / KI_ex - 1) < tol and abs(K["K_II"] / KII_ex - 1) < tol
+
+
+def test_condition_estimate_leaves_the_matrix_untouched():
+    # petsc4py's Mat.convert without a target converts in place; the estimate must not
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    _, a, _ = _elasticity(msh)
+    A = fem.petsc.assemble_matrix(fem.form(a))
+    A.assemble()
+    t = A.getType()
+    c = dmf.scaling.condition_estimate(A)
+    assert A.getType() == t and np.isfinite(c)
