@@ -49,17 +49,17 @@ elliptic, so we also report the :math:`\cos 2\theta` part of :math:`r_h`,
            \text{axis} = -\tfrac12 \arg \hat r_2 \ (\mathrm{mod}\ 180^\circ),
 
 the axis being the direction in which the contour is stretched. The square particle lattice has
-no such mode (its symmetry only gives :math:`\cos 4\theta` and higher), so any ellipticity of
-the meshfree contour comes from the background mesh. As references we also solve on the
-structured ``create_unit_square`` mesh with about the same number of nodes (which has a milder
-preferred direction of its own, the cell diagonals at 45°): the meshfree result should barely
-depend on which background mesh is used, the FE result very much.
+no such mode (centred on a particle, its symmetry only allows :math:`\cos 4\theta` and higher),
+so any ellipticity of the meshfree contour comes from the background mesh. As references we
+also solve on the structured ``create_unit_square`` mesh with about the same number of nodes
+(which has a milder preferred direction of its own, the cell diagonals at 45°): the meshfree
+result should barely depend on which background mesh is used, the FE result very much.
 
 What to look at: the table (method, dofs, L2 and H1 errors, contour anisotropy and ellipticity,
-time), and the
-PNG: the aligned mesh with the particles, the computed contours against the exact circles, the
-contour radius versus angle, and the pointwise errors of both methods on the aligned mesh. The
-VTX file holds the P1 and the meshfree solution (interpolated into P3) and the exact solution.
+time), and the PNG: the aligned mesh with the particles, the computed contours against the exact
+circles, the contour radius versus angle, the pointwise errors of P1 and order-2 RK on the
+aligned mesh, and the error measures of all runs. The VTX file holds the P1 and the order-2
+meshfree solution on the aligned mesh (interpolated into P3) and the exact solution.
 
 Set ``DMF_DEMO_QUICK=1`` for a small, fast run and ``DMF_DEMO_OUT=dir`` to write elsewhere than
 ``results/`` (both used by the test suite).
@@ -308,7 +308,7 @@ if comm.rank == 0:
     ax.set(xlabel="ray angle θ [deg] (grey: direction of the long edges)",
            ylabel="$(r_h - r_c) / r_c$", title=f"radius $r_h(θ)$ of the level set u = {C}",
            xlim=(0, 360))
-    ax.legend(loc="lower left", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2, fontsize=7)
 
     for ax, row, uu in zip(axes[1, :2], shown, grids, strict=True):
         err = np.abs(uu - uex_grid)
