@@ -27,8 +27,9 @@ def test_demo_poisson_layer_quick(tmp_path):
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
 @pytest.mark.parametrize("demo,stem", [("demo_edge_crack.py", "edge_crack"),
-                                       ("demo_inclined_crack.py", "inclined_crack")])
-def test_crack_demos_quick(tmp_path, demo, stem):
+                                       ("demo_inclined_crack.py", "inclined_crack"),
+                                       ("demo_mesh_alignment.py", "mesh_alignment")])
+def test_more_demos_quick(tmp_path, demo, stem):
     env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
     proc = subprocess.run([sys.executable, str(ROOT / "demos" / demo)], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=120)
