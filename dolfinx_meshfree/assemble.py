@@ -30,7 +30,7 @@ dofs vanish on :math:`\Gamma_D`, so the FE-FE block keeps dolfinx's values.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from petsc4py import PETSc
 
@@ -74,7 +74,6 @@ class NitscheData:
     alpha: float = 1e6
     values: Sequence[Callable | None] | None = None
     enabled: bool = True
-    facets: dict = field(default_factory=dict)
 
 
 def _chunks(n: int, per_item: int) -> list[slice]:
@@ -291,8 +290,8 @@ class EnrichedAssembler:
         for s in _chunks(nown, nd**2):
             fl = fe_blocks(allc[s])
             add(fl, fl)
-        for cells in self._enriched_cell_sets():
-            edofs = self._enr_table_dofs(cells)
+        for cells in (self.W.cells,):
+            edofs = self.W.cell_dofs(cells)
             for s in _chunks(len(cells), (edofs.shape[1] + nd) ** 2):
                 fl = fe_blocks(cells[s])
                 el = enr_blocks(edofs[s])
@@ -316,13 +315,6 @@ class EnrichedAssembler:
         A.setPreallocationCOOLocal(I, J)
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
         return A
-
-    def _enriched_cell_sets(self):
-        return [self.W.cells]
-
-    def _enr_table_dofs(self, cells):
-        """Enrichment dofs per cell (no tabulation)."""
-        return self.W.cell_dofs(cells)
 
     def _pivot_local(self) -> npt.NDArray[np.int32]:
         if self.W.null_space is None:
@@ -724,9 +716,6 @@ def _facet_reference_points(
     out = []
     for verts in basix.topology(cell)[msh.topology.dim - 1]:
         v = geom[verts]
-        if len(v) == 4 and Xf.shape[1] == 2:  # quadrilateral facet of a hexahedron
-            t = v[[1, 2]] - v[0]
-        else:
-            t = v[1 : Xf.shape[1] + 1] - v[0]
+        t = v[1 : Xf.shape[1] + 1] - v[0]  # (also a quadrilateral facet: v1 - v0, v2 - v0)
         out.append(np.ascontiguousarray(v[0] + Xf @ t))
     return out
