@@ -374,3 +374,45 @@ def test_subdomain_integrals_match_piecewise_coefficient():
         mats.append((_dense(prob.A), prob.b.array.copy()))
     assert np.abs(mats[0][0] - mats[1][0]).max() < 1e-12 * np.abs(mats[0][0]).max()
     assert np.abs(mats[0][1] - mats[1][1]).max() < 1e-12 * np.abs(mats[0][1]).max()
+
+
+@pytest.mark.parametrize("cell,nullity", [(mesh.CellType.tetrahedron, 4),
+                                          (mesh.CellType.hexahedron, 7)])
+def test_3d_poisson_with_nitsche(cell, nullity):
+    # 3D: P1 on tets / Q1 on hexes + quadratic RK, Dirichlet by dolfinx + Nitsche on the
+    # enrichment. Null space P1 ∩ P2 = 4 (tets) and Q1 ∩ P2 = span{1,x,y,z,xy,xz,yz} = 7 (hexes);
+    # at n = 3 the enriched error is ~20x below plain P1's (measured H1 1.3e-2 vs ~0.2).
+    def uex(x):
+        return np.exp(0.5 * x[0]) * np.sin(1.3 * x[1] + 0.2) * np.cos(0.7 * x[2])
+
+    def gex(x):
+        e, s, c = np.exp(0.5 * x[0]), np.sin(1.3 * x[1] + 0.2), np.cos(0.7 * x[2])
+        return np.array([0.5 * e * s * c, 1.3 * e * np.cos(1.3 * x[1] + 0.2) * c,
+                         -0.7 * e * s * np.sin(0.7 * x[2])])
+
+    msh = mesh.create_unit_cube(MPI.COMM_WORLD, 3, 3, 3, cell)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.exp(0.5 * x[0]) * ufl.sin(1.3 * x[1] + 0.2) * ufl.cos(0.7 * x[2])
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
+    msh.topology.create_connectivity(2, 3)
+    g = fem.Function(V)
+    g.interpolate(uex)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(
+        V, 2, mesh.exterior_facet_indices(msh.topology)))
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 3), order=2)])
+    assert W.null_space.dimension == nullity
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="p3d_",
+                           petsc_options=DIRECT, dirichlet_values=[uex]).solve()
+    e = dmf.error_norms(uh, uex, gex)
+    from dolfinx.fem.petsc import LinearProblem
+
+    uf = LinearProblem(a, L, bcs=[bc], petsc_options_prefix="p3dfe_",
+                       petsc_options=DIRECT).solve()
+    dx = ufl.dx(metadata={"quadrature_degree": 6})
+    h1_fe = np.sqrt(msh.comm.allreduce(fem.assemble_scalar(
+        fem.form(ufl.inner(ufl.grad(uf - ue), ufl.grad(uf - ue)) * dx))))
+    print("3D", cell, "H1 enriched", e["H1_semi"], "P1", h1_fe)
+    assert e["H1_semi"] < 0.1 * h1_fe
