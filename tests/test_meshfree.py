@@ -19,7 +19,8 @@ import ufl
 from dolfinx import fem, mesh
 
 
-def _solve(n, layers, order, dirichlet="nitsche"):
+def _solve(n, layers, order, dirichlet="nitsche", integration="gauss", jitter=0.0, support=None,
+           error_rule=None):
     msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
     V = fem.functionspace(msh, ("Lagrange", 1))
     x = ufl.SpatialCoordinate(msh)
@@ -33,11 +34,12 @@ def _solve(n, layers, order, dirichlet="nitsche"):
     g.interpolate(u_exact)
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
     layer = dmf.boundary_layer(msh, facets, layers)
-    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n), V, fe_layer=layer, order=order,
-                          support=order + 0.5)
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n, jitter=jitter), V, fe_layer=layer,
+                          order=order, support=order + 0.5 if support is None else support,
+                          integration=integration)
     uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="mf_", petsc_options=DIRECT,
                            dirichlet_values=[u_exact], enrichment_dirichlet=dirichlet).solve()
-    return W, uh, dmf.error_norms(uh, u_exact, grad_exact)
+    return W, uh, dmf.error_norms(uh, u_exact, grad_exact, quadrature=error_rule)
 
 
 @pytest.mark.parametrize("layers", [1, 0])
@@ -113,28 +115,12 @@ def test_direct_nodal_integration_does_not_converge():
     # Direct nodal integration (particles as quadrature points, seed 3.3.6) under-integrates
     # the stiffness (shape-function gradients nearly vanish at the nodes): measured H1 errors
     # 0.65, 0.64, 0.54 on n = 8, 16, 32 (rates 0.02, 0.24) against Gauss 0.073, 0.032, 0.016.
-    errs = {}
-    for integ in ("gauss", "nodal"):
-        errs[integ] = []
-        for n in (8, 16, 32):
-            msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
-            V = fem.functionspace(msh, ("Lagrange", 1))
-            x = ufl.SpatialCoordinate(msh)
-            ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
-            u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-            a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
-            L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
-            msh.topology.create_connectivity(1, 2)
-            facets = mesh.exterior_facet_indices(msh.topology)
-            g = fem.Function(V)
-            g.interpolate(u_exact)
-            bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
-            W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n, jitter=0.2), V, fe_layer=None,
-                                  order=1, support=2.0, integration=integ)
-            uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="dni_",
-                                   petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
-            fine = dmf.subcell_rule("triangle", 4, 4)
-            errs[integ].append(dmf.error_norms(uh, u_exact, grad_exact, quadrature=fine))
+    fine = dmf.subcell_rule("triangle", 4, 4)  # the same error rule for both
+    errs = {
+        integ: [_solve(n, 0, 1, integration=integ, jitter=0.2, support=2.0, error_rule=fine)[2]
+                for n in (8, 16, 32)]
+        for integ in ("gauss", "nodal")
+    }
     r_gauss = rates(errs["gauss"], "H1_semi")
     r_nodal = rates(errs["nodal"], "H1_semi")
     print("H1 rates gauss", r_gauss, "nodal", r_nodal)
