@@ -19,8 +19,16 @@ import ufl
 from dolfinx import fem, mesh
 
 
-def _solve(n, layers, order, dirichlet="nitsche", integration="gauss", jitter=0.0, support=None,
-           error_rule=None):
+def _solve(
+    n,
+    layers,
+    order,
+    dirichlet="nitsche",
+    integration="gauss",
+    jitter=0.0,
+    support=None,
+    error_rule=None,
+):
     msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
     V = fem.functionspace(msh, ("Lagrange", 1))
     x = ufl.SpatialCoordinate(msh)
@@ -34,11 +42,24 @@ def _solve(n, layers, order, dirichlet="nitsche", integration="gauss", jitter=0.
     g.interpolate(u_exact)
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
     layer = dmf.boundary_layer(msh, facets, layers)
-    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n, jitter=jitter), V, fe_layer=layer,
-                          order=order, support=order + 0.5 if support is None else support,
-                          integration=integration)
-    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="mf_", petsc_options=DIRECT,
-                           dirichlet_values=[u_exact], enrichment_dirichlet=dirichlet).solve()
+    W = dmf.MeshfreeSpace(
+        dmf.sprinkle(msh, 1.0 / n, jitter=jitter),
+        V,
+        fe_layer=layer,
+        order=order,
+        support=order + 0.5 if support is None else support,
+        integration=integration,
+    )
+    uh = dmf.LinearProblem(
+        a,
+        L,
+        W,
+        bcs=[bc],
+        petsc_options_prefix="mf_",
+        petsc_options=DIRECT,
+        dirichlet_values=[u_exact],
+        enrichment_dirichlet=dirichlet,
+    ).solve()
     return W, uh, dmf.error_norms(uh, u_exact, grad_exact, quadrature=error_rule)
 
 
@@ -117,8 +138,10 @@ def test_direct_nodal_integration_does_not_converge():
     # 0.65, 0.64, 0.54 on n = 8, 16, 32 (rates 0.02, 0.24) against Gauss 0.073, 0.032, 0.016.
     fine = dmf.subcell_rule("triangle", 4, 4)  # the same error rule for both
     errs = {
-        integ: [_solve(n, 0, 1, integration=integ, jitter=0.2, support=2.0, error_rule=fine)[2]
-                for n in (8, 16, 32)]
+        integ: [
+            _solve(n, 0, 1, integration=integ, jitter=0.2, support=2.0, error_rule=fine)[2]
+            for n in (8, 16, 32)
+        ]
         for integ in ("gauss", "nodal")
     }
     r_gauss = rates(errs["gauss"], "H1_semi")
@@ -126,3 +149,88 @@ def test_direct_nodal_integration_does_not_converge():
     print("H1 rates gauss", r_gauss, "nodal", r_nodal)
     assert r_gauss.min() >= 0.9
     assert r_nodal.max() < 0.5 and errs["nodal"][-1]["H1_semi"] > 10 * errs["gauss"][-1]["H1_semi"]
+
+
+E_EL, NU_EL = 10.0, 0.3
+
+
+def _u_el(x):
+    return np.array(
+        [
+            np.sin(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
+            np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
+        ]
+    )
+
+
+def _g_el(x):
+    return np.array(
+        [
+            [
+                1.3 * np.cos(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
+                -0.9 * np.sin(1.3 * x[0] + 0.2) * np.sin(0.9 * x[1]),
+            ],
+            [
+                0.5 * np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
+                1.1 * np.exp(0.5 * x[0]) * np.cos(1.1 * x[1] + 0.3),
+            ],
+        ]
+    )
+
+
+def _elasticity(n, layers, order):
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    mu, lmbda = E_EL / (2 * (1 + NU_EL)), E_EL * NU_EL / ((1 + NU_EL) * (1 - 2 * NU_EL))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.as_vector(
+        [
+            ufl.sin(1.3 * x[0] + 0.2) * ufl.cos(0.9 * x[1]),
+            ufl.exp(0.5 * x[0]) * ufl.sin(1.1 * x[1] + 0.3),
+        ]
+    )
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    def sigma(w):
+        return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(sigma(u), eps(v)) * ufl.dx
+    L = ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(_u_el)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    W = dmf.MeshfreeSpace(
+        dmf.sprinkle(msh, 1 / n),
+        V,
+        fe_layer=dmf.boundary_layer(msh, facets, layers),
+        order=order,
+        support=order + 0.5,
+    )
+    uh = dmf.LinearProblem(
+        a,
+        L,
+        W,
+        bcs=[bc],
+        petsc_options_prefix="mfe_",
+        petsc_options=DIRECT,
+        dirichlet_values=[_u_el],
+    ).solve()
+    return dmf.error_norms(uh, _u_el, _g_el)
+
+
+@pytest.mark.parametrize("layers", [1, 0])
+@pytest.mark.parametrize("order", [1, 2])
+def test_elasticity_fe_layer_and_pure_rk_optimal_rates(layers, order):
+    # vector field, the Nitsche flux is the traction from the same D; measured (n = 8, 16, 32)
+    # layer: order 1 L2 1.97, 2.00 / H1 1.07, 1.02; order 2 3.32, 3.22 / 2.25, 2.15;
+    # pure RK: order 1 2.11, 2.07 / 1.08, 1.04; order 2 3.39, 3.31 / 2.30, 2.21
+    e = [_elasticity(n, layers, order) for n in (8, 16, 32)]
+    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    print(f"elasticity layers={layers} order={order} L2 {r_l2} H1 {r_h1}")
+    assert r_l2.min() >= order + 1 - 0.1
+    assert r_h1.min() >= order - 0.1
