@@ -103,3 +103,40 @@ def fe_errors(uh, degree=6):
 def rates(errors, key):
     e = np.array([r[key] for r in errors])
     return np.log2(e[:-1] / e[1:])
+
+
+E_EL, NU_EL = 10.0, 0.3
+
+
+def u_el(x):
+    """Exact displacement of the manufactured elasticity problem."""
+    return np.array([np.sin(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
+                     np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3)])
+
+
+def grad_el(x):
+    """Its gradient, (2, 2, n)."""
+    return np.array([
+        [1.3 * np.cos(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
+         -0.9 * np.sin(1.3 * x[0] + 0.2) * np.sin(0.9 * x[1])],
+        [0.5 * np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
+         1.1 * np.exp(0.5 * x[0]) * np.cos(1.1 * x[1] + 0.3)],
+    ])
+
+
+def elasticity_forms(msh):
+    """Vector P1 space and forms of -div sigma(u) = f with u = u_el (E = 10, nu = 0.3)."""
+    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    mu, lmbda = E_EL / (2 * (1 + NU_EL)), E_EL * NU_EL / ((1 + NU_EL) * (1 - 2 * NU_EL))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.as_vector([ufl.sin(1.3 * x[0] + 0.2) * ufl.cos(0.9 * x[1]),
+                        ufl.exp(0.5 * x[0]) * ufl.sin(1.1 * x[1] + 0.3)])
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    def sigma(w):
+        return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    return V, ue, ufl.inner(sigma(u), eps(v)) * ufl.dx, ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx

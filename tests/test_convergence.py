@@ -10,7 +10,17 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from manufactured import DIRECT, fe_errors, grad_exact, poisson, rates, u_exact
+from manufactured import (
+    DIRECT,
+    elasticity_forms,
+    fe_errors,
+    grad_el,
+    grad_exact,
+    poisson,
+    rates,
+    u_el,
+    u_exact,
+)
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -62,48 +72,8 @@ def test_plain_weak_form_caps_rate():
 
 def _elasticity(n):
     msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
-    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
-    E, nu = 10.0, 0.3
-    mu, lmbda = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
-    x = ufl.SpatialCoordinate(msh)
-    ue = ufl.as_vector(
-        [
-            ufl.sin(1.3 * x[0] + 0.2) * ufl.cos(0.9 * x[1]),
-            ufl.exp(0.5 * x[0]) * ufl.sin(1.1 * x[1] + 0.3),
-        ]
-    )
-
-    def eps(w):
-        return ufl.sym(ufl.grad(w))
-
-    def sigma(w):
-        return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
-
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = ufl.inner(sigma(u), eps(v)) * ufl.dx
-    L = ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx
-
-    def uex(x):
-        return np.array(
-            [
-                np.sin(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
-                np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
-            ]
-        )
-
-    def gex(x):
-        return np.array(
-            [
-                [
-                    1.3 * np.cos(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
-                    -0.9 * np.sin(1.3 * x[0] + 0.2) * np.sin(0.9 * x[1]),
-                ],
-                [
-                    0.5 * np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
-                    1.1 * np.exp(0.5 * x[0]) * np.cos(1.1 * x[1] + 0.3),
-                ],
-            ]
-        )
+    V, ue, a, L = elasticity_forms(msh)
+    uex, gex = u_el, grad_el
 
     g = fem.Function(V)
     g.interpolate(uex)

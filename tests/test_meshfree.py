@@ -12,7 +12,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from manufactured import DIRECT, grad_exact, rates, u_exact
+from manufactured import DIRECT, elasticity_forms, grad_el, grad_exact, rates, u_el, u_exact
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -151,58 +151,13 @@ def test_direct_nodal_integration_does_not_converge():
     assert r_nodal.max() < 0.5 and errs["nodal"][-1]["H1_semi"] > 10 * errs["gauss"][-1]["H1_semi"]
 
 
-E_EL, NU_EL = 10.0, 0.3
-
-
-def _u_el(x):
-    return np.array(
-        [
-            np.sin(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
-            np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
-        ]
-    )
-
-
-def _g_el(x):
-    return np.array(
-        [
-            [
-                1.3 * np.cos(1.3 * x[0] + 0.2) * np.cos(0.9 * x[1]),
-                -0.9 * np.sin(1.3 * x[0] + 0.2) * np.sin(0.9 * x[1]),
-            ],
-            [
-                0.5 * np.exp(0.5 * x[0]) * np.sin(1.1 * x[1] + 0.3),
-                1.1 * np.exp(0.5 * x[0]) * np.cos(1.1 * x[1] + 0.3),
-            ],
-        ]
-    )
-
-
 def _elasticity(n, layers, order):
     msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
-    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
-    mu, lmbda = E_EL / (2 * (1 + NU_EL)), E_EL * NU_EL / ((1 + NU_EL) * (1 - 2 * NU_EL))
-    x = ufl.SpatialCoordinate(msh)
-    ue = ufl.as_vector(
-        [
-            ufl.sin(1.3 * x[0] + 0.2) * ufl.cos(0.9 * x[1]),
-            ufl.exp(0.5 * x[0]) * ufl.sin(1.1 * x[1] + 0.3),
-        ]
-    )
-
-    def eps(w):
-        return ufl.sym(ufl.grad(w))
-
-    def sigma(w):
-        return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
-
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = ufl.inner(sigma(u), eps(v)) * ufl.dx
-    L = ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx
+    V, _, a, L = elasticity_forms(msh)
     msh.topology.create_connectivity(1, 2)
     facets = mesh.exterior_facet_indices(msh.topology)
     g = fem.Function(V)
-    g.interpolate(_u_el)
+    g.interpolate(u_el)
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
     W = dmf.MeshfreeSpace(
         dmf.sprinkle(msh, 1 / n),
@@ -218,9 +173,9 @@ def _elasticity(n, layers, order):
         bcs=[bc],
         petsc_options_prefix="mfe_",
         petsc_options=DIRECT,
-        dirichlet_values=[_u_el],
+        dirichlet_values=[u_el],
     ).solve()
-    return dmf.error_norms(uh, _u_el, _g_el)
+    return dmf.error_norms(uh, u_el, grad_el)
 
 
 @pytest.mark.parametrize("layers", [1, 0])
