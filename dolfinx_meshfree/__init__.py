@@ -22,6 +22,7 @@ from .forms import UnsupportedFormError
 from .function import EnrichedFunction, error_norms
 from .geometry import PointsOutsideMeshError
 from .meshfree import MeshfreeSpace, boundary_layer
+from .multipliers import MultiplierSpace
 from .particles import Particles, sprinkle
 from .problem import LinearProblem
 from .quadrature import QuadratureRule, gauss, subcell_rule
@@ -39,6 +40,7 @@ __all__ = [
     "Heaviside",
     "LinearProblem",
     "MeshfreeSpace",
+    "MultiplierSpace",
     "Particles",
     "PointsOutsideMeshError",
     "QuadratureRule",

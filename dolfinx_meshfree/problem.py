@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
@@ -13,10 +14,19 @@ from dolfinx import fem
 
 from .assemble import EnrichedAssembler, NitscheData
 from .function import EnrichedFunction
+from .multipliers import (
+    Constraints,
+    MultiplierSpace,
+    collocation_constraints,
+    lagrange_constraints,
+    saddle_point_system,
+)
 from .scaling import block_scaling, condition_estimate
 from .space import EnrichedSpace
 
 __all__ = ["LinearProblem"]
+
+_CONSTRAINED = ("lagrange", "transformation", "singular_kernel")
 
 
 class LinearProblem:
@@ -40,9 +50,18 @@ class LinearProblem:
         nitsche_penalty: Dimensionless Nitsche penalty (see :mod:`dolfinx_meshfree.assemble`).
         enrichment_dirichlet: How the enrichment meets Γ_D: ``"nitsche"`` (default, optimal
             rates), ``"penalty"`` (α ∫ (u - g)·v, seed eqs. 62–66, α = ``penalty``), ``"flux"``
-            (boundary flux term only: the consistent weak form of an FE layer) or ``"none"``
-            (plain weak form: only the FE nodes carry the data).
+            (boundary flux term only: the consistent weak form of an FE layer), ``"none"``
+            (plain weak form: only the FE nodes carry the data), ``"lagrange"`` (Lagrange
+            multipliers, eqs. 52–61, space ``multipliers``), ``"transformation"`` (eqs. 67–72,
+            u(x_I) = g(x_I) at the particles on Γ_D) or ``"singular_kernel"`` (eqs. 73–74: the
+            same nodal conditions on a space built with ``singular_facets``, where they read
+            d_I = g(x_I)). The last three solve a saddle-point system
+            (:mod:`dolfinx_meshfree.multipliers`); use a direct solver (MUMPS) for them.
         penalty: α of the penalty method.
+        multipliers: Multiplier space of ``"lagrange"`` (default: constants on a lattice of
+            twice the finest particle spacing).
+        transformation: ``"boundary"`` or ``"full"`` transformation (same solution; ``"full"``
+            also fills :attr:`nodal_values` for every particle).
         form_compiler_options: Passed to dolfinx.
         jit_options: Passed to dolfinx.
         scaling: ``"block"``: solve with Béchet's block scaling of the enrichment dofs
@@ -65,20 +84,38 @@ class LinearProblem:
         form_compiler_options: dict | None = None,
         jit_options: dict | None = None,
         scaling: str | None = None,
+        multipliers: MultiplierSpace | None = None,
+        transformation: str = "boundary",
     ):
         if scaling not in (None, "block", "none"):
             raise ValueError(f"scaling must be 'block', 'none' or None, got {scaling!r}")
-        methods = ("nitsche", "penalty", "flux", "none")
+        methods = ("nitsche", "penalty", "flux", "none", *_CONSTRAINED)
         if enrichment_dirichlet not in methods:
             raise ValueError(
                 f"enrichment_dirichlet must be one of {methods}, got {enrichment_dirichlet!r}"
             )
         if not isinstance(W, EnrichedSpace):
             raise TypeError("W must be a dolfinx_meshfree.EnrichedSpace (wrap V with it).")
+        if transformation not in ("boundary", "full"):
+            raise ValueError(
+                f"transformation must be 'boundary' or 'full', got {transformation!r}"
+            )
         self.W = W
+        self.method = enrichment_dirichlet
+        self.transformation = transformation
+        self.multiplier_space = multipliers
+        constrained = enrichment_dirichlet in _CONSTRAINED
+        if enrichment_dirichlet == "singular_kernel" and not any(
+            getattr(e, "singular_facets", None) is not None for e in W.enrichments
+        ):
+            raise ValueError(
+                "enrichment_dirichlet='singular_kernel' needs a space whose RK functions have "
+                "singular boundary kernels: build it with MeshfreeSpace(..., "
+                "singular_facets=<the Dirichlet facets>)."
+            )
         nitsche = NitscheData(
             gamma=nitsche_penalty, values=dirichlet_values,
-            enabled=enrichment_dirichlet != "none",
+            enabled=enrichment_dirichlet != "none" and not constrained,
             method=enrichment_dirichlet if enrichment_dirichlet != "none" else "nitsche",
             alpha=penalty,
         )
@@ -92,6 +129,12 @@ class LinearProblem:
         self.u = EnrichedFunction(W)
         if scaling is None:
             scaling = "block" if any(hasattr(e, "nfun") for e in W.enrichments) else "none"
+        if constrained:
+            scaling = "none"
+        self._constraints: Constraints | None = None
+        self._K: PETSc.Mat | None = None
+        self.multiplier: np.ndarray | None = None
+        self.nodal_values: np.ndarray | None = None
         self.scaling = scaling
         self._T = None
         self._ksp = PETSc.KSP().create(W.mesh.comm)
@@ -176,6 +219,8 @@ class LinearProblem:
             y = self._x.duplicate()
             self._ksp.solve(bs, y)
             T.mult(y, self._x)
+        elif self.method in _CONSTRAINED:
+            self._solve_constrained()
         else:
             self._ksp.solve(self._b, self._x)
         reason = self._ksp.getConvergedReason()
@@ -188,4 +233,65 @@ class LinearProblem:
         self.u.set_from_system(self._x)
         if not np.all(np.isfinite(self.u.fe.x.array)):
             raise FloatingPointError("The solution contains non-finite values.")
+        if self.method in _CONSTRAINED and self.transformation == "full":
+            self._fill_nodal_values()
         return self.u
+
+    # -- constrained methods (Lagrange multipliers, transformation, singular kernel) ------------
+    @property
+    def constraints(self) -> Constraints:
+        """The constraint rows of a constrained method (built on first use)."""
+        if self._constraints is None:
+            if self.method == "lagrange":
+                space = self.multiplier_space
+                if space is None:
+                    space = MultiplierSpace(spacing=2.0 * self._particle_spacing())
+                    self.multiplier_space = space
+                self._constraints = lagrange_constraints(self.assembler, space)
+            else:
+                self._constraints = collocation_constraints(self.assembler)
+        return self._constraints
+
+    def _particle_spacing(self) -> float:
+        comm = self.W.mesh.comm
+        h = np.inf
+        for e in self.W.enrichments:
+            p = getattr(e, "particles", None)
+            if p is not None and len(p.spacing):
+                h = min(h, float(np.min(p.spacing)))
+        h = comm.allreduce(h, op=MPI.MIN)
+        if not np.isfinite(h):
+            raise ValueError("No particle spacing found: give multipliers=MultiplierSpace(...).")
+        return h
+
+    def _solve_constrained(self) -> None:
+        """Solve [[A, B^T], [B, 0]] [d; λ] = [b; q] (seed eq. 55) with the problem's KSP."""
+        C = self.constraints
+        K, rhs, n_sys = saddle_point_system(self._A, self._b, C, self.W.layout)
+        self._K = K
+        K.setOptionsPrefix(self._prefix)
+        self._ksp.setOperators(K)
+        self._ksp.setFromOptions()
+        y = K.createVecRight()
+        self._ksp.solve(rhs, y)
+        if self._ksp.getConvergedReason() < 0:
+            raise RuntimeError(
+                f"The saddle-point system of enrichment_dirichlet={self.method!r} could not be "
+                f"solved (PETSc reason {self._ksp.getConvergedReason()}): it is singular when "
+                "the constraints are linearly dependent on the RK trace — for 'lagrange' the "
+                "multiplier space is too rich for the particles (inf-sup): use a coarser "
+                "MultiplierSpace(spacing=...) (>= 2 particle spacings is stable); for the nodal "
+                "methods check for duplicate boundary particles. Use a direct solver (MUMPS)."
+            )
+        arr = y.getArray(readonly=True)
+        with self._x.localForm() as xl:
+            xl.array[:n_sys] = arr[:n_sys]
+        self.multiplier = arr[n_sys:].copy()
+
+    def _fill_nodal_values(self) -> None:
+        """u^h at every owned particle of the space (the unknowns of the full transformation)."""
+        pts = [e.dof_coordinates()[: e.index_map.size_local] for e in self.W.enrichments
+               if e.dof_coordinates() is not None]
+        x = np.concatenate(pts) if pts else np.zeros((0, self.W.mesh.geometry.dim))
+        self.nodal_points = x
+        self.nodal_values = self.u.eval(x)

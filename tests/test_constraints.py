@@ -1,0 +1,198 @@
+"""Dirichlet data on meshfree regions by constraints (seed eqs. 52–61, 67–72).
+
+Theory asserted here:
+- Lagrange multipliers (eq. 55) with an inf-sup stable multiplier space (lattice of 2 particle
+  spacings) converge at the optimal rates of the RK order n: L2 n+1, H1 n.
+- The transformation method imposes u^h(x_I) = g(x_I) exactly at the boundary particles
+  (eq. 71) and equals the explicit elimination of eq. 70; for n = 1 it is optimal, for n = 2 the
+  nodal enforcement caps the H1 rate near 1 (the boundary flux is missing from the weak form:
+  the "O(h) barrier" of strong nodal enforcement, meshfree-anchors.md 3.4).
+- A multiplier space finer than the particles violates the inf-sup condition: the multipliers
+  oscillate (error against the exact flux grows) and the condition number grows.
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from mpi4py import MPI
+from petsc4py import PETSc
+
+import numpy as np
+import pytest
+from manufactured import DIRECT, grad_exact, rates, u_exact
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+HERE = Path(__file__).parent
+
+
+def flux_exact(x, nrm):
+    """κ ∂u/∂n of u = exp(0.7x) sin(2.3y+0.4) (the multiplier of eq. 52 for Poisson)."""
+    gx = 0.7 * np.exp(0.7 * x[:, 0]) * np.sin(2.3 * x[:, 1] + 0.4)
+    gy = 2.3 * np.exp(0.7 * x[:, 0]) * np.cos(2.3 * x[:, 1] + 0.4)
+    return gx * nrm[:, 0] + gy * nrm[:, 1]
+
+
+def solve(n, order, method, multipliers=None, support=None, transformation="boundary",
+          exact=None, comm=MPI.COMM_WORLD):
+    msh = mesh.create_unit_square(comm, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    u_fn = u_exact if exact is None else exact[0]
+    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4) if exact is None else exact[1](x)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(u_fn)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n), V, order=order,
+                          support=order + 0.5 if support is None else support)
+    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cons_",
+                          petsc_options=DIRECT, dirichlet_values=[u_fn],
+                          enrichment_dirichlet=method, multipliers=multipliers,
+                          transformation=transformation)
+    uh = P.solve()
+    return P, uh
+
+
+def multiplier_error(P):
+    """Relative L2(Γ_D) distance of λ_h (eq. 54) to the exact flux, from the owned rows."""
+    C = P.constraints
+    comm = P.W.mesh.comm
+    x = C.points
+    nrm = np.zeros_like(x)
+    side = np.stack([x[:, 0] < 1e-9, x[:, 0] > 1 - 1e-9, x[:, 1] < 1e-9, x[:, 1] > 1 - 1e-9])
+    for k, nv in enumerate(([-1, 0], [1, 0], [0, -1], [0, 1])):
+        nrm[side[k]] = nv
+    t = flux_exact(x, nrm)
+    num = comm.allreduce(float(np.sum(C.mass * (P.multiplier - t) ** 2)))
+    den = comm.allreduce(float(np.sum(C.mass * t**2)))
+    return np.sqrt(num / den)
+
+
+@pytest.mark.parametrize("degree", [0, 1])
+@pytest.mark.parametrize("order", [1, 2])
+def test_lagrange_multipliers_optimal_rates(order, degree):
+    # measured (n = 8, 16, 32), lattice of 2 particle spacings: P0, order 1: L2 2.31, 2.13 /
+    # H1 1.09, 1.03; order 2: L2 3.04, 3.02 / H1 1.99, 2.00. P1 hats, order 1: 2.09, 2.04 /
+    # 1.04, 1.02; order 2: 3.37, 3.40 / 2.32, 2.30 (H1 error 5.6e-4 at n = 32, 5x below P0).
+    e = []
+    for n in (8, 16, 32):
+        _P, uh = solve(n, order, "lagrange", dmf.MultiplierSpace(2.0 / n, degree))
+        e.append(dmf.error_norms(uh, u_exact, grad_exact))
+    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    print(f"LM degree {degree} order {order}: L2 {r_l2} H1 {r_h1}", [x["H1_semi"] for x in e])
+    assert r_l2.min() >= order + 1 - 0.1
+    assert r_h1.min() >= order - 0.1
+
+
+def test_lagrange_multiplier_approximates_the_flux():
+    # λ of eq. 52 is the boundary flux κ ∂u/∂n; with a stable space it converges to it
+    # (measured, P1 hats on 2 spacings, quadratic RK: 4.0e-2, 1.5e-2 at n = 8, 16)
+    errs = [multiplier_error(solve(n, 2, "lagrange", dmf.MultiplierSpace(2.0 / n, 1))[0])
+            for n in (8, 16)]
+    print("multiplier L2(Γ) errors", errs)
+    assert errs[1] < 0.6 * errs[0] and errs[1] < 0.05
+
+
+def test_transformation_nodal_values_and_rates():
+    e1, e2 = [], []
+    for n in (8, 16, 32):
+        _P, uh = solve(n, 1, "transformation")
+        e1.append(dmf.error_norms(uh, u_exact, grad_exact))
+        P2, uh2 = solve(n, 2, "transformation", transformation="full")
+        e2.append(dmf.error_norms(uh2, u_exact, grad_exact))
+    # eq. 71: the data hold exactly at the boundary particles
+    C = P2.constraints
+    vals = uh2.eval(C.points)[:, 0]
+    assert np.abs(vals - u_exact(C.points.T)).max(initial=0.0) < 1e-12
+    # full transformation: the nodal values of all particles are reported
+    assert P2.nodal_values.shape[0] == P2.nodal_points.shape[0]
+    r1l, r1h = rates(e1, "L2"), rates(e1, "H1_semi")
+    r2h = rates(e2, "H1_semi")
+    print("transformation order 1: L2", r1l, "H1", r1h, "; order 2 H1", r2h)
+    assert r1l.min() >= 1.9 and r1h.min() >= 0.9
+    # order 2 loses its rate: measured H1 1.53, 1.11 (nodal enforcement barrier)
+    assert r2h[-1] < 1.4
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="dense serial reference")
+def test_transformation_equals_explicit_elimination():
+    # eq. 70: d_b = (D^b)^{-1} (g - D^nb d_nb); the reduced Galerkin system T^T A T in the
+    # unknowns (u_b, d_nb) with u_b = g fixed must give the constrained solution
+    P, _uh = solve(6, 2, "transformation")
+    A = P.A.convert("dense", PETSc.Mat()).getDenseArray()
+    b = P.b.getArray().copy()
+    C = P.constraints
+    lay = P.W.layout
+    nb = C.n_owned
+    D = np.zeros((nb, A.shape[0]))
+    np.add.at(D, (C.rows, C.cols), C.vals)
+    # the boundary particles' own columns
+    from dolfinx_meshfree.multipliers import boundary_dofs
+
+    dof, comp, _ = boundary_dofs(P.assembler)
+    bcol = lay.local_to_global[lay.enr_to_local[dof * lay.bs + comp]]
+    rest = np.setdiff1d(np.arange(A.shape[0]), bcol)
+    Db, Dnb = D[:, bcol], D[:, rest]
+    T = np.zeros((A.shape[0], A.shape[0]))
+    Dbi = np.linalg.inv(Db)
+    T[np.ix_(bcol, np.arange(nb))] = Dbi
+    T[np.ix_(bcol, nb + np.arange(len(rest)))] = -Dbi @ Dnb
+    T[rest, nb + np.arange(len(rest))] = 1.0
+    At, bt = T.T @ A @ T, T.T @ b
+    ub = C.q
+    free = nb + np.arange(len(rest))
+    y = np.zeros(A.shape[0])
+    y[:nb] = ub
+    rhs = bt[free] - At[np.ix_(free, np.arange(nb))] @ ub
+    y[free] = np.linalg.solve(At[np.ix_(free, free)], rhs)
+    d_ref = T @ y
+    d = P.x.getArray()
+    print("max |d - d_ref|", np.abs(d - d_ref).max(), "cond(D^b)", np.linalg.cond(Db))
+    assert np.abs(d - d_ref).max() < 1e-9 * max(1.0, np.abs(d_ref).max())
+
+
+def test_too_rich_multipliers_lose_inf_sup():
+    # Linear RK, support 1.5 spacings, n = 8. Measured (P0 multipliers): lattice 2h: multiplier
+    # error 2.4e-2, cond 2.3e2; lattice h: multiplier error 5e11, cond 2.7e17 (the multipliers
+    # are not determined: inf-sup lost); lattice h/2: MUMPS finds the matrix singular.
+    n = 8
+    P_ok, _ = solve(n, 1, "lagrange", dmf.MultiplierSpace(2.0 / n, 0))
+    P_bad, _ = solve(n, 1, "lagrange", dmf.MultiplierSpace(1.0 / n, 0))
+    m_ok, m_bad = multiplier_error(P_ok), multiplier_error(P_bad)
+    print("multiplier errors", m_ok, m_bad)
+    assert m_ok < 0.05 and m_bad > 1e3 * m_ok
+    if MPI.COMM_WORLD.size == 1:  # dense SVD
+        c_ok, c_bad = P_ok.condition_number(), P_bad.condition_number()
+        print("condition numbers", c_ok, c_bad)
+        assert c_ok < 1e3 and c_bad > 1e6 * c_ok
+    with pytest.raises(RuntimeError, match="inf-sup"):
+        solve(n, 1, "lagrange", dmf.MultiplierSpace(0.5 / n, 0))
+
+
+def _run(nproc, out):
+    exe = Path(sys.executable)
+    cmd = [str(exe), str(HERE / "mpi_constraints.py"), str(out)]
+    if nproc > 1:
+        mpiexec = exe.parent / "mpiexec"
+        cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(nproc), *cmd]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    subprocess.run(cmd, cwd=HERE, env=env, check=True, timeout=600)
+    return np.load(out)
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
+def test_constrained_methods_two_ranks_equal_serial(tmp_path):
+    s = _run(1, tmp_path / "serial.npy")
+    p = _run(2, tmp_path / "parallel.npy")
+    assert s.shape == p.shape
+    print("max serial/parallel difference", np.abs(s - p).max())
+    assert np.abs(s - p).max() <= 1e-10 * max(1.0, np.abs(s).max())
