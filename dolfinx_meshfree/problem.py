@@ -273,11 +273,14 @@ class LinearProblem:
         self._ksp.setOperators(K)
         self._ksp.setFromOptions()
         y = K.createVecRight()
+        F = self._mumps_null_pivot_detection()
         self._ksp.solve(rhs, y)
-        if self._ksp.getConvergedReason() < 0:
+        null_pivots = F.getMumpsInfog(28) if F is not None else 0
+        if self._ksp.getConvergedReason() < 0 or null_pivots > 0:
             raise RuntimeError(
                 f"The saddle-point system of enrichment_dirichlet={self.method!r} could not be "
-                f"solved (PETSc reason {self._ksp.getConvergedReason()}): it is singular when "
+                f"solved (PETSc reason {self._ksp.getConvergedReason()}, {null_pivots} null "
+                "pivots): it is singular when "
                 "the constraints are linearly dependent on the RK trace — for 'lagrange' the "
                 "multiplier space is too rich for the particles (inf-sup): use a coarser "
                 "MultiplierSpace(spacing=...) (>= 2 particle spacings is stable); for the nodal "
@@ -287,6 +290,21 @@ class LinearProblem:
         with self._x.localForm() as xl:
             xl.array[:n_sys] = arr[:n_sys]
         self.multiplier = arr[n_sys:].copy()
+
+    def _mumps_null_pivot_detection(self) -> PETSc.Mat | None:
+        """Ask MUMPS (if it is the factorisation) to detect null pivots (ICNTL(24)).
+
+        Without it, parallel MUMPS factors a singular saddle-point matrix silently.
+        """
+        pc = self._ksp.getPC()
+        if self._ksp.getType() != "preonly" or pc.getType() not in ("lu", "cholesky"):
+            return None
+        if pc.getFactorSolverType() != "mumps":
+            return None
+        pc.setFactorSetUpSolverType()
+        F = pc.getFactorMatrix()
+        F.setMumpsIcntl(24, 1)
+        return F
 
     def _fill_nodal_values(self) -> None:
         """u^h at every owned particle of the space (the unknowns of the full transformation)."""
