@@ -350,7 +350,17 @@ def lagrange_constraints(asm, space: MultiplierSpace) -> Constraints:
     mass = tot[own_idx, 0]
     pts = tot[own_idx, 1:] / mass[:, None]
     compo = (ukeys[own_idx] % bs).astype(np.int32)
-    return Constraints(rows[ok], cols[ok], vals[ok], q, n_own, off, n_glob, pts, mass, compo)
+    rows, cols, vals = _sum_duplicates(rows[ok], cols[ok], vals[ok])
+    return Constraints(rows, cols, vals, q, n_own, off, n_glob, pts, mass, compo)
+
+
+def _sum_duplicates(rows, cols, vals):
+    """Merge repeated (row, column) entries (one per facet point) into one."""
+    if len(rows) == 0:
+        return rows, cols, vals
+    span = np.int64(cols.max()) + 1
+    u, inv = np.unique(rows * span + cols, return_inverse=True)
+    return u // span, u % span, np.bincount(inv, weights=vals, minlength=len(u))
 
 
 def _reduce_to_owners(comm, rows, vals, off, n_own, n_glob) -> npt.NDArray[np.float64]:

@@ -21,7 +21,7 @@ from petsc4py import PETSc
 
 import numpy as np
 import pytest
-from manufactured import DIRECT, grad_exact, rates, u_exact
+from manufactured import DIRECT, elasticity_forms, grad_el, grad_exact, rates, u_el, u_exact
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -196,3 +196,34 @@ def test_constrained_methods_two_ranks_equal_serial(tmp_path):
     assert s.shape == p.shape
     print("max serial/parallel difference", np.abs(s - p).max())
     assert np.abs(s - p).max() <= 1e-10 * max(1.0, np.abs(s).max())
+
+
+def _elasticity(n, order, method, multipliers=None):
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    V, _, a, L = elasticity_forms(msh)
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(u_el)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n), V, order=order, support=order + 0.5)
+    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cel_", petsc_options=DIRECT,
+                          dirichlet_values=[u_el], enrichment_dirichlet=method,
+                          multipliers=multipliers)
+    return P, dmf.error_norms(P.solve(), u_el, grad_el)
+
+
+def test_elasticity_lagrange_multipliers_and_transformation():
+    # vector field: one multiplier per constrained component (the traction components).
+    # Measured (n = 8, 16, 32), quadratic RK: LM (P1 hats on 2 spacings) L2 3.40, 3.38 / H1
+    # 2.31, 2.27 (optimal); transformation H1 1.08, 1.00 (capped, as for Poisson)
+    lm, tr = [], []
+    for n in (8, 16, 32):
+        P, e = _elasticity(n, 2, "lagrange", dmf.MultiplierSpace(2.0 / n, 1))
+        lm.append(e)
+        tr.append(_elasticity(n, 2, "transformation")[1])
+    assert P.constraints.n_global == 2 * 4 * (n // 2 + 1)  # 2 components, 4 sides, n/2+1 hats
+    r_l2, r_h1, r_tr = rates(lm, "L2"), rates(lm, "H1_semi"), rates(tr, "H1_semi")
+    print("elasticity LM: L2", r_l2, "H1", r_h1, "; transformation H1", r_tr)
+    assert r_l2.min() >= 2.9 and r_h1.min() >= 1.9
+    assert r_tr[-1] < 1.5
