@@ -67,6 +67,7 @@ __all__ = [
     "MultiplierSpace",
     "collocation_constraints",
     "lagrange_constraints",
+    "multiplier_error",
     "saddle_point_system",
 ]
 
@@ -155,6 +156,7 @@ class Constraints:
             boundary particle).
         mass: :math:`\\int_{\\Gamma_D} \\tilde N_K` of each owned row (1 for point rows).
         component: Field component of each owned row.
+        normals: Mean outer normal of each owned row's function (zero for point rows).
     """
 
     rows: npt.NDArray[np.int64]
@@ -167,6 +169,28 @@ class Constraints:
     points: npt.NDArray[np.float64]
     mass: npt.NDArray[np.float64]
     component: npt.NDArray[np.int32]
+    normals: npt.NDArray[np.float64]
+
+
+def multiplier_error(C: Constraints, multiplier: npt.NDArray[np.float64], flux, comm) -> float:
+    r"""Relative discrete L2(Γ_D) distance of the multipliers to an exact flux.
+
+    :math:`\sqrt{\sum_K m_K (\lambda_K - t(x_K, n_K))^2 / \sum_K m_K t(x_K, n_K)^2}`, with
+    :math:`m_K = \int \tilde N_K`, :math:`x_K` and :math:`n_K` the centroid and mean normal
+    of each multiplier function (an O(spacing) quadrature of the L2 norm).
+
+    Args:
+        C: Constraints of a ``"lagrange"`` problem (``problem.constraints``).
+        multiplier: The owned multiplier values (``problem.multiplier``).
+        flux: Callable ``(x (gdim, n), normal (gdim, n)) -> (bs, n)`` or ``(n,)``: the exact
+            boundary flux (κ ∂u/∂n, or the traction σ n).
+        comm: Communicator.
+    """
+    t = np.atleast_2d(np.asarray(flux(C.points.T, C.normals.T), dtype=np.float64))
+    t = t[C.component, np.arange(len(C.mass))] if len(C.mass) else np.zeros(0)
+    num = comm.allreduce(float(np.sum(C.mass * (multiplier - t) ** 2)))
+    den = comm.allreduce(float(np.sum(C.mass * t**2)))
+    return float(np.sqrt(num / den))
 
 
 def _cat(a: list, dtype) -> npt.NDArray:
@@ -329,12 +353,14 @@ def lagrange_constraints(asm, space: MultiplierSpace) -> Constraints:
             # mass and first moments of each multiplier function (for its centroid)
             wflat = wN.reshape(ns, -1)
             xr = np.repeat(xq[sel], nk, axis=1)  # (ns, nq*nk, gdim)
+            nr = np.repeat(nrm[sel][..., :gdim], nk, axis=1)
             st_key.append(kflat.ravel())
-            st_val.append(np.concatenate([wflat[..., None], wflat[..., None] * xr], axis=2)
-                          .reshape(-1, 1 + gdim))
-    sk, sv = _cat(st_key, np.int64), (np.concatenate(st_val) if st_val else np.zeros((0, 1 + gdim)))
+            st_val.append(np.concatenate([wflat[..., None], wflat[..., None] * xr,
+                                          wflat[..., None] * nr], axis=2).reshape(-1, 1 + 2 * gdim))
+    sk = _cat(st_key, np.int64)
+    sv = np.concatenate(st_val) if st_val else np.zeros((0, 1 + 2 * gdim))
     ukeys, inv = np.unique(sk, return_inverse=True)
-    stats = np.zeros((len(ukeys), 1 + gdim))
+    stats = np.zeros((len(ukeys), 1 + 2 * gdim))
     np.add.at(stats, inv, sv)
     tol = 1e-10 * space.spacing ** (gdim - 1)
     gidx, own, tot, n_own, off, n_glob = _number_keys(comm, ukeys, stats, tol)
@@ -348,10 +374,12 @@ def lagrange_constraints(asm, space: MultiplierSpace) -> Constraints:
     own_idx = np.flatnonzero(own)
     own_idx = own_idx[np.argsort(gidx[own_idx])]
     mass = tot[own_idx, 0]
-    pts = tot[own_idx, 1:] / mass[:, None]
+    pts = tot[own_idx, 1 : 1 + gdim] / mass[:, None]
+    nrm_k = tot[own_idx, 1 + gdim :]
+    nrm_k /= np.maximum(np.linalg.norm(nrm_k, axis=1), 1e-300)[:, None]
     compo = (ukeys[own_idx] % bs).astype(np.int32)
     rows, cols, vals = _sum_duplicates(rows[ok], cols[ok], vals[ok])
-    return Constraints(rows, cols, vals, q, n_own, off, n_glob, pts, mass, compo)
+    return Constraints(rows, cols, vals, q, n_own, off, n_glob, pts, mass, compo, nrm_k)
 
 
 def _sum_duplicates(rows, cols, vals):
@@ -480,7 +508,7 @@ def collocation_constraints(asm) -> Constraints:
         cols_l += [cols_en[en_ok], cols_fe[~fe_fixed]]
         vals_l += [vE[en_ok], vF[~fe_fixed]]
     return Constraints(_cat(rows_l, np.int64), _cat(cols_l, np.int64), _cat(vals_l, np.float64), q,
-                       n_own, off, n_glob, xp, np.ones(n_own), cc)
+                       n_own, off, n_glob, xp, np.ones(n_own), cc, np.zeros_like(xp))
 
 
 # -- the saddle-point system ----------------------------------------------------------------------

@@ -26,15 +26,16 @@ from manufactured import DIRECT, elasticity_forms, grad_el, grad_exact, rates, u
 import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
+from dolfinx_meshfree.multipliers import multiplier_error as multiplier_error_of
 
 HERE = Path(__file__).parent
 
 
 def flux_exact(x, nrm):
     """κ ∂u/∂n of u = exp(0.7x) sin(2.3y+0.4) (the multiplier of eq. 52 for Poisson)."""
-    gx = 0.7 * np.exp(0.7 * x[:, 0]) * np.sin(2.3 * x[:, 1] + 0.4)
-    gy = 2.3 * np.exp(0.7 * x[:, 0]) * np.cos(2.3 * x[:, 1] + 0.4)
-    return gx * nrm[:, 0] + gy * nrm[:, 1]
+    gx = 0.7 * np.exp(0.7 * x[0]) * np.sin(2.3 * x[1] + 0.4)
+    gy = 2.3 * np.exp(0.7 * x[0]) * np.cos(2.3 * x[1] + 0.4)
+    return gx * nrm[0] + gy * nrm[1]
 
 
 def solve(n, order, method, multipliers=None, support=None, transformation="boundary",
@@ -63,18 +64,8 @@ def solve(n, order, method, multipliers=None, support=None, transformation="boun
 
 
 def multiplier_error(P):
-    """Relative L2(Γ_D) distance of λ_h (eq. 54) to the exact flux, from the owned rows."""
-    C = P.constraints
-    comm = P.W.mesh.comm
-    x = C.points
-    nrm = np.zeros_like(x)
-    side = np.stack([x[:, 0] < 1e-9, x[:, 0] > 1 - 1e-9, x[:, 1] < 1e-9, x[:, 1] > 1 - 1e-9])
-    for k, nv in enumerate(([-1, 0], [1, 0], [0, -1], [0, 1])):
-        nrm[side[k]] = nv
-    t = flux_exact(x, nrm)
-    num = comm.allreduce(float(np.sum(C.mass * (P.multiplier - t) ** 2)))
-    den = comm.allreduce(float(np.sum(C.mass * t**2)))
-    return np.sqrt(num / den)
+    """Relative L2(Γ_D) distance of λ_h (eq. 54) to the exact flux."""
+    return multiplier_error_of(P.constraints, P.multiplier, flux_exact, P.W.mesh.comm)
 
 
 @pytest.mark.parametrize("degree", [0, 1])
