@@ -21,14 +21,23 @@ the RK functions carry the solution and the boundary condition enters through
    smallest support that works.
 4. Accuracy vs cost: H1 error vs time of set-up (sprinkle, space, problem) + assembly + solve
    (MUMPS) for FE layer (1 cell layer) + Nitsche / flux / plain weak form ("none"), pure RK +
-   Nitsche, pure RK + penalty (the best α of study 1), and plain dolfinx P1 and P2
+   Nitsche, pure RK + penalty (the best α of study 1), pure RK + Lagrange multipliers (P1 hats
+   on a lattice of 2 spacings), the transformation method, the boundary singular kernel, pure
+   RK + Nitsche with SCNI (cell smoothing), and plain dolfinx P1 and P2
    (``dolfinx.fem.petsc.LinearProblem``, same forms and bc) as references, n = 8, 16, 32, 48.
    Every form/Expression is JIT-compiled by a warm-up on a 4 x 4 mesh first; each case is the
    best of ``REPEAT`` runs. Both wall time (``time.perf_counter``, plotted) and CPU time of the
    process (``time.process_time``, single-threaded, see ``_problems.py``) are recorded.
 
+5. Lagrange multipliers and the inf-sup condition, pure RK order 1 (support 1.5) and 2 (2.5),
+   n = 16: multiplier lattice spacing s = 4h ... 0.5h, constants and P1 hats: the multiplier
+   error against the exact flux (``dmf.multipliers.multiplier_error``), the H1 error and the
+   2-norm condition number of the saddle-point matrix (dense SVD); "singular" where MUMPS
+   reports null pivots (the error the problem raises).
+
 Writes ``results/bench_bc_penalty.csv``, ``results/bench_bc_nitsche.csv``,
-``results/bench_bc_support.csv``, ``results/bench_bc_cost.csv`` and ``results/bench_bc.png``.
+``results/bench_bc_support.csv``, ``results/bench_bc_cost.csv``, ``results/bench_bc_lm.csv``
+and ``results/bench_bc.png``.
 """
 
 from __future__ import annotations
@@ -62,13 +71,20 @@ SEED = 3
 ANCHOR = {1: 1.4, 2: 2.2}
 SIZES = [8, 16, 32, 48]
 REPEAT = 2
-METHODS = [  # (label, FE layers, enrichment_dirichlet)
-    ("layer+nitsche", 1, "nitsche"),
-    ("layer+flux", 1, "flux"),
-    ("layer+none", 1, "none"),
-    ("RK+nitsche", 0, "nitsche"),
-    ("RK+penalty", 0, "penalty"),
+METHODS = [  # (label, FE layers, enrichment_dirichlet, MeshfreeSpace options)
+    ("layer+nitsche", 1, "nitsche", {}),
+    ("layer+flux", 1, "flux", {}),
+    ("layer+none", 1, "none", {}),
+    ("RK+nitsche", 0, "nitsche", {}),
+    ("RK+penalty", 0, "penalty", {}),
+    ("RK+lagrange", 0, "lagrange", {}),
+    ("RK+transformation", 0, "transformation", {}),
+    ("RK+singular kernel", 0, "singular_kernel", {"singular": True}),
+    ("RK+nitsche SCNI", 0, "nitsche", {"integration": "scni"}),
+    ("RK+nitsche SCNI voronoi", 0, "nitsche", {"integration": "scni", "smoothing": "voronoi"}),
 ]
+LM_SPACINGS = [4.0, 3.0, 2.0, 1.5, 1.25, 1.1, 1.0, 0.75, 0.5]
+N_LM = 16
 
 
 # -- problem -----------------------------------------------------------------------------------
@@ -92,11 +108,20 @@ class Poisson:
 
 
 def meshfree(p: Poisson, layers: int, method: str, order: int = ORDER, support: float = 2.5,
-             jitter: float = 0.0, **kw) -> dmf.LinearProblem:
-    """Particles, MeshfreeSpace and LinearProblem (not yet assembled)."""
+             jitter: float = 0.0, space: dict | None = None, **kw) -> dmf.LinearProblem:
+    """Particles, MeshfreeSpace and LinearProblem (not yet assembled).
+
+    ``space``: MeshfreeSpace options; ``{"singular": True}`` makes the kernels of the particles
+    on the boundary singular (seed eq. 73).
+    """
     particles = dmf.sprinkle(p.msh, 1.0 / p.n, jitter=jitter, seed=SEED)
+    space = dict(space or {})
+    if space.pop("singular", False):
+        space["singular_facets"] = p.facets
+    if method == "lagrange" and "multipliers" not in kw:
+        kw["multipliers"] = dmf.MultiplierSpace(2.0 / p.n, 1)
     W = dmf.MeshfreeSpace(particles, p.V, fe_layer=dmf.boundary_layer(p.msh, p.facets, layers),
-                          order=order, support=support)
+                          order=order, support=support, **space)
     return dmf.LinearProblem(p.a, p.L, W, bcs=[p.bc], petsc_options_prefix=P.prefix("bc"),
                              petsc_options=P.DIRECT, dirichlet_values=[P.manufactured.u_exact],
                              enrichment_dirichlet=method, **kw)
@@ -193,6 +218,38 @@ def study_support() -> tuple[list[dict], dict]:
     return rows, first_msg
 
 
+def lm_flux(x, nrm):
+    """κ ∂u/∂n of the manufactured solution: the exact Lagrange multiplier (seed eq. 52)."""
+    gx = 0.7 * np.exp(0.7 * x[0]) * np.sin(2.3 * x[1] + 0.4)
+    gy = 2.3 * np.exp(0.7 * x[0]) * np.cos(2.3 * x[1] + 0.4)
+    return gx * nrm[0] + gy * nrm[1]
+
+
+def study_lagrange() -> list[dict]:
+    rows = []
+    p = Poisson(N_LM)
+    h = 1.0 / N_LM
+    for order, support in ((1, 1.5), (2, 2.5)):
+        for degree in (0, 1):
+            for f in LM_SPACINGS:
+                lp = meshfree(p, 0, "lagrange", order=order, support=support,
+                              multipliers=dmf.MultiplierSpace(f * h, degree))
+                r = {"order": order, "degree": degree, "spacing_h": f, "n": N_LM}
+                try:
+                    r.update(errors(lp.solve()), status="ok")
+                    r["mult_err"] = dmf.multipliers.multiplier_error(
+                        lp.constraints, lp.multiplier, lm_flux, MPI.COMM_WORLD)
+                    r["cond_K"] = cond2(dense(lp.operator))
+                    r["n_mult"] = lp.constraints.n_global
+                except RuntimeError:
+                    r.update(status="singular", L2=np.nan, H1=np.nan, mult_err=np.nan,
+                             cond_K=np.inf, n_mult=lp.constraints.n_global)
+                rows.append(r)
+                P.destroy_enriched(lp)
+                gc.collect()
+    return rows
+
+
 def timed(fn) -> tuple[float, float, object]:
     """(wall, cpu, result) of one call."""
     w0, c0 = time.perf_counter(), P.clock()
@@ -200,11 +257,11 @@ def timed(fn) -> tuple[float, float, object]:
     return time.perf_counter() - w0, P.clock() - c0, out
 
 
-def run_meshfree(n: int, layers: int, method: str, **kw):
+def run_meshfree(n: int, layers: int, method: str, space: dict, **kw):
     p = Poisson(n)  # mesh and forms: not timed (the same for every variant)
 
     def go():
-        lp = meshfree(p, layers, method, **kw)
+        lp = meshfree(p, layers, method, space=space, **kw)
         uh = lp.solve()
         return lp, uh
 
@@ -232,8 +289,9 @@ def run_fe(n: int, degree: int):
 
 
 def study_cost(alpha: float) -> list[dict]:
-    variants = [(lab, lambda n, la=la, m=m: run_meshfree(
-        n, la, m, **({"penalty": alpha} if m == "penalty" else {}))) for lab, la, m in METHODS]
+    variants = [(lab, lambda n, la=la, m=m, sp=sp: run_meshfree(
+        n, la, m, sp, **({"penalty": alpha} if m == "penalty" else {})))
+        for lab, la, m, sp in METHODS]
     variants += [("dolfinx P1", lambda n: run_fe(n, 1)), ("dolfinx P2", lambda n: run_fe(n, 2))]
     for _, fn in variants:  # warm-up: JIT compilation (cached) outside the timings
         fn(4)
@@ -255,13 +313,34 @@ def study_cost(alpha: float) -> list[dict]:
 
 
 # -- plot --------------------------------------------------------------------------------------
-def plot(pen, nit, sup, cost, alpha_best) -> None:
+def plot(pen, nit, sup, cost, alpha_best, lm) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(2, 2, figsize=(13, 10))
+    fig, ax = plt.subplots(2, 3, figsize=(19, 10))
+    # 5. Lagrange multipliers: inf-sup
+    a = ax[0, 2]
+    for i, (order, degree) in enumerate(((1, 0), (1, 1), (2, 0), (2, 1))):
+        rs = [r for r in lm if r["order"] == order and r["degree"] == degree]
+        f = np.array([r["spacing_h"] for r in rs])
+        a.loglog(f, [r["mult_err"] for r in rs], "o-", color=f"C{i}",
+                 label=f"multiplier error, RK {order}, P{degree}")
+        bad = [r["spacing_h"] for r in rs if r["status"] != "ok"]
+        if bad:
+            a.scatter(bad, np.full(len(bad), 1.0), marker="x", color=f"C{i}", s=60)
+    a.set_xlabel("multiplier lattice spacing / particle spacing")
+    a.set_ylabel("relative L2(Γ) error of λ (x: singular)")
+    t = a.twinx()
+    for i, (order, degree) in enumerate(((1, 0), (1, 1), (2, 0), (2, 1))):
+        rs = [r for r in lm if r["order"] == order and r["degree"] == degree]
+        t.loglog([r["spacing_h"] for r in rs], [r["cond_K"] for r in rs], "^:", color=f"C{i}",
+                 alpha=0.6)
+    t.set_ylabel("cond of the saddle-point matrix (dotted)")
+    a.legend(fontsize=7, loc="upper right")
+    a.set_title(f"5. Lagrange multipliers: inf-sup, pure RK, n = {N_LM}")
+    ax[1, 2].axis("off")
     # 1. penalty
     a = ax[0, 0]
     al = np.array([r["alpha"] for r in pen])
@@ -315,13 +394,13 @@ def plot(pen, nit, sup, cost, alpha_best) -> None:
     for i, lab in enumerate(dict.fromkeys(r["method"] for r in cost)):
         rs = [r for r in cost if r["method"] == lab]
         ls = "--" if lab.startswith("dolfinx") else "-"
-        a.loglog([r["wall_s"] for r in rs], [r["H1"] for r in rs], "o" + ls, color=f"C{i}",
-                 label=lab)
+        a.loglog([r["wall_s"] for r in rs], [r["H1"] for r in rs], "o" + ls,
+                 color=plt.cm.tab20(i % 20), label=lab)
     a.set_xlabel("wall time: set-up + assembly + solve (s)")
     a.set_ylabel("H1-seminorm error")
-    a.legend(fontsize=8)
+    a.legend(fontsize=7)
     a.set_title(f"4. accuracy vs cost, n = {', '.join(map(str, SIZES))}")
-    for a in ax.flat:
+    for a in ax.flat[:5]:
         a.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     P.RESULTS.mkdir(exist_ok=True)
@@ -370,7 +449,15 @@ def main() -> None:
                   {"wall_s": ".3f", "cpu_s": ".3f", "L2": ".3e", "H1": ".3e"}))
     P.save_csv("bench_bc_cost.csv", cost)
 
-    plot(pen, nit, sup, cost, alpha_best)
+    print(f"\n5. Lagrange multipliers and inf-sup, pure RK, n = {N_LM}")
+    lm = study_lagrange()
+    print(P.table(lm, ["order", "degree", "spacing_h", "n_mult", "status", "mult_err", "L2", "H1",
+                       "cond_K"],
+                  {"spacing_h": ".2f", "mult_err": ".3e", "L2": ".3e", "H1": ".3e",
+                   "cond_K": ".3e"}))
+    P.save_csv("bench_bc_lm.csv", lm)
+
+    plot(pen, nit, sup, cost, alpha_best, lm)
     print(f"\nwrote results/bench_bc_*.csv and results/bench_bc.png "
           f"({time.perf_counter() - t_start:.0f} s)")
 
