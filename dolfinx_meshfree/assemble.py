@@ -45,6 +45,7 @@ from dolfinx import fem
 from .forms import eta_basis, pointwise_bilinear, pointwise_linear
 from .geometry import cell_diameters, cell_geometry, facet_geometry, tabulate_basis
 from .quadrature import facet_rule
+from .smoothing import smoothed_tables
 from .space import EnrichedSpace
 
 __all__ = ["EnrichedAssembler", "NitscheData"]
@@ -445,8 +446,10 @@ class EnrichedAssembler:
                     groups.append((kind, P, grp, member))
         if not groups:
             return
-        for cb, X, w in self.W.quadrature_batches(cells):
-            nq = X.shape[-2]
+        # a 4-tuple batch carries SCNI smoothing domains (smoothing.py, seed eq. 91): the
+        # gradient rows of the tables are replaced by the smoothed gradients
+        for cb, X, w, *sm in self.W.quadrature_batches(cells, smoothing=True):
+            nq = X.shape[-2] * (1 + (sm[0][0].shape[2] if sm else 0))
             nfun = self._fe_dofs(cb[:1]).shape[1] + 40 * self.W.bs
             for s in _chunks(len(cb), nq * nfun * 8):
                 c = cb[s]
@@ -454,6 +457,8 @@ class EnrichedAssembler:
                 wc = w[None, :] if w.ndim == 1 else w[s]
                 wq = wc * cell_geometry(self.V.mesh, c, Xc)[2]
                 SF, SE, edofs = self._scalar_tables(c, Xc)
+                if sm:
+                    SF, SE = smoothed_tables(self.W, c, SF, SE, sm[0][0][s], sm[0][1][s])
                 fe, en = self._fe_dofs(c), self._enr_dofs(edofs)
                 for kind, P, grp, member in groups:
                     rows = member[c]

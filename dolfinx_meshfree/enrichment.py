@@ -37,9 +37,10 @@ import dolfinx
 from dolfinx import fem
 
 from .geometry import cell_geometry, pull_back, tabulate_basis
-from .particles import Particles
+from .particles import Halo, Particles
 from .quadrature import QuadratureRule, enriched_rule
 from .rk import RKShapeFunctions, SingularMomentMatrixError, monomial_exponents
+from .smoothing import SMOOTHINGS, scni_rules
 
 __all__ = ["Enrichment", "EnrichmentTable", "RKEnrichment", "fe_polynomial_exponents"]
 
@@ -164,7 +165,18 @@ class RKEnrichment(Enrichment):
         integration: ``"gauss"`` (sub-cell Gauss rule on the cells, default) or ``"nodal"``
             (direct nodal integration, seed section 3.3.6: the particles are the quadrature
             points with their volumes as weights; cheap but rank deficient — it has spurious
-            zero-energy modes, kept to show that instability).
+            zero-energy modes, kept to show that instability) or ``"scni"`` (stabilized
+            conforming nodal integration, seed eqs. 89–91: smoothed gradients on smoothing
+            domains, :mod:`dolfinx_meshfree.smoothing`; passes the linear patch test).
+        smoothing: SCNI smoothing domains: ``"cell"`` (each cell, any cell type) or
+            ``"voronoi"`` (the particles' Voronoi cells cut by the cells; 2D triangles).
+        singular_facets: Local facet indices of the Dirichlet boundary for the boundary
+            singular kernel method (seed section 3.3.4, eq. 73): the particles on these facets
+            (local and halo, flagged consistently across ranks) get the singular window
+            :math:`\phi_I (a_I/|x - x_I|)^p`, so every RK function is interpolating there,
+            :math:`\Psi_J(x_I) = \delta_{IJ}` (:meth:`singular_dofs`). None: off.
+        singular_power: The exponent :math:`p` of eq. 73; must be > 1 here (the gradients at
+            the particles, which the tabulation evaluates, exist only then). Default 2.
     """
 
     def __init__(
@@ -177,6 +189,9 @@ class RKEnrichment(Enrichment):
         cond_max: float = 1e12,
         fe_nodes: npt.NDArray[np.int32] | None = None,
         integration: str = "gauss",
+        smoothing: str = "cell",
+        singular_facets: npt.NDArray[np.int32] | None = None,
+        singular_power: float = 2.0,
     ):
         if support <= 0:
             raise ValueError(f"support must be positive (in particle spacings), got {support}")
@@ -187,10 +202,26 @@ class RKEnrichment(Enrichment):
         self.shape = shape
         self.cond_max = cond_max
         self.fe_nodes = None if fe_nodes is None else np.asarray(fe_nodes, dtype=np.int32)
-        if integration not in ("gauss", "nodal"):
-            raise ValueError(f"integration must be 'gauss' or 'nodal', got {integration!r}")
+        if integration not in ("gauss", "nodal", "scni"):
+            raise ValueError(
+                f"integration must be 'gauss', 'nodal' or 'scni', got {integration!r}"
+            )
+        if smoothing not in SMOOTHINGS:
+            raise ValueError(f"smoothing must be one of {SMOOTHINGS}, got {smoothing!r}")
         self.integration = integration
-        self.rule_priority = 3 if integration == "nodal" else 0
+        self.smoothing = smoothing
+        self.rule_priority = 3 if integration in ("nodal", "scni") else 0
+        self.singular_facets = (
+            None if singular_facets is None else np.asarray(singular_facets, dtype=np.int32)
+        )
+        if not (np.isfinite(singular_power) and singular_power > 1.0):
+            raise ValueError(
+                f"singular_power must be > 1 (eq. 73: the RK gradients at the singular "
+                f"particles exist only for p > 1; default 2), got {singular_power!r}"
+            )
+        self.singular_power = float(singular_power)
+        self._singular: npt.NDArray[np.bool_] | None = None
+        self.num_singular = 0  # singular particles (global), set by setup
         self.V: fem.FunctionSpace | None = None
 
     # -- set-up -----------------------------------------------------------------------------
@@ -206,10 +237,12 @@ class RKEnrichment(Enrichment):
         halo = self.particles.halo(radii)
         self._x = np.asarray(halo.x, dtype=np.float64)[:, :gdim]
         n_own = int(halo.num_owned)
+        self._singular = self._singular_flags(msh, halo, n_own)
         self._rk = RKShapeFunctions(
             self._x if len(self._x) else np.zeros((0, gdim)),
             np.asarray(halo.radii, dtype=np.float64),
             self.order, kernel=self.kernel, shape=self.shape, cond_max=self.cond_max,
+            singular=self._singular, singular_power=self.singular_power,
         ) if len(self._x) else None
 
         ncells = msh.topology.index_map(tdim).size_local
@@ -315,6 +348,73 @@ class RKEnrichment(Enrichment):
         self.num_blend_cells = int(comm.allreduce(int(active.sum() - self._full.sum())))
         self.num_active_cells = int(comm.allreduce(int(active.sum())))
         self.num_dropped = int(comm.allreduce(int(n_own - n_new)))
+
+    def _singular_flags(
+        self, msh: dolfinx.mesh.Mesh, halo: Halo, n_own: int
+    ) -> npt.NDArray[np.bool_] | None:
+        """Flag the particles (local and halo) on ``singular_facets``, consistently on all ranks.
+
+        A particle is on a facet if its distance to it is below 1e-10 of its spacing. Each rank
+        tests its own facets; the flags are OR-ed on the owner (reverse scatter, add) and sent
+        back to every rank holding the particle (forward scatter) through the particle map.
+
+        Returns:
+            Boolean flags over ``self._x``, or None without ``singular_facets``.
+
+        Raises:
+            ValueError: If no particle (on any rank) lies on the facets.
+        """
+        if self.singular_facets is None:
+            return None
+        comm = msh.comm
+        fdim, gdim = msh.topology.dim - 1, msh.geometry.dim
+        npart = len(self._x)
+        tol = 1e-10 * np.asarray(halo.radii, dtype=np.float64) / self.support
+        flag = np.zeros(npart)
+        msh.topology.create_connectivity(fdim, 0)
+        facets = self.singular_facets
+        if len(facets) and npart:
+            tree = dolfinx.geometry.bb_tree(
+                msh, fdim, padding=float(tol.max()), entities=facets
+            )
+            p3 = np.zeros((npart, 3))
+            p3[:, :gdim] = self._x
+            coll = dolfinx.geometry.compute_collisions_points(tree, p3)
+            rows = np.repeat(np.arange(npart), np.diff(coll.offsets))
+            if len(rows):
+                ent = np.asarray(coll.array, dtype=np.int32)
+                d2 = dolfinx.geometry.squared_distance(msh, fdim, ent, p3[rows])
+                flag[rows[d2 < tol[rows] ** 2]] = 1.0
+        ghosts = np.asarray(halo.global_index[n_own:], dtype=np.int64)
+        owners = np.asarray(halo.owner[n_own:], dtype=np.int32)
+        im0 = dolfinx.cpp.common.IndexMap(comm, n_own, ghosts, owners, _TAG)
+        vec = dolfinx.la.vector(im0, 1)
+        vec.array[:] = flag
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        vec.array[:n_own] = vec.array[:n_own] > 0.0
+        vec.scatter_forward()
+        out = vec.array[:npart] > 0.0
+        self.num_singular = int(comm.allreduce(int(out[:n_own].sum())))
+        if self.num_singular == 0:
+            raise ValueError(
+                f"singular_facets ({comm.allreduce(len(facets))} facets) were given, but no "
+                "particle lies on them (distance < 1e-10 spacings): the boundary singular "
+                "kernel needs particles on the Dirichlet boundary. Jittered lattices move the "
+                "boundary particles off it: sprinkle with jitter=0, or build the cloud with "
+                "`Particles.from_points` including points on the boundary."
+            )
+        return out
+
+    def singular_dofs(self) -> npt.NDArray[np.int32]:
+        """Local enrichment dofs (owned then ghost) of the singular particles (eq. 73).
+
+        At these particles every RK function is interpolating, so ``d_I = g(x_I)`` imposes
+        Dirichlet data; their coordinates are ``dof_coordinates()[singular_dofs()]``. Empty
+        without ``singular_facets``. Consistent across ranks (owned and ghost copies agree).
+        """
+        if self._singular is None:
+            return np.zeros(0, dtype=np.int32)
+        return np.flatnonzero(self._singular[self._local_to_halo]).astype(np.int32)
 
     def _regular_cells(self, msh, V, V1, d1, cand, centres, dof_x, covers):
         """The ramp r_v and the active cells, from the cells with a regular moment matrix.
@@ -458,7 +558,13 @@ class RKEnrichment(Enrichment):
         return out
 
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
-        """Direct nodal integration: the owned particles of each cell are its points."""
+        """Direct nodal integration: the owned particles of each cell are its points.
+
+        With ``integration="scni"``: 4-tuples ``(cells, X, w, (Xe, Wn))`` of smoothing
+        domains (:mod:`dolfinx_meshfree.smoothing`, seed eq. 91).
+        """
+        if self.integration == "scni":
+            return scni_rules(self.V.mesh, cells, self.smoothing, self._x)
         if self.integration != "nodal" or len(cells) == 0:
             return []
         msh = self.V.mesh

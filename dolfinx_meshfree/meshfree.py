@@ -85,8 +85,17 @@ class MeshfreeSpace(EnrichedSpace):
         kernel: RK window.
         support: Support in particle spacings.
         quadrature: Rule on the cells (default: the RK default).
-        integration: ``"gauss"`` or ``"nodal"`` (direct nodal integration, unstable: shown in
-            the tests).
+        integration: ``"gauss"``, ``"nodal"`` (direct nodal integration, unstable: shown in
+            the tests) or ``"scni"`` (stabilized conforming nodal integration, seed eq. 91).
+        smoothing: SCNI smoothing domains, ``"cell"`` or ``"voronoi"`` (see
+            :class:`RKEnrichment`).
+        singular_facets: Local facet indices of the Dirichlet boundary for the boundary
+            singular kernel method (seed section 3.3.4, eq. 73): the particles on them get
+            singular windows, which makes the RK functions interpolating there (see
+            :meth:`RKEnrichment.singular_dofs`); only for pure RK (no ``fe_layer``). The
+            particles must lie on the facets (lattice with ``jitter=0`` or
+            ``Particles.from_points``).
+        singular_power: Exponent p > 1 of eq. 73 (default 2).
 
     The FE dofs outside the layer are fixed to zero by the space (``fe_constraints``), so Dirichlet
     data are given exactly as in dolfinx, with ``fem.dirichletbc`` on the layer's boundary dofs.
@@ -102,6 +111,9 @@ class MeshfreeSpace(EnrichedSpace):
         support: float = 2.5,
         quadrature: QuadratureRule | None = None,
         integration: str = "gauss",
+        smoothing: str = "cell",
+        singular_facets: npt.NDArray[np.int32] | None = None,
+        singular_power: float = 2.0,
     ):
         im = V.dofmap.index_map
         nloc = im.size_local + im.num_ghosts
@@ -112,11 +124,19 @@ class MeshfreeSpace(EnrichedSpace):
         mark.scatter_reverse(dolfinx.la.InsertMode.add)
         mark.scatter_forward()
         in_layer = mark.array[:nloc] > 0.0
+        if singular_facets is not None and V.mesh.comm.allreduce(len(cells)) > 0:
+            raise ValueError(
+                "singular_facets (boundary singular kernel, eq. 73) needs a pure RK space: the "
+                "FE layer already carries the Dirichlet data at its nodes. Pass fe_layer=None "
+                "(or empty) with singular_facets, or drop singular_facets."
+            )
         self.layer_cells = cells
         self.layer_nodes = np.flatnonzero(in_layer).astype(np.int32)
         self._fixed = np.flatnonzero(~in_layer).astype(np.int32)
         rk = RKEnrichment(particles, order=order, kernel=kernel, support=support,
-                          fe_nodes=self.layer_nodes, integration=integration)
+                          fe_nodes=self.layer_nodes, integration=integration,
+                          smoothing=smoothing, singular_facets=singular_facets,
+                          singular_power=singular_power)
         super().__init__(V, [rk], quadrature=quadrature, remove_null_space=False)
         bs = V.dofmap.index_map_bs
         zero = np.zeros(bs) if bs > 1 else 0.0

@@ -42,6 +42,49 @@ stacked LAPACK for :math:`m > 4`, else a hand-written stack Cholesky that loops 
 from the Cholesky pivots :math:`p_j` as :math:`\max_i \sum_j |A_{ij}| / \min_j p_j`, which lies
 between :math:`\lambda_{\max}/\min_j p_j` and :math:`m\,\mathrm{cond}_2(A)`.
 
+Boundary singular kernel (seed section 3.3.4, eqs. (73)-(74)). Particles flagged ``singular``
+get the window
+
+.. math::
+
+    \tilde\phi_I(x) = \phi_{a_I}(x - x_I)\, \Big(\frac{a_I}{|x - x_I|}\Big)^p, \qquad p > 0,
+
+i.e. eq. (73) with the distance measured in units of the support radius (a constant factor
+:math:`a_I^p` per particle, so that :math:`\Psi` does not depend on the unit of length). The
+RK correction of any order is then built on these windows (eq. (74) is its order-0 case), which
+keeps the reproduction of eqs. (37)-(41) and makes :math:`\Psi_J(x_I) = \delta_{IJ}` for every
+singular :math:`I`: with :math:`R` the moment matrix without particle :math:`I`,
+:math:`u = P(x_I)`, :math:`\beta = u^T R^{-1} u` and :math:`t = (|x - x_I|/a_I)^p/\phi_I`
+(Sherman-Morrison),
+
+.. math::
+
+    \Psi_I = \frac{u^T R^{-1} P(x)}{t + \beta}, \qquad
+    \Psi_J = \phi_J P_J^T \Big(R^{-1} P(x) - R^{-1} u\, \frac{u^T R^{-1} P(x)}{t + \beta}\Big),
+
+so :math:`|\Psi_J(x_I + \delta) - \delta_{IJ}| = O(|\delta|^{\min(1, p)})` when :math:`R` is
+regular (measured rates 1.000 for p = 2 and 0.500 for p = 0.5). Evaluation near :math:`x_I`:
+
+* the basis of a single point is centred on the nearest singular particle :math:`n`, so
+  :math:`P(x_n) = e_0` and the large weight only enters the (Jacobi-scaled away) first row;
+* all windows of the point are multiplied by :math:`c = (|x - x_n|/a_n)^p` (which leaves
+  :math:`\Psi` unchanged), so no window or gradient grows like :math:`|x - x_n|^{-p}` and
+  :math:`\nabla\Psi_n` is not the difference of two large terms;
+* the points of a group closer than ``0.05 a_I`` to a singular particle are evaluated on their
+  own, with the basis of a single point (a group-centroid basis conditions like the singular
+  weight: measured cond > 1e12 at 1e-6 a_I); the other points keep the group's basis;
+* on the particle (:math:`|x - x_I| < 10^{-14} a_I`) the distance is floored at
+  :math:`10^{-14} a_I` for the moment matrix and gradients (an error :math:`O(10^{-14 p})`),
+  and the values are set to the limit :math:`\Psi_J(x_I) = \delta_{IJ}` exactly. The gradient
+  exists there for :math:`p > 1` only (else ``ValueError``).
+
+Measured (lattices, orders 1-3, 1D/2D, points 1e-1 .. 1e-15 a_I from singular particles and on
+them): monomials reproduced to 6e-13 (values) and 3e-12 (gradients), no moment matrix flagged
+by ``cond_max``, no NaN. Hessians follow by the same product rule; their rounding error grows
+like :math:`10^{-13}/z`, :math:`z = |x - x_I|/a_I` (measured second-derivative reproduction:
+1e-10 at generic points, 1e-7 at z = 1e-4, for orders 1-3), so within :math:`z < 10^{-6}` of a
+singular particle ``derivatives=2`` raises ``NotImplementedError``.
+
 This module is pure NumPy/SciPy (no dolfinx).
 """
 
@@ -71,6 +114,12 @@ __all__ = [
 
 _ON_SINGULAR = ("raise", "mask")
 _CHUNK_BYTES = 16e6  # per-chunk working-set budget (measured best ~10-20 MB)
+# Singular kernel (eq. 73): below _SING_R0 = |x - x_I| / a_I the point is on the particle (distance
+# floored, values set to delta_IJ); groups with a point within _SING_NEAR a_I of a singular
+# particle are evaluated point by point.
+_SING_R0 = 1e-14
+_SING_NEAR = 0.05
+_SING_HESS = 1e-6  # Hessians are refused closer than this (|x - x_I| / a_I) to a singular particle
 
 
 class SingularMomentMatrixError(ValueError):
@@ -211,6 +260,14 @@ class RKShapeFunctions:
         shape: Support shape, ``"circular"`` or ``"tensor"``.
         cond_max: Largest accepted (estimated) condition number of the Jacobi-scaled moment
             matrix; beyond it the point counts as singular.
+        singular: Optional boolean flag per particle, shape ``(N,)``: flagged particles get the
+            singular window of eq. (73) (boundary singular kernel method, seed section 3.3.4),
+            which makes every :math:`\Psi_J` interpolating there, :math:`\Psi_J(x_I) =
+            \delta_{IJ}`, while the order-``order`` reproduction is kept (see the module
+            docstring). None or all False: the plain RK functions.
+        singular_power: Exponent :math:`p > 0` of eq. (73) (measured clean for 0.5 .. 3);
+            gradients at :math:`x_I` exist for :math:`p > 1` only (the default 2 gives smooth
+            functions).
 
     Raises:
         ValueError: On invalid input.
@@ -224,6 +281,8 @@ class RKShapeFunctions:
         kernel: str = "cubic_spline",
         shape: str = "circular",
         cond_max: float = 1e12,
+        singular: npt.ArrayLike | None = None,
+        singular_power: float = 2.0,
     ) -> None:
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim == 1:
@@ -246,6 +305,21 @@ class RKShapeFunctions:
             raise ValueError(f"order must be 0 (Shepard), 1, 2 or 3, got {order!r}")
         if not cond_max > 1.0:
             raise ValueError(f"cond_max must be > 1, got {cond_max!r}")
+        self.singular_power = float(singular_power)
+        if not (np.isfinite(self.singular_power) and self.singular_power > 0.0):
+            raise ValueError(
+                f"singular_power must be a finite p > 0 (eq. 73; default 2), got {singular_power!r}"
+            )
+        self.singular: npt.NDArray[np.bool_] | None = None
+        if singular is not None:
+            sg = np.asarray(singular)
+            if sg.shape != (n,) or sg.dtype != np.bool_:
+                raise ValueError(
+                    f"singular must be a boolean array of shape ({n},) (one flag per particle), "
+                    f"got dtype {sg.dtype} and shape {sg.shape}"
+                )
+            if sg.any():
+                self.singular = np.ascontiguousarray(sg)
         self.kernel = check_kernel(kernel)
         self.shape = check_shape(shape)
         self.points = np.ascontiguousarray(pts)
@@ -257,6 +331,10 @@ class RKShapeFunctions:
         self._reach_factor = 1.0 if shape == "circular" else float(np.sqrt(d))
         self._amax = float(rad.max()) * self._reach_factor
         self._tree = cKDTree(self.points)
+        self._stree: cKDTree | None = None
+        if self.singular is not None:
+            self._sidx = np.flatnonzero(self.singular)
+            self._stree = cKDTree(self.points[self._sidx])
         self.exponents = monomial_exponents(d, self.order)
         self.m = self.exponents.shape[0]
         # Moment monomials (degree <= 2n); the first m of them are the basis itself.
@@ -415,35 +493,62 @@ class RKShapeFunctions:
         # the group spreads over more than the supports; such groups are evaluated point by
         # point (centre = x), everything else shares one particle basis per group.
         far = np.zeros(g, dtype=bool)
+        lone = None  # (g, q): points evaluated on their own (near a singular particle)
         if q > 1:
             valid = ca >= 0
             rad = np.where(valid, self.radii[np.where(valid, ca, 0)], np.inf).min(axis=1)
             spread = np.linalg.norm(xa - xa.mean(axis=1, keepdims=True), axis=2).max(axis=1)
             far = spread > rad
+        if self._stree is not None:
+            if q > 1:
+                # a point near (not on) a singular particle: the group's centroid basis would
+                # condition like the singular weight, so evaluate such groups point by point
+                dist, nearest = self._stree.query(
+                    xa.reshape(-1, d), distance_upper_bound=_SING_NEAR * float(self.radii.max())
+                )
+                hit = np.isfinite(dist)
+                z = np.full(dist.shape, np.inf)
+                z[hit] = dist[hit] / self.radii[self._sidx[nearest[hit]]]
+                lone = (z < _SING_NEAR).reshape(g, q)
         bad_x: list[npt.NDArray[np.float64]] = []
         bad_nb: list[npt.NDArray[np.int64]] = []
         bad_cond: list[npt.NDArray[np.float64]] = []
-        if not far.any():
+        single = np.repeat(far[:, None], q, axis=1)  # (g, q): points evaluated on their own
+        if lone is not None:
+            single |= lone
+        if not single.any():
             ok[:] = self._run(xa, ca, phi, dphi, ddphi, bad_x, bad_nb, bad_cond)
         else:
-            near_idx, far_idx = np.flatnonzero(~far), np.flatnonzero(far)
-            for idx, per_point in ((near_idx, False), (far_idx, True)):
-                if idx.size == 0:
-                    continue
-                xs, cs = xa[idx], ca[idx]
-                if per_point:
-                    xs = xs.reshape(-1, 1, d)
-                    cs = np.repeat(cs, q, axis=0)
-                p_ = np.zeros((xs.shape[0], xs.shape[1], k))
+            # groups keeping some points: the single points are replaced by a kept point of the
+            # group (their results are overwritten below and not reported)
+            idx = np.flatnonzero(~single.all(axis=1))
+            if idx.size:
+                sm = single[idx]
+                xs = xa[idx]
+                keep = xs[np.arange(idx.size), np.argmax(~sm, axis=1)]
+                xs = np.where(sm[:, :, None], keep[:, None, :], xs)
+                p_ = np.zeros((idx.size, q, k))
                 d_ = None if dphi is None else np.zeros((*p_.shape, d))
                 dd_ = None if ddphi is None else np.zeros((*p_.shape, d, d))
-                oks = self._run(xs, cs, p_, d_, dd_, bad_x, bad_nb, bad_cond)
-                phi[idx] = p_.reshape(idx.size, q, k)
+                oks = self._run(xs, ca[idx], p_, d_, dd_, bad_x, bad_nb, bad_cond, ignore=sm)
+                phi[idx] = p_
                 if dphi is not None:
-                    dphi[idx] = d_.reshape(idx.size, q, k, d)
+                    dphi[idx] = d_
                 if ddphi is not None:
-                    ddphi[idx] = dd_.reshape(idx.size, q, k, d, d)
-                ok[idx] = oks.reshape(idx.size, q)
+                    ddphi[idx] = dd_
+                ok[idx] = oks
+            gi, qi = np.nonzero(single)
+            xs = xa[gi, qi][:, None, :]
+            p_ = np.zeros((gi.size, 1, k))
+            d_ = None if dphi is None else np.zeros((*p_.shape, d))
+            dd_ = None if ddphi is None else np.zeros((*p_.shape, d, d))
+            oks = self._run(xs, ca[gi], p_, d_, dd_, bad_x, bad_nb, bad_cond)
+            phi[gi, qi] = p_[:, 0]
+            if dphi is not None:
+                dphi[gi, qi] = d_[:, 0]
+            if ddphi is not None:
+                ddphi[gi, qi] = dd_[:, 0]
+            ok[gi, qi] = oks[:, 0]
         if bad_x and on_singular == "raise":
             self._raise(
                 np.concatenate(bad_x), np.concatenate(bad_nb), np.concatenate(bad_cond), g * q
@@ -460,8 +565,12 @@ class RKShapeFunctions:
         bad_x: list[npt.NDArray[np.float64]],
         bad_nb: list[npt.NDArray[np.int64]],
         bad_cond: list[npt.NDArray[np.float64]],
+        ignore: npt.NDArray[np.bool_] | None = None,
     ) -> npt.NDArray[np.bool_]:
-        """Evaluate groups in chunks of bounded memory; collect failures; return ``ok``."""
+        """Evaluate groups in chunks of bounded memory; collect failures; return ``ok``.
+
+        Failures at points marked in ``ignore`` (g, q) are not collected.
+        """
         g, q, d = xa.shape
         k = ca.shape[1]
         nd = 1 + d * (dphi is not None) + len(self._pairs) * (ddphi is not None)
@@ -479,8 +588,8 @@ class RKShapeFunctions:
                 None if ddphi is None else ddphi[sl],
             )
             ok[sl] = okc
-            if not okc.all():
-                badm = ~okc
+            badm = ~okc if ignore is None else ~okc & ~ignore[sl]
+            if badm.any():
                 bad_x.append(xa[sl][badm])
                 bad_nb.append(nbc[badm])
                 bad_cond.append(condc[badm])
@@ -519,6 +628,31 @@ class RKShapeFunctions:
         else:
             w, dw = _kernel_components(self.kernel, self.shape, dx, inv_a[:, None, :])
             ddw = []
+        co = None  # (g, q, k): point coincides with a singular particle (limit t = 0)
+        if self.singular is not None:
+            sing = self.singular[ci] & valid  # (g, k)
+            gs = np.flatnonzero(sing.any(axis=1))  # only these groups change
+            if gs.size:
+                ws, dws, ddws, cos, jns = self._singular_weights(
+                    w[gs], [c[gs] for c in dw], [c[gs] for c in ddw], [c[gs] for c in dx],
+                    inv_a[gs], sing[gs], deriv,
+                )
+                w[gs] = ws
+                if deriv:
+                    for c, cs in zip(dw, dws, strict=True):
+                        c[gs] = cs
+                for c, cs in zip(ddw, ddws, strict=True):
+                    c[gs] = cs
+                co = np.zeros(w.shape, dtype=bool)
+                co[gs] = cos
+                jn = None
+                if jns is not None:
+                    jn = np.full((g, q, 1), -1, dtype=np.int64)
+                    jn[gs] = jns
+                if q == 1 and jn is not None:
+                    # centre the basis on the nearest singular particle: P(x_n) = e_0 exactly
+                    sel = np.flatnonzero(jn[:, 0, 0] >= 0)
+                    centre[sel] = xp[sel, jn[sel, 0, 0]]
         del dx, xk
         # per-group centre and scale (Psi does not depend on them, see module docstring)
         if all_valid:
@@ -641,9 +775,143 @@ class RKShapeFunctions:
                 if j != l:
                     out_ddphi[..., l, j] = val
         okg = okf.reshape(g, q)
+        if co is not None and co.any():
+            # on a singular particle the values are the limit, Psi_J(x_I) = delta_IJ, exactly
+            pc = co.any(axis=2) & okg
+            out_phi[pc] = co[pc]
         # neighbour counts are only needed to report failures
         nb = (w > 0.0).sum(axis=2) if not okf.all() else np.zeros((g, q), dtype=np.int64)
         return okg, cond.reshape(g, q), nb
+
+    def _singular_weights(
+        self,
+        w: npt.NDArray[np.float64],
+        dw: list[npt.NDArray[np.float64]],
+        ddw: list[npt.NDArray[np.float64]],
+        dx: list[npt.NDArray[np.float64]],
+        inv_a: npt.NDArray[np.float64],
+        sing: npt.NDArray[np.bool_],
+        deriv: bool,
+    ) -> tuple[
+        npt.NDArray[np.float64],
+        list[npt.NDArray[np.float64]],
+        list[npt.NDArray[np.float64]],
+        npt.NDArray[np.bool_],
+        npt.NDArray[np.int64] | None,
+    ]:
+        r"""Singular windows of eq. (73) and their derivatives, by the product rule.
+
+        :math:`\tilde\phi = \phi\, g`, :math:`g = z^{-p}`, :math:`z = r/a_I`,
+        :math:`\nabla g = -p\, g\, \delta x / r^2`, :math:`\nabla\nabla g = -p\, g\, (I/r^2 -
+        (p+2)\, \delta x\, \delta x^T / r^4)`, :math:`\delta x = x - x_I`. Where
+        :math:`z < 10^{-14}` (the point is on the particle) :math:`z` is floored at
+        :math:`10^{-14}` (constant :math:`g`) and the pair is flagged, so that
+        :meth:`_eval_chunk` sets the values to the limit :math:`\delta_{IJ}`. Then all windows of
+        a point are multiplied by :math:`c = z_n^p` (n: nearest singular particle), which
+        leaves :math:`\Psi` unchanged (see the comment in the code).
+
+        Args:
+            w: Windows ``(g, q, k)``.
+            dw: Their gradients, ``d`` arrays ``(g, q, k)``.
+            ddw: Their Hessians (pairs ``j <= l``), or ``[]`` without second derivatives.
+            dx: Components of :math:`x - x_I`, ``d`` arrays ``(g, q, k)``.
+            inv_a: :math:`1/a_I`, ``(g, k)``.
+            sing: Candidate is a (valid) singular particle, ``(g, k)``.
+            deriv: Whether ``dw`` is needed.
+
+        Returns:
+            ``(w, dw, ddw, co, jn)``: ``co (g, q, k)`` marks coincident point-particle pairs,
+            ``jn (g, q, 1)`` the slot of the nearest singular particle within one support
+            radius (-1 if none), or None if no point has one.
+
+        Raises:
+            ValueError: On two singular particles at one point, or on a gradient requested on a
+                singular particle for :math:`p \le 1` (where it does not exist).
+            NotImplementedError: On second derivatives requested within 1e-6 support radii
+                of a singular particle.
+        """
+        p = self.singular_power
+        second = len(ddw) > 0
+        r2 = dx[0] * dx[0]
+        for c in dx[1:]:
+            r2 = r2 + c * c
+        z = np.sqrt(r2) * inv_a[:, None, :]
+        s3 = np.broadcast_to(sing[:, None, :], z.shape)
+        co = s3 & (z < _SING_R0)
+        reg = s3 & ~co
+        if co.any():
+            if (co.sum(axis=2) > 1).any():
+                raise ValueError(
+                    "two singular particles closer than 1e-14 support radii: remove duplicate "
+                    "particles before flagging them singular"
+                )
+            if deriv and p <= 1.0:
+                raise ValueError(
+                    f"the gradient of the singular-kernel RK functions does not exist on a "
+                    f"singular particle for singular_power p = {p:g} <= 1 (Psi_I ~ 1 - c "
+                    f"|x - x_I|^p, a cusp); use p > 1 (default 2) or derivatives=0 there"
+                )
+        if second and (s3 & (z < _SING_HESS)).any():
+            raise NotImplementedError(
+                "second derivatives (derivatives=2) of the singular-kernel RK functions closer "
+                "than 1e-6 support radii to a singular particle are not provided (their "
+                "rounding error grows like 1e-13/z, z = |x - x_I|/a_I, and they are not defined "
+                "on the particle); evaluate them farther away or use derivatives <= 1"
+            )
+        zc = np.where(co, _SING_R0, z)  # on the particle: the weight at z = 1e-14
+        fac = np.where(s3, np.where(s3, zc, 1.0) ** (-p), 1.0)  # g
+        w_new = w * fac
+        pairs = self._pairs
+        if deriv:
+            inv_r2 = np.where(reg, 1.0 / np.where(reg, r2, 1.0), 0.0)
+            dg = [-p * fac * inv_r2 * c for c in dx]  # 0 where not singular or on the particle
+            dw_new = [gw * fac + w * gg for gw, gg in zip(dw, dg, strict=True)]
+        if second:
+            ddw_new = []
+            for q_, (j, l) in enumerate(pairs):
+                hg = -p * fac * inv_r2 * (-(p + 2.0) * inv_r2 * dx[j] * dx[l])
+                if j == l:
+                    hg = hg - p * fac * inv_r2
+                ddw_new.append(
+                    ddw[q_] * fac + dw[j] * dg[l] + dw[l] * dg[j] + w * hg
+                )
+        # Psi does not change when all windows of a point are multiplied by one smooth c(x) > 0.
+        # With c = z_n^p (n: the nearest singular particle, z_n < 1) the window of n is phi_n
+        # itself and no window or derivative grows like z_n^-p: this avoids the cancellation of
+        # two O(1/z_n) terms in grad Psi_n (measured: gradient reproduction error growing like
+        # 1e-16/z_n without it). dc = p c (x - x_n) / r_n^2, ddc = p c (I / r_n^2 + (p - 2)
+        # (x - x_n)(x - x_n)^T / r_n^4) (0 on the particle, where c is held constant).
+        zr = np.where(s3, zc, np.inf)
+        jn = np.argmin(zr, axis=2)[..., None]  # (g, q, 1)
+        zn = np.take_along_axis(zr, jn, axis=2)
+        near = zn < 1.0
+        jn_out = np.where(near, jn, -1)
+        if not near.any():
+            return w_new, dw_new if deriv else dw, ddw_new if second else ddw, co, None
+        cfac = np.where(near, np.where(near, zn, 1.0) ** p, 1.0)
+        onehot = (np.arange(z.shape[2]) == jn) & near
+        w_hat = np.where(onehot, w, cfac * w_new)
+        if not deriv:
+            return w_hat, dw, ddw, co, jn_out
+        moving = near & ~np.take_along_axis(co, jn, axis=2)
+        r2n = np.take_along_axis(r2, jn, axis=2)
+        inv_r2n = np.where(moving, 1.0 / np.where(moving, r2n, 1.0), 0.0)
+        dxn = [np.take_along_axis(c, jn, axis=2) for c in dx]
+        dc = [p * cfac * inv_r2n * c for c in dxn]  # (g, q, 1)
+        dw_hat = [
+            np.where(onehot, g0, cfac * g + dcj * w_new)
+            for g0, g, dcj in zip(dw, dw_new, dc, strict=True)
+        ]
+        if not second:
+            return w_hat, dw_hat, ddw, co, jn_out
+        ddw_hat = []
+        for q_, (j, l) in enumerate(pairs):
+            hc = p * cfac * inv_r2n * (p - 2.0) * inv_r2n * dxn[j] * dxn[l]
+            if j == l:
+                hc = hc + p * cfac * inv_r2n
+            val = cfac * ddw_new[q_] + dc[j] * dw_new[l] + dc[l] * dw_new[j] + hc * w_new
+            ddw_hat.append(np.where(onehot, ddw[q_], val))
+        return w_hat, dw_hat, ddw_hat, co, jn_out
 
     def __call__(
         self, x: npt.ArrayLike, derivatives: int = 1, on_singular: str = "raise"

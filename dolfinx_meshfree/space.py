@@ -121,13 +121,18 @@ class EnrichedSpace:
         )
 
     def quadrature_batches(
-        self, cells: npt.NDArray[np.int32]
-    ) -> list[tuple[npt.NDArray[np.int32], npt.NDArray[np.float64], npt.NDArray[np.float64]]]:
+        self, cells: npt.NDArray[np.int32], smoothing: bool = False
+    ) -> list[tuple]:
         """Quadrature on enriched ``cells``, as batches ``(cells, X, w)``.
 
         ``X`` is (nq, tdim) with ``w`` (nq,) for the shared enriched rule, or (nc, nq, tdim) with
         ``w`` (nc, nq) for per-cell rules supplied by enrichments (e.g. cells cut by a crack);
         weights are on the reference cell (multiply by |det J|).
+
+        With ``smoothing=True`` (the assembler) the SCNI rules of enrichments come as 4-tuples
+        ``(cells, X, w, (Xe, Wn))`` (:mod:`dolfinx_meshfree.smoothing`); otherwise (error
+        norms, J-integrals) those cells take the default Gauss rule, since smoothed gradients
+        are an assembly device, not a quadrature of the true integrand.
         """
         cells = np.asarray(cells, dtype=np.int32)
         taken = np.zeros(len(cells), dtype=bool)
@@ -135,9 +140,11 @@ class EnrichedSpace:
         # the most demanding rule wins (crack tip > cut cell > default)
         ranked = sorted(self.enrichments, key=lambda e: -getattr(e, "rule_priority", 0))
         for e in ranked:
-            for cb, X, w in e.cell_rules(cells[~taken]):
-                taken |= np.isin(cells, cb)
-                batches.append((np.asarray(cb, dtype=np.int32), X, w))
+            for rule in e.cell_rules(cells[~taken]):
+                if len(rule) > 3 and not smoothing:
+                    continue
+                taken |= np.isin(cells, rule[0])
+                batches.append((np.asarray(rule[0], dtype=np.int32), *rule[1:]))
         rest = cells[~taken]
         if len(rest):
             batches.insert(0, (rest, self.quadrature.points, self.quadrature.weights))

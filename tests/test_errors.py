@@ -92,7 +92,14 @@ def test_bad_problem_arguments(setup):
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
     with pytest.raises(ValueError, match="nitsche"):
-        dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="lagrange")
+        dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="lagrangian")
+    with pytest.raises(ValueError, match="boundary"):
+        dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="transformation",
+                          transformation="partial")
+    with pytest.raises(ValueError, match="singular_facets"):  # the space has no singular kernels
+        dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="singular_kernel")
+    with pytest.raises(ValueError, match="spacing"):
+        dmf.MultiplierSpace(spacing=0.0)
     with pytest.raises(TypeError, match="EnrichedSpace"):
         dmf.LinearProblem(a, v * ufl.dx, V)
 
