@@ -1,0 +1,131 @@
+"""Patch tests: every Dirichlet method on meshfree regions × every integration scheme.
+
+The linear patch u = 1 + x + 2y (f = 0, data on the whole boundary) is in the span of linear RK
+functions (reproduction, seed eq. 38), so a method and scheme pass it exactly iff the discrete
+weak form is consistent for linear fields:
+
+* SCNI (cell or Voronoi smoothing, eqs. 89–91) satisfies the integration constraint
+  Σ_L A_L ∇̃Φ_I(x_L) = ∫_Γ Φ_I n with the weak form's own boundary rule, so every method whose
+  weak form is consistent passes to round-off: Nitsche (pure RK and FE layer), the consistent
+  flux form of the FE layer, and Lagrange multipliers whose space holds the exact flux
+  (constants per side: P0 multipliers split by face direction).
+* Known failures, shown failing: Gauss quadrature of RK functions (not polynomial; the error
+  falls with the rule, measured 4.6e-2 with 3 points, 6e-4 with the default 96), direct nodal
+  integration (no integration constraint, O(1)), the plain weak form of an FE layer (boundary
+  flux missing), penalty (variationally inconsistent: error O(1/α)), the transformation
+  method (data only at the particles, the flux term is missing).
+* The quadratic patch with quadratic RK: SCNI is only linearly exact (fails by ~1e-2);
+  Gauss fails by its integration error.
+
+Errors are relative L2 / H1-seminorm errors (``dmf.error_norms``), n = 6, jitter 0.2 h.
+"""
+
+import numpy as np
+import pytest
+from manufactured import DIRECT
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+
+def linear(x):
+    return 1.0 + x[0] + 2.0 * x[1]
+
+
+def linear_grad(x):
+    return np.array([np.ones_like(x[0]), 2.0 * np.ones_like(x[0])])
+
+
+def quadratic(x):
+    return 1.0 + x[0] + 2.0 * x[1] + 0.5 * x[0] ** 2 - x[0] * x[1] + 0.7 * x[1] ** 2
+
+
+def quadratic_grad(x):
+    return np.array([1.0 + x[0] - x[1], 2.0 - x[0] + 1.4 * x[1]])
+
+
+SCHEMES = {  # name: MeshfreeSpace options
+    "gauss": {},
+    "gauss3": {"quadrature": dmf.gauss("triangle", 2)},
+    "scni-cell": {"integration": "scni", "smoothing": "cell"},
+    "scni-voronoi": {"integration": "scni", "smoothing": "voronoi"},
+    "nodal": {"integration": "nodal"},
+}
+
+
+def patch(method, layers, scheme, order=1, exact="linear", n=6, jitter=0.2, **kw):
+    from mpi4py import MPI
+
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    fn, gfn = (linear, linear_grad) if exact == "linear" else (quadratic, quadratic_grad)
+    f = 0.0 if exact == "linear" else -(1.0 + 1.4)  # -Δu
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = fem.Constant(msh, f) * v * ufl.dx
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(fn)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    space = dict(SCHEMES[scheme])
+    if method == "singular_kernel":
+        space["singular_facets"] = facets
+    if method in ("transformation", "singular_kernel"):
+        jitter = 0.0  # the nodal methods need particles on Γ_D
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n, jitter=jitter), V,
+                          fe_layer=dmf.boundary_layer(msh, facets, layers), order=order,
+                          support=order + 0.5, **space)
+    if method == "lagrange":
+        kw.setdefault("multipliers", dmf.MultiplierSpace(2.0 / n, 0))
+    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="patch_", petsc_options=DIRECT,
+                          dirichlet_values=[fn], enrichment_dirichlet=method, **kw)
+    e = dmf.error_norms(P.solve(), fn, gfn)
+    return e["L2"] / e["L2_exact"], e["H1_semi"] / e["H1_semi_exact"]
+
+
+METHODS = [  # (method, FE layers)
+    ("nitsche", 0), ("nitsche", 1), ("flux", 1), ("none", 1), ("penalty", 0), ("lagrange", 0),
+    ("transformation", 0),
+]
+EXACT = {(m, la, s) for m, la in [("nitsche", 0), ("nitsche", 1), ("flux", 1), ("lagrange", 0)]
+         for s in ("scni-cell", "scni-voronoi")}
+# measured relative H1 errors of the failing pairs (n = 6), lower bounds with a margin of ~10:
+# every failing pair is > 5e-6; on jittered clouds the 3-point Gauss rule is > 3e-2 and direct
+# nodal integration > 0.17 (the nodal methods use the unjittered lattice, where coarse Gauss
+# does much better: 5.8e-6)
+FAILS_ABOVE = {"gauss3": 5e-3, "nodal": 1e-2}
+
+
+@pytest.mark.parametrize("scheme", list(SCHEMES))
+@pytest.mark.parametrize(("method", "layers"), METHODS)
+def test_linear_patch(method, layers, scheme):
+    l2, h1 = patch(method, layers, scheme)
+    print(f"{method:15s} layers={layers} {scheme:13s} L2 {l2:.2e} H1 {h1:.2e}")
+    if (method, layers, scheme) in EXACT:
+        assert l2 < 1e-10 and h1 < 1e-10
+    else:
+        lattice = method in ("transformation", "singular_kernel")
+        assert h1 > (1e-7 if lattice and scheme == "gauss3" else FAILS_ABOVE.get(scheme, 1e-7))
+
+
+def test_penalty_patch_error_vanishes_only_as_alpha_grows():
+    # with SCNI the only inconsistency left is the penalty's; the linear RK trace holds the
+    # linear data, so the error -> 0 as α -> ∞ but is never round-off (measured H1 3.2e-3,
+    # 2.3e-4, 3.1e-5, 6.7e-7 at α = 1e3, 1e5, 1e6, 1e8: about α^-0.85, O(1/α) asymptotically)
+    e = [patch("penalty", 0, "scni-cell", penalty=a)[1] for a in (1e4, 1e6, 1e8)]
+    print("penalty patch H1 errors at 1e4, 1e6, 1e8:", e)
+    assert e[0] > 10 * e[1] > 100 * e[2] > 1e-8
+
+
+@pytest.mark.parametrize("scheme", ["gauss", "scni-cell", "scni-voronoi"])
+def test_quadratic_patch(scheme):
+    # quadratic RK reproduces the quadratic; SCNI is exact for linears only (measured H1 1.2e-2
+    # cell, 3.7e-3 Voronoi), Gauss leaves its integration error (1.6e-5)
+    l2, h1 = patch("nitsche", 0, scheme, order=2, exact="quadratic")
+    print(f"quadratic patch {scheme}: L2 {l2:.2e} H1 {h1:.2e}")
+    if scheme.startswith("scni"):
+        assert h1 > 1e-3
+    else:
+        assert 1e-7 < h1 < 1e-3
