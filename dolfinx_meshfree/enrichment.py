@@ -36,7 +36,13 @@ import basix
 import dolfinx
 from dolfinx import fem
 
-from .geometry import cell_geometry, pull_back, tabulate_basis
+from .geometry import (
+    _is_affine,
+    cell_geometry,
+    pull_back,
+    simplex_squared_distance,
+    tabulate_basis,
+)
 from .particles import Halo, Particles
 from .quadrature import QuadratureRule, enriched_rule
 from .rk import RKShapeFunctions, SingularMomentMatrixError, monomial_exponents
@@ -479,9 +485,12 @@ class RKEnrichment(Enrichment):
             return d2
         p = np.zeros((len(rows), 3))
         p[:, : self._x.shape[1]] = self._x[cand[rows, cols]]
-        d2[rows, cols] = dolfinx.geometry.squared_distance(
-            msh, msh.topology.dim, cells[rows].astype(np.int32), p
-        )
+        if _is_affine(msh) and msh.topology.dim >= 2:  # exact (dolfinx's GJK overestimates)
+            d2[rows, cols] = simplex_squared_distance(msh, cells[rows], p)
+        else:
+            d2[rows, cols] = dolfinx.geometry.squared_distance(
+                msh, msh.topology.dim, cells[rows].astype(np.int32), p
+            )
         return d2
 
     def _filter_by_distance(

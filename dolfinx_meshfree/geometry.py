@@ -273,6 +273,59 @@ def _is_affine(msh: dolfinx.mesh.Mesh) -> bool:
     )
 
 
+def _segment_d2(p, a, b):
+    e = b - a
+    t = np.clip(np.einsum("nd,nd->n", p - a, e) / np.einsum("nd,nd->n", e, e), 0.0, 1.0)
+    r = p - a - t[:, None] * e
+    return np.einsum("nd,nd->n", r, r)
+
+
+def _triangle_d2(p, a, b, c):
+    """Squared distance from points to triangles (any embedding dimension)."""
+    e1, e2, w = b - a, c - a, p - a
+    g11, g12, g22 = (np.einsum("nd,nd->n", x, y) for x, y in ((e1, e1), (e1, e2), (e2, e2)))
+    r1, r2 = np.einsum("nd,nd->n", w, e1), np.einsum("nd,nd->n", w, e2)
+    det = g11 * g22 - g12**2
+    s = (g22 * r1 - g12 * r2) / det
+    t = (g11 * r2 - g12 * r1) / det
+    inside = (s >= 0.0) & (t >= 0.0) & (s + t <= 1.0)
+    r = w - s[:, None] * e1 - t[:, None] * e2
+    d_in = np.einsum("nd,nd->n", r, r)
+    d_edge = np.minimum(np.minimum(_segment_d2(p, a, b), _segment_d2(p, b, c)),
+                        _segment_d2(p, a, c))
+    return np.where(inside, d_in, d_edge)
+
+
+def simplex_squared_distance(
+    msh: dolfinx.mesh.Mesh, cells: npt.ArrayLike, points: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
+    """Exact squared distance from ``points[i]`` to the affine simplex ``cells[i]``.
+
+    Zero inside; outside, the minimum over the facets (point-segment and point-triangle
+    distances by projection and clamping). Written here because
+    ``dolfinx.geometry.squared_distance`` (GJK) overestimates some point-tetrahedron distances
+    at lattice points, which dropped RK functions from cells they touch.
+
+    Args:
+        msh: Mesh of affine triangles or tetrahedra.
+        cells: Local cells ``(n,)``.
+        points: Points ``(n, gdim)``.
+    """
+    gdim = msh.geometry.dim
+    v = cell_node_coordinates(msh, cells)  # (n, d+1, gdim)
+    p = np.asarray(points, dtype=np.float64)[:, :gdim]
+    if v.shape[1] == 3:
+        return _triangle_d2(p, v[:, 0], v[:, 1], v[:, 2])
+    if v.shape[1] != 4:
+        raise ValueError("simplex_squared_distance needs triangles or tetrahedra")
+    A = np.stack([v[:, 1] - v[:, 0], v[:, 2] - v[:, 0], v[:, 3] - v[:, 0]], axis=2)
+    lam = np.linalg.solve(A, (p - v[:, 0])[:, :, None])[:, :, 0]
+    inside = (lam >= 0.0).all(axis=1) & (lam.sum(axis=1) <= 1.0)
+    faces = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
+    d = np.min([_triangle_d2(p, v[:, i], v[:, j], v[:, k]) for i, j, k in faces], axis=0)
+    return np.where(inside, 0.0, d)
+
+
 def pull_back(
     msh: dolfinx.mesh.Mesh,
     x: npt.ArrayLike,

@@ -243,3 +243,30 @@ def test_points_outside_error_message():
     s = str(e)
     assert "3 point(s)" in s and "(2, 0)" in s and "bounding box" in s and "Fix" in s
     assert isinstance(e, ValueError)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_simplex_squared_distance_exact(dim):
+    # exact distance = min over the simplex; checked against a dense barycentric sampling
+    # (upper bound, resolution 1/40) and against dolfinx's GJK, which at lattice points in 3D
+    # overestimates some distances (measured: 60 of 20 000 pairs, by up to 6.6), which dropped
+    # RK functions from tetrahedra they touch
+    msh = (mesh.create_unit_cube(MPI.COMM_SELF, 3, 3, 3) if dim == 3
+           else mesh.create_unit_square(MPI.COMM_SELF, 4, 4))
+    rng = np.random.default_rng(1)
+    nc = msh.topology.index_map(dim).size_local
+    cells = rng.integers(0, nc, 300).astype(np.int32)
+    pts = np.zeros((300, 3))
+    pts[:, :dim] = np.round((rng.random((300, dim)) * 1.4 - 0.2) * 6) / 6  # lattice points
+    d2 = G.simplex_squared_distance(msh, cells, pts)
+    k = 40
+    grid = np.array([c for c in np.ndindex(*(k + 1,) * dim) if sum(c) <= k], float) / k
+    lam = np.concatenate([1 - grid.sum(axis=1, keepdims=True), grid], axis=1)
+    v = G.cell_node_coordinates(msh, cells)  # (n, d+1, gdim)
+    samples = np.einsum("sj,njd->nsd", lam, v)
+    smin = ((samples - pts[:, None, :dim]) ** 2).sum(axis=2).min(axis=1)
+    diam = 1.0 / 3.0 if dim == 3 else 0.25
+    assert np.all(d2 <= smin + 1e-14)
+    assert np.all(np.sqrt(smin) - np.sqrt(d2) <= 2 * diam / k)
+    gjk = dgeom.squared_distance(msh, dim, cells, np.ascontiguousarray(pts))
+    assert np.all(d2 <= gjk + 1e-12)

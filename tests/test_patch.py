@@ -129,3 +129,37 @@ def test_quadratic_patch(scheme):
         assert h1 > 1e-3
     else:
         assert 1e-7 < h1 < 1e-3
+
+
+def test_linear_patch_3d_scni_exact():
+    # tetrahedra, jittered particles, pure RK order 1 + Nitsche: SCNI-cell exact (measured
+    # 5.7e-16 / 7.8e-15 at n = 4; before the exact point-tetrahedron distance of
+    # geometry.simplex_squared_distance some RK functions were cut off at facets: 1.6e-7)
+    from mpi4py import MPI
+
+    def lin3(x):
+        return 1.0 + x[0] + 2.0 * x[1] - 0.5 * x[2]
+
+    def lin3_grad(x):
+        one = np.ones_like(x[0])
+        return np.array([one, 2.0 * one, -0.5 * one])
+
+    n = 3
+    msh = mesh.create_unit_cube(MPI.COMM_WORLD, n, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    msh.topology.create_connectivity(2, 3)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(lin3)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 2, facets))
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n, jitter=0.2), V, order=1, support=1.6,
+                          integration="scni")
+    P = dmf.LinearProblem(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx,
+                          fem.Constant(msh, 0.0) * v * ufl.dx, W, bcs=[bc],
+                          petsc_options_prefix="patch3_", petsc_options=DIRECT,
+                          dirichlet_values=[lin3])
+    e = dmf.error_norms(P.solve(), lin3, lin3_grad)
+    l2, h1 = e["L2"] / e["L2_exact"], e["H1_semi"] / e["H1_semi_exact"]
+    print(f"3D linear patch SCNI-cell: L2 {l2:.2e} H1 {h1:.2e}")
+    assert l2 < 1e-10 and h1 < 1e-10
