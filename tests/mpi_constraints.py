@@ -15,8 +15,9 @@ import dolfinx_meshfree as dmf
 
 pts = np.random.default_rng(3).random((40, 2))
 out = []
-for method, ms in (("lagrange", dmf.MultiplierSpace(0.25, 1)), ("transformation", None)):
-    P, uh = solve(8, 2, method, ms)
+for method, ms in (("lagrange", dmf.MultiplierSpace(0.25, 1)), ("transformation", None),
+                   ("singular_kernel", None)):
+    P, uh = solve(8, 2, method, ms, singular=method == "singular_kernel")
     out.append(uh.eval(pts).ravel())
     e = dmf.error_norms(uh, u_exact, grad_exact)
     out.append(np.array([e["L2"], e["H1_semi"], P.constraints.n_global]))

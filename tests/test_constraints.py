@@ -39,7 +39,7 @@ def flux_exact(x, nrm):
 
 
 def solve(n, order, method, multipliers=None, support=None, transformation="boundary",
-          exact=None, comm=MPI.COMM_WORLD):
+          exact=None, comm=MPI.COMM_WORLD, singular=False):
     msh = mesh.create_unit_square(comm, n, n)
     V = fem.functionspace(msh, ("Lagrange", 1))
     x = ufl.SpatialCoordinate(msh)
@@ -54,7 +54,8 @@ def solve(n, order, method, multipliers=None, support=None, transformation="boun
     g.interpolate(u_fn)
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
     W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n), V, order=order,
-                          support=order + 0.5 if support is None else support)
+                          support=order + 0.5 if support is None else support,
+                          singular_facets=facets if singular else None)
     P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cons_",
                           petsc_options=DIRECT, dirichlet_values=[u_fn],
                           enrichment_dirichlet=method, multipliers=multipliers,
@@ -187,6 +188,33 @@ def test_constrained_methods_two_ranks_equal_serial(tmp_path):
     assert s.shape == p.shape
     print("max serial/parallel difference", np.abs(s - p).max())
     assert np.abs(s - p).max() <= 1e-10 * max(1.0, np.abs(s).max())
+
+
+def test_singular_kernel_method():
+    # eq. 73 makes the RK functions interpolating at the boundary particles: the collocation
+    # rows are Kronecker rows, the data are d_I = g(x_I); nodal enforcement again: order 1
+    # optimal, order 2 capped (measured, n = 8, 16, 32: order 1 L2 2.03, 2.01 / H1 1.09,
+    # 1.05; order 2 H1 1.64, 1.16)
+    e1, e2 = [], []
+    for n in (8, 16, 32):
+        P, uh = solve(n, 1, "singular_kernel", singular=True)
+        e1.append(dmf.error_norms(uh, u_exact, grad_exact))
+        P2, uh2 = solve(n, 2, "singular_kernel", singular=True)
+        e2.append(dmf.error_norms(uh2, u_exact, grad_exact))
+    C = P2.constraints
+    lay = P2.W.layout
+    from dolfinx_meshfree.multipliers import boundary_dofs
+
+    dof, comp, _ = boundary_dofs(P2.assembler)
+    own_cols = lay.local_to_global[lay.enr_to_local[dof * lay.bs + comp]]
+    diag = C.cols == own_cols[C.rows - C.offset]
+    assert np.abs(C.vals[diag] - 1.0).max(initial=0.0) < 1e-12
+    assert np.abs(C.vals[~diag]).max(initial=0.0) < 1e-12
+    assert np.abs(P2.x.getArray()[own_cols - lay.offset] - C.q).max(initial=0.0) < 1e-10
+    r1l, r1h, r2h = rates(e1, "L2"), rates(e1, "H1_semi"), rates(e2, "H1_semi")
+    print("singular kernel: order 1 L2", r1l, "H1", r1h, "; order 2 H1", r2h)
+    assert r1l.min() >= 1.9 and r1h.min() >= 0.95
+    assert r2h[-1] < 1.4
 
 
 def _elasticity(n, order, method, multipliers=None):
