@@ -197,7 +197,7 @@ def test_singular_kernel_method():
     # 1.05; order 2 H1 1.64, 1.16)
     e1, e2 = [], []
     for n in (8, 16, 32):
-        P, uh = solve(n, 1, "singular_kernel", singular=True)
+        _P, uh = solve(n, 1, "singular_kernel", singular=True)
         e1.append(dmf.error_norms(uh, u_exact, grad_exact))
         P2, uh2 = solve(n, 2, "singular_kernel", singular=True)
         e2.append(dmf.error_norms(uh2, u_exact, grad_exact))
