@@ -115,8 +115,8 @@ __all__ = [
 _ON_SINGULAR = ("raise", "mask")
 _CHUNK_BYTES = 16e6  # per-chunk working-set budget (measured best ~10-20 MB)
 # Singular kernel (eq. 73): below _SING_R0 = |x - x_I| / a_I the point is on the particle (distance
-# floored, values set to delta_IJ); groups with a point within _SING_NEAR a_I of a singular
-# particle are evaluated point by point.
+# floored, values set to delta_IJ); the points of a group within _SING_NEAR a_I of a singular
+# particle are evaluated on their own (single-point basis).
 _SING_R0 = 1e-14
 _SING_NEAR = 0.05
 _SING_HESS = 1e-6  # Hessians are refused closer than this (|x - x_I| / a_I) to a singular particle
@@ -501,8 +501,8 @@ class RKShapeFunctions:
             far = spread > rad
         if self._stree is not None:
             if q > 1:
-                # a point near (not on) a singular particle: the group's centroid basis would
-                # condition like the singular weight, so evaluate such groups point by point
+                # a point near (or on) a singular particle: the group's centroid basis would
+                # condition like the singular weight, so such points are evaluated on their own
                 dist, nearest = self._stree.query(
                     xa.reshape(-1, d), distance_upper_bound=_SING_NEAR * float(self.radii.max())
                 )
@@ -872,9 +872,7 @@ class RKShapeFunctions:
                 hg = -p * fac * inv_r2 * (-(p + 2.0) * inv_r2 * dx[j] * dx[l])
                 if j == l:
                     hg = hg - p * fac * inv_r2
-                ddw_new.append(
-                    ddw[q_] * fac + dw[j] * dg[l] + dw[l] * dg[j] + w * hg
-                )
+                ddw_new.append(ddw[q_] * fac + dw[j] * dg[l] + dw[l] * dg[j] + w * hg)
         # Psi does not change when all windows of a point are multiplied by one smooth c(x) > 0.
         # With c = z_n^p (n: the nearest singular particle, z_n < 1) the window of n is phi_n
         # itself and no window or derivative grows like z_n^-p: this avoids the cancellation of
