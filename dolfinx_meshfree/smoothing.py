@@ -363,20 +363,24 @@ def voronoi_smoothing(
         act = (q >= 0) & (q != pid) & (cnt > 0)
         xq = xp[np.maximum(q, 0)]
         P, cnt = _clip(P, cnt, 0.5 * (xpp + xq), xq - xpp, act)
-    # areas and centroids of the pieces (shoelace)
+    # areas and centroids of the pieces (shoelace, in coordinates relative to the piece's first
+    # vertex: absolute coordinates cancel catastrophically for sliver pieces)
     idx = np.arange(M)
     nxt = np.where(idx[None, :] + 1 < cnt[:, None], idx[None, :] + 1, 0)
     Pn = np.take_along_axis(P, nxt[..., None], axis=1)
     valid = idx[None, :] < cnt[:, None]
-    cr = np.where(valid, P[..., 0] * Pn[..., 1] - Pn[..., 0] * P[..., 1], 0.0)
+    o = P[:, :1, :]
+    Q, Qn = P - o, Pn - o
+    cr = np.where(valid, Q[..., 0] * Qn[..., 1] - Qn[..., 0] * Q[..., 1], 0.0)
     sa = 0.5 * cr.sum(axis=1)  # signed area (orientation of the cell's vertex order)
-    keep = np.abs(sa) > 1e-13 * area_K[pc]
+    keep = np.abs(sa) > 1e-10 * area_K[pc]
     # from here on only the kept pieces, vertex slots trimmed to the largest one
     Mk = max(int(cnt[keep].max(initial=3)), 1)
-    P, Pn, cnt, valid, cr, sa = (a[keep][:, :Mk] if a.ndim > 1 else a[keep]
-                                 for a in (P, Pn, cnt, valid, cr, sa))
+    P, Pn, Q, Qn, cnt, valid, cr, sa = (a[keep][:, :Mk] if a.ndim > 1 else a[keep]
+                                        for a in (P, Pn, Q, Qn, cnt, valid, cr, sa))
+    o = o[keep]
     pc = pc[keep]
-    cxy = ((P + Pn) * cr[..., None]).sum(axis=1) / (6.0 * sa[:, None])
+    cxy = o[:, 0, :] + ((Q + Qn) * cr[..., None]).sum(axis=1) / (6.0 * sa[:, None])
     sign = np.sign(sa)
     area = np.abs(sa)
     # edge Gauss rule: outward normal of an edge d = (dx, dy) is sign * (dy, -dx) / |d|

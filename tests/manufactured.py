@@ -100,9 +100,13 @@ def fe_errors(uh, degree=6):
     return {"L2": np.sqrt(e2), "H1_semi": np.sqrt(h2)}
 
 
-def rates(errors, key):
+def rates(errors, key, ns=None):
+    """Convergence rates between successive meshes (sizes ``ns``; default: halving)."""
     e = np.array([r[key] for r in errors])
-    return np.log2(e[:-1] / e[1:])
+    if ns is None:
+        return np.log2(e[:-1] / e[1:])
+    ns = np.asarray(ns, dtype=float)
+    return np.log(e[:-1] / e[1:]) / np.log(ns[1:] / ns[:-1])
 
 
 E_EL, NU_EL = 10.0, 0.3

@@ -19,6 +19,9 @@ import ufl
 from dolfinx import fem, mesh
 
 
+REFINEMENTS = (8, 16, 32, 48)  # 4 meshes: 3 rates per study
+
+
 def _solve(
     n,
     layers,
@@ -66,8 +69,8 @@ def _solve(
 @pytest.mark.parametrize("layers", [1, 0])
 @pytest.mark.parametrize("order", [1, 2])
 def test_fe_layer_and_pure_rk_optimal_rates(layers, order):
-    e = [_solve(n, layers, order)[2] for n in (8, 16, 32)]
-    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    e = [_solve(n, layers, order)[2] for n in REFINEMENTS]
+    r_l2, r_h1 = rates(e, "L2", REFINEMENTS), rates(e, "H1_semi", REFINEMENTS)
     print(f"layers={layers} order={order} L2 rates {r_l2} H1 rates {r_h1}")
     assert r_l2.min() >= order + 1 - 0.1
     assert r_h1.min() >= order - 0.1
@@ -184,8 +187,8 @@ def test_elasticity_fe_layer_and_pure_rk_optimal_rates(layers, order):
     # vector field, the Nitsche flux is the traction from the same D; measured (n = 8, 16, 32)
     # layer: order 1 L2 1.97, 2.00 / H1 1.07, 1.02; order 2 3.32, 3.22 / 2.25, 2.15;
     # pure RK: order 1 2.11, 2.07 / 1.08, 1.04; order 2 3.39, 3.31 / 2.30, 2.21
-    e = [_elasticity(n, layers, order) for n in (8, 16, 32)]
-    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    e = [_elasticity(n, layers, order) for n in REFINEMENTS]
+    r_l2, r_h1 = rates(e, "L2", REFINEMENTS), rates(e, "H1_semi", REFINEMENTS)
     print(f"elasticity layers={layers} order={order} L2 {r_l2} H1 {r_h1}")
     assert r_l2.min() >= order + 1 - 0.1
     assert r_h1.min() >= order - 0.1
