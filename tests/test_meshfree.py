@@ -2,8 +2,9 @@
 
 Theory (asserted): with the boundary flux in the weak form (Nitsche term on the RK part) the FE
 layer and pure RK both converge at the optimal rates, L2 n+1 and H1 n for RK order n (measured
-L2/H1 rates on 8, 16, 32: layer order 1: 1.93, 1.98 / 0.98, 0.99; order 2: 3.26, 3.32 / 2.28,
-2.25; pure RK order 1: 2.07, 2.03 / 1.04, 1.02; order 2: 3.35, 3.38 / 2.32, 2.30). With the plain
+L2/H1 rates on n = 8, 16, 32, 48: layer order 1: 1.93, 1.98, 2.00 / 0.98, 0.99, 1.00; order 2:
+3.26, 3.32, 3.28 / 2.28, 2.25, 2.19; pure RK order 1: 2.07, 2.03, 2.02 / 1.04, 1.02, 1.01;
+order 2: 3.35, 3.38, 3.36 / 2.32, 2.30, 2.25). With the plain
 weak form the quadratic RK is capped near H1 rate 1 (the RK part does not vanish between the
 layer nodes on Gamma_D).
 """
@@ -17,7 +18,6 @@ from manufactured import DIRECT, elasticity_forms, grad_el, grad_exact, rates, u
 import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
-
 
 REFINEMENTS = (8, 16, 32, 48)  # 4 meshes: 3 rates per study
 
@@ -184,9 +184,10 @@ def _elasticity(n, layers, order):
 @pytest.mark.parametrize("layers", [1, 0])
 @pytest.mark.parametrize("order", [1, 2])
 def test_elasticity_fe_layer_and_pure_rk_optimal_rates(layers, order):
-    # vector field, the Nitsche flux is the traction from the same D; measured (n = 8, 16, 32)
-    # layer: order 1 L2 1.97, 2.00 / H1 1.07, 1.02; order 2 3.32, 3.22 / 2.25, 2.15;
-    # pure RK: order 1 2.11, 2.07 / 1.08, 1.04; order 2 3.39, 3.31 / 2.30, 2.21
+    # vector field, the Nitsche flux is the traction from the same D; measured (n = 8 ... 48)
+    # layer: order 1 L2 1.97, 2.00, 2.01 / H1 1.07, 1.02, 1.01; order 2 3.32, 3.22, 2.99 /
+    # 2.25, 2.15, 2.04; pure RK: order 1 2.11, 2.07, 2.04 / 1.08, 1.04, 1.02; order 2 3.39,
+    # 3.31, 3.12 / 2.30, 2.21, 2.13
     e = [_elasticity(n, layers, order) for n in REFINEMENTS]
     r_l2, r_h1 = rates(e, "L2", REFINEMENTS), rates(e, "H1_semi", REFINEMENTS)
     print(f"elasticity layers={layers} order={order} L2 {r_l2} H1 {r_h1}")
