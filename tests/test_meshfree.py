@@ -31,8 +31,9 @@ def _solve(
     jitter=0.0,
     support=None,
     error_rule=None,
+    cell=mesh.CellType.triangle,
 ):
-    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n, cell)
     V = fem.functionspace(msh, ("Lagrange", 1))
     x = ufl.SpatialCoordinate(msh)
     ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
@@ -74,6 +75,19 @@ def test_fe_layer_and_pure_rk_optimal_rates(layers, order):
     print(f"layers={layers} order={order} L2 rates {r_l2} H1 rates {r_h1}")
     assert r_l2.min() >= order + 1 - 0.1
     assert r_h1.min() >= order - 0.1
+
+
+@pytest.mark.parametrize(
+    ("cell", "layers"), [(mesh.CellType.quadrilateral, 1), (mesh.CellType.triangle, 2)]
+)
+def test_q1_and_two_cell_layers_optimal_rates(cell, layers):
+    # a Q1 necklace and a two-cell P1 necklace, quadratic RK + Nitsche on the RK part:
+    # measured (n = 8, 16, 32) Q1: L2 3.25, 3.32 / H1 2.27, 2.24; two P1 layers: L2 3.23, 3.31
+    # / H1 2.28, 2.24
+    e = [_solve(n, layers, 2, cell=cell)[2] for n in (8, 16, 32)]
+    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    print(f"{cell.name} layers={layers}: L2 {r_l2} H1 {r_h1}")
+    assert r_l2.min() >= 2.9 and r_h1.min() >= 1.9
 
 
 def test_layer_nodes_carry_dirichlet_data_exactly():
