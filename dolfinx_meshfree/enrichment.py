@@ -572,8 +572,13 @@ class RKEnrichment(Enrichment):
         With ``integration="scni"``: 4-tuples ``(cells, X, w, (Xe, Wn))`` of smoothing
         domains (:mod:`dolfinx_meshfree.smoothing`, seed eq. 91).
         """
-        if self.integration == "scni":
-            return scni_rules(self.V.mesh, cells, self.smoothing, self._x)
+        if self.integration == "scni":  # the geometry of the domains: built once per cell set
+            key = hash(np.asarray(cells, dtype=np.int32).tobytes())
+            cache = self.__dict__.setdefault("_scni_cache", {})
+            if key not in cache:
+                cache.clear()
+                cache[key] = scni_rules(self.V.mesh, cells, self.smoothing, self._x)
+            return cache[key]
         if self.integration != "nodal" or len(cells) == 0:
             return []
         msh = self.V.mesh
