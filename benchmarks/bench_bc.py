@@ -35,8 +35,17 @@ the RK functions carry the solution and the boundary condition enters through
    2-norm condition number of the saddle-point matrix (dense SVD); "singular" where MUMPS
    reports null pivots (the error the problem raises).
 
+6. Zero-energy modes of direct nodal integration: the RK stiffness of pure RK order 1 (lattice
+   particles, n = 12, supports 1.5 / 2.0 / 2.5, no Dirichlet terms) under Gauss, SCNI (cell,
+   Voronoi) and DNI: the lowest eigenvalues / λ_max (``eigvalsh`` of the dense RK block), the
+   number below 1e-8 λ_max beyond the constant, and the energy ratio dᵀKd / (λ_max dᵀd) of the
+   lattice checkerboard d_I = (-1)^(i+j) (the hourglass mode: DNI's nodal gradients of it
+   vanish at every particle whose support misses the boundary, so only the boundary holds it
+   up), for n = 8, 16, 32 at support 2.0.
+
 Writes ``results/bench_bc_penalty.csv``, ``results/bench_bc_nitsche.csv``,
-``results/bench_bc_support.csv``, ``results/bench_bc_cost.csv``, ``results/bench_bc_lm.csv``
+``results/bench_bc_support.csv``, ``results/bench_bc_cost.csv``, ``results/bench_bc_lm.csv``,
+``results/bench_bc_dni.csv``
 and ``results/bench_bc.png``.
 """
 
@@ -218,6 +227,39 @@ def study_support() -> tuple[list[dict], dict]:
     return rows, first_msg
 
 
+DNI_SCHEMES = [("gauss", {}), ("SCNI cell", {"integration": "scni", "smoothing": "cell"}),
+               ("SCNI voronoi", {"integration": "scni", "smoothing": "voronoi"}),
+               ("DNI", {"integration": "nodal"})]
+N_DNI = 12
+
+
+def study_dni() -> tuple[list[dict], dict]:
+    rows, spectra = [], {}
+    cases = [(N_DNI, 1.5), (N_DNI, 2.0), (N_DNI, 2.5), (8, 2.0), (16, 2.0), (32, 2.0)]
+    for n, support in cases:
+        p = Poisson(n)
+        for lab, opts in DNI_SCHEMES:
+            W = dmf.MeshfreeSpace(dmf.sprinkle(p.msh, 1.0 / n), p.V, order=1, support=support,
+                                  **opts)
+            lp = dmf.LinearProblem(p.a, p.L, W, bcs=[], petsc_options_prefix=P.prefix("dni"),
+                                   petsc_options=P.DIRECT, enrichment_dirichlet="none")
+            lp.assemble()
+            K = rk_block(lp, dense(lp.A))
+            lam = np.linalg.eigvalsh(0.5 * (K + K.T))
+            lmax = lam.max()
+            ij = np.rint(W.enrichments[0].dof_coordinates()[: K.shape[0]] * n).astype(int)
+            d = (-1.0) ** ij.sum(axis=1)  # the lattice checkerboard (hourglass) mode
+            rows.append({"n": n, "support": support, "scheme": lab, "dofs": K.shape[0],
+                         "lam1": lam[0] / lmax, "lam2": lam[1] / lmax, "lam3": lam[2] / lmax,
+                         "below_1e-8": int((lam < 1e-8 * lmax).sum()) - 1,
+                         "checkerboard_energy": float(d @ K @ d / (lmax * (d @ d)))})
+            if n == N_DNI and support == 2.0:
+                spectra[lab] = lam / lmax
+            P.destroy_enriched(lp)
+            gc.collect()
+    return rows, spectra
+
+
 def lm_flux(x, nrm):
     """κ ∂u/∂n of the manufactured solution: the exact Lagrange multiplier (seed eq. 52)."""
     gx = 0.7 * np.exp(0.7 * x[0]) * np.sin(2.3 * x[1] + 0.4)
@@ -313,7 +355,7 @@ def study_cost(alpha: float) -> list[dict]:
 
 
 # -- plot --------------------------------------------------------------------------------------
-def plot(pen, nit, sup, cost, alpha_best, lm) -> None:
+def plot(pen, nit, sup, cost, alpha_best, lm, dni, spectra) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -340,7 +382,18 @@ def plot(pen, nit, sup, cost, alpha_best, lm) -> None:
     t.set_ylabel("cond of the saddle-point matrix (dotted)")
     a.legend(fontsize=7, loc="upper right")
     a.set_title(f"5. Lagrange multipliers: inf-sup, pure RK, n = {N_LM}")
-    ax[1, 2].axis("off")
+    # 6. DNI zero-energy modes: lowest eigenvalues and the hourglass energy
+    a = ax[1, 2]
+    for i, (lab, _) in enumerate(DNI_SCHEMES):
+        lam = spectra[lab]
+        cb = next(r for r in dni if r["scheme"] == lab and r["support"] == 2.0
+                  and r["n"] == N_DNI)
+        a.semilogy(np.arange(1, 31), np.maximum(lam[:30], 1e-18), "o-", ms=3, color=f"C{i}",
+                   label=f"{lab}: checkerboard energy {cb['checkerboard_energy']:.1e}")
+    a.set_xlabel("eigenvalue index (RK stiffness, no Dirichlet terms)")
+    a.set_ylabel("λ / λ_max")
+    a.legend(fontsize=7)
+    a.set_title(f"6. nodal integration: spectrum, order 1, support 2.0, n = {N_DNI}")
     # 1. penalty
     a = ax[0, 0]
     al = np.array([r["alpha"] for r in pen])
@@ -400,7 +453,7 @@ def plot(pen, nit, sup, cost, alpha_best, lm) -> None:
     a.set_ylabel("H1-seminorm error")
     a.legend(fontsize=7)
     a.set_title(f"4. accuracy vs cost, n = {', '.join(map(str, SIZES))}")
-    for a in ax.flat[:5]:
+    for a in ax.flat:
         a.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     P.RESULTS.mkdir(exist_ok=True)
@@ -457,7 +510,14 @@ def main() -> None:
                    "cond_K": ".3e"}))
     P.save_csv("bench_bc_lm.csv", lm)
 
-    plot(pen, nit, sup, cost, alpha_best, lm)
+    print(f"\n6. zero-energy modes of nodal integration, pure RK order 1, n = {N_DNI}")
+    dni, spectra = study_dni()
+    print(P.table(dni, ["n", "support", "scheme", "dofs", "lam1", "lam2", "lam3", "below_1e-8",
+                        "checkerboard_energy"],
+                  {"lam1": ".2e", "lam2": ".2e", "lam3": ".2e", "checkerboard_energy": ".2e"}))
+    P.save_csv("bench_bc_dni.csv", dni)
+
+    plot(pen, nit, sup, cost, alpha_best, lm, dni, spectra)
     print(f"\nwrote results/bench_bc_*.csv and results/bench_bc.png "
           f"({time.perf_counter() - t_start:.0f} s)")
 
