@@ -183,6 +183,10 @@ class RKEnrichment(Enrichment):
             :math:`\Psi_J(x_I) = \delta_{IJ}` (:meth:`singular_dofs`). None: off.
         singular_power: The exponent :math:`p` of eq. 73; must be > 1 here (the gradients at
             the particles, which the tabulation evaluates, exist only then). Default 2.
+        ramp_facets: Local facet indices where the RK functions are ramped to zero (seed
+            eq. 75, ramp coupling with an FE layer): the functions become
+            :math:`R\,\bar\Phi_I` with the P1 ramp :math:`R = 1 - \sum_{v\in\Gamma} N_v`
+            (0 on these facets, 1 from the second cell layer on). None: off.
     """
 
     def __init__(
@@ -198,6 +202,7 @@ class RKEnrichment(Enrichment):
         smoothing: str = "cell",
         singular_facets: npt.NDArray[np.int32] | None = None,
         singular_power: float = 2.0,
+        ramp_facets: npt.NDArray[np.int32] | None = None,
     ):
         if support <= 0:
             raise ValueError(f"support must be positive (in particle spacings), got {support}")
@@ -226,6 +231,7 @@ class RKEnrichment(Enrichment):
                 f"particles exist only for p > 1; default 2), got {singular_power!r}"
             )
         self.singular_power = float(singular_power)
+        self.ramp_facets = None if ramp_facets is None else np.asarray(ramp_facets, np.int32)
         self._singular: npt.NDArray[np.bool_] | None = None
         self.num_singular = 0  # singular particles (global), set by setup
         self.V: fem.FunctionSpace | None = None
@@ -274,6 +280,14 @@ class RKEnrichment(Enrichment):
         vec = dolfinx.la.vector(im0, 1)
         # The ramp and the active cells come from the cells whose moment matrix is regular.
         r, active = self._regular_cells(msh, V, V1, d1, cand, centres, dof_x, covers)
+        if self.ramp_facets is not None:  # eq. 75: the ramp vanishes on the given facets
+            msh.topology.create_connectivity(tdim - 1, tdim)
+            on = dolfinx.la.vector(V1.dofmap.index_map, 1)
+            on.array[:] = 0.0
+            on.array[fem.locate_dofs_topological(V1, tdim - 1, self.ramp_facets)] = 1.0
+            on.scatter_reverse(dolfinx.la.InsertMode.add)
+            on.scatter_forward()
+            r = np.where(on.array > 0.0, 0.0, r)
         full = np.zeros(ncells, dtype=bool)
         full[active] = r[d1][active].min(axis=1) > 0.0
         # The dofs are the particles whose support meets a fully enriched cell (on any rank):

@@ -96,6 +96,11 @@ class MeshfreeSpace(EnrichedSpace):
             particles must lie on the facets (lattice with ``jitter=0`` or
             ``Particles.from_points``).
         singular_power: Exponent p > 1 of eq. 73 (default 2).
+        ramp_facets: Ramp coupling instead of the hierarchical one (seed eq. 75): the RK
+            functions are multiplied by a P1 ramp that vanishes on these (Dirichlet) facets, so
+            they vanish on Γ_D and the plain weak form (``enrichment_dirichlet="none"``) is
+            consistent; the price is the reproduction of quadratics in the ramp cells (linear
+            fields stay exact). Needs an FE layer.
 
     The FE dofs outside the layer are fixed to zero by the space (``fe_constraints``), so Dirichlet
     data are given exactly as in dolfinx, with ``fem.dirichletbc`` on the layer's boundary dofs.
@@ -114,6 +119,7 @@ class MeshfreeSpace(EnrichedSpace):
         smoothing: str = "cell",
         singular_facets: npt.NDArray[np.int32] | None = None,
         singular_power: float = 2.0,
+        ramp_facets: npt.NDArray[np.int32] | None = None,
     ):
         im = V.dofmap.index_map
         nloc = im.size_local + im.num_ghosts
@@ -130,13 +136,18 @@ class MeshfreeSpace(EnrichedSpace):
                 "FE layer already carries the Dirichlet data at its nodes. Pass fe_layer=None "
                 "(or empty) with singular_facets, or drop singular_facets."
             )
+        if ramp_facets is not None and V.mesh.comm.allreduce(len(cells)) == 0:
+            raise ValueError(
+                "ramp_facets (ramp coupling, eq. 75) needs an FE layer to carry the boundary "
+                "values: give fe_layer=boundary_layer(msh, facets, layers>=1)."
+            )
         self.layer_cells = cells
         self.layer_nodes = np.flatnonzero(in_layer).astype(np.int32)
         self._fixed = np.flatnonzero(~in_layer).astype(np.int32)
         rk = RKEnrichment(particles, order=order, kernel=kernel, support=support,
                           fe_nodes=self.layer_nodes, integration=integration,
                           smoothing=smoothing, singular_facets=singular_facets,
-                          singular_power=singular_power)
+                          singular_power=singular_power, ramp_facets=ramp_facets)
         super().__init__(V, [rk], quadrature=quadrature, remove_null_space=False)
         bs = V.dofmap.index_map_bs
         zero = np.zeros(bs) if bs > 1 else 0.0

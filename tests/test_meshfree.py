@@ -32,6 +32,7 @@ def _solve(
     support=None,
     error_rule=None,
     cell=mesh.CellType.triangle,
+    ramp=False,
 ):
     msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n, cell)
     V = fem.functionspace(msh, ("Lagrange", 1))
@@ -53,6 +54,7 @@ def _solve(
         order=order,
         support=order + 0.5 if support is None else support,
         integration=integration,
+        ramp_facets=facets if ramp else None,
     )
     uh = dmf.LinearProblem(
         a,
@@ -88,6 +90,21 @@ def test_q1_and_two_cell_layers_optimal_rates(cell, layers):
     r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
     print(f"{cell.name} layers={layers}: L2 {r_l2} H1 {r_h1}")
     assert r_l2.min() >= 2.9 and r_h1.min() >= 1.9
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_ramp_coupling_rates(order):
+    # eq. 75: RK functions ramped to zero on Γ_D (R = 1 - Σ_Γ N_v) beside the FE layer, plain
+    # weak form. Linear fields stay exact (order 1 optimal: measured L2 1.98, 1.99 / H1 1.09,
+    # 1.06); quadratics are lost in the ramp strip, error (1-R)(p - I_h p) = O(h^2) on a strip
+    # of width h, so H1 O(h^1.5) (measured 1.48, 1.49) and L2 O(h^2) (2.04, 2.01) for order 2
+    e = [_solve(n, 1, order, dirichlet="none", ramp=True)[2] for n in (8, 16, 32)]
+    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    print(f"ramp coupling order {order}: L2 {r_l2} H1 {r_h1}")
+    if order == 1:
+        assert r_l2.min() >= 1.9 and r_h1.min() >= 0.95
+    else:
+        assert np.all(np.abs(r_h1 - 1.5) < 0.1) and np.all(np.abs(r_l2 - 2.0) < 0.15)
 
 
 def test_layer_nodes_carry_dirichlet_data_exactly():

@@ -8,7 +8,8 @@ weak form is consistent for linear fields:
   Σ_L A_L ∇̃Φ_I(x_L) = ∫_Γ Φ_I n with the weak form's own boundary rule, so every method whose
   weak form is consistent passes to round-off: Nitsche (pure RK and FE layer), the consistent
   flux form of the FE layer, and Lagrange multipliers whose space holds the exact flux
-  (constants per side: P0 multipliers split by face direction).
+  (constants per side: P0 multipliers split by face direction), and the ramp coupling of an
+  FE layer (eq. 75: the RK functions vanish on Γ_D, so the plain weak form is consistent).
 * Known failures, shown failing: Gauss quadrature of RK functions (not polynomial; the error
   falls with the rule, measured 4.6e-2 with 3 points, 6e-4 with the default 96), direct nodal
   integration (no integration constraint, O(1)), the plain weak form of an FE layer (boundary
@@ -72,6 +73,9 @@ def patch(method, layers, scheme, order=1, exact="linear", n=6, jitter=0.2, **kw
     space = dict(SCHEMES[scheme])
     if method == "singular_kernel":
         space["singular_facets"] = facets
+    if method == "ramp":  # eq. 75: RK ramped to zero on Γ_D, plain weak form
+        space["ramp_facets"] = facets
+        method = "none"
     if method in ("transformation", "singular_kernel"):
         jitter = 0.0  # the nodal methods need particles on Γ_D
     W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n, jitter=jitter), V,
@@ -87,9 +91,10 @@ def patch(method, layers, scheme, order=1, exact="linear", n=6, jitter=0.2, **kw
 
 METHODS = [  # (method, FE layers)
     ("nitsche", 0), ("nitsche", 1), ("flux", 1), ("none", 1), ("penalty", 0), ("lagrange", 0),
-    ("transformation", 0),
+    ("transformation", 0), ("ramp", 1),
 ]
-EXACT = {(m, la, s) for m, la in [("nitsche", 0), ("nitsche", 1), ("flux", 1), ("lagrange", 0)]
+EXACT = {(m, la, s) for m, la in [("nitsche", 0), ("nitsche", 1), ("flux", 1), ("lagrange", 0),
+                                  ("ramp", 1)]
          for s in ("scni-cell", "scni-voronoi")}
 # measured relative H1 errors of the failing pairs (n = 6), lower bounds with a margin of ~10:
 # every failing pair is > 5e-6; on jittered clouds the 3-point Gauss rule is > 3e-2 and direct
