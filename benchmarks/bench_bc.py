@@ -20,7 +20,8 @@ the RK functions carry the solution and the boundary condition enters through
    whether ``dmf.SingularMomentMatrixError`` is raised (space set-up, assembly or solve) and the
    smallest support that works.
 4. Accuracy vs cost: H1 error vs time of set-up (sprinkle, space, problem) + assembly + solve
-   (MUMPS) for FE layer (1 cell layer) + Nitsche / flux / plain weak form ("none"), pure RK +
+   (MUMPS) for FE layer (1 cell layer) + Nitsche / flux / plain weak form ("none") / ramp
+   coupling (eq. 75), pure RK +
    Nitsche, pure RK + penalty (the best α of study 1), pure RK + Lagrange multipliers (P1 hats
    on a lattice of 2 spacings), the transformation method, the boundary singular kernel, pure
    RK + Nitsche with SCNI (cell smoothing), and plain dolfinx P1 and P2
@@ -84,6 +85,7 @@ METHODS = [  # (label, FE layers, enrichment_dirichlet, MeshfreeSpace options)
     ("layer+nitsche", 1, "nitsche", {}),
     ("layer+flux", 1, "flux", {}),
     ("layer+none", 1, "none", {}),
+    ("layer+ramp (eq. 75)", 1, "none", {"ramp": True}),
     ("RK+nitsche", 0, "nitsche", {}),
     ("RK+penalty", 0, "penalty", {}),
     ("RK+lagrange", 0, "lagrange", {}),
@@ -121,12 +123,15 @@ def meshfree(p: Poisson, layers: int, method: str, order: int = ORDER, support: 
     """Particles, MeshfreeSpace and LinearProblem (not yet assembled).
 
     ``space``: MeshfreeSpace options; ``{"singular": True}`` makes the kernels of the particles
-    on the boundary singular (seed eq. 73).
+    on the boundary singular (seed eq. 73), ``{"ramp": True}`` ramps the RK functions to zero on
+    the boundary (eq. 75).
     """
     particles = dmf.sprinkle(p.msh, 1.0 / p.n, jitter=jitter, seed=SEED)
     space = dict(space or {})
     if space.pop("singular", False):
         space["singular_facets"] = p.facets
+    if space.pop("ramp", False):
+        space["ramp_facets"] = p.facets
     if method == "lagrange" and "multipliers" not in kw:
         kw["multipliers"] = dmf.MultiplierSpace(2.0 / p.n, 1)
     W = dmf.MeshfreeSpace(particles, p.V, fe_layer=dmf.boundary_layer(p.msh, p.facets, layers),
