@@ -48,6 +48,7 @@ with off-process entries, so nothing is gathered on one rank.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -59,7 +60,7 @@ import numpy.typing as npt
 
 import dolfinx
 
-from .geometry import cell_diameters, locate, pull_back
+from .geometry import _segment_d2, _triangle_d2, cell_diameters, locate, pull_back
 from .particles import splitmix64
 
 __all__ = [
@@ -404,6 +405,21 @@ def _reduce_to_owners(comm, rows, vals, off, n_own, n_glob) -> npt.NDArray[np.fl
     return np.bincount(r - off, weights=v, minlength=n_own)[:n_own]
 
 
+def _facet_squared_distance(msh, facets, points) -> npt.NDArray[np.float64]:
+    """Squared distance from ``points[i]`` to facet ``facets[i]`` (exact for simplex facets)."""
+    gdim = msh.geometry.dim
+    fx = dolfinx.mesh.entities_to_geometry(msh, msh.topology.dim - 1, facets)
+    v = msh.geometry.x[fx][:, :, :gdim]
+    p = np.asarray(points, dtype=np.float64)[:, :gdim]
+    if v.shape[1] == 2:
+        return _segment_d2(p, v[:, 0], v[:, 1])
+    if v.shape[1] == 3:
+        return _triangle_d2(p, v[:, 0], v[:, 1], v[:, 2])
+    p3 = np.zeros((len(p), 3))
+    p3[:, :gdim] = p
+    return dolfinx.geometry.squared_distance(msh, msh.topology.dim - 1, facets, p3)
+
+
 def boundary_dofs(asm) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32],
                                 npt.NDArray[np.int64]]:
     """Owned enrichment functions whose particle lies on a Γ_D facet, per component.
@@ -436,10 +452,35 @@ def boundary_dofs(asm) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32],
         dofs = cd[fi, kj]
         has_x = np.isfinite(xd[dofs, 0])
         fi, dofs = fi[has_x], dofs[has_x]
-        d2 = dolfinx.geometry.squared_distance(msh, fdim, facets[fi].astype(np.int32),
-                                               np.ascontiguousarray(xd[dofs]))
+        d2 = _facet_squared_distance(msh, facets[fi].astype(np.int32), xd[dofs])
         h = cell_diameters(msh, cells)[fi]
         on = d2 < (1e-9 * h) ** 2
+        # coverage: a Γ_D facet with no boundary particle within one spacing of its midpoint
+        # is not held by the nodal conditions (e.g. particles jittered off the boundary)
+        gdim = msh.geometry.dim
+        fx = dolfinx.mesh.entities_to_geometry(msh, fdim, facets.astype(np.int32))
+        mid = msh.geometry.x[fx].mean(axis=1)[:, :gdim]
+        dm = np.full(len(cells), np.inf)
+        if on.any():
+            dd = np.linalg.norm(xd[dofs[on], :gdim] - mid[fi[on]], axis=1)
+            np.minimum.at(dm, fi[on], dd)
+        spacing = np.full(len(cells), np.inf)
+        for e in W.enrichments:
+            ls = e.length_scale(cells)
+            if ls is not None:
+                spacing = np.minimum(spacing, ls)
+        uncovered = int(np.sum(dm > 1.01 * spacing))
+    else:
+        uncovered = 0
+    uncovered = msh.comm.allreduce(uncovered)
+    if uncovered:
+        warnings.warn(
+            f"{uncovered} Dirichlet facets have no particle on Γ_D within one particle spacing: "
+            "the nodal conditions (transformation / singular kernel) hold only at the particles "
+            "on Γ_D. Put particles on the boundary (jitter=0 or Particles.from_points).",
+            RuntimeWarning, stacklevel=3,
+        )
+    if len(cells):
         for cc in range(bs):
             s = on & (comp[fi, cc] > 0)
             np.add.at(mark.array, dofs[s] * bs + cc, 1.0)

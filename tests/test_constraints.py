@@ -246,3 +246,28 @@ def test_elasticity_lagrange_multipliers_and_transformation():
     print("elasticity LM: L2", r_l2, "H1", r_h1, "; transformation H1", r_tr)
     assert r_l2.min() >= 2.9 and r_h1.min() >= 1.9
     assert r_tr[-1] < 1.5
+
+
+def test_nodal_methods_warn_about_uncovered_boundary(recwarn):
+    # a jittered lattice moves particles off Γ_D: the nodal conditions then hold only at the
+    # particles still on it, which the user is told (the lattice itself is covered: no warning)
+    import warnings
+
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(u_exact)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a, L = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx, fem.Constant(msh, 1.0) * v * ufl.dx
+    for jitter, expect in ((0.0, False), (0.3, True)):
+        W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / 8, jitter=jitter), V, order=1, support=1.5)
+        P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cov_",
+                              petsc_options=DIRECT, enrichment_dirichlet="transformation")
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always")
+            _ = P.constraints
+        hit = [w for w in rec if "no particle on Γ_D" in str(w.message)]
+        assert bool(hit) == expect, (jitter, [str(w.message) for w in rec])
