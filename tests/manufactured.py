@@ -144,3 +144,32 @@ def elasticity_forms(msh):
 
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     return V, ue, ufl.inner(sigma(u), eps(v)) * ufl.dx, ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx
+
+
+def run_script(script, nproc: int, out):
+    """Run ``script OUT`` with ``nproc`` MPI ranks (the venv's mpiexec) and load OUT (.npy).
+
+    Used by the serial-vs-parallel tests: each compares the values a script saves in serial
+    with those of a 2-rank run.
+    """
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable)
+    cmd = [str(exe), str(script), str(out)]
+    if nproc > 1:
+        mpiexec = exe.parent / "mpiexec"
+        cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(nproc), *cmd]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    subprocess.run(cmd, cwd=Path(__file__).parent, env=env, check=True, timeout=600)
+    return np.load(out)
+
+
+def assert_same_values(serial, parallel, rtol=1e-10):
+    """The values of a 2-rank run equal the serial ones to ``rtol`` (relative to the largest)."""
+    assert serial.shape == parallel.shape
+    diff = np.abs(serial - parallel).max()
+    print("max serial/parallel difference", diff)
+    assert diff <= rtol * max(1.0, np.abs(serial).max())

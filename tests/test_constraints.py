@@ -11,9 +11,6 @@ Theory asserted here:
   oscillate (error against the exact flux grows) and the condition number grows.
 """
 
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 from mpi4py import MPI
@@ -21,7 +18,17 @@ from petsc4py import PETSc
 
 import numpy as np
 import pytest
-from manufactured import DIRECT, elasticity_forms, grad_el, grad_exact, rates, u_el, u_exact
+from manufactured import (
+    DIRECT,
+    assert_same_values,
+    elasticity_forms,
+    grad_el,
+    grad_exact,
+    rates,
+    run_script,
+    u_el,
+    u_exact,
+)
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -170,24 +177,11 @@ def test_too_rich_multipliers_lose_inf_sup():
         solve(n, 1, "lagrange", dmf.MultiplierSpace(1.0 / n, 0))
 
 
-def _run(nproc, out):
-    exe = Path(sys.executable)
-    cmd = [str(exe), str(HERE / "mpi_constraints.py"), str(out)]
-    if nproc > 1:
-        mpiexec = exe.parent / "mpiexec"
-        cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(nproc), *cmd]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    subprocess.run(cmd, cwd=HERE, env=env, check=True, timeout=600)
-    return np.load(out)
-
-
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
 def test_constrained_methods_two_ranks_equal_serial(tmp_path):
-    s = _run(1, tmp_path / "serial.npy")
-    p = _run(2, tmp_path / "parallel.npy")
-    assert s.shape == p.shape
-    print("max serial/parallel difference", np.abs(s - p).max())
-    assert np.abs(s - p).max() <= 1e-10 * max(1.0, np.abs(s).max())
+    s = run_script(HERE / "mpi_constraints.py", 1, tmp_path / "serial.npy")
+    p = run_script(HERE / "mpi_constraints.py", 2, tmp_path / "parallel.npy")
+    assert_same_values(s, p)
 
 
 def test_singular_kernel_method():

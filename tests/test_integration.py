@@ -29,8 +29,6 @@ Theory (asserted):
   dependent, not the integration).
 """
 
-import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -38,7 +36,15 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from manufactured import DIRECT, elasticity_forms, grad_exact, rates, u_exact
+from manufactured import (
+    DIRECT,
+    assert_same_values,
+    elasticity_forms,
+    grad_exact,
+    rates,
+    run_script,
+    u_exact,
+)
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -280,25 +286,13 @@ def _parallel_values(out):
         np.save(out, np.concatenate(res))
 
 
-def _run(n, out):
-    exe = Path(sys.executable)
-    cmd = [str(exe), str(Path(__file__).resolve()), str(out)]
-    if n > 1:
-        mpiexec = exe.parent / "mpiexec"
-        cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(n), *cmd]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    subprocess.run(cmd, cwd=HERE, env=env, check=True, timeout=600)
-    return np.load(out)
-
-
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
 def test_scni_two_ranks_equal_serial(tmp_path):
     # cell pieces and Voronoi pieces live in owned cells: nothing crosses ranks (measured
     # max difference 1.6e-14 relative on 2 ranks, 2.0e-14 on 3)
-    s = _run(1, tmp_path / "serial.npy")
-    p = _run(2, tmp_path / "parallel.npy")
-    assert s.shape == p.shape
-    assert np.abs(s - p).max() <= 1e-10 * max(1.0, np.abs(s).max())
+    s = run_script(Path(__file__).resolve(), 1, tmp_path / "serial.npy")
+    p = run_script(Path(__file__).resolve(), 2, tmp_path / "parallel.npy")
+    assert_same_values(s, p)
 
 
 if __name__ == "__main__":
