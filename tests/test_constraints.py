@@ -21,6 +21,7 @@ import pytest
 from manufactured import (
     DIRECT,
     assert_same_values,
+    dirichlet_square,
     elasticity_forms,
     grad_el,
     grad_exact,
@@ -46,20 +47,9 @@ def flux_exact(x, nrm):
 
 
 def solve(n, order, method, multipliers=None, support=None, transformation="boundary",
-          exact=None, comm=MPI.COMM_WORLD, singular=False):
-    msh = mesh.create_unit_square(comm, n, n)
-    V = fem.functionspace(msh, ("Lagrange", 1))
-    x = ufl.SpatialCoordinate(msh)
-    u_fn = u_exact if exact is None else exact[0]
-    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4) if exact is None else exact[1](x)
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
-    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
-    msh.topology.create_connectivity(1, 2)
-    facets = mesh.exterior_facet_indices(msh.topology)
-    g = fem.Function(V)
-    g.interpolate(u_fn)
-    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+          singular=False):
+    msh, V, a, L, facets, bc = dirichlet_square(n)
+    u_fn = u_exact
     W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n), V, order=order,
                           support=order + 0.5 if support is None else support,
                           singular_facets=facets if singular else None)

@@ -13,10 +13,18 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from manufactured import DIRECT, elasticity_forms, grad_el, grad_exact, rates, u_el, u_exact
+from manufactured import (
+    DIRECT,
+    dirichlet_square,
+    elasticity_forms,
+    grad_el,
+    grad_exact,
+    rates,
+    u_el,
+    u_exact,
+)
 
 import dolfinx_meshfree as dmf
-import ufl
 from dolfinx import fem, mesh
 
 REFINEMENTS = (8, 16, 32, 48)  # 4 meshes: 3 rates per study
@@ -34,18 +42,7 @@ def _solve(
     cell=mesh.CellType.triangle,
     ramp=False,
 ):
-    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n, cell)
-    V = fem.functionspace(msh, ("Lagrange", 1))
-    x = ufl.SpatialCoordinate(msh)
-    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
-    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
-    msh.topology.create_connectivity(1, 2)
-    facets = mesh.exterior_facet_indices(msh.topology)
-    g = fem.Function(V)
-    g.interpolate(u_exact)
-    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    msh, V, a, L, facets, bc = dirichlet_square(n, cell)
     layer = dmf.boundary_layer(msh, facets, layers)
     W = dmf.MeshfreeSpace(
         dmf.sprinkle(msh, 1.0 / n, jitter=jitter),
