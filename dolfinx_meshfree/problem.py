@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 
 from mpi4py import MPI
@@ -217,12 +218,16 @@ class LinearProblem:
             bs = self._b.duplicate()
             T.multTranspose(self._b, bs)
             y = self._x.duplicate()
+            F = self._mumps_null_pivot_detection()
             self._ksp.solve(bs, y)
+            self._check_null_pivots(F, As, y, bs)
             T.mult(y, self._x)
         elif self.method in _CONSTRAINED:
             self._solve_constrained()
         else:
+            F = self._mumps_null_pivot_detection()
             self._ksp.solve(self._b, self._x)
+            self._check_null_pivots(F, self._A, self._x, self._b)
         reason = self._ksp.getConvergedReason()
         if reason < 0:
             raise RuntimeError(
@@ -276,11 +281,16 @@ class LinearProblem:
         F = self._mumps_null_pivot_detection()
         self._ksp.solve(rhs, y)
         null_pivots = F.getMumpsInfog(28) if F is not None else 0
-        if self._ksp.getConvergedReason() < 0 or null_pivots > 0:
+        res = rhs.duplicate()
+        K.mult(y, res)
+        res.axpy(-1.0, rhs)
+        rel = res.norm() / max(rhs.norm(), 1e-300)
+        bad = self._ksp.getType() == "preonly" and not rel <= 1e-6
+        if self._ksp.getConvergedReason() < 0 or null_pivots > 0 or bad:
             raise RuntimeError(
                 f"The saddle-point system of enrichment_dirichlet={self.method!r} could not be "
                 f"solved (PETSc reason {self._ksp.getConvergedReason()}, {null_pivots} null "
-                "pivots): it is singular when "
+                f"pivots, relative residual {rel:.1e}): it is singular when "
                 "the constraints are linearly dependent on the RK trace — for 'lagrange' the "
                 "multiplier space is too rich for the particles (inf-sup): use a coarser "
                 "MultiplierSpace(spacing=...) (>= 2 particle spacings is stable); for the nodal "
@@ -305,6 +315,38 @@ class LinearProblem:
         F = pc.getFactorMatrix()
         F.setMumpsIcntl(24, 1)
         return F
+
+    def _check_null_pivots(self, F: PETSc.Mat | None, A: PETSc.Mat, x: PETSc.Vec,
+                           b: PETSc.Vec) -> None:
+        """Check a direct solve: MUMPS null pivots (ICNTL 24) and the residual.
+
+        A direct solver returns *something* for a singular matrix (parallel MUMPS does not
+        even report the null pivot). A consistent singular system (residual at round-off:
+        linearly dependent enrichment functions, whose null vectors are the zero function)
+        only warns; an inconsistent one (a part of the body without Dirichlet data under
+        load) raises.
+        """
+        if self._ksp.getType() != "preonly":
+            return  # iterative solvers report through their converged reason
+        nulls = F.getMumpsInfog(28) if F is not None else 0
+        r = b.duplicate()
+        A.mult(x, r)
+        r.axpy(-1.0, b)
+        rel = r.norm() / max(b.norm(), 1e-300)
+        if rel > 1e-6 or not np.isfinite(rel):
+            raise RuntimeError(
+                f"The direct solve failed: relative residual {rel:.1e} ({nulls} null pivots "
+                "reported). The system matrix is singular: typically a part of the domain "
+                "without Dirichlet data (a rigid piece cut off by a crack) or enrichment "
+                "functions without support on any integration point. Check the bcs and the "
+                "enrichments."
+            )
+        if nulls > 0:
+            warnings.warn(
+                f"The system matrix is singular (MUMPS: {nulls} null pivots) but consistent "
+                f"(relative residual {rel:.1e}): linearly dependent functions; the solution "
+                "is one of the equivalent ones.", RuntimeWarning, stacklevel=3,
+            )
 
     def _fill_nodal_values(self) -> None:
         """u^h at every owned particle of the space (the unknowns of the full transformation)."""

@@ -135,3 +135,18 @@ def test_diverged_solver_raises_not_nan(setup):
     )
     with pytest.raises(RuntimeError, match="diverged"):
         prob.solve()
+
+
+def test_singular_system_is_an_error_not_a_silent_solve(setup):
+    # pure RK, no Dirichlet data, load with non-zero mean: the constant is a null vector and
+    # the system is inconsistent; MUMPS's null-pivot detection (ICNTL 24) turns it into an error
+    msh, V = setup
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / 6), V, order=1, support=1.5)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = fem.Constant(msh, 1.0) * v * ufl.dx
+    P = dmf.LinearProblem(a, L, W, petsc_options_prefix="sing_", enrichment_dirichlet="none",
+                          petsc_options={"ksp_type": "preonly", "pc_type": "lu",
+                                         "pc_factor_mat_solver_type": "mumps"})
+    with pytest.raises(RuntimeError, match="singular"):
+        P.solve()
