@@ -459,6 +459,7 @@ class EnrichedAssembler:
                 SF, SE, edofs = self._scalar_tables(c, Xc)
                 if sm:
                     SF, SE = smoothed_tables(self.W, c, SF, SE, sm[0][0][s], sm[0][1][s])
+                ST = self._vci_test_tables(SE, edofs) if self.W.vci else SE
                 fe, en = self._fe_dofs(c), self._enr_dofs(edofs)
                 for kind, P, grp, member in groups:
                     rows = member[c]
@@ -467,19 +468,84 @@ class EnrichedAssembler:
                     if not rows.all():
                         r = np.flatnonzero(rows)
                         cc, Xr, wr = c[r], (Xc if Xc.ndim == 2 else Xc[r]), wq[r]
-                        sf, se, blk = SF[r], SE[r], {"fe": fe[r], "en": en[r]}
+                        sf, se, st = SF[r], SE[r], ST[r]
+                        blk = {"fe": fe[r], "en": en[r]}
                     else:
-                        cc, Xr, wr, sf, se = c, Xc, wq, SF, SE
+                        cc, Xr, wr, sf, se, st = c, Xc, wq, SF, SE, ST
                         blk = {"fe": fe, "en": en}
-                    if kind == "a":
+                    if kind == "a":  # st: the enrichment test functions (VCI-corrected)
                         D = self._operator(P, grp, cc, Xr) * wr[:, :, None, None]
                         blk["FE"] = self._blocked_matrix(sf, D, se)
-                        blk["EF"] = self._blocked_matrix(se, D, sf)
-                        blk["EE"] = self._blocked_matrix(se, D, se)
+                        blk["EF"] = self._blocked_matrix(st, D, sf)
+                        blk["EE"] = self._blocked_matrix(st, D, se)
                     else:
                         lv = self._operator(P, grp, cc, Xr) * wr[:, :, None]
-                        blk["bE"] = self._blocked_vector(se, lv)
+                        blk["bE"] = self._blocked_vector(st, lv)
                     yield blk
+
+    # -- variationally consistent integration (linear VCI) -----------------------------------
+    def _vci_test_tables(self, SE, edofs):
+        r"""Test tables with the corrected gradients :math:`\nabla\psi_I + \xi_I\psi_I`."""
+        xi = self._vci_xi()
+        X = np.where((edofs >= 0)[..., None], xi[np.maximum(edofs, 0)], 0.0)  # (nc, k, gdim)
+        ST = SE.copy()
+        ST[:, :, 1:, :] += np.swapaxes(X, 1, 2)[:, None, :, :] * SE[:, :, :1, :]
+        return ST
+
+    def _vci_xi(self) -> npt.NDArray[np.float64]:
+        r"""Linear VCI corrections :math:`\xi_I = (B_I - G_I) / M_I` (local, owned and ghost).
+
+        :math:`G_I = \sum_q w_q \nabla\psi_I`, :math:`M_I = \sum_q w_q \psi_I` with the cell
+        rules, :math:`B_I = \sum_b w_b \psi_I n` over the exterior facets with the facet
+        rule of the weak form's boundary terms; summed over ranks.
+        """
+        if getattr(self, "_vci_cache", None) is not None:
+            return self._vci_cache
+        W, msh = self.W, self.V.mesh
+        gdim, tdim = msh.geometry.dim, msh.topology.dim
+        im = W.im_enr
+        n_loc = im.size_local + im.num_ghosts
+        vec = dolfinx.la.vector(im, 2 * gdim + 1)
+        acc = np.zeros((n_loc, 2 * gdim + 1))  # [G, B, M]
+
+        def add(dofs, vals):
+            ok = dofs >= 0
+            np.add.at(acc, dofs[ok], vals[ok])
+
+        for cb, X, w in W.quadrature_batches(W.cells):
+            for s in _chunks(len(cb), X.shape[-2] * 400):
+                c = cb[s]
+                Xc = X if X.ndim == 2 else X[s]
+                wc = w[None, :] if w.ndim == 1 else w[s]
+                wq = wc * cell_geometry(msh, c, Xc)[2]
+                t = W.tabulate(c, Xc)
+                g = np.einsum("cq,cqkd->ckd", wq, t.dpsi)
+                m = np.einsum("cq,cqk->ck", wq, t.psi)
+                add(t.dofs, np.concatenate([g, np.zeros_like(g), m[..., None]], axis=2))
+        msh.topology.create_connectivity(tdim - 1, tdim)
+        ext = dolfinx.mesh.exterior_facet_indices(msh.topology)
+        dom = fem.compute_integration_domains(
+            fem.IntegralType.exterior_facet, msh.topology, ext).reshape(-1, 2)
+        enriched = np.zeros(msh.topology.index_map(tdim).size_local, dtype=bool)
+        enriched[W.cells] = True
+        dom = dom[enriched[dom[:, 0]]]
+        for s in _chunks(len(dom), 4000):
+            c, f = dom[s, 0].astype(np.int32), dom[s, 1].astype(np.int32)
+            _fr, X, _x, wq, n = self._facet_points(c, f)
+            t = W.tabulate(c, X)
+            b = np.einsum("cq,cqk,cqd->ckd", wq, t.psi, n[..., :gdim])
+            add(t.dofs, np.concatenate([np.zeros_like(b), b, np.zeros((*b.shape[:2], 1))],
+                                       axis=2))
+        vec.array[:] = acc.ravel()
+        vec.scatter_reverse(dolfinx.la.InsertMode.add)
+        vec.scatter_forward()
+        tot = vec.array.reshape(n_loc, 2 * gdim + 1)
+        M = tot[:, -1]
+        if np.any(np.abs(M) <= 1e-14 * np.abs(M).max(initial=1.0)):
+            raise ValueError("VCI: an enrichment function has (almost) zero integral; the "
+                             "correction ξ_I = (B_I - G_I) / M_I is undefined. Use vci=False.")
+        self._vci_cache = (tot[:, gdim : 2 * gdim] - tot[:, :gdim]) / M[:, None]
+        return self._vci_cache
 
     def _operator(self, P, grp, cells, X):
         """D (or l) at reference points: shared points directly, per-cell points interpolated.

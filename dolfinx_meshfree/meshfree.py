@@ -101,6 +101,8 @@ class MeshfreeSpace(EnrichedSpace):
             they vanish on Γ_D and the plain weak form (``enrichment_dirichlet="none"``) is
             consistent; the price is the reproduction of quadratics in the ramp cells (linear
             fields stay exact). Needs an FE layer.
+        vci: Linear variationally consistent integration of the Gauss rule (see
+            :class:`~dolfinx_meshfree.EnrichedSpace`): linear patch test exact with any rule.
 
     The FE dofs outside the layer are fixed to zero by the space (``fe_constraints``), so Dirichlet
     data are given exactly as in dolfinx, with ``fem.dirichletbc`` on the layer's boundary dofs.
@@ -120,6 +122,7 @@ class MeshfreeSpace(EnrichedSpace):
         singular_facets: npt.NDArray[np.int32] | None = None,
         singular_power: float = 2.0,
         ramp_facets: npt.NDArray[np.int32] | None = None,
+        vci: bool = False,
     ):
         im = V.dofmap.index_map
         nloc = im.size_local + im.num_ghosts
@@ -148,7 +151,7 @@ class MeshfreeSpace(EnrichedSpace):
                           fe_nodes=self.layer_nodes, integration=integration,
                           smoothing=smoothing, singular_facets=singular_facets,
                           singular_power=singular_power, ramp_facets=ramp_facets)
-        super().__init__(V, [rk], quadrature=quadrature, remove_null_space=False)
+        super().__init__(V, [rk], quadrature=quadrature, remove_null_space=False, vci=vci)
         bs = V.dofmap.index_map_bs
         zero = np.zeros(bs) if bs > 1 else 0.0
         self._constraint = fem.dirichletbc(zero, self._fixed, V)

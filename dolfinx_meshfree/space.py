@@ -28,6 +28,13 @@ class EnrichedSpace:
             enrichments.
         remove_null_space: Fix one enrichment dof per closed-form null vector (see
             :mod:`dolfinx_meshfree.nullspace`).
+        vci: Variationally consistent integration (linear VCI, Chen, Hillman & Rüter 2013):
+            the gradients of the enrichment *test* functions are corrected,
+            :math:`\hat\nabla\psi_I = \nabla\psi_I + \xi_I\psi_I`, with :math:`\xi_I` such
+            that the quadrature meets the integration constraint
+            :math:`\sum_q w_q \hat\nabla\psi_I(x_q) = \int_{\partial\Omega}\psi_I n` (the
+            weak form's own facet rule): the linear patch test then passes with any Gauss
+            rule. The matrix becomes non-symmetric (Petrov–Galerkin). Gauss rules only.
 
     Attributes:
         layout: Monolithic numbering ``[FE owned, E owned | ghosts]`` per rank.
@@ -41,6 +48,7 @@ class EnrichedSpace:
         enrichments: Sequence[Enrichment],
         quadrature: QuadratureRule | None = None,
         remove_null_space: bool = True,
+        vci: bool = False,
     ):
         if len(enrichments) == 0:
             raise ValueError("EnrichedSpace needs at least one enrichment.")
@@ -70,6 +78,22 @@ class EnrichedSpace:
             quadrature = max(rules, key=lambda r: len(r.weights))
         self.quadrature = quadrature
         self.null_space = self._null_space() if remove_null_space else None
+        self.vci = bool(vci)
+        if self.vci and not all(getattr(e, "fe_nodes", None) is not None
+                                for e in self.enrichments):
+            raise ValueError(
+                "vci=True is for meshfree regions (MeshfreeSpace: the RK functions carry the "
+                "field). Hierarchical enrichments Φ - I_hΦ of a full FE space have nearly zero "
+                "integrals, and the correction ξ_I = (B_I - G_I) / ∫ψ_I blows up (measured: "
+                "H1 rate -0.46); use the default quadrature there."
+            )
+        if self.vci and any(getattr(e, "integration", "gauss") != "gauss"
+                            for e in self.enrichments):
+            raise ValueError(
+                "vci=True corrects Gauss quadrature; SCNI already meets the integration "
+                "constraint and direct nodal integration is unstable with or without it: use "
+                "integration='gauss' with vci=True."
+            )
 
     def fe_constraints(self) -> list[fem.DirichletBC]:
         """FE dofs the space fixes (none here; see :class:`MeshfreeSpace`)."""

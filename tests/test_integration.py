@@ -295,5 +295,45 @@ def test_scni_two_ranks_equal_serial(tmp_path):
     assert_same_values(s, p)
 
 
+def test_vci_restores_h1_convergence_of_a_cheap_rule():
+    # linear VCI (corrected test gradients, Chen, Hillman & Rüter 2013) with 3 Gauss points per
+    # triangle, linear RK, jitter 0.2: measured H1 rates 1.08, 1.01 (without: 0.78, 0.20; the
+    # error stalls); the L2 error is not improved (the load term keeps its quadrature error:
+    # measured L2 rates 1.96, 0.60 with VCI)
+    rule = dmf.gauss("triangle", 2)
+    e = {False: [], True: []}
+    for vci in (False, True):
+        for n in (8, 16, 32):
+            msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+            V = fem.functionspace(msh, ("Lagrange", 1))
+            x = ufl.SpatialCoordinate(msh)
+            ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+            u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+            msh.topology.create_connectivity(1, 2)
+            facets = mesh.exterior_facet_indices(msh.topology)
+            g = fem.Function(V)
+            g.interpolate(u_exact)
+            bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+            W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n, jitter=0.2), V, order=1,
+                                  support=1.5, quadrature=rule, vci=vci)
+            P = dmf.LinearProblem(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx,
+                                  -ufl.div(ufl.grad(ue)) * v * ufl.dx, W, bcs=[bc],
+                                  petsc_options_prefix="vci_", petsc_options=DIRECT,
+                                  dirichlet_values=[u_exact])
+            e[vci].append(dmf.error_norms(P.solve(), u_exact, grad_exact))
+    r0, r1 = rates(e[False], "H1_semi"), rates(e[True], "H1_semi")
+    print("3-point rule H1 rates without / with VCI:", r0, r1)
+    assert r1.min() >= 0.9 and r0[-1] < 0.5
+    assert e[True][-1]["H1_semi"] < 0.5 * e[False][-1]["H1_semi"]
+
+
+def test_vci_rejects_hierarchical_enrichment():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    rk = dmf.RKEnrichment(dmf.sprinkle(msh, 0.25), order=1, support=1.5)
+    with pytest.raises(ValueError, match="meshfree regions"):
+        dmf.EnrichedSpace(V, [rk], vci=True)
+
+
 if __name__ == "__main__":
     _parallel_values(sys.argv[1])

@@ -10,6 +10,8 @@ weak form is consistent for linear fields:
   flux form of the FE layer, and Lagrange multipliers whose space holds the exact flux
   (constants per side: P0 multipliers split by face direction), and the ramp coupling of an
   FE layer (eq. 75: the RK functions vanish on Γ_D, so the plain weak form is consistent).
+* Gauss with linear VCI (``vci=True``: test gradients corrected so the quadrature meets the
+  integration constraint) passes too, even with 3 points per triangle.
 * Known failures, shown failing: Gauss quadrature of RK functions (not polynomial; the error
   falls with the rule, measured 4.6e-2 with 3 points, 6e-4 with the default 96), direct nodal
   integration (no integration constraint, O(1)), the plain weak form of an FE layer (boundary
@@ -52,6 +54,8 @@ SCHEMES = {  # name: MeshfreeSpace options
     "scni-cell": {"integration": "scni", "smoothing": "cell"},
     "scni-voronoi": {"integration": "scni", "smoothing": "voronoi"},
     "nodal": {"integration": "nodal"},
+    "gauss-vci": {"vci": True},
+    "gauss3-vci": {"quadrature": dmf.gauss("triangle", 2), "vci": True},
 }
 
 
@@ -95,7 +99,7 @@ METHODS = [  # (method, FE layers)
 ]
 EXACT = {(m, la, s) for m, la in [("nitsche", 0), ("nitsche", 1), ("flux", 1), ("lagrange", 0),
                                   ("ramp", 1)]
-         for s in ("scni-cell", "scni-voronoi")}
+         for s in ("scni-cell", "scni-voronoi", "gauss-vci", "gauss3-vci")}
 # measured relative H1 errors of the failing pairs (n = 6), lower bounds with a margin of ~10:
 # every failing pair is > 5e-6; on jittered clouds the 3-point Gauss rule is > 3e-2 and direct
 # nodal integration > 0.17 (the nodal methods use the unjittered lattice, where coarse Gauss
