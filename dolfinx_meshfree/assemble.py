@@ -32,6 +32,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
@@ -459,7 +460,9 @@ class EnrichedAssembler:
                 SF, SE, edofs = self._scalar_tables(c, Xc)
                 if sm:
                     SF, SE = smoothed_tables(self.W, c, SF, SE, sm[0][0][s], sm[0][1][s])
-                ST = self._vci_test_tables(SE, edofs) if self.W.vci else SE
+                ST = (self._vci_test_tables(SE, edofs, cell_geometry(self.V.mesh, c, Xc)[0]
+                                            [..., : self.V.mesh.geometry.dim])
+                      if self.W.vci else SE)
                 fe, en = self._fe_dofs(c), self._enr_dofs(edofs)
                 for kind, P, grp, member in groups:
                     rows = member[c]
@@ -483,21 +486,49 @@ class EnrichedAssembler:
                         blk["bE"] = self._blocked_vector(st, lv)
                     yield blk
 
-    # -- variationally consistent integration (linear VCI) -----------------------------------
-    def _vci_test_tables(self, SE, edofs):
-        r"""Test tables with the corrected gradients :math:`\nabla\psi_I + \xi_I\psi_I`."""
-        xi = self._vci_xi()
-        X = np.where((edofs >= 0)[..., None], xi[np.maximum(edofs, 0)], 0.0)  # (nc, k, gdim)
+    # -- variationally consistent integration (VCI) -------------------------------------------
+    def _vci_basis(self, x, xp):
+        """Correction basis q_k((x - x_I)/L) (1, then the shifted linears for order 2).
+
+        ``x`` (..., gdim) points, ``xp`` (..., gdim) particle positions (broadcast).
+        Returns (..., m) values and (..., m, gdim) gradients.
+        """
+        gdim = x.shape[-1]
+        L = self._vci_scale
+        y = (x - xp) / L
+        ones = np.ones((*y.shape[:-1], 1))
+        if self._vci_order < 2:
+            return ones, np.zeros((*y.shape[:-1], 1, gdim))
+        q = np.concatenate([ones, y], axis=-1)
+        dq = np.zeros((*y.shape[:-1], 1 + gdim, gdim))
+        dq[..., 1 + np.arange(gdim), np.arange(gdim)] = 1.0 / L
+        return q, dq
+
+    def _vci_test_tables(self, SE, edofs, x):
+        r"""Test tables with the VCI-corrected gradients (see :meth:`_vci_xi`).
+
+        ``x``: the physical quadrature points (nc, nq, gdim).
+        """
+        xi, xd = self._vci_xi()
+        ok = edofs >= 0
+        e = np.maximum(edofs, 0)
+        q, _ = self._vci_basis(x[:, :, None, :], xd[e][:, None, :, :])  # (nc, nq, k, m)
+        corr = np.einsum("cqkm,ckmd->cqkd", q, np.where(ok[..., None, None], xi[e], 0.0))
         ST = SE.copy()
-        ST[:, :, 1:, :] += np.swapaxes(X, 1, 2)[:, None, :, :] * SE[:, :, :1, :]
+        ST[:, :, 1:, :] += np.swapaxes(corr, 2, 3) * SE[:, :, :1, :]
         return ST
 
-    def _vci_xi(self) -> npt.NDArray[np.float64]:
-        r"""Linear VCI corrections :math:`\xi_I = (B_I - G_I) / M_I` (local, owned and ghost).
+    def _vci_xi(self):
+        r"""VCI corrections :math:`\xi_I` (local owned and ghost functions) and positions.
 
-        :math:`G_I = \sum_q w_q \nabla\psi_I`, :math:`M_I = \sum_q w_q \psi_I` with the cell
-        rules, :math:`B_I = \sum_b w_b \psi_I n` over the exterior facets with the facet
-        rule of the weak form's boundary terms; summed over ranks.
+        Chen, Hillman & Rüter (2013): the test gradients become
+        :math:`\hat\nabla\psi_I = \nabla\psi_I + \psi_I\sum_k\xi_{Ik} q_k` with q the
+        monomials up to degree n-1 (n the RK order, at most 2), chosen so that the quadrature
+        meets the integration constraints of n-th order exactness,
+        :math:`\sum_q w_q(\hat\nabla\psi_I q_l + \psi_I\nabla q_l) =
+        \sum_b w_b\psi_I q_l n` for every l (cell rules inside, the weak form's facet rule on
+        the exterior facets): :math:`\xi_I M_I = B_I - G_I` with
+        :math:`M_{I,kl} = \sum_q w_q \psi_I q_k q_l`. Sums are over ranks.
         """
         if getattr(self, "_vci_cache", None) is not None:
             return self._vci_cache
@@ -505,11 +536,22 @@ class EnrichedAssembler:
         gdim, tdim = msh.geometry.dim, msh.topology.dim
         im = W.im_enr
         n_loc = im.size_local + im.num_ghosts
-        vec = dolfinx.la.vector(im, 2 * gdim + 1)
-        acc = np.zeros((n_loc, 2 * gdim + 1))  # [G, B, M]
+        xd = np.zeros((n_loc, gdim))
+        for e, lmap in zip(W.enrichments, W._enr_maps):
+            xe = e.dof_coordinates()
+            if xe is not None:
+                xd[lmap] = xe[:, :gdim]
+        self._vci_order = min(2, max(int(getattr(e, "order", 1)) for e in W.enrichments))
+        h = cell_diameters(msh, W.cells).max(initial=0.0) if len(W.cells) else 0.0
+        self._vci_scale = max(msh.comm.allreduce(h, op=MPI.MAX), 1e-300)  # same on all ranks
+        m = 1 if self._vci_order < 2 else 1 + gdim
+        width = m * m + 2 * m * gdim  # [M (m, m), G (m, gdim), B (m, gdim)]
+        acc = np.zeros((n_loc, width))
 
-        def add(dofs, vals):
+        def add(dofs, Mv, Gv, Bv):
             ok = dofs >= 0
+            vals = np.concatenate([Mv.reshape(*Mv.shape[:2], -1), Gv.reshape(*Gv.shape[:2], -1),
+                                   Bv.reshape(*Bv.shape[:2], -1)], axis=2)
             np.add.at(acc, dofs[ok], vals[ok])
 
         for cb, X, w in W.quadrature_batches(W.cells):
@@ -517,11 +559,16 @@ class EnrichedAssembler:
                 c = cb[s]
                 Xc = X if X.ndim == 2 else X[s]
                 wc = w[None, :] if w.ndim == 1 else w[s]
-                wq = wc * cell_geometry(msh, c, Xc)[2]
+                x, _, detJ = cell_geometry(msh, c, Xc)[:3]
+                wq = wc * detJ
                 t = W.tabulate(c, Xc)
-                g = np.einsum("cq,cqkd->ckd", wq, t.dpsi)
-                m = np.einsum("cq,cqk->ck", wq, t.psi)
-                add(t.dofs, np.concatenate([g, np.zeros_like(g), m[..., None]], axis=2))
+                e = np.maximum(t.dofs, 0)
+                q, dq = self._vci_basis(x[:, :, None, :gdim], xd[e][:, None, :, :])
+                wp = wq[:, :, None] * t.psi  # (nc, nq, k)
+                Mv = np.einsum("cqk,cqkl,cqkm->cklm", wp, q, q)
+                Gv = (np.einsum("cq,cqkd,cqkl->ckld", wq, t.dpsi, q)
+                      + np.einsum("cqk,cqkld->ckld", wp, dq))
+                add(t.dofs, Mv, Gv, np.zeros_like(Gv))
         msh.topology.create_connectivity(tdim - 1, tdim)
         ext = dolfinx.mesh.exterior_facet_indices(msh.topology)
         dom = fem.compute_integration_domains(
@@ -531,20 +578,27 @@ class EnrichedAssembler:
         dom = dom[enriched[dom[:, 0]]]
         for s in _chunks(len(dom), 4000):
             c, f = dom[s, 0].astype(np.int32), dom[s, 1].astype(np.int32)
-            _fr, X, _x, wq, n = self._facet_points(c, f)
+            _fr, X, x, wq, n = self._facet_points(c, f)
             t = W.tabulate(c, X)
-            b = np.einsum("cq,cqk,cqd->ckd", wq, t.psi, n[..., :gdim])
-            add(t.dofs, np.concatenate([np.zeros_like(b), b, np.zeros((*b.shape[:2], 1))],
-                                       axis=2))
+            e = np.maximum(t.dofs, 0)
+            q, _ = self._vci_basis(x[:, :, None, :gdim], xd[e][:, None, :, :])
+            Bv = np.einsum("cq,cqk,cqkl,cqd->ckld", wq, t.psi, q, n[..., :gdim])
+            nc, k = t.dofs.shape
+            add(t.dofs, np.zeros((nc, k, m, m)), np.zeros_like(Bv), Bv)
+        vec = dolfinx.la.vector(im, width)
         vec.array[:] = acc.ravel()
         vec.scatter_reverse(dolfinx.la.InsertMode.add)
         vec.scatter_forward()
-        tot = vec.array.reshape(n_loc, 2 * gdim + 1)
-        M = tot[:, -1]
-        if np.any(np.abs(M) <= 1e-14 * np.abs(M).max(initial=1.0)):
+        tot = vec.array.reshape(n_loc, width)
+        M = tot[:, : m * m].reshape(n_loc, m, m)
+        G = tot[:, m * m : m * m + m * gdim].reshape(n_loc, m, gdim)
+        B = tot[:, m * m + m * gdim :].reshape(n_loc, m, gdim)
+        d = np.abs(M[:, 0, 0])
+        if np.any(d <= 1e-12 * d.max(initial=1.0)):
             raise ValueError("VCI: an enrichment function has (almost) zero integral; the "
-                             "correction ξ_I = (B_I - G_I) / M_I is undefined. Use vci=False.")
-        self._vci_cache = (tot[:, gdim : 2 * gdim] - tot[:, :gdim]) / M[:, None]
+                             "correction is undefined. Use vci=False.")
+        xi = np.linalg.solve(M, B - G)  # (n_loc, m, gdim): ξ_I M_I = B_I - G_I (M symmetric)
+        self._vci_cache = (xi, xd)
         return self._vci_cache
 
     def _operator(self, P, grp, cells, X):

@@ -28,13 +28,14 @@ class EnrichedSpace:
             enrichments.
         remove_null_space: Fix one enrichment dof per closed-form null vector (see
             :mod:`dolfinx_meshfree.nullspace`).
-        vci: Variationally consistent integration (linear VCI, Chen, Hillman & Rüter 2013):
-            the gradients of the enrichment *test* functions are corrected,
-            :math:`\hat\nabla\psi_I = \nabla\psi_I + \xi_I\psi_I`, with :math:`\xi_I` such
-            that the quadrature meets the integration constraint
-            :math:`\sum_q w_q \hat\nabla\psi_I(x_q) = \int_{\partial\Omega}\psi_I n` (the
-            weak form's own facet rule): the linear patch test then passes with any Gauss
-            rule. The matrix becomes non-symmetric (Petrov–Galerkin). Gauss rules only.
+        vci: Variationally consistent integration (Chen, Hillman & Rüter 2013) of the RK
+            order n (at most 2): the gradients of the enrichment *test* functions are
+            corrected, :math:`\hat\nabla\psi_I = \nabla\psi_I + \psi_I\sum_k \xi_{Ik} q_k`
+            (q: 1, and the shifted linears for n = 2), with :math:`\xi_I` such that the
+            quadrature meets the integration constraints of n-th order exactness
+            (:meth:`EnrichedAssembler._vci_xi`, the boundary part with the weak form's own
+            facet rule): the patch test of order n then passes with any Gauss rule. The
+            matrix becomes non-symmetric (Petrov–Galerkin). Gauss rules only.
 
     Attributes:
         layout: Monolithic numbering ``[FE owned, E owned | ghosts]`` per rank.

@@ -10,8 +10,9 @@ weak form is consistent for linear fields:
   flux form of the FE layer, and Lagrange multipliers whose space holds the exact flux
   (constants per side: P0 multipliers split by face direction), and the ramp coupling of an
   FE layer (eq. 75: the RK functions vanish on Γ_D, so the plain weak form is consistent).
-* Gauss with linear VCI (``vci=True``: test gradients corrected so the quadrature meets the
-  integration constraint) passes too, even with 3 points per triangle.
+* Gauss with VCI (``vci=True``: test gradients corrected so the quadrature meets the
+  integration constraints) passes too, even with 3 points per triangle; with quadratic RK the
+  correction is quadratic and the quadratic patch passes as well.
 * Known failures, shown failing: Gauss quadrature of RK functions (not polynomial; the error
   falls with the rule, measured 4.6e-2 with 3 points, 6e-4 with the default 96), direct nodal
   integration (no integration constraint, O(1)), the plain weak form of an FE layer (boundary
@@ -128,13 +129,19 @@ def test_penalty_patch_error_vanishes_only_as_alpha_grows():
     assert e[0] > 10 * e[1] > 100 * e[2] > 1e-8
 
 
-@pytest.mark.parametrize("scheme", ["gauss", "scni-cell", "scni-voronoi"])
+@pytest.mark.parametrize("scheme", ["gauss", "gauss3", "scni-cell", "scni-voronoi", "gauss-vci",
+                                    "gauss3-vci"])
 def test_quadratic_patch(scheme):
     # quadratic RK reproduces the quadratic; SCNI is exact for linears only (measured H1 1.2e-2
-    # cell, 3.7e-3 Voronoi), Gauss leaves its integration error (1.6e-5)
+    # cell, 3.7e-3 Voronoi), Gauss leaves its integration error (1.6e-5 default, 1.0e-2 with 3
+    # points); quadratic VCI (vci=True with order 2: corrections by 1, x, y) meets the
+    # integration constraints of quadratic exactness: exact (measured 1.0e-14, 1.6e-14 with 3
+    # points)
     l2, h1 = patch("nitsche", 0, scheme, order=2, exact="quadratic")
     print(f"quadratic patch {scheme}: L2 {l2:.2e} H1 {h1:.2e}")
-    if scheme.startswith("scni"):
+    if scheme.endswith("vci"):
+        assert l2 < 1e-10 and h1 < 1e-10
+    elif scheme.startswith("scni") or scheme == "gauss3":
         assert h1 > 1e-3
     else:
         assert 1e-7 < h1 < 1e-3
