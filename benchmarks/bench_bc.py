@@ -24,7 +24,8 @@ the RK functions carry the solution and the boundary condition enters through
    coupling (eq. 75), pure RK +
    Nitsche, pure RK + penalty (the best α of study 1), pure RK + Lagrange multipliers (P1 hats
    on a lattice of 2 spacings), the transformation method, the boundary singular kernel, pure
-   RK + Nitsche with SCNI (cell smoothing), and plain dolfinx P1 and P2
+   RK + Nitsche with SCNI (cell smoothing), pure RK + Nitsche with a 6-point Gauss rule and VCI
+   (``vci=True``), and plain dolfinx P1 and P2
    (``dolfinx.fem.petsc.LinearProblem``, same forms and bc) as references, n = 8, 16, 32, 48.
    Every form/Expression is JIT-compiled by a warm-up on a 4 x 4 mesh first; each case is the
    best of ``REPEAT`` runs. Both wall time (``time.perf_counter``, plotted) and CPU time of the
@@ -92,6 +93,7 @@ METHODS = [  # (label, FE layers, enrichment_dirichlet, MeshfreeSpace options)
     ("RK+transformation", 0, "transformation", {}),
     ("RK+singular kernel", 0, "singular_kernel", {"singular": True}),
     ("RK+nitsche SCNI", 0, "nitsche", {"integration": "scni"}),
+    ("RK+nitsche VCI, 6 pts", 0, "nitsche", {"vci": True, "quadrature": ("gauss", 4)}),
     ("RK+nitsche SCNI voronoi", 0, "nitsche", {"integration": "scni", "smoothing": "voronoi"}),
 ]
 LM_SPACINGS = [4.0, 3.0, 2.0, 1.5, 1.25, 1.1, 1.0, 0.75, 0.5]
@@ -132,6 +134,8 @@ def meshfree(p: Poisson, layers: int, method: str, order: int = ORDER, support: 
         space["singular_facets"] = p.facets
     if space.pop("ramp", False):
         space["ramp_facets"] = p.facets
+    if isinstance(space.get("quadrature"), tuple):  # ("gauss", degree) on this mesh's cells
+        space["quadrature"] = dmf.gauss(p.msh.topology.cell_name(), space["quadrature"][1])
     if method == "lagrange" and "multipliers" not in kw:
         kw["multipliers"] = dmf.MultiplierSpace(2.0 / p.n, 1)
     W = dmf.MeshfreeSpace(particles, p.V, fe_layer=dmf.boundary_layer(p.msh, p.facets, layers),
