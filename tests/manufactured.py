@@ -20,24 +20,29 @@ def grad_exact(x):
     return np.array([0.7 * e * np.sin(2.3 * x[1] + 0.4), 2.3 * e * np.cos(2.3 * x[1] + 0.4)])
 
 
-def dirichlet_square(n, cell=mesh.CellType.triangle, comm=MPI.COMM_WORLD, fn=None):
-    """-Δu = f on the unit square, u = g on the whole boundary (the meshfree-region tests).
+def dirichlet_square(n, cell=mesh.CellType.triangle, comm=MPI.COMM_WORLD, elasticity=False):
+    """A manufactured problem on the unit square with u = g on the whole boundary.
+
+    Poisson -Δu = f with u = :func:`u_exact` (P1), or with ``elasticity`` the vector P1
+    problem of :func:`elasticity_forms` with u = :func:`u_el`.
 
     Returns:
-        (msh, V, a, L, facets, bc) with P1 ``V``, the exterior facets and the bc of ``fn``
-        (default :func:`u_exact`, with f = -Δ u_exact).
+        (msh, V, a, L, facets, bc): the exterior facets and the bc of the exact solution.
     """
     msh = mesh.create_unit_square(comm, n, n, cell)
-    V = fem.functionspace(msh, ("Lagrange", 1))
-    x = ufl.SpatialCoordinate(msh)
-    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
-    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
+    if elasticity:
+        V, _, a, L = elasticity_forms(msh)
+    else:
+        V = fem.functionspace(msh, ("Lagrange", 1))
+        x = ufl.SpatialCoordinate(msh)
+        ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+        u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+        a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+        L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
     msh.topology.create_connectivity(1, 2)
     facets = mesh.exterior_facet_indices(msh.topology)
     g = fem.Function(V)
-    g.interpolate(u_exact if fn is None else fn)
+    g.interpolate(u_el if elasticity else u_exact)
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
     return msh, V, a, L, facets, bc
 

@@ -22,7 +22,6 @@ from manufactured import (
     DIRECT,
     assert_same_values,
     dirichlet_square,
-    elasticity_forms,
     grad_el,
     grad_exact,
     rates,
@@ -202,13 +201,7 @@ def test_singular_kernel_method():
 
 
 def _elasticity(n, order, method, multipliers=None):
-    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
-    V, _, a, L = elasticity_forms(msh)
-    msh.topology.create_connectivity(1, 2)
-    facets = mesh.exterior_facet_indices(msh.topology)
-    g = fem.Function(V)
-    g.interpolate(u_el)
-    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    msh, V, a, L, _, bc = dirichlet_square(n, elasticity=True)
     W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n), V, order=order, support=order + 0.5)
     P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cel_", petsc_options=DIRECT,
                           dirichlet_values=[u_el], enrichment_dirichlet=method,

@@ -39,6 +39,7 @@ import pytest
 from manufactured import (
     DIRECT,
     assert_same_values,
+    dirichlet_square,
     elasticity_forms,
     grad_exact,
     rates,
@@ -304,22 +305,11 @@ def test_vci_restores_h1_convergence_of_a_cheap_rule():
     e = {False: [], True: []}
     for vci in (False, True):
         for n in (8, 16, 32):
-            msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
-            V = fem.functionspace(msh, ("Lagrange", 1))
-            x = ufl.SpatialCoordinate(msh)
-            ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
-            u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-            msh.topology.create_connectivity(1, 2)
-            facets = mesh.exterior_facet_indices(msh.topology)
-            g = fem.Function(V)
-            g.interpolate(u_exact)
-            bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+            msh, V, a, L, _, bc = dirichlet_square(n)
             W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n, jitter=0.2), V, order=1,
                                   support=1.5, quadrature=rule, vci=vci)
-            P = dmf.LinearProblem(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx,
-                                  -ufl.div(ufl.grad(ue)) * v * ufl.dx, W, bcs=[bc],
-                                  petsc_options_prefix="vci_", petsc_options=DIRECT,
-                                  dirichlet_values=[u_exact])
+            P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="vci_",
+                                  petsc_options=DIRECT, dirichlet_values=[u_exact])
             e[vci].append(dmf.error_norms(P.solve(), u_exact, grad_exact))
     r0, r1 = rates(e[False], "H1_semi"), rates(e[True], "H1_semi")
     print("3-point rule H1 rates without / with VCI:", r0, r1)

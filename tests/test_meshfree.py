@@ -9,14 +9,12 @@ weak form the quadratic RK is capped near H1 rate 1 (the RK part does not vanish
 layer nodes on Gamma_D).
 """
 
-from mpi4py import MPI
 
 import numpy as np
 import pytest
 from manufactured import (
     DIRECT,
     dirichlet_square,
-    elasticity_forms,
     grad_el,
     grad_exact,
     rates,
@@ -183,13 +181,7 @@ def test_direct_nodal_integration_does_not_converge():
 
 
 def _elasticity(n, layers, order):
-    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
-    V, _, a, L = elasticity_forms(msh)
-    msh.topology.create_connectivity(1, 2)
-    facets = mesh.exterior_facet_indices(msh.topology)
-    g = fem.Function(V)
-    g.interpolate(u_el)
-    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    msh, V, a, L, facets, bc = dirichlet_square(n, elasticity=True)
     W = dmf.MeshfreeSpace(
         dmf.sprinkle(msh, 1 / n),
         V,
