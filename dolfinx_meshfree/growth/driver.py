@@ -140,6 +140,15 @@ class CrackGrowth:
     def _key(self, cracks: list[Crack]) -> tuple:
         return tuple(c.points.tobytes() for c in cracks)
 
+    def _enrichments(self, cracks: list[Crack]) -> list:
+        """The enrichments of one step: Heaviside on every crack, the tip functions at its tips."""
+        enr = []
+        for c in cracks:
+            enr.append(Heaviside(c))
+            if c.tips(self.msh):
+                enr.append(CrackTip(c, radius=self.tip_radius))
+        return enr
+
     def solve(self, cracks: list[Crack] | None = None) -> tuple:
         """Solve on ``cracks`` (default: the current ones) and compute every tip's SIFs.
 
@@ -154,12 +163,7 @@ class CrackGrowth:
         if self._cache is not None and self._cache[0] == key:
             return self._cache[1]
         t0 = time.perf_counter()
-        enr = []
-        for c in cracks:
-            enr.append(Heaviside(c))
-            if c.tips(self.msh):
-                enr.append(CrackTip(c, radius=self.tip_radius))
-        W = EnrichedSpace(self.V, enr)
+        W = EnrichedSpace(self.V, self._enrichments(cracks))
         t1 = time.perf_counter()
         problem = LinearProblem(self._a, self._L, W, bcs=self.bcs,
                                 petsc_options=self.petsc_options,
