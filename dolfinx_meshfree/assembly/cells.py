@@ -29,6 +29,7 @@ __all__ = [
     "contract",
     "facet_group",
     "facet_points",
+    "is_symmetric",
     "operator_at",
     "scalar_tables",
     "xi_tables",
@@ -89,6 +90,12 @@ def blocked_matrix(bs: int, S_test, D, S_trial):
             Dab = Da[:, :, :, rows[b]]
             K[:, a::bs, b::bs] = contract(S_test, np.matmul(Dab, S_trial))
     return K
+
+
+def is_symmetric(D) -> bool:
+    """Whether the pointwise operator D (nc, nq, nξ, nξ) is symmetric (to round-off)."""
+    scale = float(np.abs(D).max(initial=0.0))
+    return bool(np.all(np.abs(D - D.swapaxes(2, 3)) <= 1e-13 * scale))
 
 
 def blocked_vector(bs: int, S_test, lv):
@@ -202,7 +209,10 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 if kind == "a":  # st: the enrichment test functions (VCI-corrected)
                     D = asm._operator(P, grp, cc, Xr) * wr[:, :, None, None]
                     blk["FE"] = asm._blocked_matrix(sf, D, se)
-                    blk["EF"] = asm._blocked_matrix(st, D, sf)
+                    if st is se and is_symmetric(D):  # a(u, v) = a(v, u): EF = FEᵀ
+                        blk["EF"] = blk["FE"].transpose(0, 2, 1)
+                    else:
+                        blk["EF"] = asm._blocked_matrix(st, D, sf)
                     blk["EE"] = asm._blocked_matrix(st, D, se)
                 else:
                     lv = asm._operator(P, grp, cc, Xr) * wr[:, :, None]

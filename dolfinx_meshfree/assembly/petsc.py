@@ -25,6 +25,7 @@ __all__ = [
     "fe_dofs",
     "fe_matrix_begin",
     "fe_matrix_end",
+    "fe_node_pairs",
     "finish_vector",
     "insert",
     "pivot_local",
@@ -76,9 +77,6 @@ def pivot_local(W, layout) -> npt.NDArray[np.int32]:
 def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]) -> PETSc.Mat:
     """Monolithic AIJ matrix preallocated for FE and enrichment couplings (COO, local)."""
     lay = layout
-    msh = V.mesh
-    tdim = msh.topology.dim
-    nown = msh.topology.index_map(tdim).size_local
     keys = []
     bs = W.bs
     # The pattern is built on blocks (one per node / function, all components together):
@@ -99,11 +97,10 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
         e = edofs.astype(np.int64)
         return np.where(e >= 0, lay.enr_to_local[np.maximum(e, 0) * bs] // bs, -1)
 
-    allc = np.arange(nown, dtype=np.int32)
     nd = V.dofmap.list.shape[1]
-    for s in chunks(nown, nd**2):
-        fl = fe_blocks(allc[s])
-        add(fl, fl)
+    # the FE-FE pattern (FE node pairs) is the mesh's: computed once per space, then renumbered
+    r, c = fe_node_pairs(V)
+    fe_key = (lay.fe_to_local[r * bs] // bs) * n_blk + lay.fe_to_local[c * bs] // bs
     for cells in (W.cells,):
         edofs = W.cell_dofs(cells)
         for s in chunks(len(cells), (edofs.shape[1] + nd) ** 2):
@@ -115,7 +112,8 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     piv = pivots // bs
     if len(piv):
         keys.append(piv.astype(np.int64) * n_blk + piv)
-    key = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+    # FE-FE keys and keys involving an enrichment block are disjoint
+    key = np.concatenate([fe_key, np.unique(np.concatenate(keys)) if keys else fe_key[:0]])
     comp = np.arange(bs)
     I = ((key // n_blk)[:, None, None] * bs + comp[:, None]).repeat(bs, axis=2)
     J = ((key % n_blk)[:, None, None] * bs + comp[None, :]).repeat(bs, axis=1)
@@ -129,6 +127,27 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     A.setPreallocationCOOLocal(I, J)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
     return A
+
+
+def fe_node_pairs(V: fem.FunctionSpace) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """The (row, column) pairs of local FE nodes that share an owned cell (cached per space).
+
+    The FE-FE sparsity of every enriched system on ``V`` (a crack-growth study builds one per
+    step on the same mesh): computed once, renumbered into each system's layout.
+    """
+    pairs = getattr(V, "_dmf_fe_node_pairs", None)
+    if pairs is None:
+        msh = V.mesh
+        nown = msh.topology.index_map(msh.topology.dim).size_local
+        dm = V.dofmap.list[:nown].astype(np.int64)
+        nd = dm.shape[1]
+        nn = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
+        keys = [np.unique((dm[s, :, None] * nn + dm[s, None, :]).ravel())
+                for s in chunks(nown, nd**2)]
+        k = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+        pairs = (k // nn, k % nn)
+        V._dmf_fe_node_pairs = pairs  # lives (and dies) with the space
+    return pairs
 
 
 def fe_matrix_begin(

@@ -14,7 +14,7 @@ import basix
 import dolfinx
 from dolfinx import fem
 
-from ..geometry import cell_geometry, cell_volumes
+from ..geometry import cell_geometry, cell_node_coordinates, cell_volumes
 from ..quadrature.rules import QuadratureRule, gauss, subcell_rule
 from .nodal import _NodeEnrichment
 
@@ -150,7 +150,12 @@ class CrackTip(_NodeEnrichment):
             enrichment is split into one per tip by :class:`EnrichedSpace`).
         n_radial: Radial Gauss points of the almost-polar rule in tip cells.
         n_angular: Angular Gauss points per sub-triangle of tip cells.
-        degree: Gauss degree on the sub-triangles of cut cells of the zone.
+        degree: Gauss degree of the zone: on the sub-triangles of cut cells, on the cells of
+            the zone (one rule per cell) and, split in 4 first, on the cells near the tip.
+        near_tip: Cells whose centroid lies within this many cell diameters of the tip get
+            the split rule (measured on ``tests/test_xfem.py``'s near-tip patch: the energy
+            norm rate of the geometric zone is 0.92 with no split cell, 0.98 with 2, as with every
+            zone cell split).
     """
 
     nfun = 4
@@ -158,7 +163,7 @@ class CrackTip(_NodeEnrichment):
 
     def __init__(
         self, crack, radius: float | None = None, tip: int | None = None, n_radial: int = 8,
-        n_angular: int = 8, degree: int = 6,
+        n_angular: int = 8, degree: int = 6, near_tip: float = 2.0,
     ):
         self.crack = crack
         self.radius = radius
@@ -166,6 +171,7 @@ class CrackTip(_NodeEnrichment):
         self.n_radial = int(n_radial)
         self.n_angular = int(n_angular)
         self.degree = int(degree)
+        self.near_tip = float(near_tip)
 
     def expand(self, V: fem.FunctionSpace) -> list[CrackTip]:
         """One enrichment per tip of the crack inside the mesh (collective)."""
@@ -173,7 +179,8 @@ class CrackTip(_NodeEnrichment):
             return [self]
         tips = self.crack.tips(V.mesh)
         return [
-            CrackTip(self.crack, self.radius, i, self.n_radial, self.n_angular, self.degree)
+            CrackTip(self.crack, self.radius, i, self.n_radial, self.n_angular, self.degree,
+                     self.near_tip)
             for i in range(len(tips))
         ]
 
@@ -201,8 +208,15 @@ class CrackTip(_NodeEnrichment):
         )
 
     def quadrature_rule(self) -> QuadratureRule:
-        """Uncut zone cells away from the tip: smooth but non-polynomial functions."""
-        return subcell_rule(self.V.mesh.topology.cell_name(), 6, 2)
+        """Uncut zone cells away from the tip: smooth but non-polynomial functions.
+
+        One Gauss rule of degree 6 per cell (12 points on a triangle): away from the tip the
+        branch functions are smooth on the cell scale (their k-th derivatives grow like
+        :math:`r^{1/2-k}`, so the relative error of a degree-p rule on a cell of size h at
+        distance r is about :math:`(h/r)^{p+1}`). The cells within ``near_tip`` cell sizes of
+        the tip get the rule split in 4 first (:meth:`cell_rules`).
+        """
+        return subcell_rule(self.V.mesh.topology.cell_name(), self.degree, 1)
 
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
         """Almost-polar rule in the tip cells, sub-triangles in cut cells of the zone."""
@@ -219,4 +233,19 @@ class CrackTip(_NodeEnrichment):
         if len(cut):
             r = split_cells(msh, cut, self.crack, degree=self.degree)
             out.append((r.cells, r.X, r.w))
+        near = self._near_cells(np.setdiff1d(cells, np.concatenate([tipc, cut])))
+        if len(near):
+            q = subcell_rule(msh.topology.cell_name(), self.degree, 2)
+            nq = len(q.weights)
+            out.append((near, np.broadcast_to(q.points, (len(near), nq, q.points.shape[1])),
+                        np.broadcast_to(q.weights, (len(near), nq))))
         return out
+
+    def _near_cells(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+        """The cells whose centroid lies within ``near_tip`` cell diameters of the tip."""
+        if self.near_tip <= 0 or len(cells) == 0:
+            return np.zeros(0, np.int32)
+        P = cell_node_coordinates(self.V.mesh, cells)
+        diam = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=-1).max(axis=(1, 2))
+        r = np.linalg.norm(P.mean(axis=1) - self._tip.position[: P.shape[2]], axis=1)
+        return np.asarray(cells[r < self.near_tip * diam], dtype=np.int32)
