@@ -23,6 +23,7 @@ FLOORS = {
     "space": 4,
     "assembly": 5,
     "boundary": 6,
+    "arrays": 0,
     "function": 7,
     "solve_checks": 7,
     "problem": 8,

@@ -19,6 +19,7 @@ import basix
 import dolfinx
 from dolfinx import fem
 
+from ..arrays import unique
 from ..geometry import cell_diameters, tabulate_basis
 from .cells import contract
 from .petsc import chunks
@@ -136,7 +137,7 @@ def cell_operator_at(P, facet_X, cells, lf, X):
         if grp.integral_type != "cell":
             continue
         inside = np.isin(cells, P.cells(grp))
-        for f in np.unique(lf[inside]):
+        for f in unique(lf[inside]):
             sel = np.flatnonzero(inside & (lf == f))
             Dg = P.evaluate(grp, cells[sel], facet_X[f])
             if D is None:

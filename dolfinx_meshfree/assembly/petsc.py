@@ -17,6 +17,8 @@ import numpy.typing as npt
 import dolfinx
 from dolfinx import fem
 
+from ..arrays import unique
+
 __all__ = [
     "accumulate",
     "chunks",
@@ -88,7 +90,7 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
         c = cols[:, None, :]
         k = (r.astype(np.int64) * n_blk + c).ravel()
         ok = np.broadcast_to((r >= 0) & (c >= 0), (len(rows), rows.shape[1], cols.shape[1]))
-        keys.append(np.unique(k[ok.ravel()]))
+        keys.append(unique(k[ok.ravel()]))
 
     def fe_blocks(cells):
         return lay.fe_to_local[V.dofmap.list[cells].astype(np.int64) * bs] // bs
@@ -113,7 +115,7 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     if len(piv):
         keys.append(piv.astype(np.int64) * n_blk + piv)
     # FE-FE keys and keys involving an enrichment block are disjoint
-    key = np.concatenate([fe_key, np.unique(np.concatenate(keys)) if keys else fe_key[:0]])
+    key = np.concatenate([fe_key, unique(np.concatenate(keys)) if keys else fe_key[:0]])
     comp = np.arange(bs)
     I = ((key // n_blk)[:, None, None] * bs + comp[:, None]).repeat(bs, axis=2)
     J = ((key % n_blk)[:, None, None] * bs + comp[None, :]).repeat(bs, axis=1)
@@ -142,9 +144,9 @@ def fe_node_pairs(V: fem.FunctionSpace) -> tuple[npt.NDArray[np.int64], npt.NDAr
         dm = V.dofmap.list[:nown].astype(np.int64)
         nd = dm.shape[1]
         nn = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
-        keys = [np.unique((dm[s, :, None] * nn + dm[s, None, :]).ravel())
+        keys = [unique((dm[s, :, None] * nn + dm[s, None, :]).ravel())
                 for s in chunks(nown, nd**2)]
-        k = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+        k = unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
         pairs = (k // nn, k % nn)
         V._dmf_fe_node_pairs = pairs  # lives (and dies) with the space
     return pairs

@@ -16,6 +16,7 @@ import basix
 import dolfinx
 from dolfinx import fem
 
+from ..arrays import unique
 from .extraction import EVERYWHERE, IntegralGroup
 
 __all__ = [
@@ -57,7 +58,7 @@ def group_cells(msh: dolfinx.mesh.Mesh, group: IntegralGroup) -> npt.NDArray[np.
     tags = _tags(group, tdim)
     if isinstance(tags, dict):
         c = tags.get(group.subdomain_id, np.zeros(0, dtype=np.int32)).ravel()
-        return np.unique(c[c < n_owned]).astype(np.int32)
+        return unique(c[c < n_owned]).astype(np.int32)
     ent = fem.compute_integration_domains(
         fem.IntegralType.cell, msh.topology, tags.find(group.subdomain_id)
     )
@@ -132,7 +133,7 @@ def evaluate_facets(msh: dolfinx.mesh.Mesh, group: IntegralGroup, cells, local_f
     Xf = np.asarray(Xf, dtype=np.float64).reshape(-1, tdim - 1)
     codes = facet_permutation_codes(msh, cells, local_facets)
     out = np.zeros((len(cells), Xf.shape[0], *value_shape), dolfinx.default_scalar_type)
-    for code in np.unique(codes):
+    for code in unique(codes):
         sel = codes == code
         Y = unpermute_facet_points(Xf, int(code), facet_type(msh))
         out[sel] = evaluate(msh, group, ent[sel], Y, tdim - 1, value_shape)

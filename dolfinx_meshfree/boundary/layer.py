@@ -24,6 +24,7 @@ import numpy.typing as npt
 import dolfinx
 from dolfinx import fem
 
+from ..arrays import unique
 from ..enrichments.rk import RKEnrichment
 from ..quadrature.rules import QuadratureRule
 from ..rk.particles import Particles
@@ -70,7 +71,7 @@ def boundary_layer(
     for i in range(int(layers)):
         cells = np.flatnonzero(marked[d1].any(axis=1)).astype(np.int32)
         if i + 1 < layers:
-            marked = _marked_vertices(V1, np.unique(d1[cells]).astype(np.int32))
+            marked = _marked_vertices(V1, unique(d1[cells]).astype(np.int32))
     return cells
 
 
@@ -129,7 +130,7 @@ class MeshfreeSpace(EnrichedSpace):
         mark = dolfinx.la.vector(im, 1)
         mark.array[:] = 0.0
         cells = np.zeros(0, np.int32) if fe_layer is None else np.asarray(fe_layer, np.int32)
-        mark.array[np.unique(V.dofmap.list[cells])] = 1.0
+        mark.array[unique(V.dofmap.list[cells])] = 1.0
         mark.scatter_reverse(dolfinx.la.InsertMode.add)
         mark.scatter_forward()
         in_layer = mark.array[:nloc] > 0.0

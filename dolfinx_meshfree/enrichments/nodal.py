@@ -13,6 +13,7 @@ import numpy.typing as npt
 import dolfinx
 from dolfinx import fem
 
+from ..arrays import unique
 from ..geometry import cell_geometry, tabulate_basis
 from ..quadrature.rules import QuadratureRule, enriched_rule
 from .base import Enrichment, EnrichmentTable
@@ -38,7 +39,7 @@ def _node_enrichment_map(
         every local node-map entry (owned, then ghost).
     """
     imFE = V.dofmap.index_map
-    nodes = np.unique(np.asarray(nodes, dtype=np.int32))
+    nodes = unique(np.asarray(nodes, dtype=np.int32))
     im_nodes, sub2parent = dolfinx.cpp.common.create_sub_index_map(imFE, nodes, False)
     sub2parent = np.asarray(sub2parent, dtype=np.int32)
     if nfun == 1:

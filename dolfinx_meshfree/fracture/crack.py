@@ -49,6 +49,7 @@ import numpy.typing as npt
 
 import dolfinx
 
+from ..arrays import unique
 from ..geometry import locate
 from ..quadrature.cut import (
     cell_polygons,
@@ -346,7 +347,7 @@ def _mark_nodes(V: dolfinx.fem.FunctionSpace, cells: npt.NDArray[np.int32]) -> n
     vec = dolfinx.la.vector(im, 1, dtype=np.float64)
     vec.array[:] = 0.0
     if len(cells):
-        vec.array[np.unique(V.dofmap.list[cells].ravel())] = 1.0
+        vec.array[unique(V.dofmap.list[cells].ravel())] = 1.0
     vec.scatter_reverse(dolfinx.la.InsertMode.add)
     vec.scatter_forward()
     return vec.array > 0.0
@@ -405,7 +406,7 @@ class CrackCells:
         """Union of the tip cells of all tips (sorted)."""
         if not self.tip_cells:
             return np.zeros(0, np.int32)
-        return np.unique(np.concatenate(self.tip_cells)).astype(np.int32)
+        return unique(np.concatenate(self.tip_cells)).astype(np.int32)
 
     def tip_nodes(
         self,

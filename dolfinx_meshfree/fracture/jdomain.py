@@ -16,6 +16,7 @@ import numpy.typing as npt
 import basix
 import dolfinx
 
+from ..arrays import unique
 from ..geometry import (
     cell_diameters,
     cell_geometry,
@@ -219,7 +220,7 @@ def _groups(msh, cells, rule, t, R, h):
         pos = np.minimum(np.searchsorted(cells[order], gcells), max(len(cells) - 1, 0))
         keep = (cells[order][pos] == gcells) if len(cells) else np.zeros(len(gcells), bool)
         rows = order[pos[keep]]
-        if covered[rows].any() or len(np.unique(rows)) != len(rows):
+        if covered[rows].any() or len(unique(rows)) != len(rows):
             raise ValueError("rule(cells) groups must not repeat a cell")
         covered[rows] = True
         if X.ndim == 3:

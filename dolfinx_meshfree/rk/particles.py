@@ -19,6 +19,7 @@ import numpy.typing as npt
 import basix
 import dolfinx
 
+from ..arrays import unique
 from ..geometry import cell_geometry, cell_volumes
 from ..quadrature.rules import reference_subcells
 from .exchange import (
@@ -214,7 +215,7 @@ def _selected_cells(
         if values is not None:
             raise ValueError("`values` needs `cells` to be a MeshTags")
         idx = np.asarray(cells)
-    idx = np.unique(idx.astype(np.int32))
+    idx = unique(idx.astype(np.int32))
     return idx[idx < own]
 
 
@@ -293,7 +294,7 @@ def _per_cell(
     jscale = jitter * (2.0 / (tdim * (tdim + 1)) if simplex else 1.0)
     keys_c = cell_keys(msh, sel) ^ splitmix64(np.full(len(sel), seed, np.uint64))
     xs, cs, js, vs = [], [], [], []
-    for s in np.unique(ncell):  # loop over the few distinct subdivision levels
+    for s in unique(ncell):  # loop over the few distinct subdivision levels
         grp = np.flatnonzero(ncell == s)
         b, A = reference_subcells(ct, int(s))  # (m, tdim), (m, tdim, tdim)
         m = len(b)
