@@ -11,6 +11,10 @@ Where the expected numbers come from:
   K_I follows Tada's formula for the current length (quoted to 0.5 % for a/W <= 0.6).
 * Local symmetry: the kink is corrected until K_II at the new tip vanishes (Goldstein &
   Salganik); the driver's tolerance is 1 % of K_I.
+* Path convergence: the explicit step follows the criterion's direction at the start of each
+  segment (Euler's polygon of the direction field), so its path error is O(da): halving da
+  must change the path less than the previous halving did. Heun's predictor-corrector is
+  O(da^2): each halving must shrink the change by more than 2 (4 expected).
 * Resume: the checkpoint stores the crack geometry with repr precision, so a resumed run (also
   after SIGKILL in the middle of a step) repeats the uninterrupted path exactly.
 * MPI: every geometric decision uses replicated polylines and allreduced point location; K are
@@ -254,6 +258,41 @@ def test_two_ranks_equal_serial(tmp_path):
     np.testing.assert_allclose(p["K"], s["K"], rtol=1e-10, atol=1e-12)
 
 
+def _hausdorff(a, b, n=400):
+    """Hausdorff distance of two polylines (sampled at n points along each)."""
+    def sample(P):
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
+        q = np.linspace(0.0, s[-1], n)
+        return np.c_[np.interp(q, s, P[:, 0]), np.interp(q, s, P[:, 1])]
+
+    A, B = sample(a), sample(b)
+    D = np.linalg.norm(A[:, None] - B[None], axis=2)
+    return max(D.min(axis=1).max(), D.min(axis=0).max())
+
+
+@serial_only  # 42 solves; the 2-rank run of test_two_ranks_equal_serial covers MPI
+def test_path_converges_when_the_increment_is_halved():
+    """The slightly inclined edge crack kinks and turns back to mode I over a length 0.16.
+
+    Measured (n = 25): explicit 3.1e-3, 1.2e-3 (ratio 2.5); predictor-corrector 1.4e-3,
+    1.6e-4 (ratio 8.8).
+    """
+    length = 0.16
+    for pc, ratio in ((False, 1.0), (True, 2.0)):
+        paths = []
+        for da in (length / 2, length / 4, length / 8):
+            V, forms, bcs, _ = edge_crack(n=25, a0=0.2)
+            sim = dmf.CrackGrowth(V, dmf.Crack([[-0.1, 0.05], [0.2, 0.0]]), forms, bcs, E=E,
+                                  nu=NU, increment=da, tip_radius=0.15, predictor_corrector=pc)
+            for _ in sim.run(max_steps=round(length / da), progress=False):
+                pass
+            assert sim.steps[-1].tips[0].status == "growing"
+            paths.append(sim.cracks[0].points[1:])
+        d1, d2 = _hausdorff(paths[0], paths[1]), _hausdorff(paths[1], paths[2])
+        assert d2 * ratio < d1, (pc, d1, d2)
+    assert d1 < 2e-3  # and the corrected paths are closer than the explicit ones
+
+
 def test_bad_input():
     V, forms, bcs, crack = edge_crack(n=9, a0=0.4)
 
@@ -269,6 +308,8 @@ def test_bad_input():
         make(dmf.Crack([[2.0, 0.0], [3.0, 0.0]]))
     with pytest.raises(ValueError, match="no tip inside the body"):
         make(dmf.Crack([[-0.1, 0.1], [1.1, 0.1]]))
+    with pytest.raises(ValueError, match="local_symmetry corrects the kink by its own"):
+        make(criterion="local_symmetry", predictor_corrector=True)
     with pytest.raises(ValueError, match="cracks 0 and 1 cross"):
         make([crack, dmf.Crack([[0.3, -0.2], [0.3, 0.2]])])
     msh3 = mesh.create_unit_cube(COMM, 2, 2, 2)

@@ -36,7 +36,7 @@ from ..quadrature.rules import boundary_facet_rule
 from ..space.enriched_space import EnrichedSpace
 from . import cells as _cells
 from . import petsc as _petsc
-from .forms import pointwise_bilinear, pointwise_linear
+from .forms import memoized, pointwise_bilinear, pointwise_linear
 from .nitsche import (
     NitscheData,
     dirichlet_facets,
@@ -83,8 +83,11 @@ class EnrichedAssembler:
         self.nitsche = nitsche if nitsche is not None else NitscheData()
         self._pa = pointwise_bilinear(a, self.V)
         self._pl = pointwise_linear(L, self.V)
-        self.a = fem.form(a, form_compiler_options=form_compiler_options, jit_options=jit_options)
-        self.L = fem.form(L, form_compiler_options=form_compiler_options, jit_options=jit_options)
+        opts = (repr(form_compiler_options), repr(jit_options))
+        self.a = memoized("form", a, self.V, lambda: fem.form(
+            a, form_compiler_options=form_compiler_options, jit_options=jit_options), opts)
+        self.L = memoized("form", L, self.V, lambda: fem.form(
+            L, form_compiler_options=form_compiler_options, jit_options=jit_options), opts)
         self.layout = W.layout
         bs = W.bs
         im = self.V.dofmap.index_map

@@ -66,6 +66,7 @@ __all__ = [
     "PointwiseLinear",
     "UnsupportedFormError",
     "eta_basis",
+    "memoized",
     "pointwise_bilinear",
     "pointwise_linear",
     "xi_size",
@@ -289,6 +290,31 @@ class PointwiseLinear(_PointwiseOperator):
     _rank = 1
 
 
+#: The last few operators built, keyed by the identity of (kind, form, space, options); the
+#: entries hold the form and the space, so an identity cannot be reused while cached.
+_MEMO: dict[tuple, tuple] = {}
+_MEMO_SIZE = 8
+
+
+def memoized(kind: str, form: ufl.Form, V, build, options: tuple = ()):
+    """``build()``, or the object built before for the same form and space objects.
+
+    A crack-growth study (or any loop) builds a new enriched system on the same mesh with
+    the same UFL forms at every step; the form analysis, the compiled ``fem.Expression``
+    kernels and dolfinx's ``fem.form`` are then made once. Keyed by object identity (a UFL
+    form edited in place is not supported: UFL forms are immutable).
+    """
+    key = (kind, id(form), id(V), options)
+    hit = _MEMO.get(key)
+    if hit is not None and hit[0] is form and hit[1] is V:
+        return hit[2]
+    obj = build()
+    _MEMO[key] = (form, V, obj)
+    while len(_MEMO) > _MEMO_SIZE:
+        del _MEMO[next(iter(_MEMO))]
+    return obj
+
+
 def pointwise_bilinear(a: ufl.Form, V: fem.FunctionSpace | None = None) -> PointwiseBilinear:
     """Extract the pointwise operator ``D(x)`` of a bilinear form.
 
@@ -311,7 +337,7 @@ def pointwise_bilinear(a: ufl.Form, V: fem.FunctionSpace | None = None) -> Point
         and permutations are created on the mesh topology); ``cells``/``facets``/
         ``evaluate*`` are local afterwards. Quadrature metadata is ignored.
     """
-    return PointwiseBilinear(a, V)
+    return memoized("bilinear", a, V, lambda: PointwiseBilinear(a, V))
 
 
 def pointwise_linear(L: ufl.Form, V: fem.FunctionSpace | None = None) -> PointwiseLinear:
@@ -327,4 +353,4 @@ def pointwise_linear(L: ufl.Form, V: fem.FunctionSpace | None = None) -> Pointwi
     Raises:
         UnsupportedFormError: As :func:`pointwise_bilinear`.
     """
-    return PointwiseLinear(L, V)
+    return memoized("linear", L, V, lambda: PointwiseLinear(L, V))

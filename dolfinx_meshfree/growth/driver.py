@@ -23,8 +23,9 @@ from ..fracture.sif import stress_intensity_factors
 from ..problem import LinearProblem
 from ..space import EnrichedSpace
 from .advance import advance_tips, check_no_crossings
+from .corrector import corrected_kinks
 from .criteria import check_criterion, equivalent_sif, kink_angle
-from .records import GrowthStep, TipRecord, load_state, write_csvs, write_state
+from .records import GrowthStep, TipRecord, load_state, restore_checkpoint, save_checkpoint
 from .symmetry import symmetric_kinks
 
 __all__ = ["CrackGrowth"]
@@ -56,6 +57,11 @@ class CrackGrowth:
         tip_radius: Geometric radius of the crack-tip enrichment zone (None: the tip cells).
         sif_radius: Radius of the interaction-integral disc (None: the default of
             :func:`~dolfinx_meshfree.stress_intensity_factors`).
+        predictor_corrector: Grow each segment along the mean of the directions the
+            criterion gives at the tip and at the predicted tip (Heun's rule,
+            :mod:`~.corrector`: one more solve per step, path error of order
+            :math:`\Delta a^2` instead of :math:`\Delta a`). For ``"max_hoop_stress"`` and
+            ``"max_energy_release"``; ``"local_symmetry"`` corrects by its own trial solves.
         symmetry_tol: Tolerance of the local symmetry criterion on :math:`|K_{II}/K_I|`.
         symmetry_iterations: Most trial solves per step of the local symmetry criterion.
         petsc_options_prefix: Prefix of the PETSc options (as in ``LinearProblem``).
@@ -83,6 +89,7 @@ class CrackGrowth:
         K_Ic: float | None = None,
         tip_radius: float | None = None,
         sif_radius: float | None = None,
+        predictor_corrector: bool = False,
         symmetry_tol: float = 0.01,
         symmetry_iterations: int = 6,
         petsc_options_prefix: str = "growth_",
@@ -93,6 +100,10 @@ class CrackGrowth:
         if not growth_exponent >= 0:
             raise ValueError(f"growth_exponent must be >= 0, got {growth_exponent!r}")
         self.criterion = check_criterion(criterion)
+        if predictor_corrector and self.criterion == "local_symmetry":
+            raise ValueError("local_symmetry corrects the kink by its own trial solves: use "
+                             "predictor_corrector=False with it (or another criterion)")
+        self.predictor_corrector = bool(predictor_corrector)
         msh = V.mesh
         if msh.topology.dim != 2 or V.dofmap.index_map_bs != 2:
             raise ValueError("CrackGrowth needs a 2D vector displacement space, "
@@ -133,6 +144,7 @@ class CrackGrowth:
                 "growth_exponent": self.growth_exponent, "K_Ic": self.K_Ic,
                 "tip_radius": self.tip_radius, "sif_radius": self.sif_radius,
                 "E": self.E, "nu": self.nu, "plane": self.plane,
+                "predictor_corrector": self.predictor_corrector,
                 "symmetry_tol": self.symmetry_tol,
                 "symmetry_iterations": self.symmetry_iterations}
 
@@ -228,6 +240,8 @@ class CrackGrowth:
         iterations = 1
         if self.criterion == "local_symmetry":
             iterations += symmetric_kinks(self, active, theta, da, timings)
+        elif self.predictor_corrector:
+            iterations += corrected_kinks(self, active, theta, da, timings)
         new, res = advance_tips(self.msh, self.cracks, active, theta, da)
         tips = []
         for key, t in active.items():
@@ -270,7 +284,7 @@ class CrackGrowth:
                 folder.mkdir(parents=True, exist_ok=True)
             comm.barrier()
             if resume:
-                self._restore(load_state(comm, folder))
+                restore_checkpoint(self, load_state(comm, folder))
         bar = _progress(max_steps, len(self.steps), progress and comm.rank == 0)
         while len(self.steps) < max_steps and self.stop_reason is None:
             t0 = time.perf_counter()
@@ -281,7 +295,7 @@ class CrackGrowth:
                 write_fields(self.solution, folder, step.index)
             self.steps.append(step)
             if folder is not None:
-                self._checkpoint(folder)
+                save_checkpoint(self, folder)
             if bar is not None:
                 bar.set_postfix_str(f"{time.perf_counter() - t0:.2f} s/step")
                 bar.update(1)
@@ -292,37 +306,9 @@ class CrackGrowth:
         if bar is not None:
             bar.close()
         if folder is not None:
-            self._checkpoint(folder)
+            save_checkpoint(self, folder)
             plot_run(self, folder)
             comm.barrier()  # the files exist on return, on every rank
-
-    def _checkpoint(self, folder: Path) -> None:
-        comm = self.msh.comm
-        state = {"settings": self._settings(),
-                 "cracks": [c.points.tolist() for c in self.cracks],
-                 "snap": [c.snap for c in self.cracks],
-                 "stopped": self.stopped, "stop_reason": self.stop_reason,
-                 "steps": [s.to_dict() for s in self.steps]}
-        write_state(comm, folder, state)
-        write_csvs(comm, folder, [c.points for c in self.cracks], self.steps)
-
-    def _restore(self, state: dict | None) -> None:
-        if state is None:
-            return
-        mine = self._settings()
-        diff = [k for k in mine if state["settings"].get(k) != mine[k]]
-        if diff:
-            raise ValueError(
-                f"the checkpoint was written with other settings ({', '.join(diff)}): resume "
-                "with the same settings, or start a new run (resume=False)"
-            )
-        if len(state["cracks"]) != len(self.cracks):
-            raise ValueError("the checkpoint has another number of cracks than this study")
-        self.cracks = [Crack(np.array(p), snap=s) for p, s in zip(state["cracks"], state["snap"])]
-        self.stopped = dict(state["stopped"])
-        self.steps = [GrowthStep.from_dict(s) for s in state["steps"]]
-        self.stop_reason = None  # a resumed run may be given more steps
-        self._cache = None
 
 
 def _progress(total: int, done: int, show: bool):

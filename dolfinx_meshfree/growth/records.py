@@ -14,15 +14,23 @@ import json
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mpi4py import MPI
 
 import numpy as np
 
+from ..fracture.crack import Crack
+
+if TYPE_CHECKING:
+    from .driver import CrackGrowth
+
 __all__ = [
     "GrowthStep",
     "TipRecord",
     "load_state",
+    "restore_checkpoint",
+    "save_checkpoint",
     "write_atomic",
     "write_csvs",
     "write_state",
@@ -161,3 +169,35 @@ def write_csvs(comm: MPI.Comm, folder: Path, cracks: list[np.ndarray], steps: li
                 f"\"{t.status}\""
             )
     write_atomic(folder / "history.csv", "\n".join(rows) + "\n")
+
+
+def save_checkpoint(sim: CrackGrowth, folder: Path) -> None:
+    """Write the study's state (atomically) and its CSV files after a step."""
+    comm = sim.msh.comm
+    state = {"settings": sim._settings(),
+             "cracks": [c.points.tolist() for c in sim.cracks],
+             "snap": [c.snap for c in sim.cracks],
+             "stopped": sim.stopped, "stop_reason": sim.stop_reason,
+             "steps": [s.to_dict() for s in sim.steps]}
+    write_state(comm, folder, state)
+    write_csvs(comm, folder, [c.points for c in sim.cracks], sim.steps)
+
+
+def restore_checkpoint(sim: CrackGrowth, state: dict | None) -> None:
+    """Continue ``sim`` from a checkpoint written with the same settings (None: nothing)."""
+    if state is None:
+        return
+    mine = sim._settings()
+    diff = [k for k in mine if state["settings"].get(k) != mine[k]]
+    if diff:
+        raise ValueError(
+            f"the checkpoint was written with other settings ({', '.join(diff)}): resume "
+            "with the same settings, or start a new run (resume=False)"
+        )
+    if len(state["cracks"]) != len(sim.cracks):
+        raise ValueError("the checkpoint has another number of cracks than this study")
+    sim.cracks = [Crack(np.array(p), snap=s) for p, s in zip(state["cracks"], state["snap"])]
+    sim.stopped = dict(state["stopped"])
+    sim.steps = [GrowthStep.from_dict(s) for s in state["steps"]]
+    sim.stop_reason = None  # a resumed run may be given more steps
+    sim._cache = None
