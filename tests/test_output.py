@@ -123,6 +123,53 @@ def test_rigid_split_area_and_exact_jump(cell, tmp_path):
         assert abs(_area(m2) - 1.0) < 1e-12
 
 
+@pytest.mark.parametrize("y_upper", [0.60, 0.47])
+def test_two_cracks_split_the_cells_they_share(y_upper):
+    """Two through cracks, far apart (0.60) or cutting some cells both (0.47).
+
+    Far apart: three rigid pieces, which Heaviside enrichment of both cracks reproduces
+    exactly, so every sub-cell vertex carries its piece's value to round-off. Close: the cut
+    quadrature of a cell handles one crack (a cell cut by two is not integrated exactly), so
+    only the geometry is asserted: the sub-cells tile the square and none of them has
+    vertices on both sides of either crack.
+    """
+    comm = MPI.COMM_WORLD
+    msh = mesh.create_unit_square(comm, 9, 9)
+    lower = dmf.Crack([[-0.1, 0.42], [1.1, 0.48]])
+    upper = dmf.Crack([[-0.1, y_upper], [1.1, y_upper + 0.06]])
+
+    def pieces(x):
+        return ((lower.signed_distance(x) >= 0).astype(float)
+                + (upper.signed_distance(x) >= 0).astype(float))
+
+    def u_exact(x):
+        return JUMP[:, None] * pieces(x[:2].T)[None, :]
+
+    # the middle strip touches the left and right edges only: u_exact on the whole boundary
+    V, a, L = _elasticity(msh)
+    g = fem.Function(V)
+    g.interpolate(u_exact)
+    msh.topology.create_connectivity(1, 2)
+    dofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(lower), dmf.Heaviside(upper)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[fem.dirichletbc(g, dofs)], petsc_options_prefix="o2_",
+                           petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
+    both = np.intersect1d(lower.classify(msh).cut, upper.classify(msh).cut)
+    shared = comm.allreduce(len(both), op=MPI.SUM)
+    msub, u = output.cracked_mesh(uh, [lower, upper])
+    assert abs(_area(msub) - 1.0) < 1e-12
+    X, vals = _cells(msub, u)
+    for c in (lower, upper):
+        phi = c.signed_distance(X.reshape(-1, 2)).reshape(X.shape[:2])
+        assert np.all((phi.min(axis=1) > -1e-12) | (phi.max(axis=1) < 1e-12))
+    if y_upper > 0.5:
+        assert shared == 0
+        expected = JUMP[None, None, :] * pieces(X.mean(axis=1))[:, None, None]
+        assert np.abs(vals - expected).max(initial=0.0) < 1e-12
+    else:
+        assert shared > 0
+
+
 def test_tip_crack_continuity_opening_and_files(tmp_path):
     comm = MPI.COMM_WORLD
     msh = mesh.create_unit_square(comm, 12, 12)

@@ -13,6 +13,7 @@ import numpy.typing as npt
 
 import dolfinx
 
+from ..arrays import unique
 from ..geometry import pull_back
 from ..quadrature.cut import (
     AREA_TOL,
@@ -137,6 +138,25 @@ def _split_polygons(
     return T[keep], town[keep]
 
 
+def _tips_inside(T: npt.NDArray, tips: npt.NDArray, snap: float) -> list[npt.NDArray | None]:
+    """Per triangle ``T (nt, 3, 2)`` (counter-clockwise or not) a tip inside it, or None."""
+    out: list[npt.NDArray | None] = [None] * len(T)
+    if len(tips) == 0 or len(T) == 0:
+        return out
+    tol = snap * polygon_diameters(T)
+    sign = np.sign(_tri_area(T))
+    for p in tips:
+        e = np.roll(T, -1, axis=1) - T
+        w = p[None, None, :] - T
+        cross = (e[..., 0] * w[..., 1] - e[..., 1] * w[..., 0]) * sign[:, None]
+        L = np.linalg.norm(e, axis=-1)
+        inside = np.all(cross >= -tol[:, None] * L, axis=1)
+        for i in np.flatnonzero(inside):
+            if out[i] is None:
+                out[i] = p
+    return out
+
+
 def _subdivide(T: npt.NDArray, own: npt.NDArray, levels: int) -> tuple[npt.NDArray, npt.NDArray]:
     """Uniform refinement: every triangle into four by its edge midpoints, ``levels`` times."""
     for _ in range(int(levels)):
@@ -178,7 +198,9 @@ def crack_subcells(
 
     Args:
         msh: 2D mesh of triangles or quadrilaterals (straight sided).
-        crack: The :class:`~dolfinx_meshfree.Crack`.
+        crack: The :class:`~dolfinx_meshfree.Crack`, or a list of cracks: the pieces split
+            along the first are split along the next, and so on (a piece is fanned from a tip
+            of a further crack that lies in it).
         refine: Uniform refinement levels of the sub-triangles of the cells the crack touches
             and of ``refine_cells``.
         refine_cells: Further owned cells to refine (e.g. all enriched cells ``W.cells``).
@@ -190,12 +212,14 @@ def crack_subcells(
     """
     tdim = msh.topology.dim
     ncells = msh.topology.index_map(tdim).size_local
-    cc = crack.classify(msh)  # collective
+    cracks = list(crack) if isinstance(crack, list | tuple) else [crack]
+    ccs = [c.classify(msh) for c in cracks]  # collective
     tip_of = {}
-    for t, cells in zip(cc.tips, cc.tip_cells, strict=True):
+    for t, cells in zip(ccs[0].tips, ccs[0].tip_cells, strict=True):
         for c in cells:
             tip_of.setdefault(int(c), t.position)
-    touched = np.union1d(cc.cut, cc.all_tip_cells()).astype(np.int32)
+    touched = unique(np.concatenate(
+        [np.concatenate([cc.cut, cc.all_tip_cells()]) for cc in ccs])).astype(np.int32)
     mask = np.zeros(ncells, dtype=bool)
     mask[touched] = True
     fine = np.zeros(ncells, dtype=bool)
@@ -207,7 +231,11 @@ def crack_subcells(
     f0 = fine[plain[o0]]
     Tf, of = _subdivide(T0[f0], o0[f0], refine)
     Pt = cell_polygons(msh, touched)
-    T1, o1 = _split_polygons(Pt, crack, [tip_of.get(int(c)) for c in touched])
+    T1, o1 = _split_polygons(Pt, cracks[0], [tip_of.get(int(c)) for c in touched])
+    for c, cc in zip(cracks[1:], ccs[1:]):  # the pieces are split by every further crack
+        tips = np.array([t.position[:2] for t in cc.tips]).reshape(-1, 2)
+        T1, o = _split_polygons(T1, c, _tips_inside(T1, tips, c.snap))
+        o1 = o1[o]
     T1, o1 = _subdivide(T1, o1, refine)
     T = np.concatenate([T0[~f0], Tf, T1])
     parents = np.concatenate([plain[o0[~f0]], plain[of], touched[o1]]).astype(np.int32)

@@ -227,7 +227,7 @@ class CrackGrowth:
                                 "tip came too close to a boundary or a hole for its SIF disc; "
                                 "a smaller increment or a finer mesh there lets it go on")
             return None
-        self.solution = uh
+        self.solution, self._solved_cracks = uh, self.cracks  # the fields of the step
         active = {key: K[key]["tip_object"] for key in sorted(growing)}
         theta = {key: kink_angle(K[key]["K_I"], K[key]["K_II"], self.criterion) for key in active}
         keq = {key: equivalent_sif(K[key]["K_I"], K[key]["K_II"], theta[key], self.criterion)
@@ -292,7 +292,7 @@ class CrackGrowth:
             if step is None:
                 break
             if folder is not None and fields:
-                write_fields(self.solution, folder, step.index)
+                write_fields(self.solution, self._solved_cracks, folder, step.index)
             self.steps.append(step)
             if folder is not None:
                 save_checkpoint(self, folder)

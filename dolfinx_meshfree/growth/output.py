@@ -11,7 +11,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import dolfinx
-from dolfinx import fem
 
 if TYPE_CHECKING:
     from .driver import CrackGrowth
@@ -19,22 +18,25 @@ if TYPE_CHECKING:
 __all__ = ["boundary_segments", "plot_run", "write_fields"]
 
 
-def write_fields(uh, folder: Path, index: int) -> Path:
+def write_fields(uh, cracks: list, folder: Path, index: int) -> Path:
     """Write the displacement of step ``index`` to ``fields/step_<index>.bp`` (VTX, collective).
 
-    The enriched field is interpolated into discontinuous P1 on the user's mesh, so the crack
-    opening shows in the cut cells without any mesh change; one file per step, so a resumed run
-    never rewrites the steps before it.
+    The enriched field is written on the open-crack sub-cell mesh of the step's cracks
+    (:func:`~dolfinx_meshfree.fracture.output.cracked_mesh`: the cells the cracks touch are
+    split along them, every sub-cell has its own vertices), so the crack opening shows (warp by
+    ``displacement`` in ParaView) without any change of the user's mesh. The sub-cell mesh
+    changes with the cracks, so each step is its own file, and a resumed run never rewrites
+    the steps before it.
     """
+    from ..fracture.output import cracked_mesh
+
     msh = uh.W.mesh
-    V1 = fem.functionspace(msh, ("Discontinuous Lagrange", 1, (msh.geometry.dim,)))
-    f = uh.to_dolfinx(V1)
-    f.name = "displacement"
+    msub, f = cracked_mesh(uh, list(cracks), name="displacement")
     path = folder / "fields" / f"step_{index:04d}.bp"
     if msh.comm.rank == 0:
         path.parent.mkdir(parents=True, exist_ok=True)
     msh.comm.barrier()
-    with dolfinx.io.VTXWriter(msh.comm, path, [f], engine="BP4") as vtx:
+    with dolfinx.io.VTXWriter(msub.comm, path, [f], engine="BP4") as vtx:
         vtx.write(float(index))
     return path
 
