@@ -9,7 +9,9 @@ corner also in :math:`x`; the top edge carries the traction :math:`t = (0, 100)`
 Each step solves the user's plain UFL elasticity on the fixed P1 mesh enriched with Heaviside
 functions on the nodes whose support a crack cuts and the four branch functions around each tip
 (seed eqs. 34, 45–47), computes :math:`K_I, K_{II}` by the interaction integral and kinks both
-tips by the criterion (:math:`\Delta a = 0.7`). The published paths bend towards the holes: the
+tips by the criterion (:math:`\Delta a = 0.7`; the maximum hoop stress and energy release
+criteria with Heun's predictor-corrector, whose paths change by 0.25 % / 0.36 % of the plate
+width when the increment is halved). The published paths bend towards the holes: the
 holes attract the cracks, which end on the hole surfaces. A tip that reaches a hole or the outer
 boundary stops there (the crack then ends inside the hole, outside the mesh).
 
@@ -86,8 +88,11 @@ def cracks():
 def main():
     paths = {}
     for criterion in CRITERIA:
+        # Heun's predictor-corrector for the two explicit criteria (path error O(da^2));
+        # local symmetry corrects the kink by its own trial solves
         sim = dmf.CrackGrowth(V, cracks(), forms, bcs, E=E, nu=NU, plane="strain",
                               increment=INCREMENT, criterion=criterion, tip_radius=3 * H_MIN,
+                              predictor_corrector=criterion != "local_symmetry",
                               petsc_options_prefix="bouchard_")
         t0 = time.perf_counter()
         for step in sim.run(max_steps=MAX_STEPS, output=OUT / f"bouchard_{criterion}",
