@@ -16,6 +16,7 @@ except ImportError:  # another dolfinx >= 0.11 installation
     pass
 
 from .assembly import UnsupportedFormError
+from .assembly.dirichlet import dirichletbc
 from .boundary import MeshfreeSpace, MultiplierSpace, boundary_layer
 from .enrichments import CrackTip, Enrichment, Heaviside, RKEnrichment
 from .fracture import Crack, interaction_integral, output, stress_intensity_factors
@@ -46,6 +47,7 @@ __all__ = [
     "SingularMomentMatrixError",
     "UnsupportedFormError",
     "boundary_layer",
+    "dirichletbc",
     "error_norms",
     "gauss",
     "interaction_integral",

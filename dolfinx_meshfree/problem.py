@@ -47,8 +47,13 @@ class LinearProblem:
             dolfinx 0.11).
         petsc_options: Options set under the prefix (e.g. ``{"ksp_type": "preonly",
             "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}``).
-        dirichlet_values: Optional exact Dirichlet data per bc, callables x (gdim, n) -> values,
-            used by the Nitsche term of the enrichment on Gamma_D (default: the bc's values).
+        dirichlet_values: Optional exact Dirichlet data per bc, callables x (3, n) -> values,
+            used by the Nitsche term of the enrichment on Gamma_D. Default (and for None
+            entries): the data :func:`dolfinx_meshfree.dirichletbc` recorded, else the bc's own
+            values (g itself for degree >= 2), recovered along straight edges for a 2D P1 bc
+            (:mod:`~.assembly.dirichlet`: optimal rates either way).
+        dirichlet_recovery: Recover the data of P1 bcs along straight edges (default True);
+            False uses the P1 interpolant (with a warning where it caps the rates).
         nitsche_penalty: Dimensionless Nitsche penalty (see :mod:`~.assembly.nitsche`).
         enrichment_dirichlet: How the enrichment meets Γ_D: ``"nitsche"`` (default, optimal
             rates), ``"penalty"`` (α ∫ (u - g)·v, seed eqs. 62–66, α = ``penalty``), ``"flux"``
@@ -88,6 +93,7 @@ class LinearProblem:
         scaling: str | None = None,
         multipliers: MultiplierSpace | None = None,
         transformation: str = "boundary",
+        dirichlet_recovery: bool = True,
     ):
         if scaling not in (None, "block", "none"):
             raise ValueError(f"scaling must be 'block', 'none' or None, got {scaling!r}")
@@ -119,7 +125,7 @@ class LinearProblem:
             gamma=nitsche_penalty, values=dirichlet_values,
             enabled=enrichment_dirichlet != "none" and not constrained,
             method=enrichment_dirichlet if enrichment_dirichlet != "none" else "nitsche",
-            alpha=penalty,
+            alpha=penalty, recovery=dirichlet_recovery,
         )
         self.assembler = EnrichedAssembler(
             W, a, L, bcs, nitsche, form_compiler_options=form_compiler_options,

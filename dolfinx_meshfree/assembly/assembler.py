@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
@@ -36,6 +37,7 @@ from ..quadrature.rules import boundary_facet_rule
 from ..space.enriched_space import EnrichedSpace
 from . import cells as _cells
 from . import petsc as _petsc
+from .dirichlet import boundary_data
 from .forms import memoized, pointwise_bilinear, pointwise_linear
 from .nitsche import (
     NitscheData,
@@ -104,7 +106,11 @@ class EnrichedAssembler:
         self._pivot_mask = np.zeros((W.im_enr.size_local + W.im_enr.num_ghosts) * bs, dtype=bool)
         if W.null_space is not None:
             self._pivot_mask[W.null_space.pivots_local] = True
+        self._gamma_d = dirichlet_facets(self.V, W, self.user_bcs, self._bc_index)
         self._nitsche_facets = self._find_nitsche_facets() if self.nitsche.enabled else None
+        self._data = boundary_data(self.V, self.user_bcs, self.nitsche.values,
+                                   max((getattr(e, "order", 1) for e in W.enrichments), default=1),
+                                   self._touches, recovery=self.nitsche.recovery)
         self._vci: VciCorrection | None = None
         msh = self.V.mesh
         self._facet_rule = boundary_facet_rule(msh.topology.cell_name())
@@ -133,9 +139,14 @@ class EnrichedAssembler:
     def _pivot_local(self) -> npt.NDArray[np.int32]:
         return _petsc.pivot_local(self.W, self.layout)
 
+    def _touches(self, i: int) -> bool:
+        """Whether Γ_D facets of bc ``i`` bound enriched cells on some rank (collective)."""
+        found = self._gamma_d is not None and bool((self._gamma_d[1] == i).any())
+        return self.V.mesh.comm.allreduce(found, op=MPI.LOR)
+
     def _find_nitsche_facets(self):
         """Exterior facets of enriched cells whose closure dofs are Dirichlet, per component."""
-        found = dirichlet_facets(self.V, self.W, self.user_bcs, self._bc_index)
+        found = self._gamma_d
         if found is None:
             return None
         facets, self._nitsche_bc = found  # bc of each facet and component
@@ -170,8 +181,7 @@ class EnrichedAssembler:
     def _nitsche_values(self, cells, X, x, which):
         """Dirichlet data at facet points (see :func:`~.assembly.nitsche.dirichlet_values`)."""
         g_fe = self._g[self._fe_dofs(cells)]
-        return dirichlet_values(self.V, self.W.bs, g_fe, self.nitsche.values,
-                                len(self.user_bcs), cells, X, x, which)
+        return dirichlet_values(self.V, self.W.bs, g_fe, self._data, cells, X, x, which)
 
     def _vci_xi(self):
         r"""VCI corrections :math:`\xi_I` and particle positions (computed once, collective).

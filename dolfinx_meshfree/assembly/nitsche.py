@@ -48,9 +48,11 @@ class NitscheData:
             seed eqs. 62–66; variationally inconsistent) or ``"flux"`` (only the boundary flux
             -∫ v·t(u), the non-symmetric consistent weak form of an FE boundary layer).
         alpha: Penalty α of ``method="penalty"`` (absolute).
-        values: Optional exact Dirichlet data, a callable x (gdim, n) -> (bs, n) or (n,); one per
-            bc in ``bcs`` order (None entries use the bc's own values, i.e. the FE interpolant).
+        values: Optional exact Dirichlet data, a callable x (3, n) -> (bs, n) or (n,); one per
+            bc in ``bcs`` order (None entries: the data of :func:`~.assembly.dirichlet.boundary_data`,
+            i.e. those recorded by ``dirichletbc``, else g itself or its recovery from P1).
         enabled: Switch the Nitsche term off (plain weak form: rates capped, see module doc).
+        recovery: Recover the data of P1 bcs along straight edges (:mod:`~.assembly.recovery`).
     """
 
     gamma: float = 50.0
@@ -58,6 +60,7 @@ class NitscheData:
     alpha: float = 1e6
     values: Sequence[Callable | None] | None = None
     enabled: bool = True
+    recovery: bool = True
 
 
 # -- Γ_D facets ---------------------------------------------------------------------------------
@@ -233,20 +236,19 @@ def nitsche_length(msh: dolfinx.mesh.Mesh, W, cells):
     return h
 
 
-def dirichlet_values(V: fem.FunctionSpace, bs: int, g_fe, values, n_bcs: int, cells, X, x,
-                     which):
+def dirichlet_values(V: fem.FunctionSpace, bs: int, g_fe, data, cells, X, x, which):
     """Dirichlet data at facet points, per component from the bc that constrains it.
 
-    Components whose bc has an exact callable in ``NitscheData.values`` use it (it returns
-    all ``bs`` components, of which the constrained ones are taken); the others use the
-    bc's own values interpolated with the FE basis.
+    Components whose bc has data (:func:`~.assembly.dirichlet.boundary_data`: the exact
+    callable, recorded data or the P1 recovery; each returns all ``bs`` components, of which
+    the constrained ones are taken) use it; the others use the bc's own values interpolated
+    with the FE basis.
 
     Args:
         V: The FE space.
         bs: Block size.
         g_fe: The bcs' values at the unrolled FE dofs of ``cells`` (nc, ndofs*bs).
-        values: ``NitscheData.values``.
-        n_bcs: Number of user bcs.
+        data: Data per user bc (None: the FE interpolant).
         cells: Cells of the facets.
         X: Reference points (nc, nq, tdim).
         x: Physical points (nc, nq, 3).
@@ -256,21 +258,12 @@ def dirichlet_values(V: fem.FunctionSpace, bs: int, g_fe, values, n_bcs: int, ce
     N = np.broadcast_to(N, (*X.shape[:2], N.shape[-1]))
     gl = g_fe.reshape(len(cells), -1, bs)  # (nc, ndofs, bs)
     g = np.einsum("cqj,cjb->cqb", N, gl)
-    vals = values
-    if vals is None:
-        return g
-    if len(vals) != n_bcs:
-        raise ValueError(
-            f"dirichlet_values has {len(vals)} entries for {n_bcs} bcs: give one "
-            "callable (or None) per bc, in the order of `bcs`."
-        )
-    for i, fn in enumerate(vals):
+    for i, d in enumerate(data):
         sel = which == i  # (nc, bs)
-        if fn is None or not sel.any():
+        if d is None or not sel.any():
             continue
         rows = np.flatnonzero(sel.any(axis=1))
-        pts = x[rows].reshape(-1, x.shape[-1]).T
-        gv = np.asarray(fn(pts), dtype=np.float64).reshape(bs, -1).T
-        gv = gv.reshape(len(rows), x.shape[1], bs)
+        Xr = np.broadcast_to(X, (len(cells), *X.shape[1:]))[rows]
+        gv = d(cells[rows], Xr, x[rows])
         g[rows] = np.where(sel[rows][:, None, :], gv, g[rows])
     return g
