@@ -49,8 +49,9 @@ class NitscheData:
             -∫ v·t(u), the non-symmetric consistent weak form of an FE boundary layer).
         alpha: Penalty α of ``method="penalty"`` (absolute).
         values: Optional exact Dirichlet data, a callable x (3, n) -> (bs, n) or (n,); one per
-            bc in ``bcs`` order (None entries: the data of :func:`~.assembly.dirichlet.boundary_data`,
-            i.e. those recorded by ``dirichletbc``, else g itself or its recovery from P1).
+            bc in ``bcs`` order (None entries: the data of
+            :func:`~.assembly.dirichlet.boundary_data`, i.e. those recorded by ``dirichletbc``,
+            else g itself or its recovery from P1).
         enabled: Switch the Nitsche term off (plain weak form: rates capped, see module doc).
         recovery: Recover the data of P1 bcs along straight edges (:mod:`~.assembly.recovery`).
     """

@@ -1,4 +1,4 @@
-r"""Dirichlet data better than the P1 interpolant, recovered from its nodal values on straight edges.
+r"""Dirichlet data better than a P1 interpolant, recovered from its nodal values on straight edges.
 
 A bc written the dolfinx way (``g.interpolate(f); fem.dirichletbc(g, dofs)``) on a P1 space
 carries only the nodal values :math:`g(x_i)`. Their linear interpolant is :math:`O(h^2)` away
