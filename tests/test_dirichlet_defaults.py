@@ -218,3 +218,26 @@ def test_bad_input_gives_clear_errors():
         dmf.dirichletbc(ufl.SpatialCoordinate(msh), dofs, V)
     with pytest.raises(TypeError, match="unsupported value"):
         dmf.dirichletbc("1.0", dofs, V)
+
+
+def test_recovery_is_the_same_on_every_partition():
+    # the Γ_D edges are all-gathered: neighbours on another rank count like local ones, so the
+    # recovered data of a distributed mesh equal those of the whole mesh on one rank
+    def recovered(comm):
+        msh = mesh.create_unit_square(comm, 7, 5)
+        msh.topology.create_connectivity(1, 2)
+        V = fem.functionspace(msh, ("Lagrange", 1))
+        g = fem.Function(V)
+        g.interpolate(u_exact)
+        dofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
+        return EdgeRecovery(V, fem.dirichletbc(g, dofs))
+
+    s = np.random.default_rng(1).random(50)
+    x = np.concatenate([np.c_[s, 0 * s], np.c_[1 + 0 * s, s], np.c_[s, 1 + 0 * s]])
+    whole, split = recovered(MPI.COMM_SELF), recovered(MPI.COMM_WORLD)
+    assert np.allclose(split.evaluate(x), whole.evaluate(x), rtol=1e-13, atol=1e-14)
+    err = np.abs(whole.evaluate(x)[:, 0] - u_exact(x.T)).max()
+    whole._nbr[:] = -1  # no neighbours: the P1 interpolant
+    err1 = np.abs(whole.evaluate(x)[:, 0] - u_exact(x.T)).max()
+    print(f"max error on a 7 x 5 mesh: recovered {err:.2e}, P1 {err1:.2e}")
+    assert err < 0.5 * err1

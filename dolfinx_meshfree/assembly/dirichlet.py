@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
+import basix
 import ufl
 from dolfinx import fem
 
@@ -204,6 +205,13 @@ def _has_function_value(bc: fem.DirichletBC) -> bool:
     return hasattr(bc.g, "x")
 
 
+def _p1_lagrange_2d(V: fem.FunctionSpace) -> bool:
+    """Continuous P1 Lagrange on a 2D mesh (dofs at the vertices): the recovery applies."""
+    el = V.element.basix_element
+    return (el.family == basix.ElementFamily.P and el.degree == 1 and not el.discontinuous
+            and V.mesh.topology.dim == 2 and V.mesh.geometry.dim == 2)
+
+
 def boundary_data(
     V: fem.FunctionSpace,
     bcs: Sequence[fem.DirichletBC],
@@ -243,11 +251,11 @@ def boundary_data(
             out.append(ExactData(fn, bs, range(bs)))
             continue
         rec = recorded_data(bc)
-        if rec is not None or not _has_function_value(bc) or degree >= order:
+        if rec is not None or not _has_function_value(bc) or degree >= min(order, 2):
             out.append(rec)
             continue
         data = None
-        if recovery and degree == 1 and V.mesh.topology.dim == 2 and V.mesh.geometry.dim == 2:
+        if recovery and _p1_lagrange_2d(V):
             data = EdgeRecovery(V, bc)
             if data.linear_fraction > 0.25:
                 p1_only = p1_only or touches(i)
