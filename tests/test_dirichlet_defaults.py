@@ -241,3 +241,20 @@ def test_recovery_is_the_same_on_every_partition():
     err1 = np.abs(whole.evaluate(x)[:, 0] - u_exact(x.T)).max()
     print(f"max error on a 7 x 5 mesh: recovered {err:.2e}, P1 {err1:.2e}")
     assert err < 0.5 * err1
+
+
+def test_pure_rk_data_are_the_bc_values_not_the_space_zeros():
+    # MeshfreeSpace without a layer fixes every FE dof to zero, Γ_D's included; the enrichment's
+    # data still are the user's bc values (before: zero, L2 error 0.99 at n = 8)
+    n = 8
+    msh, V, a, L, _, bc = dirichlet_square(n)
+    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n), V, fe_layer=None, order=2, support=2.5)
+    err = {}
+    for rec in (False, True):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="pr_",
+                                   petsc_options=DIRECT, dirichlet_recovery=rec).solve()
+        err[rec] = dmf.error_norms(uh, u_exact, grad_exact)["L2"]
+    print("pure RK L2 errors (P1 data, recovered)", err[False], err[True])
+    assert err[False] < 1e-2 and err[True] < 1e-3

@@ -103,6 +103,10 @@ class EnrichedAssembler:
             if i < len(self.user_bcs):
                 self._bc_index[dofs] = np.where(self._bc_index[dofs] < 0, i, self._bc_index[dofs])
             bc.set(self._g)
+        # the user's values alone (the space's zeros may share their dofs: pure RK) for Γ_D data
+        self._g_user = np.zeros(self._nfl)
+        for bc in self.user_bcs:
+            bc.set(self._g_user)
         self._pivot_mask = np.zeros((W.im_enr.size_local + W.im_enr.num_ghosts) * bs, dtype=bool)
         if W.null_space is not None:
             self._pivot_mask[W.null_space.pivots_local] = True
@@ -180,7 +184,7 @@ class EnrichedAssembler:
 
     def _nitsche_values(self, cells, X, x, which):
         """Dirichlet data at facet points (see :func:`~.assembly.nitsche.dirichlet_values`)."""
-        g_fe = self._g[self._fe_dofs(cells)]
+        g_fe = self._g_user[self._fe_dofs(cells)]
         return dirichlet_values(self.V, self.W.bs, g_fe, self._data, cells, X, x, which)
 
     def _vci_xi(self):
