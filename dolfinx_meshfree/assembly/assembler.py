@@ -112,8 +112,8 @@ class EnrichedAssembler:
             self._pivot_mask[W.null_space.pivots_local] = True
         self._gamma_d = dirichlet_facets(self.V, W, self.user_bcs, self._bc_index)
         self._nitsche_facets = self._find_nitsche_facets() if self.nitsche.enabled else None
-        self._data = boundary_data(self.V, self.user_bcs, self.nitsche.values,
-                                   max((getattr(e, "order", 1) for e in W.enrichments), default=1),
+        order = max((e.order or 1 for e in W.enrichments), default=1)  # None: not polynomial
+        self._data = boundary_data(self.V, self.user_bcs, self.nitsche.values, order,
                                    self._touches, recovery=self.nitsche.recovery)
         self._vci: VciCorrection | None = None
         msh = self.V.mesh
