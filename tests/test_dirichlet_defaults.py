@@ -162,6 +162,11 @@ def test_dirichletbc_is_a_dolfinx_bc_with_the_interpolated_values():
     _same_bc(dmf.dirichletbc(expr, dofs, V), fem.dirichletbc(g, dofs), V)
     _same_bc(dmf.dirichletbc(g, dofs), fem.dirichletbc(g, dofs), V)  # a Function: as dolfinx
     _same_bc(dmf.dirichletbc(2.0, dofs, V), fem.dirichletbc(2.0, dofs, V), V)
+    g2 = fem.Function(fem.functionspace(msh, ("Lagrange", 2)))
+    g2.interpolate(u_exact)
+    gi = fem.Function(V)
+    gi.interpolate(g2)
+    _same_bc(dmf.dirichletbc(g2, dofs, V), fem.dirichletbc(gi, dofs), V)  # a finer Function
     Vv = fem.functionspace(msh, ("Lagrange", 1, (2,)))
     dv = fem.locate_dofs_topological(Vv, 1, facets)
 
@@ -216,6 +221,9 @@ def test_bad_input_gives_clear_errors():
         dmf.dirichletbc(1.0, dofs)
     with pytest.raises(ValueError, match="UFL expression has shape"):
         dmf.dirichletbc(ufl.SpatialCoordinate(msh), dofs, V)
+    g2v = fem.Function(fem.functionspace(msh, ("Lagrange", 2, (2,))))
+    with pytest.raises(ValueError, match="Function has value shape"):
+        dmf.dirichletbc(g2v, dofs, V)
     with pytest.raises(TypeError, match="unsupported value"):
         dmf.dirichletbc("1.0", dofs, V)
 
@@ -258,3 +266,27 @@ def test_pure_rk_data_are_the_bc_values_not_the_space_zeros():
         err[rec] = dmf.error_norms(uh, u_exact, grad_exact)["L2"]
     print("pure RK L2 errors (P1 data, recovered)", err[False], err[True])
     assert err[False] < 1e-2 and err[True] < 1e-3
+
+
+def test_ufl_expression_and_finer_function_give_the_exact_data_errors():
+    # a UFL expression (kept as its P3 interpolant) and a P2 Function for a P1 space
+    n = 8
+    msh, V, a, L, facets, _ = dirichlet_square(n)
+    dofs = fem.locate_dofs_topological(V, 1, facets)
+    x = ufl.SpatialCoordinate(msh)
+    expr = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+    g2 = fem.Function(fem.functionspace(msh, ("Lagrange", 2)))
+    g2.interpolate(u_exact)
+    W = _space(msh, V, facets, n, 0.0)
+    rule = dmf.gauss("triangle", 6)
+    err = {}
+    for name, value in (("exact", u_exact), ("ufl", expr), ("p2", g2)):
+        bc = dmf.dirichletbc(value, dofs, V)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("error", message=".*" + P1_MESSAGE)
+            uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="ue_",
+                                   petsc_options=DIRECT, dirichlet_recovery=False).solve()
+        err[name] = dmf.error_norms(uh, u_exact, grad_exact, quadrature=rule)["L2"]
+    print("L2 errors", err)  # measured 2.7525e-4, 2.7521e-4, 2.7519e-4
+    assert abs(err["ufl"] / err["exact"] - 1) < 0.01
+    assert abs(err["p2"] / err["exact"] - 1) < 0.05

@@ -137,8 +137,9 @@ def dirichletbc(
 
     Accepts what :func:`dolfinx.fem.dirichletbc` accepts (a Function; a Constant, number or
     array with ``V``) and also a callable x (3, n) -> values (as ``Function.interpolate`` takes
-    it) or a UFL expression, both with ``V``: the FE dofs get the interpolant of the value in V
-    (for a subspace ``V = W.sub(i)``, in its collapse; ``dofs`` then is the pair of
+    it), a UFL expression, or a Function of higher degree than ``V`` (e.g. a P2 interpolant for
+    a P1 space), all with ``V``: the FE dofs get the interpolant of the value in V (for a
+    subspace ``V = W.sub(i)``, in its collapse; ``dofs`` then is the pair of
     :func:`dolfinx.fem.locate_dofs_topological` as in dolfinx), and the enrichment's boundary
     terms get the value itself (a UFL expression through its interpolant of degree + 2).
     Collective for a UFL expression (it is compiled).
@@ -154,6 +155,8 @@ def dirichletbc(
     is_expr = isinstance(value, ufl.core.expr.Expr) and not isinstance(
         value, fem.Function | fem.Constant
     )
+    if isinstance(value, fem.Function) and V is not None and _finer(value, V):
+        return _from_function(value, dofs, V)
     if not (callable(value) or is_expr) or isinstance(value, fem.Function | fem.Constant):
         if isinstance(value, str | bytes) or value is None:
             raise TypeError(f"dirichletbc: unsupported value of type {type(value).__name__}.")
@@ -190,6 +193,28 @@ def dirichletbc(
         data = ExactData(value, bs, comps)
     bc = fem.dirichletbc(g, dofs, V) if sub else fem.dirichletbc(g, dofs)
     _RECORDED[bc] = data
+    return bc
+
+
+def _finer(g: fem.Function, V: fem.FunctionSpace) -> bool:
+    """Whether g lives in a Lagrange space of higher degree than V (on the same mesh)."""
+    return (g.function_space.mesh is V.mesh and g.function_space.element.basix_element.degree
+            > V.element.basix_element.degree)
+
+
+def _from_function(g: fem.Function, dofs, V: fem.FunctionSpace) -> fem.DirichletBC:
+    """The bc of g's interpolant in V, with g itself recorded for the enrichment."""
+    sub = bool(V.component())
+    Vc = V.collapse()[0] if sub else V
+    if tuple(g.function_space.value_shape) != tuple(Vc.value_shape):
+        raise ValueError(
+            f"dirichletbc: the Function has value shape {g.function_space.value_shape}, the "
+            f"space {Vc.value_shape}."
+        )
+    gi = fem.Function(Vc)
+    gi.interpolate(g)
+    bc = fem.dirichletbc(gi, dofs, V) if sub else fem.dirichletbc(gi, dofs)
+    _RECORDED[bc] = FunctionData(g, V.dofmap.index_map_bs, _components(V))
     return bc
 
 
