@@ -12,9 +12,10 @@ bc i are, first found first used (:func:`boundary_data`):
 3. for a bc on a Lagrange space of degree ≥ 2, or a constant value: the bc's own values with the
    FE basis (g itself);
 4. for a bc on a P1 space of a 2D mesh: the recovery along straight edges of
-   :mod:`~.assembly.recovery` (optimal rates again);
+   :mod:`~.assembly.recovery` (optimal rates again), unless more than a quarter of its
+   :math:`\Gamma_D` edges have no collinear neighbour (a curved boundary);
 5. otherwise the P1 interpolant, with a ``UserWarning`` when a quadratic enrichment meets
-   :math:`\Gamma_D` (the rate cap and the one-line fix).
+   :math:`\Gamma_D` (the rate cap and the one-line fix; Python shows it once per call site).
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ _RECORDED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 P1_WARNING = (
     "The enrichment meets Gamma_D of a bc whose only data is a P1 interpolant (no recovery "
-    "applies here: 3D, a curved boundary or a side of one edge), which caps P1 + quadratic RK "
+    "applies: 3D, curved sides, or dirichlet_recovery=False), which caps P1 + quadratic RK "
     "at H1 rate ~1.5 and L2 ~2.0 (measured; optimal 2.2 / 3.3). Give the exact data: "
     "bc = dmf.dirichletbc(f, dofs, V), or LinearProblem(..., dirichlet_values=[f])."
 )
@@ -227,6 +228,7 @@ def recorded_data(bc: fem.DirichletBC):
 
 
 def _has_function_value(bc: fem.DirichletBC) -> bool:
+    """Whether the bc's value is a Function (a Constant or array is exact at any point)."""
     return hasattr(bc.g, "x")
 
 
