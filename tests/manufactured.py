@@ -174,10 +174,10 @@ def elasticity_forms(msh):
 
 
 def run_script(script, nproc: int, out):
-    """Run ``script OUT`` with ``nproc`` MPI ranks (the venv's mpiexec) and load OUT (.npy).
+    """Run ``script OUT`` with ``nproc`` MPI ranks (the venv's mpiexec) and load OUT (.npz).
 
-    Used by the serial-vs-parallel tests: each compares the values a script saves in serial
-    with those of a 2-rank run.
+    Used by the serial-vs-parallel tests: each compares the values and counts a script saves
+    (:func:`save_results`) in serial with those of a 2-rank run (:func:`assert_same_values`).
     """
     import os
     import subprocess
@@ -191,12 +191,48 @@ def run_script(script, nproc: int, out):
         cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(nproc), *cmd]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     subprocess.run(cmd, cwd=Path(__file__).parent, env=env, check=True, timeout=600)
-    return np.load(out)
+    with np.load(out) as f:
+        return dict(f)
 
 
-def assert_same_values(serial, parallel, rtol=1e-10):
-    """The values of a 2-rank run equal the serial ones to ``rtol`` (relative to the largest)."""
-    assert serial.shape == parallel.shape
-    diff = np.abs(serial - parallel).max()
-    print("max serial/parallel difference", diff)
-    assert diff <= rtol * max(1.0, np.abs(serial).max())
+def save_results(out, values, counts, comm=MPI.COMM_WORLD, norms=None):
+    """Save named results to OUT (.npz) on rank 0 for :func:`assert_same_values`.
+
+    ``values``: float arrays of the solution (point values, gradients, K, ...); ``norms``: error
+    norms, which are small differences of O(1) fields; ``counts``: integers (dofs, cells, ...).
+    """
+    res = {f"value:{k}": np.asarray(v, dtype=float) for k, v in values.items()}
+    res.update({f"norm:{k}": np.asarray(v, dtype=float) for k, v in (norms or {}).items()})
+    res.update({f"count:{k}": np.asarray(c, dtype=np.int64) for k, c in counts.items()})
+    if comm.rank == 0:
+        np.savez(out, **res)
+
+
+# The tolerances of "2 ranks give the serial results", measured over every serial-vs-2-rank
+# comparison of the suite (test_mpi, test_constraints, test_integration, test_sif), each array
+# relative to its own largest magnitude: solution values, gradients and K differ by at most
+# 7.9e-14 (the partially enriched vector problem of mpi_enriched.py); error norms by up to
+# 2.4e-12 (H1 error of the transformation method in mpi_constraints.py: a norm of u_h - u
+# amplifies the rounding of u_h by |u| / |u_h - u| ~ 100).
+VALUE_RTOL = 1e-13
+NORM_RTOL = 1e-11
+
+
+def assert_same_values(serial, parallel, rtol=VALUE_RTOL, norm_rtol=NORM_RTOL):
+    """A 2-rank run gives the serial results: counts exactly, values and norms to their rtol.
+
+    ``serial`` and ``parallel`` are dicts of :func:`save_results`; each array is compared
+    relative to its own largest magnitude (so a count or a large value never widens the
+    tolerance of another quantity).
+    """
+    assert serial.keys() == parallel.keys()
+    for k, s in serial.items():
+        p = parallel[k]
+        assert s.shape == p.shape, k
+        if k.startswith("count:"):
+            assert np.array_equal(s, p), (k, s, p)
+            continue
+        scale = np.abs(s).max()
+        rel = np.abs(s - p).max() / scale if scale > 0 else np.abs(p).max()
+        print(f"{k}: max serial/parallel difference {rel:.2e} relative")
+        assert rel <= (norm_rtol if k.startswith("norm:") else rtol), (k, rel)

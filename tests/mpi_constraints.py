@@ -8,21 +8,20 @@ import sys
 from mpi4py import MPI
 
 import numpy as np
-from manufactured import grad_exact, u_exact
+from manufactured import grad_exact, save_results, u_exact
 from test_constraints import multiplier_error, solve
 
 import dolfinx_meshfree as dmf
 
 pts = np.random.default_rng(3).random((40, 2))
-out = []
+values, counts, norms = {}, {}, {}
 for method, ms in (("lagrange", dmf.MultiplierSpace(0.25, 1)), ("transformation", None),
                    ("singular_kernel", None)):
     P, uh = solve(8, 2, method, ms, singular=method == "singular_kernel")
-    out.append(uh.eval(pts).ravel())
+    values[f"{method}.eval"] = uh.eval(pts)
     e = dmf.error_norms(uh, u_exact, grad_exact)
-    out.append(np.array([e["L2"], e["H1_semi"], P.constraints.n_global]))
+    norms[f"{method}.L2"], norms[f"{method}.H1_semi"] = e["L2"], e["H1_semi"]
+    counts[f"{method}.constraints"] = P.constraints.n_global
     if method == "lagrange":
-        out.append(np.array([multiplier_error(P)]))
-res = np.concatenate(out)
-if MPI.COMM_WORLD.rank == 0:
-    np.save(sys.argv[1], res)
+        norms[f"{method}.multiplier_error"] = multiplier_error(P)
+save_results(sys.argv[1], values, counts, MPI.COMM_WORLD, norms)

@@ -1,6 +1,6 @@
 """Solve enriched problems and save values at fixed points (run serially and under mpiexec).
 
-Usage: python mpi_enriched.py OUT.npy
+Usage: python mpi_enriched.py OUT.npz
 """
 
 import sys
@@ -8,7 +8,7 @@ import sys
 from mpi4py import MPI
 
 import numpy as np
-from manufactured import DIRECT, grad_exact, poisson, u_exact
+from manufactured import DIRECT, grad_exact, poisson, save_results, u_exact
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -16,14 +16,15 @@ from dolfinx import fem, mesh
 
 comm = MPI.COMM_WORLD
 pts = np.random.default_rng(7).random((60, 2))
-out = []
+values, counts = {}, {}
 
 # 1. Poisson, uniform sprinkling, Nitsche on Gamma_D, Neumann on x = 1
 msh, uh, prob = poisson(12, jitter=0.2)
-out.append(uh.eval(pts).ravel())
-out.append(uh.eval_gradient(pts).ravel())
+values["poisson.eval"] = uh.eval(pts)
+values["poisson.eval_gradient"] = uh.eval_gradient(pts)
 e = dmf.error_norms(uh, u_exact, grad_exact)
-out.append(np.array([e["L2"], e["H1_semi"], prob.W.null_space.dimension]))
+norms = {"poisson.L2": e["L2"], "poisson.H1_semi": e["H1_semi"]}
+counts["poisson.null_space"] = prob.W.null_space.dimension
 
 # 2. partial sprinkling (blended ramp), vector P1 elasticity-like system, iterative solver
 msh = mesh.create_unit_square(comm, 10, 10)
@@ -47,14 +48,12 @@ parts = dmf.sprinkle(
 )
 W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2, support=2.5)])
 uh2 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="m2_", petsc_options=DIRECT).solve()
-out.append(uh2.eval(pts).ravel())
-out.append(np.array([W.num_enrichment_dofs, W.null_space.dimension]))
+values["partial.eval"] = uh2.eval(pts)
+counts["partial.enrichment_dofs"] = W.num_enrichment_dofs
+counts["partial.null_space"] = W.null_space.dimension
 vout = uh2.to_dolfinx()
-out.append(
-    np.array(
-        [np.sqrt(comm.allreduce(fem.assemble_scalar(fem.form(ufl.inner(vout, vout) * ufl.dx))))]
-    )
-)
+values["partial.to_dolfinx_L2"] = np.sqrt(
+    comm.allreduce(fem.assemble_scalar(fem.form(ufl.inner(vout, vout) * ufl.dx))))
 
 # 3. X-FEM: inclined centre crack, Heaviside + geometric tip zones, K at both tips
 import warnings  # noqa: E402
@@ -84,11 +83,13 @@ bc = fem.dirichletbc(g, bdofs)
 W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.15)])
 uh3 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="m3_", petsc_options=DIRECT,
                         dirichlet_values=[u_cc]).solve()
-out.append(uh3.eval(pts).ravel())
-with warnings.catch_warnings():
-    warnings.simplefilter("ignore")
+values["crack.eval"] = uh3.eval(pts)
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
     Ks = dmf.stress_intensity_factors(uh3, crack, 1.0, 0.3, "strain")
-out.append(np.array([[k["K_I"], k["K_II"]] for k in Ks]).ravel())
+counts["crack.sif_warnings"] = len(caught)
+values["crack.K_I"] = [k["K_I"] for k in Ks]
+values["crack.K_II"] = [k["K_II"] for k in Ks]
 
 # 4. meshfree region: RK everywhere, FE boundary layer (eqs. 76-77) and pure RK, Nitsche
 for layers in (1, 0):
@@ -108,8 +109,6 @@ for layers in (1, 0):
                           fe_layer=dmf.boundary_layer(msh, facets, layers), order=2)
     uh4 = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="m4_", petsc_options=DIRECT,
                             dirichlet_values=[u_exact]).solve()
-    out.append(uh4.eval(pts).ravel())
+    values[f"meshfree_layers{layers}.eval"] = uh4.eval(pts)
 
-res = np.concatenate(out)
-if comm.rank == 0:
-    np.save(sys.argv[1], res)
+save_results(sys.argv[1], values, counts, norms=norms)

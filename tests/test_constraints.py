@@ -168,8 +168,8 @@ def test_too_rich_multipliers_lose_inf_sup():
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
 def test_constrained_methods_two_ranks_equal_serial(tmp_path):
-    s = run_script(HERE / "mpi_constraints.py", 1, tmp_path / "serial.npy")
-    p = run_script(HERE / "mpi_constraints.py", 2, tmp_path / "parallel.npy")
+    s = run_script(HERE / "mpi_constraints.py", 1, tmp_path / "serial.npz")
+    p = run_script(HERE / "mpi_constraints.py", 2, tmp_path / "parallel.npz")
     assert_same_values(s, p)
 
 

@@ -24,8 +24,11 @@ def test_singular_moment_matrix_names_points_and_fix(setup):
     with pytest.raises(dmf.SingularMomentMatrixError) as err:
         dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2, support=1.2)])
     msg = str(err.value)
-    assert "support" in msg and "order" in msg
-    assert "particles in support" in msg or "singular" in msg
+    # the message of rk.moments: where (points, bounding box), why (neighbour counts against the
+    # basis size m = 6 of order 2 in 2D) and the fix
+    assert "evaluation points" in msg and "e.g. at (" in msg and "bounding box" in msg
+    assert "particles in support" in msg and "basis size m = 6 (order 2, d = 2)" in msg
+    assert "Fix: increase `support`" in msg and "lower `order` (currently 2)" in msg
 
 
 def test_singular_moment_matrix_at_given_points():
@@ -40,7 +43,11 @@ def test_point_outside_mesh_in_eval(setup):
     msh, V = setup
     W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=1, support=2.0)])
     uh = dmf.EnrichedFunction(W)
-    with pytest.raises(dmf.PointsOutsideMeshError, match=r"\d+ evaluation point"):
+    # collective: every rank passes one outside point, the count is global
+    n = msh.comm.size
+    with pytest.raises(dmf.PointsOutsideMeshError,
+                       match=rf"^{n} evaluation point\(s\) lie outside the mesh, "
+                             r"e\.g\. \[\[1\.5, 0\.5\]\]"):
         uh.eval(np.array([[0.5, 0.5], [1.5, 0.5]]))
 
 
@@ -49,8 +56,12 @@ def test_particles_outside_mesh(setup):
     pts = (
         np.array([[0.5, 0.5], [2.0, 2.0], [-1.0, 0.3]]) if msh.comm.rank == 0 else np.zeros((0, 2))
     )
-    with pytest.raises(dmf.PointsOutsideMeshError, match="2"):
+    # two of rank 0's three points are outside; every rank raises with the global count
+    with pytest.raises(dmf.PointsOutsideMeshError,
+                       match=r"^2 point\(s\) lie outside the mesh, "
+                             r"e\.g\. \(2, 2\); \(-1, 0\.3\)") as err:
         dmf.Particles.from_points(msh, pts)
+    assert err.value.count == 2
 
 
 @pytest.mark.parametrize("term", ["dS", "nonlinear", "hessian"])
@@ -66,18 +77,30 @@ def test_unsupported_forms_name_the_term(setup, term):
         a = a + uf * u * v * ufl.dx + ufl.inner(ufl.grad(u), ufl.grad(v)) * u * ufl.dx
     else:
         a = a + ufl.div(ufl.grad(u)) * ufl.div(ufl.grad(v)) * ufl.dx
-    with pytest.raises((dmf.UnsupportedFormError, ValueError)) as err:
+    with pytest.raises(dmf.UnsupportedFormError) as err:
         dmf.LinearProblem(a, v * ufl.dx, W, petsc_options_prefix="bad_")
-    assert isinstance(err.value, dmf.UnsupportedFormError) or term == "nonlinear"
+    msg = str(err.value)
+    # the offending term as UFL prints it (v_0 = v, v_1 = u); the supported terms of the same
+    # integral (grad u . grad v, the coefficient term uf u v) are not part of the name
+    named = {
+        "dS": "Integral of type 'interior_facet'",
+        "nonlinear": "Integral v_1 * (conj(((grad(v_0)) : (grad(v_1))))) * dx",
+        "hessian": "'grad(grad(v_1))', in integral (div(grad(v_0))) * (div(grad(v_1))) * dx",
+    }[term]
+    assert named in msg
+    assert {"dS": "jumps/averages", "nonlinear": "is not bilinear in (u, v)",
+            "hessian": "Second (or higher) derivative"}[term] in msg
+    if term == "nonlinear":
+        assert " + " not in msg
 
 
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        ({"order": 5}, "order"),
-        ({"support": 0.0}, "support"),
-        ({"kernel": "wendland"}, "cubic_spline"),
-        ({"shape": "hexagon"}, "circular"),
+        ({"order": 5}, r"order must be 0 \(Shepard\), 1, 2 or 3, got 5"),
+        ({"support": 0.0}, r"support must be positive \(in particle spacings\), got 0\.0"),
+        ({"kernel": "wendland"}, "unknown kernel 'wendland'; valid choices are cubic_spline"),
+        ({"shape": "hexagon"}, "unknown support shape 'hexagon'; valid choices are circular"),
     ],
 )
 def test_bad_rk_arguments(setup, kwargs, match):
@@ -91,16 +114,18 @@ def test_bad_problem_arguments(setup):
     W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=1, support=2.0)])
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
-    with pytest.raises(ValueError, match="nitsche"):
+    with pytest.raises(ValueError, match=r"enrichment_dirichlet must be one of \('nitsche'.*"
+                                         r"got 'lagrangian'"):
         dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="lagrangian")
-    with pytest.raises(ValueError, match="boundary"):
+    with pytest.raises(ValueError, match="transformation must be 'boundary' or 'full', got"):
         dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="transformation",
                           transformation="partial")
-    with pytest.raises(ValueError, match="singular_facets"):  # the space has no singular kernels
+    # the space has no singular kernels
+    with pytest.raises(ValueError, match=r"MeshfreeSpace\(\.\.\., singular_facets="):
         dmf.LinearProblem(a, v * ufl.dx, W, enrichment_dirichlet="singular_kernel")
-    with pytest.raises(ValueError, match="spacing"):
+    with pytest.raises(ValueError, match=r"MultiplierSpace\.spacing must be > 0, got 0\.0"):
         dmf.MultiplierSpace(spacing=0.0)
-    with pytest.raises(TypeError, match="EnrichedSpace"):
+    with pytest.raises(TypeError, match=r"W must be a dolfinx_meshfree\.EnrichedSpace"):
         dmf.LinearProblem(a, v * ufl.dx, V)
 
 

@@ -44,6 +44,7 @@ from manufactured import (
     grad_exact,
     rates,
     run_script,
+    save_results,
     u_exact,
 )
 
@@ -277,22 +278,24 @@ def test_scni_rejects_unsupported_cases():
 def _parallel_values(out):
     """Values of SCNI solutions at fixed points (run serially and on 2 ranks)."""
     pts = np.random.default_rng(5).random((40, 2))
-    res = []
+    values, norms = {}, {}
     for sm in ("cell", "voronoi"):
         for layers in (0, 1):
             uh, el2, eh1 = _solve(12, layers, 1, "scni", sm, _manufactured_f, u_exact,
                                   grad_exact, jitter=0.3, seed=4)
-            res += [uh.eval(pts).ravel(), uh.eval_gradient(pts).ravel(), np.array([el2, eh1])]
-    if MPI.COMM_WORLD.rank == 0:
-        np.save(out, np.concatenate(res))
+            key = f"{sm}_layers{layers}"
+            values[f"{key}.eval"] = uh.eval(pts)
+            values[f"{key}.eval_gradient"] = uh.eval_gradient(pts)
+            norms[f"{key}.L2"], norms[f"{key}.H1_semi"] = el2, eh1
+    save_results(out, values, {}, norms=norms)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
 def test_scni_two_ranks_equal_serial(tmp_path):
     # cell pieces and Voronoi pieces live in owned cells: nothing crosses ranks (measured
-    # max difference 1.6e-14 relative on 2 ranks, 2.0e-14 on 3)
-    s = run_script(Path(__file__).resolve(), 1, tmp_path / "serial.npy")
-    p = run_script(Path(__file__).resolve(), 2, tmp_path / "parallel.npy")
+    # max difference 2.1e-14 relative (gradients), 2.1e-14 for the error norms on 2 ranks)
+    s = run_script(Path(__file__).resolve(), 1, tmp_path / "serial.npz")
+    p = run_script(Path(__file__).resolve(), 2, tmp_path / "parallel.npz")
     assert_same_values(s, p)
 
 

@@ -13,10 +13,11 @@ weak form is consistent for linear fields:
 * Gauss with VCI (``vci=True``: test gradients corrected so the quadrature meets the
   integration constraints) passes too, even with 3 points per triangle; with quadratic RK the
   correction is quadratic and the quadratic patch passes as well.
-* Known failures, shown failing: Gauss quadrature of RK functions (not polynomial; the error
-  falls with the rule, measured 4.6e-2 with 3 points, 6e-4 with the default 96), direct nodal
-  integration (no integration constraint, O(1)), the plain weak form of an FE layer (boundary
-  flux missing), penalty (variationally inconsistent: error O(1/α)), the transformation
+* Known failures, shown failing with a floor ~10x below the measured error (see
+  ``fails_above``): Gauss quadrature of RK functions (not polynomial; the error falls with the
+  rule, measured 4.6e-2 with 3 points, 6e-4 with the default 96), direct nodal integration (no
+  integration constraint, O(1)), the plain weak form of an FE layer (boundary flux missing),
+  penalty (variationally inconsistent: error ∝ α^-0.85 over α = 1e5..1e8), the transformation
   method (data only at the particles, the flux term is missing).
 * The quadratic patch with quadratic RK: SCNI is only linearly exact (fails by ~1e-2);
   Gauss fails by its integration error.
@@ -101,11 +102,33 @@ METHODS = [  # (method, FE layers)
 EXACT = {(m, la, s) for m, la in [("nitsche", 0), ("nitsche", 1), ("flux", 1), ("lagrange", 0),
                                   ("ramp", 1)]
          for s in ("scni-cell", "scni-voronoi", "gauss-vci", "gauss3-vci")}
-# measured relative H1 errors of the failing pairs (n = 6), lower bounds with a margin of ~10:
-# every failing pair is > 5e-6; on jittered clouds the 3-point Gauss rule is > 3e-2 and direct
-# nodal integration > 0.17 (the nodal methods use the unjittered lattice, where coarse Gauss
-# does much better: 5.8e-6)
-FAILS_ABOVE = {"gauss3": 5e-3, "nodal": 1e-2}
+# Measured relative H1 errors of the failing pairs (n = 6, jitter 0.2; the nodal methods use the
+# unjittered lattice), smallest per class; each floor below is that minimum / ~10:
+#   direct nodal integration          0.175 (transformation)  .. 7.1      -> 1e-2
+#   transformation (data at particles) 4.6e-6 (gauss3-vci)    .. 6.8e-6   -> 4e-7
+#   plain weak form of the FE layer   5.1e-2 (gauss)          .. 0.31     -> 5e-3
+#   3-point Gauss rule (jittered)     3.5e-2 (penalty)        .. 0.11     -> 3e-3
+#   penalty at the default α          3.0e-5 (gauss-vci)      .. 5.5e-4   -> 3e-6
+#   default Gauss rule (96 points)    6.1e-4 (nitsche)        .. 1.4e-3   -> 5e-5
+def fails_above(method, scheme):
+    if scheme == "nodal":
+        return 1e-2
+    if method == "transformation":
+        return 4e-7
+    if method == "none":
+        return 5e-3
+    if scheme == "gauss3":
+        return 3e-3
+    if method == "penalty":
+        return 3e-6
+    assert scheme == "gauss", (method, scheme)
+    return 5e-5
+
+
+# the README's "linear patch (SCNI)" column quotes the SCNI-cell failures: 0.3 for the plain
+# weak form of an FE layer (measured 0.31) and 6e-6 for the transformation method (5.9e-6);
+# asserted to a factor 2
+README_SCNI_FAILS = {("none", 1): 0.3, ("transformation", 0): 6e-6}
 
 
 @pytest.mark.parametrize("scheme", list(SCHEMES))
@@ -116,17 +139,25 @@ def test_linear_patch(method, layers, scheme):
     if (method, layers, scheme) in EXACT:
         assert l2 < 1e-10 and h1 < 1e-10
     else:
-        lattice = method in ("transformation", "singular_kernel")
-        assert h1 > (1e-7 if lattice and scheme == "gauss3" else FAILS_ABOVE.get(scheme, 1e-7))
+        assert h1 > fails_above(method, scheme)
+    if scheme == "scni-cell" and (method, layers) in README_SCNI_FAILS:
+        quoted = README_SCNI_FAILS[method, layers]
+        assert quoted / 2 < h1 < 2 * quoted
 
 
-def test_penalty_patch_error_vanishes_only_as_alpha_grows():
+def test_penalty_patch_error_falls_as_alpha_to_the_minus_085():
     # with SCNI the only inconsistency left is the penalty's; the linear RK trace holds the
-    # linear data, so the error -> 0 as α -> ∞ but is never round-off (measured H1 3.2e-3,
-    # 2.3e-4, 3.1e-5, 6.7e-7 at α = 1e3, 1e5, 1e6, 1e8: about α^-0.85, O(1/α) asymptotically)
-    e = [patch("penalty", 0, "scni-cell", penalty=a)[1] for a in (1e4, 1e6, 1e8)]
-    print("penalty patch H1 errors at 1e4, 1e6, 1e8:", e)
-    assert e[0] > 10 * e[1] > 100 * e[2] > 1e-8
+    # linear data, so the error -> 0 as α -> ∞ but is never round-off. Measured H1 3.2e-3,
+    # 1.1e-3, 2.3e-4, 3.1e-5, 4.2e-6, 6.7e-7 at α = 1e3 ... 1e8: the slope steepens from 0.47
+    # per decade to 0.87, 0.86, 0.80 over 1e5 -> 1e8, least-squares slope 0.847 there (the
+    # README's α^-0.85); O(1/α) is not reached by 1e8.
+    alphas = np.array([1e5, 1e6, 1e7, 1e8])
+    e = np.array([patch("penalty", 0, "scni-cell", penalty=a)[1] for a in alphas])
+    slope = -np.polyfit(np.log10(alphas), np.log10(e), 1)[0]
+    print("penalty patch H1 errors at 1e5 ... 1e8:", e, "slope", slope)
+    assert np.all(np.diff(np.log10(e)) < -0.75)  # every decade of α: at least 5.6x smaller
+    assert 0.80 < slope < 0.90
+    assert e[-1] > 1e-7  # never round-off
 
 
 @pytest.mark.parametrize("scheme", ["gauss", "gauss3", "scni-cell", "scni-voronoi", "gauss-vci",

@@ -27,6 +27,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
+from manufactured import assert_same_values, save_results
 
 import basix.ufl
 import dolfinx_meshfree  # noqa: F401  (sets up the dolfinx wheel before dolfinx is imported)
@@ -539,40 +540,50 @@ def test_fe_gradient_matches_exact_polynomial():
 # MPI
 # ------------------------------------------------------------------------------------------
 def _mpi_values(comm):
-    """K values computed identically in serial and in parallel."""
-    out = []
+    """K values (floats) and cell counts (integers) computed identically in serial and parallel."""
+    values, counts = {}, {}
     msh = _rect(comm=comm)
     tip, d, KI, KII = (0.93, 0.71), _rot(35.0), 1.3, -0.7
     g = sif.analytic_gradient(msh, lambda x: W.displacement_gradient(x, tip, d, KI, KII, E, NU))
     r = sif.interaction_integral(msh, g, tip, d, E, NU)
-    out += [r["K_I"], r["K_II"], r["J_domain"], r["radius"], r["num_cells"]]
+    for k in ("K_I", "K_II", "J_domain", "radius"):
+        values[f"inside.{k}"] = r[k]
+    counts["inside.num_cells"] = r["num_cells"]
     tip, d = (1.8, 0.7), _rot(180.0)
     g = sif.analytic_gradient(msh, lambda x: W.displacement_gradient(x, tip, d, KI, KII, E, NU))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    with warnings.catch_warnings(record=True) as caught:  # radius 0.6 > 0.2 to the boundary
+        warnings.simplefilter("always")
         r = sif.interaction_integral(msh, g, tip, d, E, NU, radius=0.6)
-    out += [r["K_I"], r["K_II"], r["radius"]]
+    counts["clipped.shrink_warnings"] = sum("shrinking" in str(w.message) for w in caught)
+    for k in ("K_I", "K_II", "radius"):
+        values[f"clipped.{k}"] = r[k]
     r = _slit_K(16, 1.0, 0.6, "strain", solve=False, comm=comm)
-    out += [r["K_I"], r["K_II"], r["num_cells"]]
-    return np.array(out)
+    for k in ("K_I", "K_II"):
+        values[f"slit.{k}"] = r[k]
+    counts["slit.num_cells"] = r["num_cells"]
+    return values, counts
 
 
 @pytest.mark.skipif(COMM.size > 1, reason="spawns its own MPI run")
 def test_two_ranks_equal_serial(tmp_path):
-    serial = _mpi_values(MPI.COMM_SELF)
+    # counts exactly, each value to PARALLEL_RTOL of its own magnitude (sums over owned cells +
+    # allreduce: rounding only)
+    values, counts = _mpi_values(MPI.COMM_SELF)
+    assert counts["clipped.shrink_warnings"] == 1  # the clipped disc says so, once
+    save_results(tmp_path / "serial.npz", values, counts, MPI.COMM_SELF)
+    with np.load(tmp_path / "serial.npz") as f:
+        serial = dict(f)
     exe = Path(sys.executable)
     mpiexec = exe.parent / "mpiexec"
-    out = tmp_path / "par.npy"
+    out = tmp_path / "par.npz"
     cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", "2", str(exe),
            str(Path(__file__).resolve()), str(out)]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     subprocess.run(cmd, cwd=HERE, env=env, check=True, timeout=300)
-    par = np.load(out)
-    assert par.shape == serial.shape
-    assert np.abs(par - serial).max() <= 1e-10 * np.abs(serial).max(), (par, serial)
+    with np.load(out) as f:
+        par = dict(f)
+    assert_same_values(serial, par)
 
 
-if __name__ == "__main__":  # mpiexec -n 2 python test_sif.py out.npy
-    vals = _mpi_values(COMM)
-    if COMM.rank == 0:
-        np.save(sys.argv[1], vals)
+if __name__ == "__main__":  # mpiexec -n 2 python test_sif.py out.npz
+    save_results(sys.argv[1], *_mpi_values(COMM), COMM)

@@ -99,7 +99,6 @@ def _tip_patch(n, radius):
     return e["H1_semi"] / e["H1_semi_exact"], K
 
 
-@pytest.mark.filterwarnings("ignore::UserWarning")
 def test_near_tip_field_rates_topological_and_geometric():
     topo = [_tip_patch(n, None) for n in (17, 33)]
     r_topo = np.log2(topo[0][0] / topo[1][0]) / np.log2(33 / 17)
@@ -113,7 +112,6 @@ def test_near_tip_field_rates_topological_and_geometric():
     assert abs(K["K_I"] / KI - 1) < 2e-3 and abs(K["K_II"] / KII - 1) < 2e-3
 
 
-@pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize("beta_deg", [30.0, 60.0])
 def test_inclined_centre_crack_sifs(beta_deg):
     # issue target: 0.1 % at <= 17 000 dofs (GetFEM 5.4: 0.035 % / 0.032 % at 16.5k dofs)
@@ -144,7 +142,6 @@ def test_inclined_centre_crack_sifs(beta_deg):
         assert abs(K["K_II"] / KII_ex - 1) < 1e-3
 
 
-@pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize(
     "name,tip,direction",
     [
@@ -178,7 +175,6 @@ def test_crack_outside_domain_is_a_named_error():
         dmf.EnrichedSpace(V, [dmf.Heaviside(crack)])
 
 
-@pytest.mark.filterwarnings("ignore::UserWarning")
 def test_edge_crack_matches_tada():
     # a/W = 0.5 in a W x 2W plate, remote tension sigma on top and bottom, plane strain:
     # Tada's K_I = C sigma sqrt(pi a), C = 1.12 - 0.231 r + 10.55 r^2 - 21.72 r^3 + 30.39 r^4
@@ -212,7 +208,6 @@ def test_edge_crack_matches_tada():
     assert abs(K["K_II"]) < 1e-3 * tada  # symmetric loading: pure mode I
 
 
-@pytest.mark.filterwarnings("ignore::UserWarning")
 def test_block_scaling_restores_conditioning_and_iterative_solves():
     # Geometric tip zones make A very ill-conditioned (measured cond 3.7e7 at 16 x 16); Béchet's
     # block scaling T^T A T, one block per FE node over all its enrichments, brings it to the
@@ -279,7 +274,6 @@ def test_two_cracks_three_rigid_pieces():
     assert e["L2"] < 1e-12 * e["L2_exact"] and e["H1_semi"] < 1e-11
 
 
-@pytest.mark.filterwarnings("ignore::UserWarning")
 @pytest.mark.parametrize("degree,cell,tol", [(2, mesh.CellType.triangle, 2e-4),
                                              (1, mesh.CellType.quadrilateral, 1e-3)])
 def test_centre_crack_p2_and_quadrilaterals(degree, cell, tol):
