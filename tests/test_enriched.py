@@ -2,7 +2,8 @@
 
 Numbers asserted and where they come from:
 - the FE-FE block is dolfinx's own matrix (same code path: round-off 0);
-- the enrichment blocks equal a per-point loop written independently (round-off);
+- the enrichment blocks equal a per-point loop written independently of the package's RK code
+  (a plain RK of seed eqs. 27-31 with the cubic B-spline window; round-off);
 - the null space has dimension dim(P_RK ∩ V_FE) x bs (nullspace.py; 3 for P1/Q1 + linear RK,
   4 for Q1 + quadratic RK, 3 for P1 + quadratic RK in 2D);
 - the L2 projection of a polynomial of the RK order onto V + RK is exact (seed eq. 44).
@@ -68,9 +69,46 @@ def _p1_basis(xc, p):
     return lam, Ti[:, 1:]
 
 
+def _cubic_spline(z):
+    """The cubic B-spline window on z = r/a and dw/dz (its scale cancels in M^-1)."""
+    w = np.where(z <= 0.5, 2 / 3 - 4 * z**2 + 4 * z**3, 4 / 3 * np.maximum(1 - z, 0) ** 3)
+    dw = np.where(z <= 0.5, -8 * z + 12 * z**2, -4 * np.maximum(1 - z, 0) ** 2)
+    return w, dw
+
+
+def _plain_rk(xp, a, p):
+    """Linear RK functions of seed eqs. 27-31 at one point p, for every particle, with gradients.
+
+    Psi_I(p) = P(0)^T M^-1(p) P(p - x_I) w_I(p), M = sum_I P(p - x_I) P(p - x_I)^T w_I,
+    P(y) = (1, y1, y2), w_I = w(|p - x_I| / a_I); equal volumes, so ΔV_I cancels. Gradients by
+    the product rule with d(M^-1) = -M^-1 (dM) M^-1.
+    """
+    y = p - xp  # (N, 2)
+    r = np.linalg.norm(y, axis=1)
+    w, dwdz = _cubic_spline(r / a)
+    dw = (dwdz / (a * np.where(r > 0, r, 1.0)))[:, None] * y  # (N, 2), 0 at r = 0 (w'(0) = 0)
+    P = np.column_stack([np.ones(len(xp)), y])  # (N, 3)
+    dP = np.zeros((2, len(xp), 3))
+    dP[0, :, 1] = dP[1, :, 2] = 1.0
+    M = np.einsum("ni,nj,n->ij", P, P, w)
+    b = np.linalg.solve(M, np.array([1.0, 0.0, 0.0]))
+    phi = P @ b * w
+    dphi = np.zeros((len(xp), 2))
+    for k in range(2):
+        dM = (np.einsum("ni,nj,n->ij", dP[k], P, w) + np.einsum("ni,nj,n->ij", P, dP[k], w)
+              + np.einsum("ni,nj,n->ij", P, P, dw[:, k]))
+        db = -np.linalg.solve(M, dM @ b)
+        dphi[:, k] = P @ db * w + dP[k] @ b * w + P @ b * dw[:, k]
+    return phi, dphi
+
+
 @serial
 def test_enrichment_blocks_equal_brute_force_loop():
-    # tiny problem: 2x2 P1 mesh, linear RK on a jittered lattice, a = grad.grad + u v, no bcs
+    # tiny problem: 2x2 P1 mesh, linear RK on a jittered lattice, a = grad.grad + u v, no bcs.
+    # The reference uses only data of the package (particle positions and radii, the
+    # enrichment-dof -> particle map, the quadrature rule of the space): the RK functions
+    # (_plain_rk), the P1 basis, the hierarchical subtraction (eq. 77) and the contraction are
+    # written here.
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 2, 2)
     V = fem.functionspace(msh, ("Lagrange", 1))
     a, L = _poisson_forms(V, mass=1.0)
@@ -82,7 +120,8 @@ def test_enrichment_blocks_equal_brute_force_loop():
     A = _dense(prob.A)
     nf = V.dofmap.index_map.size_local
     ne = W.im_enr.size_local
-    shape = rk._rk  # RK shape functions on the particles, evaluated point by point below
+    xp, radii = rk._rk.points, rk._rk.radii  # particle data (one spacing: radii = 2.2 / 4)
+    assert np.allclose(radii, 2.2 * 0.25)
     xp_of_dof = rk._local_to_halo
     rule = W.quadrature
     dofx = V.tabulate_dof_coordinates()[:, :2]
@@ -91,21 +130,12 @@ def test_enrichment_blocks_equal_brute_force_loop():
         xc = msh.geometry.x[msh.geometry.dofmaps[0][c], :2]
         fe = V.dofmap.list[c]
         J = np.column_stack([xc[1] - xc[0], xc[2] - xc[0]])
+        # hierarchical: subtract the FE interpolant (values at the 3 cell nodes)
+        phin = np.array([_plain_rk(xp, radii, dofx[j])[0] for j in fe])
         for X, w in zip(rule.points, rule.weights):
             p = xc[0] + J @ X
             N, dN = _p1_basis(xc, p)
-            idx, val = shape(p[None, :])
-            phi = np.zeros(len(shape.points))
-            dphi = np.zeros((len(shape.points), 2))
-            ok = idx[0] >= 0
-            phi[idx[0][ok]] = val.phi[0][ok]
-            dphi[idx[0][ok]] = val.dphi[0][ok]
-            # hierarchical: subtract the FE interpolant (values at the 3 cell nodes)
-            nidx, nval = shape(dofx[fe])
-            phin = np.zeros((3, len(shape.points)))
-            for j in range(3):
-                okj = nidx[j] >= 0
-                phin[j, nidx[j][okj]] = nval.phi[j][okj]
+            phi, dphi = _plain_rk(xp, radii, p)
             psi = phi - N @ phin
             dpsi = dphi - (dN.T @ phin).T
             vals = np.concatenate([N, psi[xp_of_dof]])

@@ -27,6 +27,10 @@ from dolfinx_meshfree.fracture import williams
 
 E, NU = 1.0, 0.3
 
+# no test here expects a UserWarning (the SIF discs fit: the shrinking/inner-radius warnings of
+# fracture/sif.py are asserted in test_sif.py); an unexpected one fails the test
+pytestmark = pytest.mark.filterwarnings("error::UserWarning")
+
 
 def _elasticity(msh, plane="strain", degree=1):
     V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
