@@ -62,6 +62,15 @@ SCHEMES = {  # name: MeshfreeSpace options
 
 
 def patch(method, layers, scheme, order=1, exact="linear", n=6, jitter=0.2, **kw):
+    """Relative L2 and H1-seminorm errors of the patch test (see :func:`patch_problem`)."""
+    P, fn, gfn = patch_problem(method, layers, scheme, order, exact, n, jitter, **kw)
+    e = dmf.error_norms(P.solve(), fn, gfn)
+    return e["L2"] / e["L2_exact"], e["H1_semi"] / e["H1_semi_exact"]
+
+
+def patch_problem(method, layers, scheme, order=1, exact="linear", n=6, jitter=0.2,
+                  space_options=None, **kw):
+    """The patch problem: (LinearProblem, exact solution, its gradient)."""
     from mpi4py import MPI
 
     msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
@@ -76,7 +85,7 @@ def patch(method, layers, scheme, order=1, exact="linear", n=6, jitter=0.2, **kw
     g = fem.Function(V)
     g.interpolate(fn)
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
-    space = dict(SCHEMES[scheme])
+    space = dict(SCHEMES[scheme]) | (space_options or {})
     if method == "singular_kernel":
         space["singular_facets"] = facets
     if method == "ramp":  # eq. 75: RK ramped to zero on Γ_D, plain weak form
@@ -91,8 +100,7 @@ def patch(method, layers, scheme, order=1, exact="linear", n=6, jitter=0.2, **kw
         kw.setdefault("multipliers", dmf.MultiplierSpace(2.0 / n, 0))
     P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="patch_", petsc_options=DIRECT,
                           dirichlet_values=[fn], enrichment_dirichlet=method, **kw)
-    e = dmf.error_norms(P.solve(), fn, gfn)
-    return e["L2"] / e["L2_exact"], e["H1_semi"] / e["H1_semi_exact"]
+    return P, fn, gfn
 
 
 METHODS = [  # (method, FE layers)
