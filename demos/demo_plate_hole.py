@@ -69,7 +69,6 @@ LMBDA = 2 * MU * NU / (1 - NU)  # plane stress: lambda* = 2 mu lambda / (lambda 
 KAPPA = (3 - NU) / (1 + NU)  # Kolosov constant, plane stress
 H, H_HOLE = (0.8, 0.4) if QUICK else (0.5, 0.25)  # coarse FE mesh sizes (far, at the hole)
 RING = 2.4 * A  # particles where r < RING
-SPACING = H_HOLE / 2.5
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
 
 
@@ -175,93 +174,109 @@ def solve_p1(h, h_hole, label):
                 H1=np.sqrt(norms[2] / norms[3]), sxx=sxx, time=elapsed, uh=uh)
 
 
-# --- 1. plain vector P1 on the coarse mesh --------------------------------------------------------
-rows = [solve_p1(H, H_HOLE, "P1, coarse")]
+def solve_enriched(h, h_hole):
+    """P1 on the coarse mesh + order-2 RK particles in the ring r < RING: row and objects."""
+    t0 = time.perf_counter()
+    msh, V, a, L, bcs, _ = elasticity(h, h_hole)
+    particles = dmf.sprinkle(msh, h_hole / 2.5, where=lambda x: np.hypot(x[0], x[1]) < RING,
+                             jitter=0.2, seed=2)
+    rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
+    W = dmf.EnrichedSpace(V, [rk])
+    problem = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="enr_",
+                                petsc_options=DIRECT,
+                                dirichlet_values=[u_exact, u_exact])
+    uh = problem.solve()
+    elapsed = time.perf_counter() - t0
+    err = dmf.error_norms(uh, u_exact, grad_exact)
+    row = dict(label="P1 + RK, coarse", dofs=2 * V.dofmap.index_map.size_global
+               + W.num_enrichment_dofs, L2=err["L2"] / err["L2_exact"],
+               H1=err["H1_semi"] / err["H1_semi_exact"],
+               sxx=stress_from_gradient(uh.eval_gradient(TOP_OF_HOLE))[0, 0], time=elapsed)
+    return row, dict(msh=msh, W=W, rk=rk, particles=particles, uh=uh)
 
-# --- 2. P1 + RK particles in a ring around the hole ---------------------------------------------
-t0 = time.perf_counter()
-msh, V, a, L, bcs, _ = elasticity(H, H_HOLE)
-particles = dmf.sprinkle(msh, SPACING, where=lambda x: np.hypot(x[0], x[1]) < RING, jitter=0.2,
-                         seed=2)
-rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
-W = dmf.EnrichedSpace(V, [rk])
-problem = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="enr_",
-                            petsc_options=DIRECT,
-                            dirichlet_values=[u_exact, u_exact])
-uh = problem.solve()
-elapsed = time.perf_counter() - t0
-err = dmf.error_norms(uh, u_exact, grad_exact)
-rows.insert(1, dict(label="P1 + RK, coarse", dofs=2 * V.dofmap.index_map.size_global
-                    + W.num_enrichment_dofs, L2=err["L2"] / err["L2_exact"],
-                    H1=err["H1_semi"] / err["H1_semi_exact"],
-                    sxx=stress_from_gradient(uh.eval_gradient(TOP_OF_HOLE))[0, 0], time=elapsed))
 
-# --- 3. P1 on refined meshes (about the same dofs, and finer) -------------------------------------
-rows.append(solve_p1(H / 2, H_HOLE / 2, "P1, h/2"))
-if not QUICK:
-    rows.append(solve_p1(H / 4, H_HOLE / 4, "P1, h/4"))
+def main():
+    # --- 1. plain vector P1 on the coarse mesh ----------------------------------------------------
+    rows = [solve_p1(H, H_HOLE, "P1, coarse")]
 
-# the coarse P1 solution as an EnrichedFunction with zero enrichment, for the plots
-p1 = dmf.EnrichedFunction(W)
-p1.fe.x.array[:] = rows[0]["uh"].x.array
+    # --- 2. P1 + RK particles in a ring around the hole -------------------------------------------
+    row, enr = solve_enriched(H, H_HOLE)
+    rows.insert(1, row)
+    msh, W, rk, particles, uh = enr["msh"], enr["W"], enr["rk"], enr["particles"], enr["uh"]
 
-if comm.rank == 0:
-    print(f"Kirsch plate, plane stress, a = {A}, L = {LENGTH}: coarse mesh "
-          f"{msh.topology.index_map(2).size_global} triangles, {particles.x.shape[0]} particles "
-          f"(rank 0), {rk.num_active_cells} enriched cells ({rk.num_blend_cells} blended)")
-    print(f"{'method':<16} {'dofs':>6} {'rel. L2':>9} {'rel. H1':>9} "
-          f"{'sxx(0,a)/s_inf':>15} {'time [s]':>9}   (exact sxx(0,a)/s_inf = 3)")
-    for r in rows:
-        print(f"{r['label']:<16} {r['dofs']:>6d} {r['L2']:>9.2e} {r['H1']:>9.2e} "
-              f"{r['sxx'] / S_INF:>15.3f} {r['time']:>9.2f}")
+    # --- 3. P1 on refined meshes (about the same dofs, and finer) ---------------------------------
+    rows.append(solve_p1(H / 2, H_HOLE / 2, "P1, h/2"))
+    if not QUICK:
+        rows.append(solve_p1(H / 4, H_HOLE / 4, "P1, h/4"))
 
-# --- output: VTX of the enriched displacement ---------------------------------------------------
-u_out = uh.to_dolfinx()
-u_out.name = "displacement"
-with io.VTXWriter(comm, str(OUT / "plate_hole_displacement.bp"), [u_out], engine="BP4") as vtx:
-    vtx.write(0.0)
+    # the coarse P1 solution as an EnrichedFunction with zero enrichment, for the plots
+    p1 = dmf.EnrichedFunction(W)
+    p1.fe.x.array[:] = rows[0]["uh"].x.array
 
-# --- PNGs ---------------------------------------------------------------------------------------
-ncells = msh.topology.index_map(2).size_local
-cells = msh.geometry.dofmaps[0][:ncells]
-xy = msh.geometry.x[:, :2]
-centroids = xy[cells].mean(axis=1)
-s_p1 = stress_from_gradient(p1.eval_gradient(centroids))[:, 0]
-s_rk = stress_from_gradient(uh.eval_gradient(centroids))[:, 0]
-s_ex = kirsch_stress(centroids.T)[0]
-ys = np.linspace(A * (1 + 1e-6), LENGTH * (1 - 1e-6), 200)
-line = np.column_stack([np.full_like(ys, 1e-9), ys])
-line_p1 = stress_from_gradient(p1.eval_gradient(line))[:, 0]
-line_rk = stress_from_gradient(uh.eval_gradient(line))[:, 0]
-disp = uh.eval(xy)
+    if comm.rank == 0:
+        print(f"Kirsch plate, plane stress, a = {A}, L = {LENGTH}: coarse mesh "
+              f"{msh.topology.index_map(2).size_global} triangles, "
+              f"{particles.x.shape[0]} particles (rank 0), {rk.num_active_cells} enriched cells "
+              f"({rk.num_blend_cells} blended)")
+        print(f"{'method':<16} {'dofs':>6} {'rel. L2':>9} {'rel. H1':>9} "
+              f"{'sxx(0,a)/s_inf':>15} {'time [s]':>9}   (exact sxx(0,a)/s_inf = 3)")
+        for r in rows:
+            print(f"{r['label']:<16} {r['dofs']:>6d} {r['L2']:>9.2e} {r['H1']:>9.2e} "
+                  f"{r['sxx'] / S_INF:>15.3f} {r['time']:>9.2f}")
 
-if comm.rank == 0:
-    tri = Triangulation(xy[:, 0], xy[:, 1], cells)
-    fig, axes = plt.subplots(1, 4, figsize=(17, 4), constrained_layout=True)
-    for ax, vals, name in ((axes[0], s_p1, "P1"), (axes[1], s_rk, "P1 + RK"),
-                           (axes[2], s_ex, "Kirsch (exact)")):
-        im = ax.tripcolor(tri, facecolors=vals, cmap="turbo", vmin=0.0, vmax=3.0 * S_INF)
-        ax.set(aspect="equal", title=rf"$\sigma_{{xx}}$, {name}", xlim=(0, RING + 0.6),
-               ylim=(0, RING + 0.6))
-    axes[1].plot(particles.x[:, 0], particles.x[:, 1], "k.", ms=1)
-    fig.colorbar(im, ax=axes[:3], shrink=0.9)
-    ax = axes[3]
-    ax.plot(ys, kirsch_stress(line.T)[0], "k-", label="Kirsch")
-    ax.plot(ys, line_p1, label="P1")
-    ax.plot(ys, line_rk, label="P1 + RK")
-    ax.set(xlabel="y on x = 0", ylabel=r"$\sigma_{xx}/\sigma_\infty$", xlim=(A, RING + 1.0),
-           title=r"$\sigma_{xx}$ along the symmetry line")
-    ax.legend()
-    fig.savefig(OUT / "plate_hole_sxx.png", dpi=130)
-    plt.close(fig)
+    # --- output: VTX of the enriched displacement -------------------------------------------------
+    u_out = uh.to_dolfinx()
+    u_out.name = "displacement"
+    with io.VTXWriter(comm, str(OUT / "plate_hole_displacement.bp"), [u_out], engine="BP4") as vtx:
+        vtx.write(0.0)
 
-    scale = 0.1 * LENGTH / np.abs(disp).max()
-    fig, ax = plt.subplots(figsize=(6, 6))
-    ax.triplot(tri, lw=0.3, color="0.7", label="undeformed")
-    deformed = Triangulation(xy[:, 0] + scale * disp[:, 0], xy[:, 1] + scale * disp[:, 1], cells)
-    ax.triplot(deformed, lw=0.5, color="C0", label=f"deformed (x{scale:.0f})")
-    ax.set(aspect="equal", title="P1 + RK displacement")
-    ax.legend(loc="upper right")
-    fig.savefig(OUT / "plate_hole_deformed.png", dpi=130, bbox_inches="tight")
-    plt.close(fig)
-    print(f"wrote {OUT}/plate_hole_sxx.png, plate_hole_deformed.png, plate_hole_displacement.bp")
+    # --- PNGs -------------------------------------------------------------------------------------
+    ncells = msh.topology.index_map(2).size_local
+    cells = msh.geometry.dofmaps[0][:ncells]
+    xy = msh.geometry.x[:, :2]
+    centroids = xy[cells].mean(axis=1)
+    s_p1 = stress_from_gradient(p1.eval_gradient(centroids))[:, 0]
+    s_rk = stress_from_gradient(uh.eval_gradient(centroids))[:, 0]
+    s_ex = kirsch_stress(centroids.T)[0]
+    ys = np.linspace(A * (1 + 1e-6), LENGTH * (1 - 1e-6), 200)
+    line = np.column_stack([np.full_like(ys, 1e-9), ys])
+    line_p1 = stress_from_gradient(p1.eval_gradient(line))[:, 0]
+    line_rk = stress_from_gradient(uh.eval_gradient(line))[:, 0]
+    disp = uh.eval(xy)
+
+    if comm.rank == 0:
+        tri = Triangulation(xy[:, 0], xy[:, 1], cells)
+        fig, axes = plt.subplots(1, 4, figsize=(17, 4), constrained_layout=True)
+        for ax, vals, name in ((axes[0], s_p1, "P1"), (axes[1], s_rk, "P1 + RK"),
+                               (axes[2], s_ex, "Kirsch (exact)")):
+            im = ax.tripcolor(tri, facecolors=vals, cmap="turbo", vmin=0.0, vmax=3.0 * S_INF)
+            ax.set(aspect="equal", title=rf"$\sigma_{{xx}}$, {name}", xlim=(0, RING + 0.6),
+                   ylim=(0, RING + 0.6))
+        axes[1].plot(particles.x[:, 0], particles.x[:, 1], "k.", ms=1)
+        fig.colorbar(im, ax=axes[:3], shrink=0.9)
+        ax = axes[3]
+        ax.plot(ys, kirsch_stress(line.T)[0], "k-", label="Kirsch")
+        ax.plot(ys, line_p1, label="P1")
+        ax.plot(ys, line_rk, label="P1 + RK")
+        ax.set(xlabel="y on x = 0", ylabel=r"$\sigma_{xx}/\sigma_\infty$", xlim=(A, RING + 1.0),
+               title=r"$\sigma_{xx}$ along the symmetry line")
+        ax.legend()
+        fig.savefig(OUT / "plate_hole_sxx.png", dpi=130)
+        plt.close(fig)
+
+        scale = 0.1 * LENGTH / np.abs(disp).max()
+        fig, ax = plt.subplots(figsize=(6, 6))
+        ax.triplot(tri, lw=0.3, color="0.7", label="undeformed")
+        deformed = Triangulation(xy[:, 0] + scale * disp[:, 0], xy[:, 1] + scale * disp[:, 1],
+                                 cells)
+        ax.triplot(deformed, lw=0.5, color="C0", label=f"deformed (x{scale:.0f})")
+        ax.set(aspect="equal", title="P1 + RK displacement")
+        ax.legend(loc="upper right")
+        fig.savefig(OUT / "plate_hole_deformed.png", dpi=130, bbox_inches="tight")
+        plt.close(fig)
+        print(f"wrote {OUT}/plate_hole_sxx.png, plate_hole_deformed.png, "
+              "plate_hole_displacement.bp")
+
+
+if __name__ == "__main__":
+    main()

@@ -60,7 +60,6 @@ comm = MPI.COMM_WORLD
 
 ALPHA, R0, XC = 40.0, 0.7, (-0.05, -0.05)
 N_COARSE = 8 if QUICK else 16  # coarse mesh: N x N squares, 2 triangles each
-SPACING = 1.0 / (3 * N_COARSE)  # particle spacing: a third of the mesh size
 BAND = 0.2  # particles where |r - r0| < BAND (wider than the layer: the ramp eats ~ 2.5 h_p)
 DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
 
@@ -119,101 +118,114 @@ def solve_p1(n, label):
                 uh=uh)
 
 
-# --- 1. P1 on the coarse mesh, and on refined meshes --------------------------------------------
-# (the first solve also JIT-compiles the forms; run the demo twice to see warm timings)
-rows = [solve_p1(N_COARSE, f"P1, {N_COARSE}x{N_COARSE}")]
-coarse_p1 = rows[0]["uh"]
-
-# --- 2. P1 + RK particles in a band around the layer ---------------------------------------------
-t0 = time.perf_counter()
-msh, V, a, L, bc, ue = poisson(N_COARSE)
-
-
 def in_band(x):
     return np.abs(radius(x) - R0) < BAND
 
 
-particles = dmf.sprinkle(msh, SPACING, where=in_band, jitter=0.2, seed=1)
-rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
-W = dmf.EnrichedSpace(V, [rk])
-problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
-                            petsc_options=DIRECT, dirichlet_values=[u_exact])
-uh = problem.solve()
-elapsed = time.perf_counter() - t0
-err = dmf.error_norms(uh, u_exact, grad_exact)
-ndofs = V.dofmap.index_map.size_global + W.num_enrichment_dofs
-rows.append(dict(label=f"P1 + RK (order 2), {N_COARSE}x{N_COARSE}", dofs=ndofs, L2=err["L2"],
-                 H1=err["H1_semi"], time=elapsed))
+def solve_enriched(n):
+    """P1 on the n x n mesh + order-2 RK particles in the band: the table row and the objects."""
+    t0 = time.perf_counter()
+    msh, V, a, L, bc, _ = poisson(n)
+    # particle spacing: a third of the mesh size
+    particles = dmf.sprinkle(msh, 1.0 / (3 * n), where=in_band, jitter=0.2, seed=1)
+    rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
+    W = dmf.EnrichedSpace(V, [rk])
+    problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
+                                petsc_options=DIRECT, dirichlet_values=[u_exact])
+    uh = problem.solve()
+    elapsed = time.perf_counter() - t0
+    err = dmf.error_norms(uh, u_exact, grad_exact)
+    ndofs = V.dofmap.index_map.size_global + W.num_enrichment_dofs
+    row = dict(label=f"P1 + RK (order 2), {n}x{n}", dofs=ndofs, L2=err["L2"],
+               H1=err["H1_semi"], time=elapsed)
+    return row, dict(msh=msh, V=V, W=W, rk=rk, particles=particles, uh=uh)
 
-# --- 3. P1 on a mesh refined to about the same number of dofs, and a fine reference -------------
-n_same = round(np.sqrt(ndofs)) - 1
-rows.append(solve_p1(n_same, f"P1, {n_same}x{n_same} (same dofs)"))
-n_fine = 4 * N_COARSE if QUICK else 16 * N_COARSE
-rows.append(solve_p1(n_fine, f"P1, {n_fine}x{n_fine}"))
 
-if comm.rank == 0:
-    print(f"Layer alpha = {ALPHA}, {particles.x.shape[0]} particles (rank 0), "
-          f"{W.num_enrichment_dofs} enrichment dofs, {rk.num_active_cells} enriched cells "
-          f"({rk.num_blend_cells} blended), null-space dimension removed: "
-          f"{W.null_space.dimension if W.null_space else 0}")
-    print(f"{'method':<34} {'dofs':>7} {'L2 error':>10} {'H1 error':>10} {'time [s]':>9}")
-    for row in rows:
-        print(f"{row['label']:<34} {row['dofs']:>7d} {row['L2']:>10.3e} {row['H1']:>10.3e} "
-              f"{row['time']:>9.2f}")
+def main():
+    # --- 1. P1 on the coarse mesh, and on refined meshes ------------------------------------------
+    # (the first solve also JIT-compiles the forms; run the demo twice to see warm timings)
+    rows = [solve_p1(N_COARSE, f"P1, {N_COARSE}x{N_COARSE}")]
+    coarse_p1 = rows[0]["uh"]
 
-# --- output: VTX of the enriched solution (interpolated into P3 to show the enrichment) ---------
-u_out = uh.to_dolfinx()
-u_out.name = "u"
-with io.VTXWriter(comm, str(OUT / "poisson_layer_enriched.bp"), [u_out], engine="BP4") as vtx:
-    vtx.write(0.0)
+    # --- 2. P1 + RK particles in a band around the layer ------------------------------------------
+    row, enr = solve_enriched(N_COARSE)
+    rows.append(row)
+    msh, W, rk, particles, uh = enr["msh"], enr["W"], enr["rk"], enr["particles"], enr["uh"]
+    ndofs = row["dofs"]
 
-# --- PNGs (serial plotting of the rank-local part) ----------------------------------------------
-ng = 101 if QUICK else 241
-s = np.linspace(0.0, 1.0, ng)
-X, Y = np.meshgrid(s, s)
-pts = np.column_stack([X.ravel(), Y.ravel()])
-u_rk = uh.eval(pts)[:, 0].reshape(X.shape)
-u_ex = u_exact(pts.T).reshape(X.shape)
-# the plain P1 solution on the same grid: as an EnrichedFunction with zero enrichment
-p1_on_W = dmf.EnrichedFunction(W)
-p1_on_W.fe.x.array[:] = coarse_p1.x.array
-u_p1 = p1_on_W.eval(pts)[:, 0].reshape(X.shape)
+    # --- 3. P1 on a mesh refined to about the same number of dofs, and a fine reference -----------
+    n_same = round(np.sqrt(ndofs)) - 1
+    rows.append(solve_p1(n_same, f"P1, {n_same}x{n_same} (same dofs)"))
+    n_fine = 4 * N_COARSE if QUICK else 16 * N_COARSE
+    rows.append(solve_p1(n_fine, f"P1, {n_fine}x{n_fine}"))
 
-if comm.rank == 0:
-    xy = msh.geometry.x[:, :2]
-    cells = msh.geometry.dofmaps[0][: msh.topology.index_map(2).size_local]
-    tri = Triangulation(xy[:, 0], xy[:, 1], cells)
+    if comm.rank == 0:
+        print(f"Layer alpha = {ALPHA}, {particles.x.shape[0]} particles (rank 0), "
+              f"{W.num_enrichment_dofs} enrichment dofs, {rk.num_active_cells} enriched cells "
+              f"({rk.num_blend_cells} blended), null-space dimension removed: "
+              f"{W.null_space.dimension if W.null_space else 0}")
+        print(f"{'method':<34} {'dofs':>7} {'L2 error':>10} {'H1 error':>10} {'time [s]':>9}")
+        for row in rows:
+            print(f"{row['label']:<34} {row['dofs']:>7d} {row['L2']:>10.3e} {row['H1']:>10.3e} "
+                  f"{row['time']:>9.2f}")
 
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    im = ax.imshow(u_rk, origin="lower", extent=(0, 1, 0, 1), cmap="viridis")
-    ax.triplot(tri, lw=0.3, color="w", alpha=0.5)
-    fig.colorbar(im, ax=ax, label="$u_h$")
-    ax.set_title(f"P1 + RK solution ({N_COARSE}x{N_COARSE} mesh)")
-    fig.savefig(OUT / "poisson_layer_solution.png", dpi=150, bbox_inches="tight")
-    plt.close(fig)
+    # --- output: VTX of the enriched solution (interpolated into P3 to show the enrichment) -------
+    u_out = uh.to_dolfinx()
+    u_out.name = "u"
+    with io.VTXWriter(comm, str(OUT / "poisson_layer_enriched.bp"), [u_out], engine="BP4") as vtx:
+        vtx.write(0.0)
 
-    fig, ax = plt.subplots(figsize=(5.5, 5.5))
-    state = np.zeros(len(cells))  # 0: FE only, 1: blended, 2: fully enriched
-    state[rk.cells] = 1
-    state[rk.cells[rk._full[rk.cells]]] = 2  # private attribute: plot only
-    ax.tripcolor(tri, facecolors=state, cmap="Blues", vmin=0, vmax=3, edgecolors="k", lw=0.3)
-    ax.plot(particles.x[:, 0], particles.x[:, 1], ".", ms=2.5, color="C3", label="RK particles")
-    t = np.linspace(0, np.pi / 2, 200)
-    ax.plot(XC[0] + R0 * np.cos(t), XC[1] + R0 * np.sin(t), "k--", lw=1, label="$r = r_0$")
-    ax.set(xlim=(0, 1), ylim=(0, 1), aspect="equal",
-           title="particles; dark: enriched cells, light: blended")
-    ax.legend(loc="upper right", fontsize=8)
-    fig.savefig(OUT / "poisson_layer_particles.png", dpi=150, bbox_inches="tight")
-    plt.close(fig)
+    # --- PNGs (serial plotting of the rank-local part) --------------------------------------------
+    ng = 101 if QUICK else 241
+    s = np.linspace(0.0, 1.0, ng)
+    X, Y = np.meshgrid(s, s)
+    pts = np.column_stack([X.ravel(), Y.ravel()])
+    u_rk = uh.eval(pts)[:, 0].reshape(X.shape)
+    u_ex = u_exact(pts.T).reshape(X.shape)
+    # the plain P1 solution on the same grid: as an EnrichedFunction with zero enrichment
+    p1_on_W = dmf.EnrichedFunction(W)
+    p1_on_W.fe.x.array[:] = coarse_p1.x.array
+    u_p1 = p1_on_W.eval(pts)[:, 0].reshape(X.shape)
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.3), constrained_layout=True)
-    emax = np.abs(u_p1 - u_ex).max()
-    for ax, uu, name in ((axes[0], u_p1, "P1"), (axes[1], u_rk, "P1 + RK")):
-        im = ax.imshow(np.abs(uu - u_ex), origin="lower", extent=(0, 1, 0, 1), cmap="magma",
-                       vmin=0, vmax=emax)
-        emax_k = np.abs(uu - u_ex).max()
-        ax.set_title(f"$|u - u_h|$, {name}, max {emax_k:.2e}")
-    fig.colorbar(im, ax=axes, shrink=0.9)
-    fig.savefig(OUT / "poisson_layer_error.png", dpi=150)
-    plt.close(fig)
-    print(f"wrote {OUT}/poisson_layer_*.png and poisson_layer_enriched.bp")
+    if comm.rank == 0:
+        xy = msh.geometry.x[:, :2]
+        cells = msh.geometry.dofmaps[0][: msh.topology.index_map(2).size_local]
+        tri = Triangulation(xy[:, 0], xy[:, 1], cells)
+
+        fig, ax = plt.subplots(figsize=(5.5, 4.5))
+        im = ax.imshow(u_rk, origin="lower", extent=(0, 1, 0, 1), cmap="viridis")
+        ax.triplot(tri, lw=0.3, color="w", alpha=0.5)
+        fig.colorbar(im, ax=ax, label="$u_h$")
+        ax.set_title(f"P1 + RK solution ({N_COARSE}x{N_COARSE} mesh)")
+        fig.savefig(OUT / "poisson_layer_solution.png", dpi=150, bbox_inches="tight")
+        plt.close(fig)
+
+        fig, ax = plt.subplots(figsize=(5.5, 5.5))
+        state = np.zeros(len(cells))  # 0: FE only, 1: blended, 2: fully enriched
+        state[rk.cells] = 1
+        state[rk.cells[rk._full[rk.cells]]] = 2  # private attribute: plot only
+        ax.tripcolor(tri, facecolors=state, cmap="Blues", vmin=0, vmax=3, edgecolors="k", lw=0.3)
+        ax.plot(particles.x[:, 0], particles.x[:, 1], ".", ms=2.5, color="C3", label="RK particles")
+        t = np.linspace(0, np.pi / 2, 200)
+        ax.plot(XC[0] + R0 * np.cos(t), XC[1] + R0 * np.sin(t), "k--", lw=1, label="$r = r_0$")
+        ax.set(xlim=(0, 1), ylim=(0, 1), aspect="equal",
+               title="particles; dark: enriched cells, light: blended")
+        ax.legend(loc="upper right", fontsize=8)
+        fig.savefig(OUT / "poisson_layer_particles.png", dpi=150, bbox_inches="tight")
+        plt.close(fig)
+
+        fig, axes = plt.subplots(1, 2, figsize=(10, 4.3), constrained_layout=True)
+        emax = np.abs(u_p1 - u_ex).max()
+        for ax, uu, name in ((axes[0], u_p1, "P1"), (axes[1], u_rk, "P1 + RK")):
+            im = ax.imshow(np.abs(uu - u_ex), origin="lower", extent=(0, 1, 0, 1), cmap="magma",
+                           vmin=0, vmax=emax)
+            emax_k = np.abs(uu - u_ex).max()
+            ax.set_title(f"$|u - u_h|$, {name}, max {emax_k:.2e}")
+        fig.colorbar(im, ax=axes, shrink=0.9)
+        fig.savefig(OUT / "poisson_layer_error.png", dpi=150)
+        plt.close(fig)
+        print(f"wrote {OUT}/poisson_layer_*.png and poisson_layer_enriched.bp")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,4 +1,18 @@
-"""The demos run to completion (small sizes) and write their figures and fields."""
+"""The demos run to completion (small sizes) and write their figures and fields; the numbers the
+README quotes from them are asserted where a run takes a few seconds.
+
+* ``demo_poisson_layer.py``: H1 error 0.495 with 1 037 dofs (P1 + RK on 16 x 16) against 2.57
+  for P1 at equal dofs (31 x 31): the demo's own solve functions at the demo's settings.
+* ``demo_plate_hole.py``: σ_xx at the top of the hole 2.94 (P1 + RK) and 2.01 (P1) against
+  Kirsch's 3, at the demo's settings.
+* ``demo_edge_crack.py``: K_I -> 3.5412 (the full run's Richardson limit, order 1.97, from
+  21 ... 161 cells; the 161-cell solve alone takes ~50 s, so the limit itself is not
+  recomputed): the quick run's two meshes (the first two of the full run) approach that limit
+  at order 2.
+* ``demo_mesh_alignment.py``: no mesh-alignment bias: the cos 2θ ellipticity of the RK2
+  contour is < 1 % of P1's on the aligned mesh, and the RK2 errors do not depend on the
+  background mesh (aligned slivers or the structured mesh) while P1's change by ~3x.
+"""
 
 import os
 import subprocess
@@ -11,6 +25,46 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _import_demo(name, tmp_path, monkeypatch):
+    """Import demos/<name>.py (its main() does not run), writing to tmp_path."""
+    import importlib
+
+    monkeypatch.setenv("DMF_DEMO_OUT", str(tmp_path))
+    monkeypatch.setenv("DMF_DEMO_QUICK", "0")
+    monkeypatch.syspath_prepend(str(ROOT / "demos"))
+    return importlib.import_module(name)
+
+
+def _table_row(stdout, label):
+    """The numbers after ``label`` in a demo's table line (a trailing ° is dropped)."""
+    for line in stdout.splitlines():
+        if line.startswith(label):
+            return [float(t.rstrip("°")) for t in line[len(label):].split()]
+    raise AssertionError(f"no row {label!r} in\n{stdout}")
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="serial, like the README's run")
+def test_poisson_layer_readme_numbers(tmp_path, monkeypatch):
+    # README (Demos): "H1 error 0.495 with 1 037 dofs vs 2.57 for P1 at equal dofs"; measured
+    # 0.4954 and 2.5702 (the demo's table)
+    demo = _import_demo("demo_poisson_layer", tmp_path, monkeypatch)
+    row, _ = demo.solve_enriched(16)
+    p1 = demo.solve_p1(round(np.sqrt(row["dofs"])) - 1, "P1, same dofs")
+    print("P1 + RK", row["dofs"], row["H1"], "P1", p1["dofs"], p1["H1"])
+    assert row["dofs"] == 1037 and p1["dofs"] == 1024
+    assert abs(row["H1"] - 0.495) < 0.005 and abs(p1["H1"] - 2.57) < 0.01
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the demo's P1 stress is a serial evaluation")
+def test_plate_hole_readme_numbers(tmp_path, monkeypatch):
+    # README (Demos): "σ_xx at the hole 2.94 vs exact 3 (P1: 2.01)"; measured 2.9404, 2.0124
+    demo = _import_demo("demo_plate_hole", tmp_path, monkeypatch)
+    row, _ = demo.solve_enriched(demo.H, demo.H_HOLE)
+    p1 = demo.solve_p1(demo.H, demo.H_HOLE, "P1, coarse")
+    print("sxx(0, a): P1 + RK", row["sxx"], "P1", p1["sxx"])
+    assert abs(row["sxx"] - 2.94) < 0.005 and abs(p1["sxx"] - 2.01) < 0.005
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
@@ -38,6 +92,27 @@ def test_more_demos_quick(tmp_path, demo, stem):
     png = tmp_path / f"{stem}.png"
     assert png.is_file() and png.stat().st_size > 0
     assert (tmp_path / f"{stem}.bp").is_dir()
+    if stem == "edge_crack":
+        # README: K_I -> 3.5412 (the full run's Richardson limit, order 1.97); the quick run
+        # gives the full run's first two rows (h = 1/21, 1/41: K_I 3.4758, 3.5246), whose
+        # errors against that limit fall at order ~2 (measured 2.05)
+        (h1, _, k1, *_), (h2, _, k2, *_) = [
+            [float(t) for t in line.split()] for line in proc.stdout.splitlines()
+            if line.strip()[:1] == "0"]
+        order = np.log((3.5412 - k1) / (3.5412 - k2)) / np.log(h1 / h2)
+        print("K_I", k1, k2, "order against the limit", order)
+        assert k1 < k2 < 3.5412 and 1.8 < order < 2.3
+    if stem == "mesh_alignment":
+        # columns: dofs, L2, H1, r_max/r_min - 1, max|r - rc|/rc, ellipticity, axis, time
+        # (measured: P1 ellipticity 1.2e-2 on the aligned mesh, RK2 3.8e-5; RK2 L2 2.813e-4
+        # / 2.815e-4 on the aligned / structured mesh, P1 2.7e-2 / 9.3e-3)
+        p1a = _table_row(proc.stdout, "P1, aligned mesh")
+        rk2a = _table_row(proc.stdout, "RK2 + FE layer, aligned mesh")
+        p1s = _table_row(proc.stdout, "P1, 18x18 mesh")
+        rk2s = _table_row(proc.stdout, "RK2 + FE layer, 18x18 mesh")
+        assert rk2a[5] < 0.01 * p1a[5]
+        assert abs(rk2a[1] / rk2s[1] - 1) < 0.01 and abs(rk2a[2] / rk2s[2] - 1) < 0.01
+        assert p1a[1] / p1s[1] > 2
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
