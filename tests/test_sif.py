@@ -566,7 +566,7 @@ def _mpi_values(comm):
 
 @pytest.mark.skipif(COMM.size > 1, reason="spawns its own MPI run")
 def test_two_ranks_equal_serial(tmp_path):
-    # counts exactly, each value to PARALLEL_RTOL of its own magnitude (sums over owned cells +
+    # counts exactly, each value to VALUE_RTOL of its own magnitude (sums over owned cells +
     # allreduce: rounding only)
     values, counts = _mpi_values(MPI.COMM_SELF)
     assert counts["clipped.shrink_warnings"] == 1  # the clipped disc says so, once
