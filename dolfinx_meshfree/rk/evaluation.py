@@ -13,6 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .basis import particle_monomials, point_basis
+from .diffraction import diffraction_windows
 from .kernels import _kernel_components, _kernel_hessian
 from .moments import correction_coefficients, factor_moments
 from .singular import singular_weights
@@ -190,6 +191,14 @@ def eval_chunk(
     else:
         w, dw = _kernel_components(rk.kernel, rk.shape, dx, inv_a[:, None, :])
         ddw = []
+    if rk.diffraction is not None:  # windows cut by cracks, bent around the tips
+        hit = diffraction_windows(rk.diffraction, rk.kernel, x, xp, valid, inv_a, w, dw,
+                                  rk._amax, deriv)
+        if hit and second:
+            raise NotImplementedError(
+                "second derivatives (derivatives=2) of diffracted RK functions are not "
+                "provided (the diffracted distance has a kink at the tip); use derivatives <= 1"
+            )
     co = None  # (g, q, k): point coincides with a singular particle (limit t = 0)
     if rk.singular is not None:
         sing = rk.singular[ci] & valid  # (g, k)

@@ -16,6 +16,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from .basis import BasisTables, monomial_exponents
+from .diffraction import Diffraction
 from .evaluation import fill_groups
 from .kernels import check_kernel, check_shape
 from .moments import SingularMomentMatrixError, singular_moment_error
@@ -71,6 +72,17 @@ class RKShapeFunctions:
         singular_power: Exponent :math:`p > 0` of eq. (73) (measured clean for 0.5 .. 3);
             gradients at :math:`x_I` exist for :math:`p > 1` only (the default 2 gives smooth
             functions).
+        crack_segments: Optional crack segments ``(S, 2, 2)`` (2D, circular supports): the
+            windows are made discontinuous across them by the diffraction method
+            (:mod:`~dolfinx_meshfree.rk.diffraction`, seed section 3.4), bent around
+            ``crack_tips``; the functions still reproduce the polynomials of ``order`` on each
+            side. None: continuous functions.
+        crack_tips: The tips ``(T, 2)`` the windows diffract around (ends of the segments
+            inside the body; none: the cracks block like the visibility criterion).
+        segment_crack: Crack index of each segment (several cracks), default all 0.
+        tip_crack: Crack index of each tip, default all 0.
+        diffraction_power: The exponent :math:`\lambda \ge 1` of the diffracted distance
+            (default 2: smoother windows at the tip).
 
     Raises:
         ValueError: On invalid input.
@@ -86,6 +98,11 @@ class RKShapeFunctions:
         cond_max: float = 1e12,
         singular: npt.ArrayLike | None = None,
         singular_power: float = 2.0,
+        crack_segments: npt.ArrayLike | None = None,
+        crack_tips: npt.ArrayLike | None = None,
+        segment_crack: npt.ArrayLike | None = None,
+        tip_crack: npt.ArrayLike | None = None,
+        diffraction_power: float = 2.0,
     ) -> None:
         pts = np.asarray(points, dtype=np.float64)
         if pts.ndim == 1:
@@ -123,6 +140,14 @@ class RKShapeFunctions:
                 )
             if sg.any():
                 self.singular = np.ascontiguousarray(sg)
+        self.diffraction: Diffraction | None = None
+        if crack_segments is not None:
+            if d != 2 or shape != "circular":
+                raise ValueError("crack_segments (diffraction) need 2D points and circular "
+                                 f"supports, got d = {d}, shape = {shape!r}")
+            self.diffraction = Diffraction.build(
+                crack_segments, np.zeros((0, 2)) if crack_tips is None else crack_tips,
+                segment_crack, tip_crack, diffraction_power)
         self.kernel = check_kernel(kernel)
         self.shape = check_shape(shape)
         self.points = np.ascontiguousarray(pts)
