@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import numpy.typing as npt
 
@@ -15,7 +17,7 @@ from .base import Enrichment, EnrichmentTable
 from .hierarchical import fe_node_mask, hierarchical_values, reproduction_coefficients
 from .rk_dofs import candidate_tables, cell_candidates, number_dofs, singular_flags, used_particles
 from .rk_ramp import apply_ramp, regular_cells, zero_on_facets
-from .rk_rules import nodal_rules
+from .rk_rules import crack_geometry, cut_cell_rules, cut_cells, nodal_rules
 
 __all__ = ["RKEnrichment"]
 
@@ -68,6 +70,15 @@ class RKEnrichment(Enrichment):
             eq. 75, ramp coupling with an FE layer): the functions become
             :math:`R\,\bar\Phi_I` with the P1 ramp :math:`R = 1 - \sum_{v\in\Gamma} N_v`
             (0 on these facets, 1 from the second cell layer on). None: off.
+        cracks: Optional :class:`~dolfinx_meshfree.Crack` list (2D, circular supports): the RK
+            functions are made discontinuous across them by the diffraction method (windows
+            bent around the tips, :mod:`~dolfinx_meshfree.rk.diffraction`; seed section 3.4),
+            for the tip-following clouds of :class:`~dolfinx_meshfree.CrackGrowth`. They keep
+            the reproduction of ``order`` on each side. The cut cells of the cloud (except the
+            tip cells, left to :class:`~dolfinx_meshfree.CrackTip`'s almost-polar rule) are
+            integrated on the crack's sub-triangulation with degree ``cut_degree``.
+        diffraction_power: The exponent :math:`\lambda \ge 1` of the diffraction method.
+        cut_degree: Gauss degree per sub-triangle of the cut cells (with ``cracks``).
     """
 
     def __init__(
@@ -84,6 +95,9 @@ class RKEnrichment(Enrichment):
         singular_facets: npt.NDArray[np.int32] | None = None,
         singular_power: float = 2.0,
         ramp_facets: npt.NDArray[np.int32] | None = None,
+        cracks: Sequence | None = None,
+        diffraction_power: float = 2.0,
+        cut_degree: int = 8,
     ):
         if support <= 0:
             raise ValueError(f"support must be positive (in particle spacings), got {support}")
@@ -102,7 +116,13 @@ class RKEnrichment(Enrichment):
             raise ValueError(f"smoothing must be one of {SMOOTHINGS}, got {smoothing!r}")
         self.integration = integration
         self.smoothing = smoothing
-        self.rule_priority = 3 if integration in ("nodal", "scni") else 0
+        self.cracks = None if cracks is None else list(cracks)
+        if self.cracks is not None and integration != "gauss":
+            raise ValueError("cracks (diffraction) need integration='gauss' (cut-cell rules)")
+        self.diffraction_power, self.cut_degree = float(diffraction_power), int(cut_degree)
+        # with cracks: the cut-cell rule outranks the Heaviside (1) and tip (2) cut rules
+        self.rule_priority = 3 if integration in ("nodal", "scni") else (
+            2.5 if self.cracks else 0)
         self.singular_facets = (
             None if singular_facets is None else np.asarray(singular_facets, dtype=np.int32)
         )
@@ -133,11 +153,12 @@ class RKEnrichment(Enrichment):
         self._singular, self.num_singular = singular_flags(
             msh, halo, n_own, self._x, self.support, self.singular_facets
         )
+        diff = crack_geometry(msh, self.cracks, self.diffraction_power)
         self._rk = RKShapeFunctions(
             self._x if len(self._x) else np.zeros((0, gdim)),
             np.asarray(halo.radii, dtype=np.float64),
             self.order, kernel=self.kernel, shape=self.shape, cond_max=self.cond_max,
-            singular=self._singular, singular_power=self.singular_power,
+            singular=self._singular, singular_power=self.singular_power, **diff,
         ) if len(self._x) else None
         owned, centres, cand = cell_candidates(msh, self._rk, self._x, self.shape)
         ncells = len(owned)
@@ -162,6 +183,7 @@ class RKEnrichment(Enrichment):
         self.index_map, old_to_new, self._local_to_halo, n_new = number_dofs(
             comm, halo, n_own, used, act_cand, self.order, self.support, gdim
         )
+        self._cut = cut_cells(msh, self.cracks, self.cells)
         self._cell_row = -np.ones(ncells, dtype=np.int64)
         self._cell_row[self.cells] = np.arange(len(self.cells))
         self._cand_halo, self._cand_dofs = candidate_tables(act_cand, old_to_new)
@@ -237,6 +259,8 @@ class RKEnrichment(Enrichment):
                 cache.clear()
                 cache[key] = scni_rules(self.V.mesh, cells, self.smoothing, self._x)
             return cache[key]
+        if self.cracks:
+            return cut_cell_rules(self.V.mesh, self.cracks, self._cut, cells, self.cut_degree)
         if self.integration != "nodal":
             return []
         return nodal_rules(self.V.mesh, self.particles, cells)

@@ -26,6 +26,7 @@ from .advance import advance_tips, check_no_crossings
 from .criteria import check_criterion, equivalent_sif, kink_angle
 from .records import GrowthStep, TipRecord, load_state, write_csvs, write_state
 from .symmetry import symmetric_kinks
+from .tip_cloud import check_tip_particles, tip_cloud
 
 __all__ = ["CrackGrowth"]
 
@@ -60,11 +61,14 @@ class CrackGrowth:
         symmetry_iterations: Most trial solves per step of the local symmetry criterion.
         petsc_options_prefix: Prefix of the PETSc options (as in ``LinearProblem``).
         petsc_options: PETSc options of every solve (default: MUMPS LU).
+        tip_particles: ``dict(radius, spacing, order=2, support=2.5, diffraction_power=2.0)``:
+            an RK cloud around every growing tip enriches each step's space (:mod:`~.tip_cloud`,
+            seed section 3.4). None (default): X-FEM enrichments only.
 
     Raises:
         ValueError: A non-positive increment, an unknown criterion, a crack outside the
             domain, a crack with no tip inside the body (both ends outside or in holes),
-            cracks that cross, or a space that is not a 2D vector space.
+            cracks that cross, a space that is not 2D vector, or bad ``tip_particles``.
     """
 
     def __init__(
@@ -87,12 +91,14 @@ class CrackGrowth:
         symmetry_iterations: int = 6,
         petsc_options_prefix: str = "growth_",
         petsc_options: dict | None = None,
+        tip_particles: dict | None = None,
     ):
         if not (np.isfinite(increment) and increment > 0):
             raise ValueError(f"increment must be a positive length, got {increment!r}")
         if not growth_exponent >= 0:
             raise ValueError(f"growth_exponent must be >= 0, got {growth_exponent!r}")
         self.criterion = check_criterion(criterion)
+        self.tip_particles = check_tip_particles(tip_particles)
         msh = V.mesh
         if msh.topology.dim != 2 or V.dofmap.index_map_bs != 2:
             raise ValueError("CrackGrowth needs a 2D vector displacement space, "
@@ -134,20 +140,21 @@ class CrackGrowth:
                 "tip_radius": self.tip_radius, "sif_radius": self.sif_radius,
                 "E": self.E, "nu": self.nu, "plane": self.plane,
                 "symmetry_tol": self.symmetry_tol,
-                "symmetry_iterations": self.symmetry_iterations}
+                "symmetry_iterations": self.symmetry_iterations,
+                "tip_particles": self.tip_particles}
 
     # -- one solve ---------------------------------------------------------------------------
     def _key(self, cracks: list[Crack]) -> tuple:
         return tuple(c.points.tobytes() for c in cracks)
 
     def _enrichments(self, cracks: list[Crack]) -> list:
-        """The enrichments of one step: Heaviside on every crack, the tip functions at its tips."""
+        """One step's enrichments: Heaviside, tip functions, the tip particles (if any)."""
         enr = []
         for c in cracks:
             enr.append(Heaviside(c))
             if c.tips(self.msh):
                 enr.append(CrackTip(c, radius=self.tip_radius))
-        return enr
+        return enr + tip_cloud(self.msh, cracks, self.stopped, self.tip_particles)
 
     def solve(self, cracks: list[Crack] | None = None) -> tuple:
         """Solve on ``cracks`` (default: the current ones) and compute every tip's SIFs.

@@ -225,12 +225,16 @@ def _lattice(
     sel: npt.NDArray[np.int32],
     jitter: float,
     seed: int,
+    anchor: npt.ArrayLike | None = None,
 ) -> Particles:
     comm = msh.comm
     gdim = msh.geometry.dim
     tdim = msh.topology.dim
     gbox = global_box(comm, msh)
     origin = gbox[0]
+    if anchor is not None:  # the anchored lattice's last point at or below the box minimum
+        a = np.asarray(anchor, dtype=np.float64).reshape(-1)[:gdim]
+        origin = a + np.floor((gbox[0] - a) / h + 1e-9) * h
     nk = np.floor((gbox[1] - gbox[0]) / h + 1e-9).astype(np.int64) + 1
     pad = BOX_PAD * max(float(np.linalg.norm(gbox[1] - gbox[0])), 1e-300)
     boxes = allgather_boxes(comm, local_box(msh, sel))
@@ -331,15 +335,18 @@ def sprinkle(
     seed: int = 0,
     pattern: str = "lattice",
     values: int | Sequence[int] | None = None,
+    anchor: npt.ArrayLike | None = None,
 ) -> Particles:
     r"""Place particles in the mesh (collective); the global set is partition independent.
 
     ``pattern="lattice"``: the points :math:`x_k = x_{min} + h k`, :math:`k \in \mathbb{Z}^d`,
-    of the Cartesian lattice anchored at the global mesh bounding-box minimum that lie in
-    the (selected) mesh; owned by the lowest rank with an owned cell containing them (points
-    on shared facets belong to exactly one rank). :math:`h_I = h`, :math:`V_I = h^d` (nothing
-    clipped, so :math:`\sum V_I` only approximates :math:`|\Omega|`). A callable ``spacing``
-    raises ``ValueError`` (graded spacing needs ``pattern="cells"``).
+    of the Cartesian lattice anchored at the global mesh bounding-box minimum (or at
+    ``anchor``: then :math:`x_{min}` is the lattice point at or below the box minimum, so the
+    points are :math:`\text{anchor} + h k`) that lie in the (selected) mesh; owned by the
+    lowest rank with an owned cell containing them (points on shared facets belong to exactly
+    one rank). :math:`h_I = h`, :math:`V_I = h^d` (nothing clipped, so :math:`\sum V_I` only
+    approximates :math:`|\Omega|`). A callable ``spacing`` raises
+    ``ValueError`` (graded spacing needs ``pattern="cells"``).
 
     ``pattern="cells"``: each selected owned cell of volume :math:`|T|` is split into
     :math:`n^{tdim}` equal reference sub-cells
@@ -366,6 +373,9 @@ def sprinkle(
         seed: Changes the jitter pattern.
         pattern: ``"lattice"`` or ``"cells"``.
         values: With a ``MeshTags``: tag value(s) to select (default: all tagged cells).
+        anchor: ``"lattice"`` only: a point of the lattice (default: the bounding-box
+            minimum). A fixed anchor keeps the particles of a moving ``where`` region in place
+            (the tip-following clouds of :class:`~dolfinx_meshfree.CrackGrowth`).
 
     Returns:
         The owned :class:`Particles` (lattice: ordered by lattice index; cells: by cell and
@@ -379,7 +389,7 @@ def sprinkle(
             raise ValueError("a graded (callable) spacing requires pattern='cells'")
         if not spacing > 0:
             raise ValueError("spacing must be positive")
-        out = _lattice(msh, float(spacing), where, sel, float(jitter), int(seed))
+        out = _lattice(msh, float(spacing), where, sel, float(jitter), int(seed), anchor)
     elif pattern == "cells":
         out = _per_cell(msh, spacing, where, sel, float(jitter), int(seed))
     else:
