@@ -61,7 +61,7 @@ class CrackGrowth:
         symmetry_iterations: Most trial solves per step of the local symmetry criterion.
         petsc_options_prefix: Prefix of the PETSc options (as in ``LinearProblem``).
         petsc_options: PETSc options of every solve (default: MUMPS LU).
-        tip_particles: ``dict(radius, spacing, order=2, support=2.5, diffraction_power=2.0)``:
+        tip_particles: ``dict(radius, spacing, order=2, support=3.2, diffraction_power=2.0)``:
             an RK cloud around every growing tip enriches each step's space (:mod:`~.tip_cloud`,
             seed section 3.4). None (default): X-FEM enrichments only.
 

@@ -26,15 +26,18 @@ from ..rk.particles import sprinkle
 __all__ = ["TIP_PARTICLE_KEYS", "check_tip_particles", "tip_cloud"]
 
 TIP_PARTICLE_KEYS: dict[str, object] = {
-    "radius": None, "spacing": None, "order": 2, "support": 2.5, "diffraction_power": 2.0}
-"""Keys of ``tip_particles`` and their defaults (None: required)."""
+    "radius": None, "spacing": None, "order": 2, "support": 3.2, "diffraction_power": 2.0}
+"""Keys of ``tip_particles`` and their defaults (None: required). The support (in spacings)
+is 3.2, not RKEnrichment's 2.5: a point next to a crack face sees the lattice rows of its own
+side only, and order 2 needs three rows in reach (with 2.5 the cells along the faces behind the
+tip have singular moment matrices and are ramped out of the cloud)."""
 
 
 def check_tip_particles(settings: dict | None) -> dict | None:
     """Validate ``tip_particles`` and fill in the defaults.
 
     Args:
-        settings: ``dict(radius, spacing, order=2, support=2.5, diffraction_power=2.0)``
+        settings: ``dict(radius, spacing, order=2, support=3.2, diffraction_power=2.0)``
             (``radius`` of the cloud around each tip, lattice ``spacing``, RK ``order``,
             ``support`` radius in spacings, the diffraction exponent), or None.
 
