@@ -153,6 +153,7 @@ def test_cloud_with_heaviside_and_tip_improves_K_at_fixed_mesh():
 
 
 def test_growth_with_tip_particles(tmp_path):
+    tmp_path = type(tmp_path)(COMM.bcast(str(tmp_path), root=0))  # one folder for all ranks
     V, forms, bcs, crack = edge_crack(n=21, a0=0.2)
     tp = dict(radius=0.15, spacing=0.025, order=2)
     sim = dmf.CrackGrowth(V, crack, forms, bcs, E=E, nu=NU, increment=0.025, tip_radius=0.2,
