@@ -79,7 +79,8 @@ def select_pivots(
     n, m = Z.shape
     if keys is None:
         keys = (global_offset + np.arange(n, dtype=np.float64))[:, None]
-    keys = np.asarray(keys, dtype=np.float64).reshape(n, -1)
+    keys = np.asarray(keys, dtype=np.float64)
+    keys = keys.reshape(n, keys.shape[-1] if keys.ndim > 1 else -1)  # n = 0 on a rank: fine
     scale = comm.allreduce(float(np.abs(Z).max(initial=0.0)), op=MPI.MAX)
     free = np.ones(m, dtype=bool)
     rows, cols = [], []
