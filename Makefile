@@ -28,9 +28,14 @@ $(STAMP): requirements.txt pyproject.toml
 lint: venv
 	$(VENV)/bin/ruff check dolfinx_meshfree tests demos benchmarks
 
+# One BLAS thread per process: the two pytest-xdist workers (and the two MPI ranks) already
+# use both cores, and threaded OpenBLAS oversubscribing them made batched matmuls up to 100x
+# slower under load.
 test: venv lint
-	cd tests && ../$(PY) -m pytest -q -x -n 2 --dist loadfile --durations=15 .
-	cd tests && ../$(VENV)/bin/mpiexec -n 2 ../$(PY) -m pytest -q -x -p no:cacheprovider .
+	cd tests && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 \
+	  ../$(PY) -m pytest -q -x -n 2 --dist loadfile --durations=15 .
+	cd tests && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 \
+	  ../$(VENV)/bin/mpiexec -n 2 ../$(PY) -m pytest -q -x -p no:cacheprovider .
 
 demo: venv
 	$(PY) demos/demo_poisson_layer.py
