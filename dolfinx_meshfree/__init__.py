@@ -18,7 +18,7 @@ except ImportError:  # another dolfinx >= 0.11 installation
 from .assembly import UnsupportedFormError
 from .assembly.dirichlet import dirichletbc
 from .boundary import MeshfreeSpace, MultiplierSpace, boundary_layer
-from .enrichments import CrackTip, Enrichment, Heaviside, RKEnrichment
+from .enrichments import CrackTip, Enrichment, Heaviside, PUEnrichment, RKEnrichment, near_point
 from .fracture import Crack, interaction_integral, output, stress_intensity_factors
 from .function import EnrichedFunction, error_norms
 from .geometry import PointsOutsideMeshError
@@ -39,6 +39,7 @@ __all__ = [
     "LinearProblem",
     "MeshfreeSpace",
     "MultiplierSpace",
+    "PUEnrichment",
     "Particles",
     "PointsOutsideMeshError",
     "QuadratureRule",
@@ -51,6 +52,7 @@ __all__ = [
     "error_norms",
     "gauss",
     "interaction_integral",
+    "near_point",
     "output",
     "sprinkle",
     "stress_intensity_factors",

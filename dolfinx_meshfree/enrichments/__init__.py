@@ -3,10 +3,12 @@
 Each enrichment binds to the FE space (its dofs, ownership and active cells) and tabulates
 values and gradients for the space and the assembler: RK particles made hierarchical (seed
 eq. 77) and blended by a P1 ramp (eq. 75), reproducing the RK order (eq. 44); X-FEM Heaviside
-and crack-tip branch functions (eqs. 34, 45–47) on the FE partition of unity.
+and crack-tip branch functions (eqs. 34, 45–47) and the user's own functions
+(:class:`PUEnrichment`, eqs. 45–47) on the FE partition of unity.
 """
 
 from .base import Enrichment, EnrichmentTable, fe_polynomial_exponents
+from .pu import PUEnrichment, near_point
 from .rk import RKEnrichment
 from .xfem import CrackTip, Heaviside
 
@@ -15,6 +17,8 @@ __all__ = [
     "Enrichment",
     "EnrichmentTable",
     "Heaviside",
+    "PUEnrichment",
     "RKEnrichment",
     "fe_polynomial_exponents",
+    "near_point",
 ]

@@ -226,7 +226,7 @@ def _active_lines(P: npt.NDArray, crack: Crack, tol: npt.NDArray, rays: bool) ->
     act = np.zeros((P.shape[0], k), dtype=bool)
     for j in range(k):  # few segments; vectorised over cells
         act[:, j] = segments_touch_polygons(P, pts[j], pts[j + 1], tol)
-    if rays and len(P):
+    if rays and len(P) and k:
         ext = np.ptp(P.reshape(-1, 2), axis=0).max() + np.ptp(pts, axis=0).max()
         far = 4.0 * ext + 1.0
         d0 = -crack.tangents[0]

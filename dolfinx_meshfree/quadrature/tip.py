@@ -7,6 +7,7 @@ triangle, which integrates the :math:`r^{-1/2}` tip fields accurately.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,7 +33,7 @@ from .cut import (
 if TYPE_CHECKING:  # pragma: no cover
     from ..fracture.crack import Crack, Tip
 
-__all__ = ["tip_rule"]
+__all__ = ["point_rule", "tip_rule"]
 
 
 def _duffy(n_radial: int, n_angular: int) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray]:
@@ -185,3 +186,53 @@ def tip_rule(
     x = T[:, None, 0] + (s**2)[None, :, None] * e
     wdet = A[:, None] * wq[None, :]
     return _assemble(msh, cells, x, wdet, town, crack)
+
+
+@dataclass(frozen=True, eq=False)
+class _Point:
+    """A singular point seen by :func:`tip_rule` as a tip of a "crack" without segments."""
+
+    position: npt.NDArray[np.float64]
+    crack: object
+
+
+class _NoLines:
+    """The crack interface of :func:`tip_rule` with no segment: nothing splits the fans."""
+
+    def __init__(self, point: npt.NDArray[np.float64], snap: float):
+        self.snap = float(snap)
+        self.points = point[None, :]
+        self.normals = np.zeros((0, 2))
+        self.tangents = np.zeros((0, 2))
+
+    def signed_distance(self, x: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        return np.ones(len(np.asarray(x)))
+
+
+def point_rule(
+    msh: dolfinx.mesh.Mesh,
+    cells: npt.ArrayLike,
+    point: npt.ArrayLike,
+    n_radial: int = 8,
+    n_angular: int = 8,
+    snap: float = 1e-6,
+) -> CutRule:
+    r"""The almost-polar rule of :func:`tip_rule` around a singular point, no crack.
+
+    The cells are fanned from the point and every fan triangle carries the collapsed Duffy rule
+    (:func:`tip_rule`), so integrands like :math:`r^{-1/2}` or :math:`r^{-2/3}` (the gradient
+    products of a corner singularity :math:`r^{2/3}`) are integrated accurately.
+
+    Args:
+        msh: 2D mesh of triangles or quadrilaterals (straight sided).
+        cells: Local cells whose closure contains the point.
+        point: The singular point ``(2,)`` (inside, on an edge or at a vertex of the cells).
+        n_radial: Gauss-Legendre points in the graded radial variable.
+        n_angular: Gauss-Legendre points across each fan triangle.
+        snap: Relative tolerance of the containment test.
+
+    Returns:
+        The padded :class:`CutRule` (``side`` = +1).
+    """
+    p = np.asarray(point, dtype=np.float64).ravel()[:2]
+    return tip_rule(msh, cells, _Point(p, _NoLines(p, snap)), n_radial, n_angular)

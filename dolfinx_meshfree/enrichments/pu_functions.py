@@ -1,0 +1,160 @@
+r"""The user's enrichment functions :math:`L_j` of a :class:`~.pu.PUEnrichment`, at any points.
+
+A function is a UFL expression of ``ufl.SpatialCoordinate(msh)`` or a numpy callable. UFL
+expressions are evaluated, with their UFL gradients, by one ``fem.Expression`` compiled once per
+enrichment on a small auxiliary mesh on ``COMM_SELF``: the points of the plugin's rules differ
+from cell to cell (the almost-polar rule of a singular point, cut cells), so the expression is
+compiled at the single reference point :math:`X = 0` (vertex 0 of a simplex) and the auxiliary
+cells are moved so that their vertex 0 is the physical point to evaluate: :math:`F_T(0) = x`.
+The functions depend on :math:`x` only, so no other geometry enters. ``COMM_SELF``: the JIT is
+collective on its communicator and ranks evaluate different point sets (or none), as in
+:mod:`~dolfinx_meshfree.assembly.pointwise`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from mpi4py import MPI
+
+import numpy as np
+import numpy.typing as npt
+
+import basix.ufl
+import dolfinx
+import ufl
+from dolfinx import fem
+
+__all__: list[str] = []
+
+_SIMPLEX = {1: "interval", 2: "triangle", 3: "tetrahedron"}
+
+
+def describe(f: object) -> str:
+    """A short name of an enrichment function for error messages."""
+    if isinstance(f, ufl.core.expr.Expr):
+        s = str(f)
+        return s if len(s) <= 80 else s[:77] + "..."
+    return getattr(f, "__name__", type(f).__name__)
+
+
+class _UFLEvaluator:
+    """Values and gradients of UFL expressions of the spatial coordinate at physical points."""
+
+    def __init__(self, exprs: Sequence[ufl.core.expr.Expr], gdim: int):
+        from ufl.algorithms import replace
+        from ufl.algorithms.analysis import extract_coefficients
+        from ufl.algorithms.apply_algebra_lowering import apply_algebra_lowering
+        from ufl.algorithms.apply_derivatives import apply_derivatives
+
+        self.gdim = gdim
+        self.m = len(exprs)
+        el = basix.ufl.element("Lagrange", _SIMPLEX[gdim], 1, shape=(gdim,))
+        self._domain = ufl.Mesh(el)
+        self._aux: dolfinx.mesh.Mesh | None = None
+        self._capacity = 0
+        comps = []
+        for f in exprs:
+            if f.ufl_shape != ():
+                raise ValueError(f"PUEnrichment: function {describe(f)} is not scalar.")
+            if extract_coefficients(f):
+                raise ValueError(
+                    f"PUEnrichment: function {describe(f)} depends on a Function; enrichment "
+                    "functions must be expressions of ufl.SpatialCoordinate(msh) only."
+                )
+            comps.append(f)
+        for f in exprs:
+            if ufl.domain.extract_unique_domain(f) is None:
+                comps += [ufl.as_ufl(0.0)] * gdim
+            else:
+                g = ufl.grad(f)
+                comps += [g[i] for i in range(gdim)]
+        vec = apply_derivatives(apply_algebra_lowering(ufl.as_vector(comps)))
+        xa = ufl.SpatialCoordinate(self._domain)
+        domains = {ufl.domain.extract_unique_domain(f) for f in exprs} - {None}
+        vec = replace(vec, {ufl.SpatialCoordinate(d): xa for d in domains})
+        self._vec = vec
+        self._expr: fem.Expression | None = None
+
+    def _mesh(self, n: int) -> dolfinx.mesh.Mesh:
+        """An auxiliary mesh of at least ``n`` disjoint unit simplices on COMM_SELF."""
+        if self._aux is None or n > self._capacity:
+            cap = max(64, 2 * n)
+            d = self.gdim
+            corners = np.vstack([np.zeros(d), np.eye(d)])
+            x = np.tile(corners, (cap, 1)) + np.repeat(3.0 * np.arange(cap), d + 1)[:, None]
+            cells = np.arange(cap * (d + 1), dtype=np.int64).reshape(cap, d + 1)
+            self._aux = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, self._domain, x)
+            self._capacity = cap
+            self._dm = np.asarray(self._aux.geometry.dofmaps[0])
+        return self._aux
+
+    def __call__(self, x: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
+        """F (n, m) and grad F (n, m, gdim) at the points x (n, gdim)."""
+        n, d = x.shape[0], self.gdim
+        if n == 0:
+            return np.zeros((0, self.m)), np.zeros((0, self.m, d))
+        aux = self._mesh(n)
+        if self._expr is None:
+            self._expr = fem.Expression(
+                self._vec, np.zeros((1, d)), comm=MPI.COMM_SELF,
+                dtype=dolfinx.default_scalar_type,
+            )
+        X = aux.geometry.x
+        X[self._dm[:n, 0], :d] = x
+        for k in range(1, d + 1):  # keep the moved cells non-degenerate (unused at X = 0)
+            X[self._dm[:n, k], :d] = x + np.eye(d)[k - 1]
+        v = self._expr.eval(aux, np.arange(n, dtype=np.int32)).reshape(n, -1).real
+        return v[:, : self.m].copy(), v[:, self.m :].reshape(n, self.m, d).copy()
+
+
+class EnrichmentFunctions:
+    """The functions :math:`L_j` of a PU enrichment: UFL expressions and numpy callables.
+
+    Args:
+        functions: UFL expressions of ``ufl.SpatialCoordinate(msh)`` and/or callables
+            ``f(x) -> (values (n,), gradients (n, gdim))`` with ``x`` of shape ``(gdim, n)``
+            (the dolfinx convention: ``x[0]`` are the first coordinates).
+        gdim: Geometric dimension.
+    """
+
+    def __init__(self, functions: Sequence[ufl.core.expr.Expr | Callable], gdim: int):
+        self.functions = list(functions)
+        self.gdim = gdim
+        self.names = [describe(f) for f in self.functions]
+        is_ufl = [isinstance(f, ufl.core.expr.Expr) for f in self.functions]
+        for f, u in zip(self.functions, is_ufl):
+            if not u and not callable(f):
+                raise TypeError(
+                    f"PUEnrichment: {f!r} is neither a UFL expression nor a callable "
+                    "f(x) -> (values, gradients)."
+                )
+        self._ufl_idx = np.flatnonzero(is_ufl)
+        self._py_idx = np.flatnonzero(~np.asarray(is_ufl, dtype=bool))
+        self._ufl = (
+            _UFLEvaluator([self.functions[i] for i in self._ufl_idx], gdim)
+            if len(self._ufl_idx) else None
+        )
+
+    def __len__(self) -> int:
+        return len(self.functions)
+
+    def __call__(self, x: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
+        """Values (n, m) and gradients (n, m, gdim) of all functions at points x (n, gdim)."""
+        x = np.ascontiguousarray(np.asarray(x, dtype=np.float64)[:, : self.gdim])
+        n, d, m = x.shape[0], self.gdim, len(self.functions)
+        F = np.zeros((n, m))
+        dF = np.zeros((n, m, d))
+        if self._ufl is not None:
+            F[:, self._ufl_idx], dF[:, self._ufl_idx] = self._ufl(x)
+        for j in self._py_idx:
+            val, grad = self.functions[j](x.T.copy())
+            val = np.asarray(val, dtype=np.float64)
+            grad = np.asarray(grad, dtype=np.float64)
+            if val.shape != (n,) or grad.shape != (n, d):
+                raise ValueError(
+                    f"PUEnrichment: function {self.names[j]} returned values {val.shape} and "
+                    f"gradients {grad.shape} for {n} points; expected ({n},) and ({n}, {d})."
+                )
+            F[:, j], dF[:, j] = val, grad
+        return F, dF
