@@ -28,6 +28,8 @@ from dolfinx import fem
 __all__: list[str] = []
 
 _SIMPLEX = {1: "interval", 2: "triangle", 3: "tetrahedron"}
+#: Points per evaluation of the auxiliary mesh (its creation costs grow like its size squared).
+CHUNK = 2048
 
 
 def describe(f: object) -> str:
@@ -52,7 +54,6 @@ class _UFLEvaluator:
         el = basix.ufl.element("Lagrange", _SIMPLEX[gdim], 1, shape=(gdim,))
         self._domain = ufl.Mesh(el)
         self._aux: dolfinx.mesh.Mesh | None = None
-        self._capacity = 0
         comps = []
         for f in exprs:
             if f.ufl_shape != ():
@@ -76,36 +77,38 @@ class _UFLEvaluator:
         self._vec = vec
         self._expr: fem.Expression | None = None
 
-    def _mesh(self, n: int) -> dolfinx.mesh.Mesh:
-        """An auxiliary mesh of at least ``n`` disjoint unit simplices on COMM_SELF."""
-        if self._aux is None or n > self._capacity:
-            cap = max(64, 2 * n)
+    def _mesh(self) -> dolfinx.mesh.Mesh:
+        """The auxiliary mesh of ``CHUNK`` disjoint unit simplices on COMM_SELF (made once)."""
+        if self._aux is None:
             d = self.gdim
             corners = np.vstack([np.zeros(d), np.eye(d)])
-            x = np.tile(corners, (cap, 1)) + np.repeat(3.0 * np.arange(cap), d + 1)[:, None]
-            cells = np.arange(cap * (d + 1), dtype=np.int64).reshape(cap, d + 1)
+            x = np.tile(corners, (CHUNK, 1)) + np.repeat(3.0 * np.arange(CHUNK), d + 1)[:, None]
+            cells = np.arange(CHUNK * (d + 1), dtype=np.int64).reshape(CHUNK, d + 1)
             self._aux = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, self._domain, x)
-            self._capacity = cap
             self._dm = np.asarray(self._aux.geometry.dofmaps[0])
-        return self._aux
-
-    def __call__(self, x: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
-        """F (n, m) and grad F (n, m, gdim) at the points x (n, gdim)."""
-        n, d = x.shape[0], self.gdim
-        if n == 0:
-            return np.zeros((0, self.m)), np.zeros((0, self.m, d))
-        aux = self._mesh(n)
-        if self._expr is None:
             self._expr = fem.Expression(
                 self._vec, np.zeros((1, d)), comm=MPI.COMM_SELF,
                 dtype=dolfinx.default_scalar_type,
             )
+        return self._aux
+
+    def __call__(self, x: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
+        """F (n, m) and grad F (n, m, gdim) at the points x (n, gdim), in chunks."""
+        n, d = x.shape[0], self.gdim
+        out = np.zeros((n, self.m * (d + 1)))
+        if n == 0:
+            return out[:, : self.m], out[:, self.m :].reshape(n, self.m, d)
+        aux = self._mesh()
         X = aux.geometry.x
-        X[self._dm[:n, 0], :d] = x
-        for k in range(1, d + 1):  # keep the moved cells non-degenerate (unused at X = 0)
-            X[self._dm[:n, k], :d] = x + np.eye(d)[k - 1]
-        v = self._expr.eval(aux, np.arange(n, dtype=np.int32)).reshape(n, -1).real
-        return v[:, : self.m].copy(), v[:, self.m :].reshape(n, self.m, d).copy()
+        shifts = np.vstack([np.zeros(d), np.eye(d)])
+        for s in range(0, n, CHUNK):  # a few chunks; vectorised inside
+            xs = x[s : s + CHUNK]
+            k = len(xs)
+            for j in range(d + 1):  # keep the moved cells non-degenerate (unused at X = 0)
+                X[self._dm[:k, j], :d] = xs + shifts[j]
+            v = self._expr.eval(aux, np.arange(k, dtype=np.int32)).reshape(k, -1)
+            out[s : s + k] = v.real
+        return out[:, : self.m].copy(), out[:, self.m :].reshape(n, self.m, d).copy()
 
 
 class EnrichmentFunctions:
