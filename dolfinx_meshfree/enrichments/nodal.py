@@ -70,6 +70,9 @@ class _NodeEnrichment(Enrichment):
     nfun: int = 1
     rule_priority: int = 1
     default_scaling: str = "block"
+    #: FE-node coefficients (owned and ghost) of a ramp :math:`R = \sum_K r_K N_K` that
+    #: multiplies every function (corrected blending, Fries 2008); None: no ramp.
+    _ramp: npt.NDArray[np.float64] | None = None
 
     def _bind_nodes(self, V: fem.FunctionSpace, nodes: npt.NDArray[np.int32]) -> None:
         self.V = V
@@ -145,6 +148,12 @@ class _NodeEnrichment(Enrichment):
         shift = F[:, :, None, :] - Fn[:, None, :, :]  # (nc, nq, ndofs, nfun)
         psi = N[..., None] * shift
         dpsi = dN[:, :, :, None, :] * shift[..., None] + N[..., None, None] * dF[:, :, None]
+        if self._ramp is not None:  # psi R: grad = grad(psi) R + psi grad(R)
+            r = self._ramp[V.dofmap.list[cells]]
+            R = np.einsum("cqk,ck->cq", N, r)[:, :, None, None]
+            dR = np.einsum("cqkd,ck->cqd", dN, r)[:, :, None, None, :]
+            dpsi = dpsi * R[..., None] + psi[..., None] * dR
+            psi = psi * R
         dofs = self.cell_dofs(cells)
         psi = psi.reshape(nc, nq, -1)
         dpsi = dpsi.reshape(nc, nq, -1, gdim)

@@ -113,6 +113,13 @@ class PUEnrichment(_NodeEnrichment):
         n_radial: Radial points of the almost-polar rule.
         n_angular: Angular points per fan triangle of the almost-polar rule.
         near: See ``singular_point``.
+        blending: ``"standard"`` (default): the nodes of ``where`` carry
+            :math:`N_I (L_j - L_j(x_I))`; the cells with some enriched nodes (blending cells)
+            cannot reproduce :math:`L_j` and cap the rate of a geometric zone (P1 corner:
+            0.94 at h = 1/32 -> 1/64). ``"corrected"`` (Fries 2008): every node of the cells
+            touching the zone carries :math:`N_I (L_j - L_j(x_I))\,R` with the ramp
+            :math:`R = \sum_{K \in S} N_K` (1 where all nodes are enriched, 0 outside), so
+            the blending cells reproduce :math:`R L_j` and the rate is optimal.
 
     Raises:
         ValueError: At :meth:`setup` (collectively): no node selected; a function that is not
@@ -131,7 +138,11 @@ class PUEnrichment(_NodeEnrichment):
         n_radial: int = 8,
         n_angular: int = 8,
         near: float = 2.0,
+        blending: str = "standard",
     ):
+        if blending not in ("standard", "corrected"):
+            raise ValueError(f"PUEnrichment: blending={blending!r}, not 'standard'/'corrected'.")
+        self.blending = blending
         if isinstance(functions, ufl.core.expr.Expr) or callable(functions):
             functions = [functions]
         if len(functions) == 0:
@@ -163,9 +174,19 @@ class PUEnrichment(_NodeEnrichment):
                 "(e.g. the radius of near_point) or check its coordinates."
             )
         self.num_nodes = n
-        self._selected = np.zeros(im.size_local + im.num_ghosts, dtype=bool)
+        nloc = im.size_local + im.num_ghosts
+        zone = np.zeros(nloc, dtype=bool)
+        zone[nodes] = True
+        if self.blending == "corrected":
+            ncells = msh.topology.index_map(msh.topology.dim).size_local
+            touch = np.flatnonzero(zone[V.dofmap.list[:ncells]].any(axis=1)).astype(np.int32)
+            nodes = _nodes_of_cells(V, touch)
+            self._ramp = zone.astype(np.float64)
+        self._selected = np.zeros(nloc, dtype=bool)
         self._selected[nodes] = True
         self._bind_nodes(V, nodes)
+        if self.blending == "corrected":  # R = 0 on cells without a zone node
+            self.cells = self.cells[zone[V.dofmap.list[self.cells]].any(axis=1)]
         self._check_functions()
 
     def _select(self, V: fem.FunctionSpace) -> npt.NDArray[np.int32]:
