@@ -264,11 +264,11 @@ class PUEnrichment(_NodeEnrichment):
                 IhF = np.einsum("cqk,ckl->cql", N, Fn)
                 res = np.maximum(res, np.nan_to_num(np.abs(F - IhF), nan=np.inf).max(axis=(0, 1)))
                 scale = np.maximum(scale, np.nan_to_num(np.abs(F), nan=0.0).max(axis=(0, 1)))
-        nonfinite = comm.allreduce(nonfinite, op=MPI.LOR)
+        red = np.concatenate([nonfinite.astype(np.float64), res, scale])
+        comm.Allreduce(MPI.IN_PLACE, red, op=MPI.MAX)
+        nonfinite, res, scale = red[: self.nfun] > 0, red[self.nfun : -self.nfun], red[-self.nfun :]
         if nonfinite.any():
             raise ValueError(self._nonfinite_message(np.flatnonzero(nonfinite)))
-        res = comm.allreduce(res, op=MPI.MAX)
-        scale = comm.allreduce(scale, op=MPI.MAX)
         dep = np.flatnonzero(res <= DEPENDENCE_RTOL * scale)
         if len(dep):
             names = ", ".join(self._L.names[j] for j in dep)
