@@ -146,3 +146,16 @@ def test_growth_dcb_quick(tmp_path):
     y = path[1:, 2]  # from the initial tip on
     assert len(y) == 5 and np.all(np.diff(y) > 0) and y[-1] > 3 * 0.05
     assert (tmp_path / "growth_dcb" / "paths.png").stat().st_size > 0
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
+def test_pu_corner_quick(tmp_path):
+    """demo_pu_corner.py: the corner PU converges at rate ~1 in h (uniform P1/P2: 2/3)."""
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_corner.py")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "pu_corner.png").stat().st_size > 0
+    rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("P1 + corner")]
+    assert len(rows) == 3 and all(float(r[-2]) > 0.95 for r in rows[1:])  # measured 1.08, 1.04
+    assert "winner per second: P1 + corner PU" in proc.stdout
