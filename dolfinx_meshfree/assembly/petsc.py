@@ -102,7 +102,9 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     nd = V.dofmap.list.shape[1]
     # the FE-FE pattern (FE node pairs) is the mesh's: computed once per space, then renumbered
     r, c = fe_node_pairs(V)
-    fe_key = (lay.fe_to_local[r * bs] // bs) * n_blk + lay.fe_to_local[c * bs] // bs
+    # int64: the key n_blk * row + col overflows int32 beyond 46 341 blocks
+    rb = (lay.fe_to_local[r * bs] // bs).astype(np.int64)
+    fe_key = rb * n_blk + lay.fe_to_local[c * bs] // bs
     for cells in (W.cells,):
         edofs = W.cell_dofs(cells)
         for s in chunks(len(cells), (edofs.shape[1] + nd) ** 2):
