@@ -158,23 +158,24 @@ if comm.rank == 0:
             slope = -2 * np.log(r["H1"] / p["H1"]) / np.log(r["dofs"] / p["dofs"]) if i else 0
             rate = f"{slope:.2f}" if i else ""
             print(f"{name:<26} {r['dofs']:>7d} {r['H1']:>10.3e} {rate:>7} {r['time']:>9.2f}")
-    # the time each method needs for the smallest error any of them reached: interpolated
-    # (log-log) inside its own range, else extrapolated from its last two runs
-    target = min(r["H1"] for rows in results.values() for r in rows)
-    need = {}
-    for name, rows in results.items():
-        e = np.log([r["H1"] for r in rows[-2:]])
-        t = np.log([r["time"] for r in rows[-2:]])
-        slope = (t[1] - t[0]) / (e[1] - e[0])
-        extrapolated = target < np.exp(e[1]) * (1 - 1e-12)
-        need[name] = (float(np.exp(t[1] + slope * (np.log(target) - e[1]))), extrapolated)
-    print(f"time to reach the H1 error {target:.2e} (* extrapolated from the last two runs):")
-    for k, (v, ex) in need.items():
-        print(f"  {k:<26} {v:9.2f} s{' *' if ex else ''}")
-    best = min(need, key=lambda k: need[k][0])
-    others = ", ".join(f"{need[k][0] / need[best][0]:.1f}x faster than {k}"
-                       for k in need if k != best)
-    print(f"winner per second: {best}: {others}")
+    # the time each method needs for a given error: log-log interpolation between its runs,
+    # or extrapolation from its last two runs (marked *) below its finest error
+    def time_at(rows, target):
+        e = np.log([r["H1"] for r in rows])
+        t = np.log([r["time"] for r in rows])
+        if np.log(target) >= e[-1] - 1e-12:
+            return float(np.exp(np.interp(np.log(target), e[::-1], t[::-1]))), False
+        slope = (t[-1] - t[-2]) / (e[-1] - e[-2])
+        return float(np.exp(t[-1] + slope * (np.log(target) - e[-1]))), True
+
+    finest = [rows[-1]["H1"] for rows in results.values()]
+    for target in sorted(finest, reverse=True):  # the finest error of each method
+        need = {k: time_at(rows, target) for k, rows in results.items()}
+        best = min(need, key=lambda k: need[k][0])
+        print(f"time to reach the H1 error {target:.2e} (* extrapolated): " + ", ".join(
+            f"{k} {v:.2f} s{'*' if ex else ''}" for k, (v, ex) in need.items()))
+        print(f"  winner per second: {best}, " + ", ".join(
+            f"{need[k][0] / need[best][0]:.1f}x faster than {k}" for k in need if k != best))
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
     for name, rows in results.items():

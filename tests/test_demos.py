@@ -158,4 +158,6 @@ def test_pu_corner_quick(tmp_path):
     assert (tmp_path / "pu_corner.png").stat().st_size > 0
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("P1 + corner")]
     assert len(rows) == 3 and all(float(r[-2]) > 0.95 for r in rows[1:])  # measured 1.08, 1.04
-    assert "winner per second: P1 + corner PU" in proc.stdout
+    # at the finest error of the run (coarser: refinement toward the corner can be faster)
+    wins = [line for line in proc.stdout.splitlines() if "winner per second" in line]
+    assert "winner per second: P1 + corner PU" in wins[-1]
