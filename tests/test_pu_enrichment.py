@@ -195,11 +195,13 @@ def test_empty_node_set_is_a_named_error():
         dmf.EnrichedSpace(V, [e])
 
 
-@pytest.mark.parametrize("which", ["linear", "constant"])
+@pytest.mark.parametrize("which", ["linear", "constant", "linear everywhere"])
 def test_function_the_fe_space_reproduces_is_a_named_error(which):
+    """Everywhere: exactly dependent (sum_I psi_I = 0; MUMPS solves it silently otherwise)."""
     _, V, x = _space()
-    f = 2 * x[0] - x[1] + 1 if which == "linear" else ufl.as_ufl(3.0) + 0 * x[0]
-    e = dmf.PUEnrichment([ufl.sin(4 * x[1]), f], where=dmf.near_point([0.5, 0.5], 0.3))
+    f = ufl.as_ufl(3.0) + 0 * x[0] if which == "constant" else 2 * x[0] - x[1] + 1
+    where = None if which.endswith("everywhere") else dmf.near_point([0.5, 0.5], 0.3)
+    e = dmf.PUEnrichment([ufl.sin(4 * x[1]), f], where=where)
     with pytest.raises(ValueError, match="already reproduces") as info:
         dmf.EnrichedSpace(V, [e])
     assert str(f) in str(info.value) and "sin(" not in str(info.value)

@@ -274,10 +274,11 @@ class PUEnrichment(_NodeEnrichment):
             names = ", ".join(self._L.names[j] for j in dep)
             raise ValueError(
                 f"PUEnrichment: the FE space already reproduces the function(s) {names} on the "
-                "enriched patch (L - I_h L = 0 there), so sum_I N_I (L - L(x_I)) = L - I_h L = 0: "
-                "their dofs are linearly dependent (exactly where the zone covers the mesh, up "
-                "to the blending cells otherwise). Drop them, or enrich with a function the FE "
-                "space does not contain."
+                "enriched patch (L - I_h L = 0 there). Where the zone covers the mesh, "
+                "sum_I N_I (L - L(x_I)) = L - I_h L = 0: the dofs are linearly dependent (a "
+                "singular system); in a partial zone they only add products N_I N_K of FE "
+                "functions (a p-enrichment: use a higher-degree space for that). Drop them, or "
+                "enrich with a function the FE space does not contain."
             )
 
     def _at(self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]):
