@@ -252,17 +252,25 @@ def interaction_integral(
     qv = qfun(xv)
     active = (qv.max(axis=1) - qv.min(axis=1)) > 0 if len(cand) else np.zeros(0, bool)
     act, qv = cand[active], qv[active]
-    sums = np.zeros(4)  # I_I, I_II, J_domain, number of cells
+    sums = np.zeros(5)  # I_I, I_II, J_domain, number of cells, ranks that failed
     sums[3] = len(act)
-    if len(act):
-        for idx, X, w in _groups(msh, act, rule, t, R, h_tip):
+    failure = None
+    try:
+        for idx, X, w in _groups(msh, act, rule, t, R, h_tip) if len(act) else ():
             for lo in range(0, len(idx), CHUNK):
                 blk = idx[lo : lo + CHUNK]
                 Xb = X if X.ndim == 2 else X[lo : lo + CHUNK]
                 wb = w if w.ndim == 1 else w[lo : lo + CHUNK]
                 sums[:3] += _accumulate(msh, grad_u, act[blk], qv[blk], Xb, wb, t, R, E, nu,
                                         plane)
+    except ValueError as err:  # e.g. a singular RK moment matrix at a disc point: every
+        failure, sums[4] = err, 1.0  # rank must learn of it before the reduction, or hang
     sums = comm.allreduce(sums, op=MPI.SUM) if comm.size > 1 else sums
+    if sums[4] > 0:
+        if failure is not None:
+            raise failure
+        raise ValueError("interaction_integral: the field could not be evaluated in the disc "
+                         "on another rank (its error names the points)")
     q_tip = _q_at_tip(msh, t, qfun, comm) if Rin < h_tip else 1.0
     if not q_tip > 0:
         raise ValueError(f"the weight q vanishes at the tip (radius {Rout:.4g} too small)")
