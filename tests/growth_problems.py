@@ -1,6 +1,7 @@
 """Problems shared by the crack-growth tests and their subprocess scripts.
 
-Run as a script (``python growth_problems.py <out.npz> <steps> [<output folder> [resume]]``) it
+Run as a script (``python growth_problems.py <out.npz> <steps> [<folder> [resume [n [cloud]]]]``,
+``-`` for no folder, anything else than ``resume`` for a fresh run) it
 grows the edge crack and saves the path: the serial-vs-parallel and the kill-and-resume tests
 use it.
 """
@@ -107,11 +108,13 @@ def inclined_crack(comm=MPI.COMM_WORLD, n: int = 40, beta_deg: float = 30.0, hal
 
 def main(argv: list[str]) -> None:
     out, steps = argv[1], int(argv[2])
-    folder = argv[3] if len(argv) > 3 else None
+    folder = argv[3] if len(argv) > 3 and argv[3] != "-" else None
     resume = len(argv) > 4 and argv[4] == "resume"
     V, forms, bcs, crack = edge_crack(n=int(argv[5]) if len(argv) > 5 else 21, a0=0.2)
     crack = dmf.Crack([[-0.1, 0.05], [0.2, 0.0]])  # a slightly inclined edge crack: it kinks
-    sim = dmf.CrackGrowth(V, [crack], forms, bcs, E=E, nu=NU, increment=0.05, tip_radius=0.15)
+    cloud = dict(radius=0.15, spacing=0.025) if len(argv) > 6 and argv[6] == "cloud" else None
+    sim = dmf.CrackGrowth(V, [crack], forms, bcs, E=E, nu=NU, increment=0.05, tip_radius=0.15,
+                          tip_particles=cloud)
     for _ in sim.run(max_steps=steps, output=folder, resume=resume, progress=False):
         pass
     if MPI.COMM_WORLD.rank == 0:

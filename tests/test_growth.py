@@ -258,6 +258,21 @@ def test_two_ranks_equal_serial(tmp_path):
     np.testing.assert_allclose(p["K"], s["K"], rtol=1e-10, atol=1e-12)
 
 
+@serial_only
+def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
+    """The kinking crack with an RK cloud following its tip (diffraction across the faces)."""
+    ps = [_script(1, tmp_path / "s.npz", 3, "-", "new", 21, "cloud"),
+          _script(2, tmp_path / "p.npz", 3, "-", "new", 21, "cloud")]
+    for p in ps:
+        assert _wait(p) == 0, p.stdout.read()
+    s, p = np.load(tmp_path / "s.npz"), np.load(tmp_path / "p.npz")
+    assert len(s["K"]) == 3  # every step grew (measured: 2 ranks = serial to 1.1e-11)
+    np.testing.assert_allclose(p["path"], s["path"], rtol=0, atol=1e-10)
+    # K_I, K_II, kink at the scale of K (K_II is 1e-2 K_I here; the RK moment solves sum in
+    # another order on 2 ranks)
+    np.testing.assert_allclose(p["K"], s["K"], rtol=0, atol=1e-10 * np.abs(s["K"]).max())
+
+
 def _hausdorff(a, b, n=400):
     """Hausdorff distance of two polylines (sampled at n points along each)."""
     def sample(P):

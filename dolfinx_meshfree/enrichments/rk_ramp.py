@@ -12,6 +12,7 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
+import basix
 import dolfinx
 from dolfinx import fem
 
@@ -51,8 +52,8 @@ def regular_cells(
     """The ramp r_v and the active cells, from the cells with a regular moment matrix.
 
     A cell is regular if the moment matrix is regular at its FE nodes and centroid (and, at
-    the edge of a partial cloud, at its quadrature points, tested on the active cells until
-    the ramp is stable). ``r_v = 1`` at vertices all of whose cells are regular.
+    the edge of a partial cloud, at its quadrature points and the points of a degree-4
+    lattice, tested on the active cells until the ramp is stable). ``r_v = 1`` at vertices all of whose cells are regular.
 
     Args:
         rk: The RK shape functions of the halo particles.
@@ -103,7 +104,10 @@ def regular_cells(
             + ". Increase `support`, lower `order`, or add particles.",
             np.zeros((0, gdim)), np.zeros(0, np.int64), np.zeros(0),
         )
-    Xq = quadrature_rule().points
+    # the rule's points and an equispaced lattice of degree 4 (vertices, edges, interior):
+    # other rules (cut cells, J-integral discs, output) evaluate at other points of the cell
+    lattice = basix.create_lattice(msh.basix_cell(), 4, basix.LatticeType.equispaced, True)
+    Xq = np.concatenate([quadrature_rule().points, lattice])
     for _ in range(4):
         r = vertex_all(V1, d1, capable)
         active = r[d1].max(axis=1) > 0.0
