@@ -53,7 +53,8 @@ def regular_cells(
 
     A cell is regular if the moment matrix is regular at its FE nodes and centroid (and, at
     the edge of a partial cloud, at its quadrature points and the points of a degree-4
-    lattice, tested on the active cells until the ramp is stable). ``r_v = 1`` at vertices all of whose cells are regular.
+    lattice, tested on the active cells until the ramp is stable). ``r_v = 1`` at vertices
+    all of whose cells are regular.
 
     Args:
         rk: The RK shape functions of the halo particles.
