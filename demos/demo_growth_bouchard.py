@@ -114,21 +114,9 @@ def main():
         for i, ci in enumerate(CRITERIA):
             for cj in CRITERIA[i + 1:]:
                 for k in range(2):
-                    d = path_distance(paths[ci][k], paths[cj][k])
+                    d = dmf.growth.path_distance(paths[ci][k], paths[cj][k])
                     print(f"crack {k}: {ci} vs {cj}: paths {d:.3f} apart "
                           f"({d / 20 * 100:.1f} % of the plate width)")
-
-
-def path_distance(a, b, n=400):
-    """Hausdorff distance of two polylines (sampled at n points per polyline)."""
-    def sample(P):
-        s = np.r_[0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
-        q = np.linspace(0, s[-1], n)
-        return np.c_[np.interp(q, s, P[:, 0]), np.interp(q, s, P[:, 1])]
-
-    A, B = sample(a), sample(b)
-    D = np.linalg.norm(A[:, None] - B[None], axis=2)
-    return max(D.min(axis=1).max(), D.min(axis=0).max())
 
 
 if __name__ == "__main__":

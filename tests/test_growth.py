@@ -40,6 +40,7 @@ from growth_problems import NU, E, edge_crack, inclined_crack, tada
 import dolfinx_meshfree as dmf
 from dolfinx import mesh
 from dolfinx_meshfree.growth import criteria as C
+from dolfinx_meshfree.growth import path_distance
 
 HERE = Path(__file__).resolve().parent
 COMM = MPI.COMM_WORLD
@@ -273,18 +274,6 @@ def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
     np.testing.assert_allclose(p["K"], s["K"], rtol=0, atol=1e-10 * np.abs(s["K"]).max())
 
 
-def _hausdorff(a, b, n=400):
-    """Hausdorff distance of two polylines (sampled at n points along each)."""
-    def sample(P):
-        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
-        q = np.linspace(0.0, s[-1], n)
-        return np.c_[np.interp(q, s, P[:, 0]), np.interp(q, s, P[:, 1])]
-
-    A, B = sample(a), sample(b)
-    D = np.linalg.norm(A[:, None] - B[None], axis=2)
-    return max(D.min(axis=1).max(), D.min(axis=0).max())
-
-
 @serial_only  # 42 solves; the 2-rank run of test_two_ranks_equal_serial covers MPI
 def test_path_converges_when_the_increment_is_halved():
     """The slightly inclined edge crack kinks and turns back to mode I over a length 0.16.
@@ -303,7 +292,7 @@ def test_path_converges_when_the_increment_is_halved():
                 pass
             assert sim.steps[-1].tips[0].status == "growing"
             paths.append(sim.cracks[0].points[1:])
-        d1, d2 = _hausdorff(paths[0], paths[1]), _hausdorff(paths[1], paths[2])
+        d1, d2 = path_distance(paths[0], paths[1]), path_distance(paths[1], paths[2])
         assert d2 * ratio < d1, (pc, d1, d2)
     assert d1 < 2e-3  # and the corrected paths are closer than the explicit ones
 

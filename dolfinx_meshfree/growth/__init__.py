@@ -2,7 +2,8 @@
 
 :class:`CrackGrowth` runs a quasi-static LEFM study on a fixed mesh (seed section 3.4): the
 X-FEM enrichment (eqs. 34, 45–47) follows the cracks, the mesh never changes. ``criteria`` holds
-the kink-angle laws, ``advance`` the geometry of a step, ``records`` the checkpoint and CSVs.
+the kink-angle laws, ``advance`` the geometry of a step, ``records`` the checkpoint and CSVs,
+``paths`` the distance of two paths.
 """
 
 from .criteria import (
@@ -15,6 +16,7 @@ from .criteria import (
     max_hoop_stress_angle,
 )
 from .driver import CrackGrowth
+from .paths import path_distance
 from .records import GrowthStep, TipRecord
 
 __all__ = [
@@ -28,4 +30,5 @@ __all__ = [
     "kinked_sifs",
     "max_energy_release_angle",
     "max_hoop_stress_angle",
+    "path_distance",
 ]
