@@ -61,10 +61,13 @@ def poisson(
     robin=0.0,
     comm=MPI.COMM_WORLD,
     opts=None,
+    graded=False,
 ):
     """-Δu = f on the unit square, u = g on x=0, y=0, y=1 and ∇u·n + robin u = g_N on x=1.
 
     The x=1 condition is a ds(1) term with MeshTags (Neumann, or Robin when ``robin`` > 0).
+    ``graded``: the particle spacing grows linearly from 0.7 h at x = 0 to 1.3 h at x = 1
+    (``pattern="cells"``), instead of the lattice of spacing h = 1/n.
     """
     msh = mesh.create_unit_square(comm, n, n, cell)
     V = fem.functionspace(msh, ("Lagrange", degree))
@@ -98,7 +101,11 @@ def poisson(
         p = LinearProblem(a, L, bcs=[bc], petsc_options_prefix="fe_", petsc_options=opts or DIRECT)
         uh = p.solve()
         return msh, uh, None
-    particles = dmf.sprinkle(msh, spacing=1.0 / n, jitter=jitter, seed=3)
+    if graded:
+        particles = dmf.sprinkle(msh, spacing=lambda x: (0.7 + 0.6 * x[0]) / n, jitter=jitter,
+                                 seed=3, pattern="cells")
+    else:
+        particles = dmf.sprinkle(msh, spacing=1.0 / n, jitter=jitter, seed=3)
     W = dmf.EnrichedSpace(
         V, [dmf.RKEnrichment(particles, order=order, support=support, kernel=kernel)]
     )

@@ -50,6 +50,18 @@ def test_poisson_p1_plus_quadratic_rk_rates(poisson_runs):
     assert enr[-1]["H1_semi"] < 0.02 * fe[-1]["H1_semi"]
 
 
+def test_jittered_cloud_keeps_the_optimal_rates():
+    """Particles moved by up to 0.3 spacings (deterministic jitter), n = 8, 16, 32.
+
+    Measured: H1 1.97, 1.96; L2 3.03, 2.96 (and 1.98 / 2.98 from n = 32 to 48): the
+    quadratic reproduction does not need a lattice on the FE nodes.
+    """
+    e = [dmf.error_norms(poisson(n, jitter=0.3)[1], u_exact, grad_exact) for n in (8, 16, 32)]
+    r_h1, r_l2 = rates(e, "H1_semi"), rates(e, "L2")
+    print("jittered H1 rates", r_h1, "L2 rates", r_l2)
+    assert r_h1.min() >= 1.9 and r_l2.min() >= 2.9
+
+
 def test_robin_ds_term_keeps_rates():
     # the bilinear ds(1) term (Robin, β = 3) enters the enrichment blocks through the same D
     e = [dmf.error_norms(poisson(n, jitter=0.0, robin=3.0)[1], u_exact, grad_exact)
