@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from dolfinx_meshfree.rk import compiled
 from dolfinx_meshfree.rk.shape_functions import RKShapeFunctions
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -56,8 +57,6 @@ def run_case(d: int, order: int, support: float, n_side: int, n_eval: int, ncell
     x = rng.uniform(0.25, 0.75, (n_eval, d))
     idx, vals = rk(x)
     nb = float((vals.phi != 0).sum(axis=1).mean())
-    t_pp = best_time(lambda: rk(x)) / n_eval * 1e6
-    t_pp_eval = best_time(lambda: rk.evaluate(x[:, None, :], idx)) / n_eval * 1e6
     # per cell: cells of size h in the interior, 3^d points per cell
     ref = np.array([0.5 - 0.5 * np.sqrt(0.6), 0.5, 0.5 + 0.5 * np.sqrt(0.6)])
     qpts = np.stack(np.meshgrid(*([ref] * d), indexing="ij"), axis=-1).reshape(-1, d) * h
@@ -69,20 +68,32 @@ def run_case(d: int, order: int, support: float, n_side: int, n_eval: int, ncell
     reach = 0.5 * np.sqrt(d) * h
     cand = rk.candidates(centres, reach)
     npts = xc.shape[0] * xc.shape[1]
-    t_cand = best_time(lambda: rk.candidates(centres, reach)) / npts * 1e6
-    t_pc = best_time(lambda: rk.evaluate(xc, cand)) / npts * 1e6
-    return {
+    row = {
         "d": d,
         "order": order,
         "support_h": support,
         "N": len(pts),
         "neighbours_per_point": round(nb, 1),
         "k_per_cell": cand.shape[1],
-        "us_per_point_call": round(t_pp, 2),
-        "us_per_point_evaluate": round(t_pp_eval, 2),
-        "us_per_point_cell_candidates": round(t_cand, 3),
-        "us_per_point_cell_evaluate": round(t_pc, 2),
+        "us_per_point_cell_candidates": round(
+            best_time(lambda: rk.candidates(centres, reach)) / npts * 1e6, 3
+        ),
     }
+    # the same calls with the numpy reference code and the compiled kernel, in this run
+    for name in ("numpy", "compiled"):
+        with compiled.backend(name):
+            row[f"us_per_point_call_{name}"] = round(best_time(lambda: rk(x)) / n_eval * 1e6, 3)
+            row[f"us_per_point_evaluate_{name}"] = round(
+                best_time(lambda: rk.evaluate(x[:, None, :], idx)) / n_eval * 1e6, 3
+            )
+            row[f"us_per_point_cell_evaluate_{name}"] = round(
+                best_time(lambda: rk.evaluate(xc, cand)) / npts * 1e6, 3
+            )
+    for what in ("call", "evaluate", "cell_evaluate"):
+        row[f"speedup_{what}"] = round(
+            row[f"us_per_point_{what}_numpy"] / row[f"us_per_point_{what}_compiled"], 1
+        )
+    return row
 
 
 def main() -> None:
@@ -98,10 +109,14 @@ def main() -> None:
         rows.append(r)
         print(
             f"{r['d']}D order {r['order']} (a = {r['support_h']} h, {r['neighbours_per_point']} "
-            f"neighbours, k/cell {r['k_per_cell']}): per point {r['us_per_point_call']} µs "
-            f"(evaluate only {r['us_per_point_evaluate']} µs); per cell "
-            f"{r['us_per_point_cell_evaluate']} µs + candidates "
-            f"{r['us_per_point_cell_candidates']} µs"
+            f"neighbours, k/cell {r['k_per_cell']}), µs per point, numpy -> compiled (ratio): "
+            f"per cell {r['us_per_point_cell_evaluate_numpy']} -> "
+            f"{r['us_per_point_cell_evaluate_compiled']} ({r['speedup_cell_evaluate']}x); "
+            f"per point evaluate {r['us_per_point_evaluate_numpy']} -> "
+            f"{r['us_per_point_evaluate_compiled']} ({r['speedup_evaluate']}x), "
+            f"rk(x) {r['us_per_point_call_numpy']} -> {r['us_per_point_call_compiled']} "
+            f"({r['speedup_call']}x); cell candidates {r['us_per_point_cell_candidates']} µs",
+            flush=True,
         )
     out = ROOT / "results"
     out.mkdir(exist_ok=True)

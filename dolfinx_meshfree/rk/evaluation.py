@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from . import compiled
 from .basis import particle_monomials, point_basis
 from .kernels import _kernel_components, _kernel_hessian
 from .moments import correction_coefficients, factor_moments
@@ -20,7 +21,7 @@ from .singular import singular_weights
 if TYPE_CHECKING:
     from .shape_functions import RKShapeFunctions
 
-__all__ = ["eval_chunk", "fill_groups", "run_chunks"]
+__all__ = ["eval_chunk", "eval_chunk_numpy", "fill_groups", "run_chunks"]
 
 _CHUNK_BYTES = 16e6  # per-chunk working-set budget (measured best ~10-20 MB)
 
@@ -106,21 +107,24 @@ def run_chunks(
     """
     g, q, d = xa.shape
     k = ca.shape[1]
-    nd = 1 + d * (dphi is not None) + len(rk.basis.pairs) * (ddphi is not None)
-    n2 = rk.basis.exp2.shape[0]
-    per_group = 8 * (q * k * (3 * nd + 8) + k * (n2 + d + 2) + q * nd * (n2 + 3 * rk.m**2))
-    step = max(1, int(_CHUNK_BYTES // per_group))
+    fast = _compiled_kernel(rk, ca, ddphi is not None)
+    if fast is not None:
+        step = max(g, 1)  # the compiled kernel has no (g, q, k) temporaries
+    else:
+        nd = 1 + d * (dphi is not None) + len(rk.basis.pairs) * (ddphi is not None)
+        n2 = rk.basis.exp2.shape[0]
+        per_group = 8 * (q * k * (3 * nd + 8) + k * (n2 + d + 2) + q * nd * (n2 + 3 * rk.m**2))
+        step = max(1, int(_CHUNK_BYTES // per_group))
     ok = np.ones((g, q), dtype=bool)
     for g0 in range(0, g, step):
         sl = slice(g0, min(g, g0 + step))
-        okc, condc, nbc = eval_chunk(
-            rk,
-            xa[sl],
-            ca[sl],
-            phi[sl],
-            None if dphi is None else dphi[sl],
-            None if ddphi is None else ddphi[sl],
-        )
+        dsl = None if dphi is None else dphi[sl]
+        if fast is not None:
+            okc, condc, nbc = fast(rk, xa[sl], ca[sl], phi[sl], dsl)
+        else:
+            okc, condc, nbc = eval_chunk_numpy(
+                rk, xa[sl], ca[sl], phi[sl], dsl, None if ddphi is None else ddphi[sl]
+            )
         ok[sl] = okc
         badm = ~okc if ignore is None else ~okc & ~ignore[sl]
         if badm.any():
@@ -130,7 +134,35 @@ def run_chunks(
     return ok
 
 
+def _compiled_kernel(
+    rk: RKShapeFunctions, ca: npt.NDArray[np.int64], second: bool
+) -> compiled.Kernel | None:
+    """The compiled kernel if it applies (no Hessians, no singular candidate), else None."""
+    if second or (rk.singular is not None and rk.singular[ca[ca >= 0]].any()):
+        return None
+    return compiled.kernel()
+
+
 def eval_chunk(
+    rk: RKShapeFunctions,
+    x: npt.NDArray[np.float64],
+    cand: npt.NDArray[np.int64],
+    out_phi: npt.NDArray[np.float64],
+    out_dphi: npt.NDArray[np.float64] | None,
+    out_ddphi: npt.NDArray[np.float64] | None = None,
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """Evaluate one chunk of groups in place; return ``(ok, cond, n_neighbours)`` (G, q).
+
+    The compiled kernel (:mod:`.compiled`) where it applies, else :func:`eval_chunk_numpy`
+    (Hessians, singular kernels, or the ``"numpy"`` backend); same results to rounding.
+    """
+    fast = _compiled_kernel(rk, cand, out_ddphi is not None)
+    if fast is not None:
+        return fast(rk, x, cand, out_phi, out_dphi)
+    return eval_chunk_numpy(rk, x, cand, out_phi, out_dphi, out_ddphi)
+
+
+def eval_chunk_numpy(
     rk: RKShapeFunctions,
     x: npt.NDArray[np.float64],
     cand: npt.NDArray[np.int64],

@@ -1,0 +1,339 @@
+r"""The compiled RK hot path: ``rk_kernels.c`` built through cffi, cached on disk, MPI-safe.
+
+:func:`kernel` returns the compiled evaluation of the RK values and gradients (the C twin of
+:func:`~dolfinx_meshfree.rk.evaluation.eval_chunk_numpy`, which stays as the reference the tests
+compare against and as the path of Hessians and singular kernels). The C source is compiled
+once per machine and source text, like dolfinx's own JIT (cffi, the C compiler of the Python
+build or ``$CC``), into the cache directory ``$DOLFINX_MESHFREE_CACHE_DIR``, else
+``$XDG_CACHE_HOME/dolfinx_meshfree``, else ``~/.cache/dolfinx_meshfree``; the module name
+carries a hash of the source, the flags, the cffi version and the Python ABI, so a changed
+source is rebuilt and never confused with an old build.
+
+MPI: no collective call (the first evaluation need not happen on every rank at once). Each
+process takes an exclusive ``flock`` on ``<module>.lock`` in the cache directory, builds in a
+private temporary directory and moves the library into place with an atomic ``os.replace``, so
+two ranks (or two jobs) never load a half-written file, whether or not the lock works on the
+file system.
+
+Backend (``$DOLFINX_MESHFREE_RK_BACKEND`` or :func:`set_backend`): ``"auto"`` (default: the
+compiled kernel; if it cannot be built, one warning and the numpy code), ``"compiled"`` (an
+error if it cannot be built) or ``"numpy"`` (the reference code only).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import functools
+import hashlib
+import importlib.util
+import os
+import pathlib
+import shlex
+import shutil
+import sys
+import sysconfig
+import tempfile
+import warnings
+from collections.abc import Callable, Iterator
+from math import comb
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .basis import BasisTables
+from .kernels import _GAUSS_C, _GAUSS_E1, _QUINTIC_SCALE, KERNELS, SHAPES
+
+if TYPE_CHECKING:
+    from .shape_functions import RKShapeFunctions
+
+__all__ = [
+    "BACKENDS",
+    "CompiledKernelError",
+    "backend",
+    "cache_dir",
+    "get_backend",
+    "kernel",
+    "set_backend",
+]
+
+BACKENDS: tuple[str, ...] = ("auto", "compiled", "numpy")
+"""Valid values of ``$DOLFINX_MESHFREE_RK_BACKEND`` / :func:`set_backend`."""
+
+_SOURCE = pathlib.Path(__file__).with_name("rk_kernels.c")
+_CDEF = """
+typedef struct {
+  int64_t g, q, k;
+  const double *x; const int64_t *cand; const double *pts; const double *radii;
+  const int32_t *steps2; const int32_t *mom_index;
+  int32_t nds; const int32_t *ds; const double *ds_fac;
+  int32_t kernel, shape, deriv;
+  double cond_max;
+  double *phi; double *dphi; uint8_t *ok; double *cond; int64_t *nb;
+} rk_args;
+int rk_eval(int d, int order, const rk_args *a);
+"""
+_CFLAGS = ("-O3", "-fno-math-errno")
+
+Kernel = Callable[..., tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray]]
+
+
+class CompiledKernelError(RuntimeError):
+    """The compiled RK kernel could not be built or loaded (e.g. no C compiler found)."""
+
+
+_state: dict[str, Any] = {"backend": None, "lib": None, "error": None, "warned": False}
+
+
+def get_backend() -> str:
+    """The current backend: :func:`set_backend`'s, else ``$DOLFINX_MESHFREE_RK_BACKEND``."""
+    name = _state["backend"] or os.environ.get("DOLFINX_MESHFREE_RK_BACKEND", "auto") or "auto"
+    if name not in BACKENDS:
+        raise ValueError(
+            f"DOLFINX_MESHFREE_RK_BACKEND must be one of {', '.join(BACKENDS)}, got {name!r}"
+        )
+    return name
+
+
+def set_backend(name: str | None) -> str | None:
+    """Select the RK backend for this process (None: back to the environment); return the old.
+
+    Raises:
+        ValueError: If ``name`` is not None or one of :data:`BACKENDS`.
+    """
+    if name is not None and name not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {name!r}")
+    old = _state["backend"]
+    _state["backend"] = name
+    return old
+
+
+@contextlib.contextmanager
+def backend(name: str) -> Iterator[None]:
+    """Context manager: evaluate RK functions with the backend ``name`` inside the block."""
+    old = set_backend(name)
+    try:
+        yield
+    finally:
+        set_backend(old)
+
+
+def cache_dir() -> pathlib.Path:
+    """The directory of the compiled kernels (see the module docstring)."""
+    env = os.environ.get("DOLFINX_MESHFREE_CACHE_DIR")
+    if env:
+        return pathlib.Path(env).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(base) / "dolfinx_meshfree"
+
+
+def _source() -> str:
+    """The C source with the window constants of :mod:`.kernels` prepended."""
+    head = (
+        f"#define RK_GAUSS_C {_GAUSS_C!r}\n#define RK_GAUSS_E1 {_GAUSS_E1!r}\n"
+        f"#define RK_QUINTIC_SCALE {_QUINTIC_SCALE!r}\n"
+    )
+    return head + _SOURCE.read_text()
+
+
+def _flags() -> list[str]:
+    return [*_CFLAGS, *shlex.split(os.environ.get("DOLFINX_MESHFREE_CFLAGS", ""))]
+
+
+def _module_name(src: str, flags: list[str]) -> str:
+    import cffi
+
+    key = "\0".join(
+        [src, _CDEF, " ".join(flags), cffi.__version__, str(sysconfig.get_config_var("SOABI"))]
+    )
+    return "_rk_kernels_" + hashlib.sha256(key.encode()).hexdigest()[:24]
+
+
+def _check_compiler() -> None:
+    """Raise :class:`CompiledKernelError` with the fix if no C compiler is on the PATH."""
+    cc = os.environ.get("CC") or sysconfig.get_config_var("CC") or "cc"
+    exe = shlex.split(cc)[0] if cc.strip() else "cc"
+    if shutil.which(exe) is None:
+        raise CompiledKernelError(
+            f"no C compiler found (looked for {exe!r}, from $CC or the Python build): the "
+            "compiled RK kernel cannot be built. Install one (e.g. `apt install gcc`) or point "
+            "$CC at it; DOLFINX_MESHFREE_RK_BACKEND=numpy selects the (about 10x slower) numpy "
+            "code instead."
+        )
+
+
+def _build(name: str, src: str, flags: list[str], target: pathlib.Path) -> None:
+    """Compile ``src`` into ``target`` (a private temporary directory, then an atomic rename)."""
+    import cffi
+
+    _check_compiler()
+    ffi = cffi.FFI()
+    ffi.cdef(_CDEF)
+    ffi.set_source(name, src, extra_compile_args=flags)
+    tmp = tempfile.mkdtemp(prefix=f"{name}-", dir=target.parent)
+    try:
+        with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+            built = ffi.compile(tmpdir=tmp, verbose=False)
+        os.replace(built, target)
+    except Exception as e:
+        raise CompiledKernelError(f"building the compiled RK kernel failed: {e}") from e
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load_library() -> Any:
+    """Build (once per cache) and import the compiled module; return its ``lib``."""
+    try:
+        import cffi  # noqa: F401
+    except ImportError as e:
+        raise CompiledKernelError(
+            "cffi is not installed (dolfinx depends on it; `pip install cffi`), so the "
+            "compiled RK kernel cannot be built"
+        ) from e
+    src = _source()
+    flags = _flags()
+    name = _module_name(src, flags)
+    folder = cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CompiledKernelError(f"cannot create the kernel cache {folder}: {e}") from e
+    target = folder / (name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
+    if not target.exists():
+        with open(folder / f"{name}.lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                if not target.exists():  # another process may have built it meanwhile
+                    _build(name, src, flags, target)
+            finally:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+    spec = importlib.util.spec_from_file_location(name, target)
+    if spec is None or spec.loader is None:
+        raise CompiledKernelError(f"cannot load the compiled RK kernel {target}")
+    mod = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(mod)
+    except ImportError as e:
+        raise CompiledKernelError(f"cannot load the compiled RK kernel {target}: {e}") from e
+    sys.modules[name] = mod
+    return mod
+
+
+def kernel() -> Kernel | None:
+    """The compiled evaluation (:func:`_evaluate`), or None for the numpy code.
+
+    None if the backend is ``"numpy"``, or ``"auto"`` and the kernel cannot be built (then a
+    ``RuntimeWarning`` once per process, with the reason).
+
+    Raises:
+        CompiledKernelError: If the backend is ``"compiled"`` and the kernel cannot be built.
+    """
+    name = get_backend()
+    if name == "numpy":
+        return None
+    if _state["lib"] is None and _state["error"] is None:
+        try:
+            _state["lib"] = _load_library()
+        except CompiledKernelError as e:
+            _state["error"] = e
+    if _state["lib"] is not None:
+        return functools.partial(_evaluate, _state["lib"])
+    if name == "compiled":
+        raise _state["error"]
+    if not _state["warned"]:
+        _state["warned"] = True
+        warnings.warn(
+            f"{_state['error']} Falling back to the numpy RK code (about 10x slower).",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def _tables(d: int, order: int) -> tuple[npt.NDArray[np.int32], ...]:
+    """Basis tables of :class:`~.basis.BasisTables` as int32/float64 arrays for the C code."""
+    t = BasisTables.build(d, order)
+    n2 = t.exp2.shape[0]
+    if t.m != comb(order + d, d) or n2 != comb(2 * order + d, d):  # the C instantiations
+        raise AssertionError("basis sizes differ from the compiled instantiations")
+    steps2 = np.array(t.steps2, dtype=np.int32).reshape(-1, 3)
+    mom_index = np.ascontiguousarray(t.mom_index, dtype=np.int32)
+    ds = [(j, a, lower, fac) for j in range(d) for a, lower, fac in t.dsteps[j]]
+    ds_idx = np.array([s[:3] for s in ds], dtype=np.int32).reshape(-1, 3)
+    ds_fac = np.array([s[3] for s in ds], dtype=np.float64)
+    steps2.flags.writeable = mom_index.flags.writeable = False
+    ds_idx.flags.writeable = ds_fac.flags.writeable = False
+    return steps2, mom_index, ds_idx, ds_fac
+
+
+def _evaluate(
+    mod: Any,
+    rk: RKShapeFunctions,
+    x: npt.NDArray[np.float64],
+    cand: npt.NDArray[np.int64],
+    out_phi: npt.NDArray[np.float64],
+    out_dphi: npt.NDArray[np.float64] | None,
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    r"""Values (and gradients) of :math:`\Psi_I` on groups, in place: ``(ok, cond, nb)`` (g, q).
+
+    Same arguments and results as :func:`~.evaluation.eval_chunk_numpy` without Hessians and
+    singular particles (the caller checks): ``x (g, q, d)``, ``cand (g, k)``, ``out_phi
+    (g, q, k)``, ``out_dphi (g, q, k, d)`` or None.
+    """
+    ffi, lib = mod.ffi, mod.lib
+    g, q, d = x.shape
+    k = cand.shape[1]
+    xa = np.ascontiguousarray(x, dtype=np.float64)
+    ca = np.ascontiguousarray(cand, dtype=np.int64)
+    ok = np.zeros((g, q), dtype=np.uint8)
+    cond = np.full((g, q), np.inf)
+    nb = np.zeros((g, q), dtype=np.int64)
+    if g * q * k == 0:
+        out_phi[...] = 0.0
+        if out_dphi is not None:
+            out_dphi[...] = 0.0
+        return ok.astype(bool), cond, nb
+    phi = out_phi if out_phi.flags.c_contiguous else np.empty(out_phi.shape)
+    dphi = None
+    if out_dphi is not None:
+        dphi = out_dphi if out_dphi.flags.c_contiguous else np.empty(out_dphi.shape)
+    steps2, mom_index, ds_idx, ds_fac = _tables(d, rk.order)
+    a = ffi.new("rk_args *")
+    a.g, a.q, a.k = g, q, k
+    keep = []  # the buffers must outlive the call
+
+    def buf(ctype: str, arr: npt.NDArray) -> Any:
+        b = ffi.from_buffer(ctype, arr, require_writable=False)
+        keep.append(b)
+        return b
+
+    a.x = buf("double[]", xa)
+    a.cand = buf("int64_t[]", ca)
+    a.pts = buf("double[]", rk.points)
+    a.radii = buf("double[]", rk.radii)
+    a.steps2 = buf("int32_t[]", steps2)
+    a.mom_index = buf("int32_t[]", mom_index)
+    a.nds = ds_fac.shape[0]
+    a.ds = buf("int32_t[]", ds_idx) if ds_fac.size else ffi.NULL
+    a.ds_fac = buf("double[]", ds_fac) if ds_fac.size else ffi.NULL
+    a.kernel = KERNELS.index(rk.kernel)
+    a.shape = SHAPES.index(rk.shape)
+    a.deriv = int(dphi is not None)
+    a.cond_max = rk.cond_max
+    a.phi = buf("double[]", phi)
+    a.dphi = ffi.NULL if dphi is None else buf("double[]", dphi)
+    a.ok = buf("uint8_t[]", ok)
+    a.cond = buf("double[]", cond)
+    a.nb = buf("int64_t[]", nb)
+    rc = lib.rk_eval(d, rk.order, a)
+    if rc == -1:
+        raise MemoryError("the compiled RK kernel could not allocate its work arrays")
+    if rc != 0:
+        raise ValueError(f"the compiled RK kernel does not support d = {d}, order {rk.order}")
+    if phi is not out_phi:
+        out_phi[...] = phi
+    if dphi is not None and dphi is not out_dphi:
+        out_dphi[...] = dphi
+    return ok.view(bool), cond, nb
