@@ -8,6 +8,8 @@
  * Cholesky factorisation with the pivot-based condition estimate, b = M^{-1} P(x), and
  * M db_j = dP_j - dM_j b, with dM_j b = sum_I dphi_I,j P_I (P_I . b), then
  * Psi_I = phi_I (P_I . b) and dPsi_I = phi_I (P_I . db_j) + dphi_I,j (P_I . b).
+ * Per point, the candidates in support are first gathered (branch-free), and the sums over them
+ * run on contiguous (structure-of-arrays) copies, in blocks of RK_V for the partial sums.
  * The numpy code (evaluation._eval_chunk_numpy) is the reference the tests compare against.
  *
  * The constants RK_GAUSS_C, RK_GAUSS_E1 and RK_QUINTIC_SCALE are prepended by compiled.py from
@@ -20,6 +22,14 @@
 
 #define RK_MAXM 20
 #define RK_MAXD 3
+
+/* the loops over d, m and n2 have compile-time trip counts: unroll them (by 8: full unrolling
+ * of order 3 triples the build time for no measured gain) */
+#if defined(__GNUC__) && !defined(__clang__)
+#define RK_UNROLL _Pragma("GCC unroll 8")
+#else
+#define RK_UNROLL
+#endif
 
 /* 1D window w(z) and w'(z) for 0 <= z < 1 (kernels.window, same operation order). */
 static inline void rk_window(const int kernel, const double z, double *w, double *dw)
@@ -56,6 +66,7 @@ static inline int rk_phi(const int D, const int kernel, const int shape, const d
 {
   if (shape == 0) {
     double r2 = dx[0] * dx[0];
+    RK_UNROLL
     for (int i = 1; i < D; ++i)
       r2 = r2 + dx[i] * dx[i];
     if (r2 * ia * ia > 1.0000001)
@@ -67,11 +78,13 @@ static inline int rk_phi(const int D, const int kernel, const int shape, const d
     double dw;
     rk_window(kernel, z, w, &dw);
     const double fac = dw * ia / (r > 0.0 ? r : 1.0);
+    RK_UNROLL
     for (int i = 0; i < D; ++i)
       g[i] = fac * dx[i];
     return 1;
   }
   double ws[RK_MAXD], dws[RK_MAXD];
+  RK_UNROLL
   for (int i = 0; i < D; ++i) {
     const double z = fabs(dx[i]) * ia;
     if (!(z < 1.0))
@@ -102,14 +115,18 @@ static inline int rk_phi(const int D, const int kernel, const int shape, const d
 /* Solve L L^T u = r in place (moments._cho_solve). */
 static inline void rk_cho_solve(const int M, const double *L, double *r)
 {
+  RK_UNROLL
   for (int i = 0; i < M; ++i) {
     double acc = r[i];
+    RK_UNROLL
     for (int j = 0; j < i; ++j)
       acc -= r[j] * L[i * M + j];
     r[i] = acc / L[i * M + i];
   }
+  RK_UNROLL
   for (int i = M - 1; i >= 0; --i) {
     double acc = r[i];
+    RK_UNROLL
     for (int j = i + 1; j < M; ++j)
       acc -= r[j] * L[j * M + i];
     r[i] = acc / L[i * M + i];
@@ -122,32 +139,41 @@ static inline int rk_factor(const int M, const double *mom, const int *mom_index
 {
   double A[RK_MAXM * RK_MAXM];
   int good = 1;
+  RK_UNROLL
   for (int a = 0; a < M; ++a) {
     const double dg = mom[mom_index[a * M + a]];
     const int gd = isfinite(dg) && dg > 0.0;
     good &= gd;
     dsc[a] = 1.0 / sqrt(gd ? dg : 1.0);
   }
+  RK_UNROLL
   for (int a = 0; a < M; ++a)
+    RK_UNROLL
     for (int b = 0; b < M; ++b)
       A[a * M + b] = mom[mom_index[a * M + b]] * dsc[a] * dsc[b];
   double pmin = INFINITY, lam = 0.0;
+  RK_UNROLL
   for (int j = 0; j < M; ++j) {
     double p = A[j * M + j];
+    RK_UNROLL
     for (int i = 0; i < j; ++i)
       p -= L[j * M + i] * L[j * M + i];
     pmin = p < pmin ? p : pmin;
     const double ljj = sqrt(p > 0.0 ? p : 1.0);
     L[j * M + j] = ljj;
+    RK_UNROLL
     for (int r = j + 1; r < M; ++r) {
       double acc = A[r * M + j];
+      RK_UNROLL
       for (int i = 0; i < j; ++i)
         acc -= L[r * M + i] * L[j * M + i];
       L[r * M + j] = acc / ljj;
     }
   }
+  RK_UNROLL
   for (int a = 0; a < M; ++a) {
     double s = 0.0;
+    RK_UNROLL
     for (int b = 0; b < M; ++b)
       s += fabs(A[a * M + b]);
     lam = s > lam ? s : lam;
@@ -177,18 +203,28 @@ typedef struct {
   int64_t *nb;             /* (g, q) particles with phi > 0 */
 } rk_args;
 
+#define RK_V 4 /* block of the partial sums over particles (vectorised) */
+
 static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
                                                            const int N2, const rk_args *a)
 {
   const int64_t q = a->q, k = a->k;
   const int deriv = a->deriv != 0;
-  double *H = malloc(sizeof(double) * (size_t)(k * N2 + 1));
-  int64_t *act = malloc(sizeof(int64_t) * (size_t)(k + 1));
-  double *wv = malloc(sizeof(double) * (size_t)(k + 1));
-  double *dwv = malloc(sizeof(double) * (size_t)(k * D + 1));
-  double *cv = malloc(sizeof(double) * (size_t)(k + 1));
-  if (!H || !act || !wv || !dwv || !cv) {
-    free(H); free(act); free(wv); free(dwv); free(cv);
+  const int tensor = a->shape != 0;
+  const size_t kp = (size_t)k + RK_V; /* room for the zero padding of a block */
+  double *H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
+  double *xs = malloc(sizeof(double) * kp * D);      /* (d, k) particle coordinates */
+  double *iav = malloc(sizeof(double) * kp);         /* 1 / a_I */
+  int64_t *vidx = malloc(sizeof(int64_t) * kp);      /* valid candidate -> column of cand */
+  int64_t *act = malloc(sizeof(int64_t) * kp);       /* active candidate -> valid index */
+  double *wa = malloc(sizeof(double) * kp);          /* (na,) windows */
+  double *dwa = malloc(sizeof(double) * kp * D);     /* (d, na) window gradients */
+  double *ha = malloc(sizeof(double) * kp * M);      /* (m, na) P_I of the active ones */
+  double *ca = malloc(sizeof(double) * kp);          /* (na,) P_I . b */
+  double *sa = malloc(sizeof(double) * kp);          /* (na,) P_I . db_j */
+  if (!H || !xs || !iav || !vidx || !act || !wa || !dwa || !ha || !ca || !sa) {
+    free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
+    free(ha); free(ca); free(sa);
     return -1;
   }
   for (int64_t gi = 0; gi < a->g; ++gi) {
@@ -196,31 +232,38 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
     const int64_t *cg = a->cand + gi * k;
     double centre[RK_MAXD] = {0.0, 0.0, 0.0};
     for (int64_t p = 0; p < q; ++p)
+      RK_UNROLL
       for (int i = 0; i < D; ++i)
         centre[i] += xg[p * D + i];
+    RK_UNROLL
     for (int i = 0; i < D; ++i)
       centre[i] /= (double)q;
     double ssum = 0.0;
-    int64_t cnt = 0;
+    int64_t nv = 0;
     for (int64_t I = 0; I < k; ++I)
       if (cg[I] >= 0) {
         ssum += a->radii[cg[I]];
-        ++cnt;
+        vidx[nv++] = I;
       }
-    const double inv_s = 1.0 / (cnt > 0 ? ssum / (double)cnt : 1.0);
-    /* particle monomials of degree <= 2n, (k, n2) */
-    for (int64_t I = 0; I < k; ++I) {
-      if (cg[I] < 0)
-        continue;
-      double *h = H + I * N2;
-      const double *xp = a->pts + cg[I] * D;
+    const double inv_s = 1.0 / (nv > 0 ? ssum / (double)nv : 1.0);
+    /* per valid candidate: coordinates (SoA), 1/a_I, monomials of degree <= 2n */
+    for (int64_t v = 0; v < nv; ++v) {
+      const int64_t c = cg[vidx[v]];
+      const double *xp = a->pts + c * D;
+      iav[v] = 1.0 / a->radii[c];
       double y[RK_MAXD];
-      for (int i = 0; i < D; ++i)
+      RK_UNROLL
+      for (int i = 0; i < D; ++i) {
+        xs[i * kp + v] = xp[i];
         y[i] = (xp[i] - centre[i]) * inv_s;
+      }
+      double *h = H + v * N2;
       h[0] = 1.0;
-      for (int s = 0; s < N2 - 1; ++s)
-        h[a->steps2[3 * s]] = h[a->steps2[3 * s + 1]] * y[a->steps2[3 * s + 2]];
+      RK_UNROLL
+      for (int st = 0; st < N2 - 1; ++st)
+        h[a->steps2[3 * st]] = h[a->steps2[3 * st + 1]] * y[a->steps2[3 * st + 2]];
     }
+    const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
     for (int64_t p = 0; p < q; ++p) {
       const int64_t P = gi * q + p;
       const double *xx = xg + p * D;
@@ -229,32 +272,48 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       memset(ph, 0, sizeof(double) * (size_t)k);
       if (deriv)
         memset(dph, 0, sizeof(double) * (size_t)(k * D));
-      int64_t na = 0, npos = 0;
-      for (int64_t I = 0; I < k; ++I) {
-        const int64_t c = cg[I];
-        if (c < 0)
-          continue;
-        const double *xp = a->pts + c * D;
-        const double ia = 1.0 / a->radii[c];
+      /* candidates whose support (or its circumscribed ball) contains x: branch-free */
+      int64_t na = 0;
+      for (int64_t v = 0; v < nv; ++v) {
+        double r2 = 0.0;
+        RK_UNROLL
+        for (int i = 0; i < D; ++i) {
+          const double di = xx[i] - xs[i * kp + v];
+          r2 += di * di;
+        }
+        act[na] = v;
+        na += r2 * iav[v] * iav[v] <= reach;
+      }
+      /* windows and gradients of the active candidates (kernels._kernel_components) */
+      int64_t npos = 0;
+      for (int64_t t = 0; t < na; ++t) {
+        const int64_t v = act[t];
         double dx[RK_MAXD], w, gw[RK_MAXD];
+        RK_UNROLL
         for (int i = 0; i < D; ++i)
-          dx[i] = xx[i] - xp[i];
-        if (!rk_phi(D, a->kernel, a->shape, dx, ia, &w, gw))
-          continue;
-        act[na] = I;
-        wv[na] = w;
-        for (int j = 0; j < D; ++j)
-          dwv[na * D + j] = gw[j];
+          dx[i] = xx[i] - xs[i * kp + v];
+        if (!rk_phi(D, a->kernel, a->shape, dx, iav[v], &w, gw)) {
+          w = 0.0;
+          RK_UNROLL
+          for (int j = 0; j < D; ++j)
+            gw[j] = 0.0;
+        }
+        wa[t] = w;
         npos += w > 0.0;
-        ++na;
+        RK_UNROLL
+        for (int j = 0; j < D; ++j)
+          dwa[j * kp + t] = gw[j];
       }
       a->nb[P] = npos;
+      /* moments (AoS rows of H, vectorised over the monomials) */
       double mom[N2 > 0 ? N2 : 1];
+      RK_UNROLL
       for (int c = 0; c < N2; ++c)
         mom[c] = 0.0;
       for (int64_t t = 0; t < na; ++t) {
         const double *h = H + act[t] * N2;
-        const double w = wv[t];
+        const double w = wa[t];
+        RK_UNROLL
         for (int c = 0; c < N2; ++c)
           mom[c] += w * h[c];
       }
@@ -263,52 +322,81 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       a->ok[P] = 0;
       if (!okm)
         continue;
-      /* evaluation basis P((x - c)/s) */
+      /* the active candidates' P_I (SoA) and their block padding */
+      const int64_t na4 = (na + RK_V - 1) / RK_V * RK_V;
+      for (int64_t t = 0; t < na; ++t) {
+        const double *h = H + act[t] * N2;
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          ha[i * kp + t] = h[i];
+      }
+      for (int64_t t = na; t < na4; ++t) {
+        wa[t] = 0.0;
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          ha[i * kp + t] = 0.0;
+        RK_UNROLL
+        for (int j = 0; j < D; ++j)
+          dwa[j * kp + t] = 0.0;
+      }
+      /* evaluation basis P((x - c)/s), b = M^{-1} P */
       double ye[RK_MAXD], pe[RK_MAXM], b[RK_MAXM];
+      RK_UNROLL
       for (int i = 0; i < D; ++i)
         ye[i] = (xx[i] - centre[i]) * inv_s;
       pe[0] = 1.0;
-      for (int s = 0; s < M - 1; ++s)
-        pe[a->steps2[3 * s]] = pe[a->steps2[3 * s + 1]] * ye[a->steps2[3 * s + 2]];
+      RK_UNROLL
+      for (int st = 0; st < M - 1; ++st)
+        pe[a->steps2[3 * st]] = pe[a->steps2[3 * st + 1]] * ye[a->steps2[3 * st + 2]];
+      RK_UNROLL
       for (int i = 0; i < M; ++i)
         b[i] = dsc[i] * pe[i];
       rk_cho_solve(M, L, b);
       int fin = 1;
+      RK_UNROLL
       for (int i = 0; i < M; ++i) {
         b[i] *= dsc[i];
         fin &= isfinite(b[i]) != 0;
       }
-      double db[RK_MAXD][RK_MAXM];
-      for (int64_t t = 0; t < na; ++t) {
-        const double *h = H + act[t] * N2;
-        double s = 0.0;
-        for (int i = 0; i < M; ++i)
-          s += h[i] * b[i];
-        cv[t] = s;
+      /* c_I = P_I . b (vectorised over the particles) */
+      for (int64_t t = 0; t < na4; ++t)
+        ca[t] = 0.0;
+      RK_UNROLL
+      for (int i = 0; i < M; ++i) {
+        const double bi = b[i];
+        const double *hi = ha + i * kp;
+        for (int64_t t = 0; t < na4; ++t)
+          ca[t] += hi[t] * bi;
       }
+      double db[RK_MAXD][RK_MAXM];
       if (deriv) {
-        /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j (P_I . b) P_I */
-        double acc[RK_MAXD][RK_MAXM];
-        for (int j = 0; j < D; ++j)
-          for (int i = 0; i < M; ++i)
-            acc[j][i] = 0.0;
-        for (int64_t t = 0; t < na; ++t) {
-          const double *h = H + act[t] * N2;
-          for (int j = 0; j < D; ++j) {
-            const double f = dwv[t * D + j] * cv[t];
-            for (int i = 0; i < M; ++i)
-              acc[j][i] += f * h[i];
+        /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I (blocked partial sums) */
+        RK_UNROLL
+        for (int j = 0; j < D; ++j) {
+          const double *dj = dwa + j * kp;
+          RK_UNROLL
+          for (int i = 0; i < M; ++i) {
+            const double *hi = ha + i * kp;
+            double part[RK_V] = {0.0};
+            for (int64_t t = 0; t < na4; t += RK_V)
+              for (int l = 0; l < RK_V; ++l)
+                part[l] += dj[t + l] * ca[t + l] * hi[t + l];
+            double sum = 0.0;
+            for (int l = 0; l < RK_V; ++l)
+              sum += part[l];
+            db[j][i] = -sum;
           }
         }
-        for (int j = 0; j < D; ++j)
-          for (int i = 0; i < M; ++i)
-            db[j][i] = -acc[j][i];
-        for (int s = 0; s < a->nds; ++s)
-          db[a->ds[3 * s]][a->ds[3 * s + 1]] += a->ds_fac[s] * inv_s * pe[a->ds[3 * s + 2]];
+        for (int st = 0; st < a->nds; ++st)
+          db[a->ds[3 * st]][a->ds[3 * st + 1]] +=
+              a->ds_fac[st] * inv_s * pe[a->ds[3 * st + 2]];
+        RK_UNROLL
         for (int j = 0; j < D; ++j) {
+          RK_UNROLL
           for (int i = 0; i < M; ++i)
             db[j][i] *= dsc[i];
           rk_cho_solve(M, L, db[j]);
+          RK_UNROLL
           for (int i = 0; i < M; ++i) {
             db[j][i] *= dsc[i];
             fin &= isfinite(db[j][i]) != 0;
@@ -318,22 +406,29 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       if (!fin)
         continue;
       a->ok[P] = 1;
-      for (int64_t t = 0; t < na; ++t) {
-        const int64_t I = act[t];
-        ph[I] = wv[t] * cv[t];
-        if (deriv) {
-          const double *h = H + I * N2;
-          for (int j = 0; j < D; ++j) {
-            double s = 0.0;
-            for (int i = 0; i < M; ++i)
-              s += h[i] * db[j][i];
-            dph[I * D + j] = wv[t] * s + dwv[t * D + j] * cv[t];
+      /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I */
+      for (int64_t t = 0; t < na; ++t)
+        ph[vidx[act[t]]] = wa[t] * ca[t];
+      if (deriv)
+        RK_UNROLL
+        for (int j = 0; j < D; ++j) {
+          for (int64_t t = 0; t < na4; ++t)
+            sa[t] = 0.0;
+          RK_UNROLL
+          for (int i = 0; i < M; ++i) {
+            const double dji = db[j][i];
+            const double *hi = ha + i * kp;
+            for (int64_t t = 0; t < na4; ++t)
+              sa[t] += hi[t] * dji;
           }
+          const double *dj = dwa + j * kp;
+          for (int64_t t = 0; t < na; ++t)
+            dph[vidx[act[t]] * D + j] = wa[t] * sa[t] + dj[t] * ca[t];
         }
-      }
     }
   }
-  free(H); free(act); free(wv); free(dwv); free(cv);
+  free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
+  free(ha); free(ca); free(sa);
   return 0;
 }
 
