@@ -251,7 +251,7 @@ def kernel() -> Kernel | None:
     return None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _tables(d: int, order: int) -> tuple[npt.NDArray[np.int32], ...]:
     """Basis tables of :class:`~.basis.BasisTables` as int32/float64 arrays for the C code."""
     t = BasisTables.build(d, order)

@@ -1,0 +1,157 @@
+"""The compiled RK kernel (rk/compiled.py, rk/rk_kernels.c) against the numpy reference code.
+
+Same groups, candidates and options through ``RKShapeFunctions.evaluate`` with the backend
+``"numpy"`` (the reference, ``evaluation.eval_chunk_numpy``) and ``"compiled"``: values and
+gradients agree to ~1e-12 relative on lattice and jittered clouds (2D order 1 and 2, 3D order 2,
+every window and support shape), the failure flags and condition estimates agree, and a
+singular moment matrix raises the same error. Also the fallback when no C compiler exists.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+
+import numpy as np
+import pytest
+
+from dolfinx_meshfree.rk import compiled
+from dolfinx_meshfree.rk.kernels import KERNELS, SHAPES
+from dolfinx_meshfree.rk.shape_functions import RKShapeFunctions, SingularMomentMatrixError
+
+RTOL = 1e-12
+
+
+def cloud(d: int, n: int, jitter: float, seed: int = 3) -> tuple[np.ndarray, float]:
+    h = 1.0 / (n - 1)
+    g = np.arange(n) * h
+    pts = np.stack(np.meshgrid(*([g] * d), indexing="ij"), axis=-1).reshape(-1, d)
+    rng = np.random.default_rng(seed)
+    return pts + rng.uniform(-jitter * h, jitter * h, pts.shape), h
+
+
+def cell_groups(d: int, h: float, ncell: int, q: int, seed: int = 5) -> np.ndarray:
+    """``ncell`` groups of ``q`` points, each inside a box of side h (like a cell's rule)."""
+    rng = np.random.default_rng(seed)
+    corner = rng.uniform(0.0, 1.0 - h, (ncell, 1, d))
+    return corner + h * rng.uniform(0.0, 1.0, (ncell, q, d))
+
+
+def both(rk: RKShapeFunctions, x: np.ndarray, cand: np.ndarray, **kw):
+    with compiled.backend("numpy"):
+        ref = rk.evaluate(x, cand, **kw)
+    with compiled.backend("compiled"):
+        got = rk.evaluate(x, cand, **kw)
+    return ref, got
+
+
+def assert_close(ref, got):
+    assert np.array_equal(ref.ok, got.ok)
+    scale = np.abs(ref.phi).max()
+    np.testing.assert_allclose(got.phi, ref.phi, rtol=0, atol=RTOL * scale)
+    if ref.dphi is None:
+        assert got.dphi is None
+    else:
+        np.testing.assert_allclose(got.dphi, ref.dphi, rtol=0, atol=RTOL * np.abs(ref.dphi).max())
+
+
+@pytest.mark.parametrize(
+    ("d", "order", "support", "n", "jitter"),
+    [
+        (2, 1, 2.0, 17, 0.0),
+        (2, 1, 2.0, 17, 0.45),
+        (2, 2, 3.0, 17, 0.0),
+        (2, 2, 3.0, 17, 0.45),
+        (3, 2, 3.0, 8, 0.0),
+        (3, 2, 3.0, 8, 0.45),
+    ],
+)
+def test_compiled_matches_numpy(d, order, support, n, jitter):
+    pts, h = cloud(d, n, jitter)
+    rk = RKShapeFunctions(pts, support * h, order)
+    x = cell_groups(d, h, 40 if d == 2 else 12, 9 if d == 2 else 27)
+    cand = rk.candidates(x.mean(axis=1), 0.5 * np.sqrt(d) * h)
+    ref, got = both(rk, x, cand)
+    assert ref.ok.all()
+    assert_close(ref, got)
+    # values only, and single points (q = 1, the basis centred at the point, eq. (31))
+    assert_close(*both(rk, x, cand, derivatives=0))
+    xs = x.reshape(-1, 1, d)[::3]
+    assert_close(*both(rk, xs, rk.candidates(xs[:, 0], 0.0)))
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("shape", SHAPES)
+def test_compiled_kernels_and_shapes(kernel, shape):
+    pts, h = cloud(2, 13, 0.3)
+    rk = RKShapeFunctions(pts, 2.6 * h, 2, kernel=kernel, shape=shape)
+    x = cell_groups(2, h, 20, 6)
+    assert_close(*both(rk, x, rk.candidates(x.mean(axis=1), np.sqrt(2) * h)))
+    # 1D, order 3 and per-particle radii
+    p1 = np.sort(np.random.default_rng(1).uniform(0, 1, 30))[:, None]
+    rad = np.random.default_rng(2).uniform(5.0, 6.0, 30) / 29
+    rk1 = RKShapeFunctions(p1, rad, 3, kernel=kernel, shape=shape)
+    x1 = np.random.default_rng(4).uniform(0.1, 0.9, (10, 4, 1)) * 0.02 + 0.4
+    assert_close(*both(rk1, x1, rk1.candidates(x1.mean(axis=1), 0.02)))
+
+
+def test_compiled_singular_moment_matrix():
+    """Support 0.6 h: M is singular at many points; both backends flag the same points, with
+    the same diagnosis, and raise the same error."""
+    pts, h = cloud(2, 11, 0.0)
+    rk = RKShapeFunctions(pts, 0.6 * h, 1)
+    x = np.random.default_rng(9).uniform(0.1, 0.9, (200, 2))
+    errs = []
+    for name in ("numpy", "compiled"):
+        with compiled.backend(name), pytest.raises(SingularMomentMatrixError) as info:
+            rk(x)
+        errs.append(info.value)
+    # the same message but for the condition estimate of nearly singular matrices (rounding)
+    def strip(e):
+        return re.sub(r"\(estimated condition number up to [^;]*;", "(", str(e))
+
+    assert strip(errs[0]) == strip(errs[1])
+    np.testing.assert_array_equal(errs[0].points, errs[1].points)
+    np.testing.assert_array_equal(errs[0].n_neighbours, errs[1].n_neighbours)
+    assert np.all(errs[0].cond > rk.cond_max) and np.all(errs[1].cond > rk.cond_max)
+    with compiled.backend("numpy"):
+        _, ref = rk(x, on_singular="mask")
+    with compiled.backend("compiled"):
+        _, got = rk(x, on_singular="mask")
+    assert (~got.ok).sum() == errs[0].points.shape[0]
+    assert np.all(got.phi[~got.ok] == 0.0) and np.all(got.dphi[~got.ok] == 0.0)
+    assert_close(ref, got)
+    # groups of points (one candidate list per cell) with failures inside
+    xg = cell_groups(2, h, 30, 5)
+    cand = rk.candidates(xg.mean(axis=1), np.sqrt(2) * h)
+    r0, r1 = both(rk, xg, cand, on_singular="mask")
+    assert not r0.ok.all()
+    assert_close(r0, r1)
+
+
+def test_backend_switch_and_fallback(monkeypatch, tmp_path):
+    with pytest.raises(ValueError, match="backend must be one of"):
+        compiled.set_backend("fortran")
+    monkeypatch.setenv("DOLFINX_MESHFREE_RK_BACKEND", "gpu")
+    with pytest.raises(ValueError, match="DOLFINX_MESHFREE_RK_BACKEND"):
+        compiled.get_backend()
+    monkeypatch.setenv("DOLFINX_MESHFREE_RK_BACKEND", "auto")
+    with compiled.backend("numpy"):
+        assert compiled.kernel() is None
+    # no C compiler and an empty cache: a clear error, or one warning and the numpy code
+    monkeypatch.setattr(compiled, "_state", {**compiled._state, "lib": None, "error": None,
+                                              "warned": False})
+    monkeypatch.setenv("DOLFINX_MESHFREE_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-compiler-dmf")
+    with compiled.backend("compiled"), pytest.raises(compiled.CompiledKernelError,
+                                                     match="no C compiler found"):
+        compiled.kernel()
+    pts, h = cloud(2, 9, 0.2)
+    rk = RKShapeFunctions(pts, 2.0 * h, 1)
+    with pytest.warns(RuntimeWarning, match="no C compiler found.*numpy RK code"):
+        _, v = rk(np.array([[0.5, 0.5]]))
+    assert v.ok.all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rk(np.array([[0.4, 0.5]]))  # warned once only
+    assert not any(tmp_path.iterdir()) or all(p.suffix == ".lock" for p in tmp_path.iterdir())
