@@ -112,7 +112,7 @@ static inline int rk_phi(const int D, const int kernel, const int shape, const d
   return 1;
 }
 
-/* Solve L L^T u = r in place (moments._cho_solve). */
+/* Solve L L^T u = r in place (moments._cho_solve); the diagonal of L holds 1 / L_jj. */
 static inline void rk_cho_solve(const int M, const double *L, double *r)
 {
   RK_UNROLL
@@ -121,7 +121,7 @@ static inline void rk_cho_solve(const int M, const double *L, double *r)
     RK_UNROLL
     for (int j = 0; j < i; ++j)
       acc -= r[j] * L[i * M + j];
-    r[i] = acc / L[i * M + i];
+    r[i] = acc * L[i * M + i];
   }
   RK_UNROLL
   for (int i = M - 1; i >= 0; --i) {
@@ -129,11 +129,12 @@ static inline void rk_cho_solve(const int M, const double *L, double *r)
     RK_UNROLL
     for (int j = i + 1; j < M; ++j)
       acc -= r[j] * L[j * M + i];
-    r[i] = acc / L[i * M + i];
+    r[i] = acc * L[i * M + i];
   }
 }
 
-/* Jacobi-scale and factorise one moment matrix (moments.factor_moments); returns ok. */
+/* Jacobi-scale and factorise one moment matrix (moments.factor_moments); returns ok. The
+ * diagonal of L holds 1 / L_jj (multiplications instead of divisions in the solves). */
 static inline int rk_factor(const int M, const double *mom, const int *mom_index,
                             const double cond_max, double *L, double *dsc, double *cond)
 {
@@ -159,15 +160,15 @@ static inline int rk_factor(const int M, const double *mom, const int *mom_index
     for (int i = 0; i < j; ++i)
       p -= L[j * M + i] * L[j * M + i];
     pmin = p < pmin ? p : pmin;
-    const double ljj = sqrt(p > 0.0 ? p : 1.0);
-    L[j * M + j] = ljj;
+    const double ilj = 1.0 / sqrt(p > 0.0 ? p : 1.0);
+    L[j * M + j] = ilj;
     RK_UNROLL
     for (int r = j + 1; r < M; ++r) {
       double acc = A[r * M + j];
       RK_UNROLL
       for (int i = 0; i < j; ++i)
         acc -= L[r * M + i] * L[j * M + i];
-      L[r * M + j] = acc / ljj;
+      L[r * M + j] = acc * ilj;
     }
   }
   RK_UNROLL
