@@ -7,6 +7,10 @@ spline, circular support. Two patterns:
 * ``per-cell``: one candidate list per cell of a structured grid of cells of size h, q Gauss-like
   points per cell (2D: 3x3, 3D: 3x3x3), i.e. the assembler's call pattern.
 
+Each pattern is timed with the numpy reference code (backend ``"numpy"``) and the compiled C
+kernel (``"compiled"``, :mod:`dolfinx_meshfree.rk.compiled`) in the same run, with the ratio
+(``speedup_*`` columns). ``rk(x)`` includes the candidate search (cKDTree, not compiled).
+
 Times are the best of 5 runs, measured as CPU time of this (single-threaded,
 ``OPENBLAS_NUM_THREADS=1``) process, so that other jobs on a shared machine distort them less
 than wall-clock time would (cache/memory-bandwidth contention still does). Writes

@@ -23,7 +23,6 @@ error if it cannot be built) or ``"numpy"`` (the reference code only).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import functools
 import hashlib
 import importlib.util
@@ -44,6 +43,11 @@ import numpy.typing as npt
 
 from .basis import BasisTables
 from .kernels import _GAUSS_C, _GAUSS_E1, _QUINTIC_SCALE, KERNELS, SHAPES
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no lock, the atomic rename alone keeps the cache consistent
+    fcntl = None
 
 if TYPE_CHECKING:
     from .shape_functions import RKShapeFunctions
@@ -202,12 +206,14 @@ def _load_library() -> Any:
     target = folder / (name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
     if not target.exists():
         with open(folder / f"{name}.lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_EX)
             try:
                 if not target.exists():  # another process may have built it meanwhile
                     _build(name, src, flags, target)
             finally:
-                fcntl.flock(lock, fcntl.LOCK_UN)
+                if fcntl is not None:
+                    fcntl.flock(lock, fcntl.LOCK_UN)
     spec = importlib.util.spec_from_file_location(name, target)
     if spec is None or spec.loader is None:
         raise CompiledKernelError(f"cannot load the compiled RK kernel {target}")

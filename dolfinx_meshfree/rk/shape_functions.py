@@ -4,7 +4,7 @@ The corrected kernel of Li & Liu (2002), eqs. (11)-(16) and (27)-(31),
 :math:`\Psi_I(x) = P(x)^T M(x)^{-1} P(x_I)\, \phi_{a_I}(x - x_I)` with
 :math:`M(x) = \sum_I P(x_I) P(x_I)^T \phi_{a_I}(x - x_I)`: the class that holds the particle
 cloud and evaluates :math:`\Psi_I` and its derivatives (singular kernel: eqs. (73)-(74)).
-Pure NumPy/SciPy (no dolfinx).
+NumPy/SciPy and the compiled kernel of :mod:`.compiled` (no dolfinx).
 """
 
 from __future__ import annotations
