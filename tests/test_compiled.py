@@ -155,3 +155,16 @@ def test_backend_switch_and_fallback(monkeypatch, tmp_path):
         warnings.simplefilter("error")
         rk(np.array([[0.4, 0.5]]))  # warned once only
     assert not any(tmp_path.iterdir()) or all(p.suffix == ".lock" for p in tmp_path.iterdir())
+
+
+def test_compiled_with_singular_particles():
+    """Singular kernels (eq. 73) stay on the numpy code: the groups without a singular
+    candidate take the compiled kernel, the others numpy, with the results of numpy alone."""
+    pts, h = cloud(2, 13, 0.2)
+    sing = (pts[:, 0] < 0.5 * h) | (pts[:, 0] > 1 - 0.5 * h)
+    rk = RKShapeFunctions(pts, 2.5 * h, 2, singular=sing)
+    x = cell_groups(2, h, 40, 6)
+    cand = rk.candidates(x.mean(axis=1), np.sqrt(2) * h)
+    sg = (sing[np.where(cand >= 0, cand, 0)] & (cand >= 0)).any(axis=1)
+    assert sg.any() and not sg.all()  # both paths in one call
+    assert_close(*both(rk, x, cand))

@@ -107,6 +107,21 @@ def run_chunks(
     """
     g, q, d = xa.shape
     k = ca.shape[1]
+    if ddphi is None and rk.singular is not None and g > 1:
+        sg = (rk.singular[np.where(ca >= 0, ca, 0)] & (ca >= 0)).any(axis=1)
+        if sg.any() and not sg.all() and compiled.kernel() is not None:
+            # the groups without a singular candidate on the compiled kernel, the rest numpy
+            ok = np.empty((g, q), dtype=bool)
+            for sel in (np.flatnonzero(~sg), np.flatnonzero(sg)):
+                p_ = phi[sel]
+                d_ = None if dphi is None else dphi[sel]
+                ign = None if ignore is None else ignore[sel]
+                ok[sel] = run_chunks(rk, xa[sel], ca[sel], p_, d_, None, bad_x, bad_nb,
+                                     bad_cond, ign)
+                phi[sel] = p_
+                if dphi is not None:
+                    dphi[sel] = d_
+            return ok
     fast = _compiled_kernel(rk, ca, ddphi is not None)
     if fast is not None:
         step = max(g, 1)  # the compiled kernel has no (g, q, k) temporaries
