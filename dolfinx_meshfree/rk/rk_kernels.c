@@ -213,16 +213,16 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   const int deriv = a->deriv != 0;
   const int tensor = a->shape != 0;
   const size_t kp = (size_t)k + RK_V; /* room for the zero padding of a block */
-  double *H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
-  double *xs = malloc(sizeof(double) * kp * D);      /* (d, k) particle coordinates */
-  double *iav = malloc(sizeof(double) * kp);         /* 1 / a_I */
-  int64_t *vidx = malloc(sizeof(int64_t) * kp);      /* valid candidate -> column of cand */
-  int64_t *act = malloc(sizeof(int64_t) * kp);       /* active candidate -> valid index */
-  double *wa = malloc(sizeof(double) * kp);          /* (na,) windows */
-  double *dwa = malloc(sizeof(double) * kp * D);     /* (d, na) window gradients */
-  double *ha = malloc(sizeof(double) * kp * M);      /* (m, na) P_I of the active ones */
-  double *ca = malloc(sizeof(double) * kp);          /* (na,) P_I . b */
-  double *sa = malloc(sizeof(double) * kp);          /* (na,) P_I . db_j */
+  double *restrict H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
+  double *restrict xs = malloc(sizeof(double) * kp * D);      /* (d, k) particle coordinates */
+  double *restrict iav = malloc(sizeof(double) * kp);         /* 1 / a_I */
+  int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);      /* valid candidate -> column of cand */
+  int64_t *restrict act = malloc(sizeof(int64_t) * kp);       /* active candidate -> valid index */
+  double *restrict wa = malloc(sizeof(double) * kp);          /* (na,) windows */
+  double *restrict dwa = malloc(sizeof(double) * kp * D);     /* (d, na) window gradients */
+  double *restrict ha = malloc(sizeof(double) * kp * M);      /* (m, na) P_I of the active ones */
+  double *restrict ca = malloc(sizeof(double) * kp);          /* (na,) P_I . b */
+  double *restrict sa = malloc(sizeof(double) * kp);          /* (na,) P_I . db_j */
   if (!H || !xs || !iav || !vidx || !act || !wa || !dwa || !ha || !ca || !sa) {
     free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
     free(ha); free(ca); free(sa);
@@ -371,20 +371,18 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       }
       double db[RK_MAXD][RK_MAXM];
       if (deriv) {
-        /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I (blocked partial sums) */
+        /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I */
         RK_UNROLL
         for (int j = 0; j < D; ++j) {
           const double *dj = dwa + j * kp;
+          for (int64_t t = 0; t < na4; ++t)
+            sa[t] = dj[t] * ca[t];
           RK_UNROLL
           for (int i = 0; i < M; ++i) {
             const double *hi = ha + i * kp;
-            double part[RK_V] = {0.0};
-            for (int64_t t = 0; t < na4; t += RK_V)
-              for (int l = 0; l < RK_V; ++l)
-                part[l] += dj[t + l] * ca[t + l] * hi[t + l];
-            double sum = 0.0;
-            for (int l = 0; l < RK_V; ++l)
-              sum += part[l];
+            double sum = 0.0; /* vectorised (reassociated) sum over the particles */
+            for (int64_t t = 0; t < na4; ++t)
+              sum += sa[t] * hi[t];
             db[j][i] = -sum;
           }
         }
