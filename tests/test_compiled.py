@@ -146,6 +146,15 @@ def test_backend_switch_and_fallback(monkeypatch, tmp_path):
     with compiled.backend("compiled"), pytest.raises(compiled.CompiledKernelError,
                                                      match="no C compiler found"):
         compiled.kernel()
+    # an unusable cache directory is reported the same way
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("DOLFINX_MESHFREE_CACHE_DIR", str(tmp_path / "file"))
+    monkeypatch.setitem(compiled._state, "error", None)
+    with compiled.backend("compiled"), pytest.raises(compiled.CompiledKernelError,
+                                                     match="kernel cache"):
+        compiled.kernel()
+    monkeypatch.setenv("DOLFINX_MESHFREE_CACHE_DIR", str(tmp_path))
+    monkeypatch.setitem(compiled._state, "error", None)
     pts, h = cloud(2, 9, 0.2)
     rk = RKShapeFunctions(pts, 2.0 * h, 1)
     with pytest.warns(RuntimeWarning, match="no C compiler found.*numpy RK code"):
@@ -154,7 +163,7 @@ def test_backend_switch_and_fallback(monkeypatch, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         rk(np.array([[0.4, 0.5]]))  # warned once only
-    assert not any(tmp_path.iterdir()) or all(p.suffix == ".lock" for p in tmp_path.iterdir())
+    assert all(p.suffix == ".lock" or p.name == "file" for p in tmp_path.iterdir())
 
 
 def test_compiled_with_singular_particles():

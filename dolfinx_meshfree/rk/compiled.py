@@ -189,6 +189,19 @@ def _build(name: str, src: str, flags: list[str], target: pathlib.Path) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _build_locked(name: str, src: str, flags: list[str], target: pathlib.Path) -> None:
+    """Build ``target`` under an exclusive lock unless another process has built it meanwhile."""
+    with open(target.parent / f"{name}.lock", "w") as lock:
+        if fcntl is not None:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not target.exists():
+                _build(name, src, flags, target)
+        finally:
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def _load_library() -> Any:
     """Build (once per cache) and import the compiled module; return its ``lib``."""
     try:
@@ -208,15 +221,12 @@ def _load_library() -> Any:
         raise CompiledKernelError(f"cannot create the kernel cache {folder}: {e}") from e
     target = folder / (name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
     if not target.exists():
-        with open(folder / f"{name}.lock", "w") as lock:
-            if fcntl is not None:
-                fcntl.flock(lock, fcntl.LOCK_EX)
-            try:
-                if not target.exists():  # another process may have built it meanwhile
-                    _build(name, src, flags, target)
-            finally:
-                if fcntl is not None:
-                    fcntl.flock(lock, fcntl.LOCK_UN)
+        try:
+            _build_locked(name, src, flags, target)
+        except OSError as e:
+            raise CompiledKernelError(
+                f"cannot build the compiled RK kernel in {folder}: {e}"
+            ) from e
     spec = importlib.util.spec_from_file_location(name, target)
     if spec is None or spec.loader is None:
         raise CompiledKernelError(f"cannot load the compiled RK kernel {target}")
