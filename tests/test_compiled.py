@@ -177,3 +177,20 @@ def test_compiled_with_singular_particles():
     sg = (sing[np.where(cand >= 0, cand, 0)] & (cand >= 0)).any(axis=1)
     assert sg.any() and not sg.all()  # both paths in one call
     assert_close(*both(rk, x, cand))
+
+
+def test_diffracted_windows_stay_on_numpy():
+    """Windows cut by a crack (diffraction, rk/diffraction.py) are not compiled: the
+    ``"compiled"`` backend gives the numpy results, which differ from the uncut functions."""
+    pts, h = cloud(2, 13, 0.2)
+    seg = [[[0.0, 0.5 + 0.3 * h], [0.5 + 0.3 * h, 0.5 + 0.3 * h]]]
+    tip = [[0.5 + 0.3 * h, 0.5 + 0.3 * h]]
+    rk = RKShapeFunctions(pts, 2.5 * h, 1, crack_segments=seg, crack_tips=tip)
+    x = 0.5 + 0.3 * h + h * np.random.default_rng(7).uniform(-2, 2, (30, 4, 2))
+    cand = rk.candidates(x.mean(axis=1), 2 * np.sqrt(2) * h)
+    ref, got = both(rk, x, cand)
+    assert_close(ref, got)
+    plain = RKShapeFunctions(pts, 2.5 * h, 1)
+    with compiled.backend("compiled"):
+        uncut = plain.evaluate(x, cand)
+    assert np.abs(uncut.phi - got.phi).max() > 1e-3

@@ -108,7 +108,7 @@ def run_chunks(
     """
     g, q, d = xa.shape
     k = ca.shape[1]
-    if ddphi is None and rk.singular is not None and g > 1:
+    if ddphi is None and rk.singular is not None and rk.diffraction is None and g > 1:
         sg = (rk.singular[np.where(ca >= 0, ca, 0)] & (ca >= 0)).any(axis=1)
         if sg.any() and not sg.all() and compiled.kernel() is not None:
             # the groups without a singular candidate on the compiled kernel, the rest numpy
@@ -153,8 +153,13 @@ def run_chunks(
 def _compiled_kernel(
     rk: RKShapeFunctions, ca: npt.NDArray[np.int64], second: bool
 ) -> compiled.Kernel | None:
-    """The compiled kernel if it applies (no Hessians, no singular candidate), else None."""
-    if second or (rk.singular is not None and rk.singular[ca[ca >= 0]].any()):
+    """The compiled kernel if it applies, else None.
+
+    It does not apply to Hessians, singular candidates (eq. 73) or diffracted windows (cracks).
+    """
+    if second or rk.diffraction is not None:
+        return None
+    if rk.singular is not None and rk.singular[ca[ca >= 0]].any():
         return None
     return compiled.kernel()
 
@@ -170,7 +175,8 @@ def eval_chunk(
     """Evaluate one chunk of groups in place; return ``(ok, cond, n_neighbours)`` (G, q).
 
     The compiled kernel (:mod:`.compiled`) where it applies, else :func:`eval_chunk_numpy`
-    (Hessians, singular kernels, or the ``"numpy"`` backend); same results to rounding.
+    (Hessians, singular kernels, diffracted windows, or the ``"numpy"`` backend); same results
+    to rounding.
     """
     fast = _compiled_kernel(rk, cand, out_ddphi is not None)
     if fast is not None:
