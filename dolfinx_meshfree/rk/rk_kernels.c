@@ -9,8 +9,9 @@
  * M db_j = dP_j - dM_j b, with dM_j b = sum_I dphi_I,j P_I (P_I . b), then
  * Psi_I = phi_I (P_I . b) and dPsi_I = phi_I (P_I . db_j) + dphi_I,j (P_I . b).
  * Per point, the candidates in support are first gathered (branch-free), and the sums over them
- * run on contiguous (structure-of-arrays) copies, in blocks of RK_V for the partial sums.
- * The numpy code (evaluation._eval_chunk_numpy) is the reference the tests compare against.
+ * run on contiguous (structure-of-arrays) copies, zero-padded to a multiple of RK_V, which the
+ * compiler vectorises. The numpy code (evaluation.eval_chunk_numpy) is the reference the tests
+ * compare against.
  *
  * The constants RK_GAUSS_C, RK_GAUSS_E1 and RK_QUINTIC_SCALE are prepended by compiled.py from
  * kernels.py, so both implementations use the same values.
@@ -204,7 +205,7 @@ typedef struct {
   int64_t *nb;             /* (g, q) particles with phi > 0 */
 } rk_args;
 
-#define RK_V 4 /* block of the partial sums over particles (vectorised) */
+#define RK_V 4 /* the particle arrays are zero-padded to a multiple of RK_V */
 
 static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
                                                            const int N2, const rk_args *a)
