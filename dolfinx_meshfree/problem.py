@@ -14,6 +14,7 @@ import ufl
 from dolfinx import fem
 
 from .assembly.assembler import EnrichedAssembler, NitscheData
+from .assembly.petsc import destroy
 from .assembly.scaling import block_scaling, condition_estimate
 from .boundary.multipliers import (
     Constraints,
@@ -23,7 +24,7 @@ from .boundary.multipliers import (
     saddle_point_system,
 )
 from .function import EnrichedFunction
-from .solve_checks import check_direct_solve, mumps_null_pivot_detection
+from .solve_checks import checked_solve, mumps_null_pivot_detection
 from .space.enriched_space import EnrichedSpace
 
 __all__ = ["LinearProblem"]
@@ -145,7 +146,10 @@ class LinearProblem:
         self.multiplier: np.ndarray | None = None
         self.nodal_values: np.ndarray | None = None
         self.scaling = scaling
-        self._T = None
+        self._T: PETSc.Mat | None = None
+        self._As: PETSc.Mat | None = None
+        self._rhs: PETSc.Vec | None = None
+        self._y: PETSc.Vec | None = None
         self.timings: dict[str, float] = {}
         self._ksp = PETSc.KSP().create(W.mesh.comm)
         self._ksp.setOperators(self._A)
@@ -166,10 +170,13 @@ class LinearProblem:
         if pc.getType() == "fieldsplit":
             fe, en = W.layout.index_sets()
             pc.setFieldSplitIS(("fe", fe), ("enr", en))
+            destroy(fe, en)
 
     def __del__(self):
-        """Remove this problem's options from the PETSc database (as dolfinx does)."""
+        """Destroy the PETSc objects held here and remove this problem's options (as dolfinx)."""
         try:
+            destroy(self._ksp, self._A, self._b, self._x, self._T, self._As, self._K,
+                    self._rhs, self._y)
             opts = PETSc.Options()
             for k in self._option_keys:
                 opts.delValue(k)
@@ -227,22 +234,20 @@ class LinearProblem:
         t1 = time.perf_counter()
         self._x.set(0.0)
         if self.scaling == "block":
+            destroy(self._T, self._As)
             T, As = self._scaled_system()
-            self._T = T
+            self._T, self._As = T, As
             self._ksp.setOperators(As)
             bs = self._b.duplicate()
             T.multTranspose(self._b, bs)
             y = self._x.duplicate()
-            F = mumps_null_pivot_detection(self._ksp)
-            self._ksp.solve(bs, y)
-            check_direct_solve(self._ksp, F, As, y, bs)
+            checked_solve(self._ksp, As, bs, y)
             T.mult(y, self._x)
+            destroy(bs, y)
         elif self.method in _CONSTRAINED:
             self._solve_constrained()
         else:
-            F = mumps_null_pivot_detection(self._ksp)
-            self._ksp.solve(self._b, self._x)
-            check_direct_solve(self._ksp, F, self._A, self._x, self._b)
+            checked_solve(self._ksp, self._A, self._b, self._x)
         reason = self._ksp.getConvergedReason()
         if reason < 0:
             raise RuntimeError(
@@ -289,18 +294,21 @@ class LinearProblem:
         """Solve [[A, B^T], [B, 0]] [d; λ] = [b; q] (seed eq. 55) with the problem's KSP."""
         C = self.constraints
         K, rhs, n_sys = saddle_point_system(self._A, self._b, C, self.W.layout)
-        self._K = K
+        destroy(self._K, self._rhs, self._y)
+        self._K, self._rhs = K, rhs
         K.setOptionsPrefix(self._prefix)
         self._ksp.setOperators(K)
         self._ksp.setFromOptions()
-        y = K.createVecRight()
+        y = self._y = K.createVecRight()
         F = mumps_null_pivot_detection(self._ksp)
         self._ksp.solve(rhs, y)
         null_pivots = F.getMumpsInfog(28) if F is not None else 0
+        destroy(F)
         res = rhs.duplicate()
         K.mult(y, res)
         res.axpy(-1.0, rhs)
         rel = res.norm() / max(rhs.norm(), 1e-300)
+        res.destroy()
         bad = self._ksp.getType() == "preonly" and not rel <= 1e-6
         if self._ksp.getConvergedReason() < 0 or null_pivots > 0 or bad:
             raise RuntimeError(

@@ -8,7 +8,7 @@ from petsc4py import PETSc
 
 import numpy as np
 
-__all__ = ["check_direct_solve", "mumps_null_pivot_detection"]
+__all__ = ["check_direct_solve", "checked_solve", "mumps_null_pivot_detection"]
 
 
 def mumps_null_pivot_detection(ksp: PETSc.KSP) -> PETSc.Mat | None:
@@ -45,6 +45,7 @@ def check_direct_solve(
     A.mult(x, r)
     r.axpy(-1.0, b)
     rel = r.norm() / max(b.norm(), 1e-300)
+    r.destroy()
     if rel > 1e-6 or not np.isfinite(rel):
         raise RuntimeError(
             f"The direct solve failed: relative residual {rel:.1e} ({nulls} null pivots "
@@ -57,5 +58,21 @@ def check_direct_solve(
         warnings.warn(
             f"The system matrix is singular (MUMPS: {nulls} null pivots) but consistent "
             f"(relative residual {rel:.1e}): linearly dependent functions; the solution "
-            "is one of the equivalent ones.", RuntimeWarning, stacklevel=3,
+            "is one of the equivalent ones.", RuntimeWarning, stacklevel=4,
         )
+
+
+def checked_solve(ksp: PETSc.KSP, A: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec) -> None:
+    """``ksp.solve(b, x)`` with the null-pivot detection and :func:`check_direct_solve`.
+
+    Our reference to MUMPS' factor is destroyed at once: kept in a Python object that outlives
+    the KSP it would be the factor's last reference, which petsc4py frees only in a collective
+    ``garbage_cleanup`` (see :func:`~dolfinx_meshfree.assembly.petsc.destroy`).
+    """
+    F = mumps_null_pivot_detection(ksp)
+    try:
+        ksp.solve(b, x)
+        check_direct_solve(ksp, F, A, x, b)
+    finally:
+        if F is not None:
+            F.destroy()

@@ -10,7 +10,6 @@ layer nodes on Gamma_D).
 """
 
 
-from mpi4py import MPI
 
 import numpy as np
 import pytest
@@ -147,8 +146,6 @@ def test_penalty_method_has_an_optimal_alpha():
     assert errs[1] < errs[0] and errs[1] < errs[2]
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="serial: with it, the MPI pass of the "
-                    "suite dies silently late in test_xfem (mpiexec exit 15; under study)")
 def test_jittered_cloud_fe_layer_order_two_rates():
     """FE layer + quadratic RK on a cloud jittered by 0.3 spacings, n = 8, 16, 32, 48.
 

@@ -13,6 +13,8 @@ Numbers asserted and where they come from:
   the tip cells — excluding them, as often done, gave 2.5x larger errors).
 """
 
+import gc
+
 from mpi4py import MPI
 
 import numpy as np
@@ -313,3 +315,48 @@ def test_condition_estimate_leaves_the_matrix_untouched():
     t = A.getType()
     c = dmf.assembly.scaling.condition_estimate(A)
     assert A.getType() == t and np.isfinite(c)
+
+
+def _free_context_ids() -> int:
+    """How many more communicators this process can create (MPICH has 2048 context ids)."""
+    comms = []
+    try:
+        while len(comms) < 5000:
+            comms.append(MPI.COMM_SELF.Dup())
+    except MPI.Exception:
+        pass
+    for c in comms:
+        c.Free()
+    return len(comms)
+
+
+def test_problems_release_their_communicators():
+    # petsc4py frees a parallel PETSc object that is only garbage-collected in a collective
+    # PETSc.garbage_cleanup, never otherwise; each such object keeps a communicator, and on
+    # 2 ranks the suite (and a crack-growth run of a few hundred steps) aborted with MPICH's
+    # "Too many communicators" (measured before the fix: 6 context ids lost per X-FEM
+    # solve, 7 per LinearProblem(...).solve() on a temporary). Asserted: building and
+    # solving enriched systems (block scaling + MUMPS, CG + GAMG, a condition estimate) in a
+    # loop loses no context id once the form caches are warm.
+    def solve_once():
+        msh = mesh.create_rectangle(MPI.COMM_WORLD, [[-1, -1], [1, 1]], [6, 6])
+        V, a, L = _elasticity(msh)
+        crack = dmf.Crack([TIP - 2.0 * DIR, TIP])
+        bc = _boundary_bc(msh, V, lambda x: np.zeros((2, x.shape[1])))
+        W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.3)])
+        dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="ids_d_",
+                          petsc_options=DIRECT).solve()
+        it = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="ids_i_",
+                               petsc_options={"ksp_type": "cg", "pc_type": "gamg"})
+        it.solve()
+        it.condition_number()
+
+    for _ in range(2):  # warm the memoized forms (a bounded cache of meshes)
+        solve_once()
+    gc.collect()
+    before = _free_context_ids()
+    for _ in range(4):
+        solve_once()
+    gc.collect()
+    lost = before - _free_context_ids()
+    assert MPI.COMM_WORLD.allreduce(lost, op=MPI.MAX) <= 0, f"{lost} communicators leaked"

@@ -252,6 +252,8 @@ class EnrichedAssembler:
 
     def _fe_matrix_end(self, A: PETSc.Mat) -> None:
         _petsc.fe_matrix_end(A, self._isfe, self.V, self.bcs, self.layout, self._pivot_local())
+        self._isfe.destroy()
+        self._isfe = None
 
     def _insert(self, A: PETSc.Mat, blk: dict) -> None:
         _petsc.insert(A, blk, self.layout, self._bc_mask, self._pivot_mask)

@@ -23,6 +23,7 @@ __all__ = [
     "accumulate",
     "chunks",
     "create_matrix",
+    "destroy",
     "enr_dofs",
     "fe_dofs",
     "fe_matrix_begin",
@@ -128,9 +129,26 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     A.setType("aij")
     lg = lay.lgmap()
     A.setLGMap(lg, lg)
+    lg.destroy()  # A holds its own reference
     A.setPreallocationCOOLocal(I, J)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
     return A
+
+
+def destroy(*objs: PETSc.Object | None) -> None:
+    """Destroy PETSc objects now (None entries are skipped); collective on their communicators.
+
+    petsc4py does not destroy a parallel object that is only garbage-collected: it waits for
+    a collective ``PETSc.garbage_cleanup`` on the object's communicator, and until then the
+    object keeps its communicators alive. MPI has 2048 context ids per process, so a program
+    that builds a few hundred systems without destroying them (a crack-growth run, a test
+    suite) aborts with "Too many communicators". Everything the plugin creates and drops
+    is therefore destroyed explicitly, as dolfinx's ``LinearProblem`` does, and so are the
+    references taken from getters (``pc.getFactorMatrix()``) that could outlive the owner.
+    """
+    for obj in objs:
+        if obj is not None:
+            obj.destroy()
 
 
 def fe_node_pairs(V: fem.FunctionSpace) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:

@@ -107,7 +107,9 @@ def condition_estimate(A: PETSc.Mat, dense_limit: int = 4000) -> float:
     n = A.getSize()[0]
     comm = A.getComm()
     if comm.getSize() == 1 and n <= dense_limit:  # convert into a new Mat: A stays as it is
-        s = np.linalg.svd(A.convert("dense", PETSc.Mat()).getDenseArray(), compute_uv=False)
+        dense = A.convert("dense", PETSc.Mat())
+        s = np.linalg.svd(dense.getDenseArray(), compute_uv=False)
+        dense.destroy()
         return float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
     ksp = PETSc.KSP().create(comm)
     ksp.setOperators(A)
@@ -121,5 +123,6 @@ def condition_estimate(A: PETSc.Mat, dense_limit: int = 4000) -> float:
     x = A.createVecRight()
     ksp.solve(b, x)
     smax, smin = ksp.computeExtremeSingularValues()
-    ksp.destroy()
+    for obj in (ksp, b, x):
+        obj.destroy()
     return float(smax / smin) if smin > 0 else float("inf")

@@ -15,12 +15,12 @@ private temporary directory and moves the library into place with an atomic ``os
 two ranks (or two jobs) never load a half-written file, whether or not the lock works on the
 file system.
 
-Backend (``$DOLFINX_MESHFREE_RK_BACKEND`` or :func:`set_backend`): ``"auto"`` (the compiled
-kernel; if it cannot be built, one warning and the numpy code), ``"compiled"`` (an error if it
-cannot be built) or ``"numpy"`` (the reference code only; **the default for now**: with the
-compiled kernel the MPI pass of the test suite failed intermittently late in the run, in
-MUMPS and GAMG solves of unrelated tests (NaN residuals, ranks dying without a traceback),
-which points to a memory error in the kernel that is not found yet; opt in with ``"auto"``).
+Backend (``$DOLFINX_MESHFREE_RK_BACKEND`` or :func:`set_backend`): ``"auto"`` (the default:
+the compiled kernel; if it cannot be built, one warning and the numpy code), ``"compiled"``
+(an error if it cannot be built) or ``"numpy"`` (the reference code only). The kernel was
+checked with AddressSanitizer over the whole MPI pass of the test suite (no report); the
+failures once blamed on it were MPI running out of communicators (see
+:func:`~dolfinx_meshfree.assembly.petsc.destroy`).
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ _state: dict[str, Any] = {"backend": None, "lib": None, "error": None, "warned":
 
 def get_backend() -> str:
     """The current backend: :func:`set_backend`'s, else ``$DOLFINX_MESHFREE_RK_BACKEND``."""
-    name = _state["backend"] or os.environ.get("DOLFINX_MESHFREE_RK_BACKEND", "numpy") or "numpy"
+    name = _state["backend"] or os.environ.get("DOLFINX_MESHFREE_RK_BACKEND", "auto") or "auto"
     if name not in BACKENDS:
         raise ValueError(
             f"DOLFINX_MESHFREE_RK_BACKEND must be one of {', '.join(BACKENDS)}, got {name!r}"
