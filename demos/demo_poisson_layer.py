@@ -27,7 +27,10 @@ ordinary Dirichlet condition and the enrichment gets the exact data weakly (Nits
 
 What to look at: the table compares P1 on the coarse mesh, the same mesh with local RK
 enrichment, P1 on a uniformly refined mesh with about the same number of dofs, and a much
-finer P1 mesh, which shows how many dofs plain P1 needs to match the enriched H1 error. The
+finer P1 mesh, which shows how many dofs plain P1 needs to match the enriched H1 error.
+``poisson_layer_cost.png`` and the second table chart the H1 error against dofs and wall time
+for P1 + RK, uniform P1 and P2, and P1 refined toward the layer with ``dolfinx.mesh.refine``,
+in one run, with the winner per second at each method's finest error. The other
 PNG files show the solution, the particles over the mesh (cells where the enrichment is fully
 active or blended) and the pointwise error of P1 and P1 + RK on the coarse mesh.
 
@@ -46,6 +49,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from cost_chart import report, run_ladders
 from matplotlib.tri import Triangulation
 
 import dolfinx_meshfree as dmf
@@ -80,10 +84,22 @@ def grad_exact(x):
 
 
 # --- the user's problem: ordinary dolfinx/UFL code ---------------------------------------------
-def poisson(n):
-    """Unit square mesh, P1 space, forms a, L and the Dirichlet bc for the layer problem."""
+def layer_mesh(n, levels=0):
+    """n x n unit square; then ``levels`` refinements of the cells within 0.2 / 2^l of r0."""
     msh = mesh.create_unit_square(comm, n, n)
-    V = fem.functionspace(msh, ("Lagrange", 1))
+    for level in range(levels):
+        cells = np.arange(msh.topology.index_map(2).size_local, dtype=np.int32)
+        mid = mesh.compute_midpoints(msh, 2, cells).T
+        near = cells[np.abs(radius(mid) - R0) < BAND / 2**level]
+        msh.topology.create_entities(1)
+        msh = mesh.refine(msh, mesh.compute_incident_entities(msh.topology, near, 2, 1))[0]
+    return msh
+
+
+def poisson(n, degree=1, levels=0):
+    """Unit square mesh, P1 space, forms a, L and the Dirichlet bc for the layer problem."""
+    msh = layer_mesh(n, levels)
+    V = fem.functionspace(msh, ("Lagrange", degree))
     x = ufl.SpatialCoordinate(msh)
     r = ufl.sqrt((x[0] - XC[0]) ** 2 + (x[1] - XC[1]) ** 2)
     ue = ufl.atan(ALPHA * (r - R0))
@@ -107,9 +123,9 @@ def fe_errors(uh, ue):
     return np.sqrt(comm.allreduce(l2)), np.sqrt(comm.allreduce(h1))
 
 
-def solve_p1(n, label):
+def solve_p1(n, label, degree=1, levels=0):
     t0 = time.perf_counter()
-    _, V, a, L, bc, ue = poisson(n)
+    _, V, a, L, bc, ue = poisson(n, degree, levels)
     uh = LinearProblem(a, L, bcs=[bc], petsc_options_prefix=f"p1_{n}_",
                        petsc_options=DIRECT).solve()
     elapsed = time.perf_counter() - t0
@@ -225,6 +241,18 @@ def main():
         fig.savefig(OUT / "poisson_layer_error.png", dpi=150)
         plt.close(fig)
         print(f"wrote {OUT}/poisson_layer_*.png and poisson_layer_enriched.bp")
+
+    # --- 4. error against wall time: P1 + RK against what a dolfinx user would do -----------------
+    sizes = [8, 16] if QUICK else [8, 16, 32]
+    fe = [16, 32, 64] if QUICK else [16, 32, 64, 128, 256]
+    results = run_ladders({
+        "P1 + RK": (sizes, lambda n: solve_enriched(n)[0]),
+        "P1 uniform": (fe, lambda n: solve_p1(n, "P1")),
+        "P2 uniform": (fe[:-1], lambda n: solve_p1(n, "P2", degree=2)),
+        # three refinements of the cells near the layer (bands 0.2, 0.1, 0.05 around r0)
+        "P1 refined to the layer": (fe[:-1], lambda n: solve_p1(n, "P1 refined", levels=3)),
+    })
+    report(results, f"Layer alpha = {ALPHA}", OUT / "poisson_layer_cost.png")
 
 
 if __name__ == "__main__":

@@ -14,146 +14,85 @@ spacing and puts one particle in each. Order-2 RK with a support of 2.5 *local* 
 adapts its resolution to the particle density; the enrichment is hierarchical (it vanishes at
 the FE nodes) and blended to zero at the outer edge of the cloud.
 
-What to look at: the table (P1 on the coarse mesh, P1 + graded RK on the same mesh, P1 on a
-uniform mesh with about the same number of dofs, and on a finer one); ``reentrant_corner.png``
-(the particles over the mesh, the enriched solution, the pointwise error of P1 and P1 + RK near
-the corner); ``reentrant_corner.bp`` (VTX, the enriched solution interpolated into P3).
-Set ``DMF_DEMO_QUICK=1`` for a small run.
+What to look at: the table and ``reentrant_corner_cost.png``: H1 error against dofs and against
+wall time for P1 + graded RK (the cloud refined with the mesh: spacings scaled by 16/n), uniform
+P1 and P2, and P1 refined toward the corner with ``dolfinx.mesh.refine``, in one run, with the
+winner per second at each method's finest error; ``reentrant_corner.png`` (the particles over the
+mesh of h = 1/16, the enriched solution, the pointwise error of P1 and P1 + RK near the corner);
+``reentrant_corner.bp`` (VTX, the enriched solution interpolated into P3). The problem, meshes
+and dolfinx baselines are in ``lshape.py`` (shared with ``demo_pu_corner.py``, where one PU
+function does the same job). Set ``DMF_DEMO_QUICK=1`` for a small run.
 """
 
 import os
 import time
 from pathlib import Path
 
-from mpi4py import MPI
-
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from cost_chart import report, run_ladders
+from lshape import (
+    DIRECT,
+    comm,
+    fe_baselines,
+    grad_exact,
+    l_shape,
+    laplace,
+    u_exact,
+)
 from matplotlib.tri import Triangulation
 
 import dolfinx_meshfree as dmf
-import ufl
-from dolfinx import fem, io, mesh
-from dolfinx.fem.petsc import LinearProblem
+from dolfinx import io
 
 QUICK = os.environ.get("DMF_DEMO_QUICK", "0") not in ("", "0")
 OUT = Path(os.environ.get("DMF_DEMO_OUT", Path(__file__).resolve().parents[1] / "results"))
 OUT.mkdir(parents=True, exist_ok=True)
-comm = MPI.COMM_WORLD
 
-N = 8 if QUICK else 16  # cells per unit length of the coarse mesh
 R_CLOUD = 0.4  # particles where r < R_CLOUD
-H_MIN, H_MAX = 0.003, 0.0625  # particle spacing at the corner and at r = R_CLOUD
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
-ALPHA = 2.0 / 3.0
+H_MIN, H_MAX = 0.003, 0.0625  # particle spacing at the corner and at r = R_CLOUD, for n = 16
 
 
-# --- exact solution ----------------------------------------------------------------------------
-def polar(x):
-    """r and theta in [0, 3 pi/2]; the cut at theta = -pi/4 lies in the removed quadrant, so a
-    vertex at y = -1e-17 on the positive x-axis still gets theta ~ 0, not ~ 2 pi."""
-    th = np.arctan2(x[1], x[0])
-    return np.hypot(x[0], x[1]), np.where(th < -np.pi / 4, th + 2 * np.pi, th)
-
-
-def u_exact(x):
-    r, th = polar(x)
-    return r**ALPHA * np.sin(ALPHA * th)
-
-
-def grad_exact(x):
-    r, th = polar(x)
-    r = np.maximum(r, 1e-300)
-    return ALPHA * r ** (ALPHA - 1) * np.array([np.sin((ALPHA - 1) * th),
-                                                np.cos((ALPHA - 1) * th)])
-
-
-# --- the user's problem: L-shaped mesh, P1, Laplace with exact Dirichlet data ------------------
-def l_shape(n):
-    """Uniform mesh of (-1, 1)^2 with the quadrant x > 0, y < 0 removed (via a submesh)."""
-    square = mesh.create_rectangle(comm, [[-1.0, -1.0], [1.0, 1.0]], [2 * n, 2 * n])
-    tdim = square.topology.dim
-    cells = np.arange(square.topology.index_map(tdim).size_local, dtype=np.int32)
-    mid = mesh.compute_midpoints(square, tdim, cells)
-    keep = cells[(mid[:, 0] < 0.0) | (mid[:, 1] > 0.0)]  # by midpoint: no cell of x > 0, y < 0
-    return mesh.create_submesh(square, tdim, keep)[0]
-
-
-def laplace(n):
-    msh = l_shape(n)
-    V = fem.functionspace(msh, ("Lagrange", 1))
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
-    L = fem.Constant(msh, 0.0) * v * ufl.dx
-    g = fem.Function(V)
-    g.interpolate(u_exact)
-    msh.topology.create_connectivity(1, 2)
-    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1,
-                                                        mesh.exterior_facet_indices(msh.topology)))
-    x = ufl.SpatialCoordinate(msh)
-    th = ufl.atan2(x[1], x[0])
-    th = ufl.conditional(ufl.lt(th, -np.pi / 4), th + 2 * np.pi, th)
-    ue = (x[0] ** 2 + x[1] ** 2) ** (ALPHA / 2) * ufl.sin(ALPHA * th)
-    return msh, V, a, L, bc, ue
-
-
-def solve_p1(n, label):
+def solve_graded_rk(n):
+    """P1 on the uniform mesh h = 1/n + order-2 RK particles graded toward the corner."""
     t0 = time.perf_counter()
-    _, V, a, L, bc, ue = laplace(n)
-    uh = LinearProblem(a, L, bcs=[bc], petsc_options_prefix=f"p1_{n}_",
-                       petsc_options=DIRECT).solve()
+    msh = l_shape(n)
+    V, a, L, bc = laplace(msh, 1)
+    scale = 16 / n
+
+    def spacing(x):
+        """H_MIN at the corner, growing linearly to H_MAX at r = R_CLOUD (times 16/n)."""
+        r = np.hypot(x[0], x[1])
+        return scale * (H_MIN + (H_MAX - H_MIN) * np.minimum(r / R_CLOUD, 1.0))
+
+    particles = dmf.sprinkle(msh, spacing, where=lambda x: np.hypot(x[0], x[1]) < R_CLOUD,
+                             pattern="cells", jitter=0.2, seed=4)
+    rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=3.0)
+    W = dmf.EnrichedSpace(V, [rk])
+    # The Nitsche penalty on Gamma_D scales with the finest particle spacing on each boundary
+    # cell, so the graded cloud (particles ~20x finer than the cells at the corner) needs no
+    # tuning.
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
+                           petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
     elapsed = time.perf_counter() - t0
-    dx = ufl.dx(metadata={"quadrature_degree": 10})
-    e = uh - ue
-    l2 = comm.allreduce(fem.assemble_scalar(fem.form(e * e * dx)))
-    h1 = comm.allreduce(fem.assemble_scalar(fem.form(ufl.inner(ufl.grad(e), ufl.grad(e)) * dx)))
-    return dict(label=label, dofs=V.dofmap.index_map.size_global, L2=np.sqrt(l2),
-                H1=np.sqrt(h1), time=elapsed, uh=uh)
+    err = dmf.error_norms(uh, u_exact, grad_exact)
+    return dict(label="P1 + graded RK", dofs=V.dofmap.index_map.size_global
+                + W.num_enrichment_dofs, H1=err["H1_semi"], time=elapsed, uh=uh, W=W,
+                particles=particles, rk=rk, msh=msh)
 
 
-rows = [solve_p1(N, f"P1, h = 1/{N}")]
-
-# --- P1 + RK, particles graded toward the corner --------------------------------------------------
-t0 = time.perf_counter()
-msh, V, a, L, bc, _ = laplace(N)
-
-
-def spacing(x):
-    """Particle spacing: H_MIN at the corner, growing linearly to H_MAX at r = R_CLOUD."""
-    return H_MIN + (H_MAX - H_MIN) * np.minimum(np.hypot(x[0], x[1]) / R_CLOUD, 1.0)
-
-
-particles = dmf.sprinkle(msh, spacing, where=lambda x: np.hypot(x[0], x[1]) < R_CLOUD,
-                         pattern="cells", jitter=0.2, seed=4)
-rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=3.0)
-W = dmf.EnrichedSpace(V, [rk])
-# The Nitsche penalty on Gamma_D scales with the finest particle spacing on each boundary cell,
-# so the graded cloud (particles ~20x finer than the cells at the corner) needs no tuning.
-problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
-                            petsc_options=DIRECT, dirichlet_values=[u_exact])
-uh = problem.solve()
-elapsed = time.perf_counter() - t0
-err = dmf.error_norms(uh, u_exact, grad_exact)
-ndofs = V.dofmap.index_map.size_global + W.num_enrichment_dofs
-rows.append(dict(label=f"P1 + graded RK, h = 1/{N}", dofs=ndofs, L2=err["L2"],
-                 H1=err["H1_semi"], time=elapsed))
-
-# --- uniform refinement: about the same dofs, and finer -----------------------------------------
-n_same = max(N + 1, round(np.sqrt(ndofs / 3)))  # L-shape with h = 1/n: ~3 n^2 vertices
-rows.append(solve_p1(n_same, f"P1, h = 1/{n_same}"))
-rows.append(solve_p1(4 * N, f"P1, h = 1/{4 * N}"))
-
+sizes = [8, 16] if QUICK else [8, 16, 32]
+results = run_ladders({"P1 + graded RK": (sizes, solve_graded_rk), **fe_baselines(sizes)})
+report(results, "L-shape, u = r^(2/3) sin(2 theta/3)", OUT / "reentrant_corner_cost.png")
+show = results["P1 + graded RK"][1]  # h = 1/16: the pictures
+uh, W, particles, rk, msh = show["uh"], show["W"], show["particles"], show["rk"], show["msh"]
+p1_16 = results["P1 uniform"][0]  # the P1 ladder starts at 2 * 8 = 16
 if comm.rank == 0:
-    print(f"L-shape, u = r^(2/3) sin(2 theta/3): {particles.x.shape[0]} graded particles "
-          f"(rank 0, spacing {H_MIN:.4f}..{H_MAX:.4f}), {rk.num_active_cells} enriched cells "
-          f"({rk.num_blend_cells} blended)")
-    print(f"{'method':<28} {'dofs':>7} {'L2 error':>10} {'H1 error':>10} {'time [s]':>9}")
-    for r in rows:
-        print(f"{r['label']:<28} {r['dofs']:>7d} {r['L2']:>10.3e} {r['H1']:>10.3e} "
-              f"{r['time']:>9.2f}")
+    print(f"at h = 1/16: {particles.x.shape[0]} graded particles (rank 0), "
+          f"{rk.num_active_cells} enriched cells ({rk.num_blend_cells} blended)")
 
 # --- output -------------------------------------------------------------------------------------
 u_out = uh.to_dolfinx()
@@ -168,7 +107,7 @@ X, Y = np.meshgrid(s, s)
 inside = (X <= 0.0) | (Y >= 0.0)
 pts = np.column_stack([X[inside], Y[inside]])
 p1 = dmf.EnrichedFunction(W)
-p1.fe.x.array[:] = rows[0]["uh"].x.array
+p1.fe.x.array[:] = p1_16["uh"].x.array
 err_fields = []
 for w in (p1, uh):
     e = np.full(X.shape, np.nan)

@@ -149,6 +149,27 @@ def test_growth_dcb_quick(tmp_path):
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
+def test_reentrant_corner_quick(tmp_path):
+    """demo_reentrant_corner.py: the graded RK cloud converges at rate ~1 in h where uniform
+    P1 and P2 give the singularity's 2/3 (measured 1.03 against 0.67, 0.69, n = 8 -> 16); it
+    writes the pictures, the field and the error-against-cost chart."""
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_reentrant_corner.py")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for png in ("reentrant_corner.png", "reentrant_corner_cost.png"):
+        assert (tmp_path / png).stat().st_size > 0
+    assert (tmp_path / "reentrant_corner.bp").is_dir()
+
+    def rates(label):
+        return [float(line.split()[-2]) for line in proc.stdout.splitlines()
+                if line.startswith(label) and len(line.split()) == len(label.split()) + 4]
+
+    assert len(rates("P1 + graded RK")) == 1 and rates("P1 + graded RK")[0] > 0.9
+    assert all(abs(r - 2 / 3) < 0.05 for r in rates("P1 uniform") + rates("P2 uniform"))
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
 def test_pu_corner_quick(tmp_path):
     """demo_pu_corner.py: the corner PU converges at rate ~1 in h (uniform P1/P2: 2/3)."""
     env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
