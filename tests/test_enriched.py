@@ -446,3 +446,32 @@ def test_3d_poisson_with_nitsche(cell, nullity):
         fem.form(ufl.inner(ufl.grad(uf - ue), ufl.grad(uf - ue)) * dx))))
     print("3D", cell, "H1 enriched", e["H1_semi"], "P1", h1_fe)
     assert e["H1_semi"] < 0.1 * h1_fe
+
+
+def test_default_rule_resolves_particles_finer_than_the_cells():
+    """Cells much larger than their particle spacing get more sub-cells (rules.py, measured:
+    L-shape corner, particles 20x finer than the cells, h = 1/32: H1 error 1.2e-1 with the
+    plain default rule, 1.54e-2 with the resolved one; ratio = diameter / h_p)."""
+    from dolfinx_meshfree.quadrature.rules import resolved_subdivisions
+
+    assert list(resolved_subdivisions(np.array([0.0, np.inf, 1.4, 3.9, 4.1, 30.0]), 4)) == [
+        4, 4, 4, 4, 8, 8]
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+
+    def spacing(x):  # h/6 for x < 0.25 (ratio ~8.5), growing to h at x = 0.5 (ratio 1.4)
+        return (1 + 5 * np.clip((0.5 - x[0]) / 0.25, 0, 1)) ** -1 / 8
+
+    particles = dmf.sprinkle(msh, spacing, pattern="cells")
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(particles, order=1, support=3.0)])
+    default = dmf.quadrature.enriched_rule("triangle", 1)
+    mid = mesh.compute_midpoints(msh, 2, W.cells)
+    sizes = np.zeros(len(W.cells), dtype=int)
+    for cells, X, w in W.quadrature_batches(W.cells):
+        sizes[np.isin(W.cells, cells)] = len(w)
+        assert np.isclose(w.sum(), 0.5) and X.shape == (len(w), 2)  # on the reference triangle
+    assert np.all(sizes[mid[:, 0] < 0.25] == 4 * len(default.weights))
+    assert np.all(sizes[mid[:, 0] > 0.75] == len(default.weights))
+    explicit = dmf.EnrichedSpace(V, [dmf.RKEnrichment(particles, order=1, support=3.0)],
+                                 quadrature=default)
+    assert len(explicit.quadrature_batches(explicit.cells)) == 1  # a given rule is kept

@@ -38,6 +38,7 @@ __all__ = [
     "facet_rule",
     "gauss",
     "reference_subcells",
+    "resolved_subdivisions",
     "subcell_rule",
     "to_basix_cell",
 ]
@@ -266,3 +267,38 @@ def enriched_rule(cell: basix.CellType | object | str, rk_order: int = 1) -> Qua
         raise NotImplementedError(f"No enriched rule for {c.name}")
     s, p = _ENRICHED_DEFAULTS[c]
     return subcell_rule(c, p + max(0, int(rk_order) - 1), s)
+
+
+# Resolution of the default enriched rule. Its sub-cells were tuned where the particle spacing
+# h_p is about the mesh spacing (cell diameter / h_p ~ 1.4 on the structured triangles), i.e.
+# sub-cells of ~0.35 h_p. A cell much larger than the spacing of its particles (a cloud graded
+# toward a singularity) holds many supports and their kinks per sub-cell: on the L-shape corner
+# of demo_reentrant_corner.py (particles 20x finer than the cells there), at h = 1/32 the
+# default rule gave an H1 error of 1.2e-1 where 64 sub-triangles everywhere give 1.5e-2 (at
+# 2.6x the time). Cells with diameter / h_p > SPACING_RATIO * 2^(k-1) get 2^k times more
+# subdivisions per edge, k <= MAX_EXTRA_LEVELS. Measured there (h = 1/16, 1/32; H1 error, wall
+# time): (ratio 4, 1 level) 3.23e-2 0.75 s, 1.54e-2 4.3 s (before: 3.6e-2 0.74 s, 1.2e-1 4.2 s);
+# (4, 2 levels) 3.23e-2 1.1 s, 1.52e-2 5.6 s; (2, 3 levels) 3.23e-2 4.9 s, 1.51e-2 20 s. Uniform
+# and jittered clouds (ratio ~1.4) and the 0.7h..1.3h graded cloud of the tests keep the rule.
+SPACING_RATIO = 4.0
+MAX_EXTRA_LEVELS = 1
+
+
+def resolved_subdivisions(
+    ratio: npt.NDArray[np.float64], subdivisions: int
+) -> npt.NDArray[np.int64]:
+    """Subdivisions per edge of the default rule on cells with ``ratio`` = diameter / h_p.
+
+    Args:
+        ratio: Cell diameter over the smallest particle spacing on the cell (0 or inf-safe:
+            cells without particles keep ``subdivisions``).
+        subdivisions: The default rule's subdivisions per edge.
+
+    Returns:
+        ``subdivisions * 2**k`` per cell (see ``SPACING_RATIO``, ``MAX_EXTRA_LEVELS``).
+    """
+    r = np.where(np.isfinite(ratio) & (ratio > 0), ratio, 0.0)
+    with np.errstate(divide="ignore"):
+        k = np.ceil(np.log2(np.maximum(r, 1e-300) / SPACING_RATIO))
+    k = np.clip(k, 0, MAX_EXTRA_LEVELS).astype(np.int64)
+    return int(subdivisions) * 2**k

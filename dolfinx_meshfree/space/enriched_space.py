@@ -10,7 +10,8 @@ import numpy.typing as npt
 from dolfinx import fem
 
 from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_exponents
-from ..quadrature.rules import QuadratureRule
+from ..geometry import cell_diameters
+from ..quadrature.rules import QuadratureRule, resolved_subdivisions, subcell_rule
 from .layout import SystemLayout, combine_index_maps
 from .nullspace import NullSpace, select_pivots
 
@@ -25,7 +26,9 @@ class EnrichedSpace:
         enrichments: Enrichments (e.g. :class:`RKEnrichment`); vector fields are enriched per
             component.
         quadrature: Rule on enriched cells; by default the finest default rule among the
-            enrichments.
+            enrichments, with more sub-cells on cells much larger than the spacing of their
+            particles (:func:`~dolfinx_meshfree.quadrature.rules.resolved_subdivisions`: a
+            cloud graded toward a singularity). A rule given here is used as it is.
         remove_null_space: Fix one enrichment dof per closed-form null vector (see
             :mod:`dolfinx_meshfree.space.nullspace`).
         vci: Variationally consistent integration (Chen, Hillman & Rüter 2013) of the RK
@@ -74,6 +77,7 @@ class EnrichedSpace:
         for e in self.enrichments:
             mask[e.cells] = True
         self.cells = np.flatnonzero(mask).astype(np.int32)
+        self._resolve = quadrature is None
         if quadrature is None:
             rules = [e.quadrature_rule() for e in self.enrichments]
             quadrature = max(rules, key=lambda r: len(r.weights))
@@ -170,8 +174,37 @@ class EnrichedSpace:
                 batches.append((np.asarray(rule[0], dtype=np.int32), *rule[1:]))
         rest = cells[~taken]
         if len(rest):
-            batches.insert(0, (rest, self.quadrature.points, self.quadrature.weights))
+            batches[0:0] = self._default_batches(rest)
         return batches
+
+    def _default_batches(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
+        """The shared rule on ``cells``, finer where the particles are much finer than a cell.
+
+        Only with the default rule (see ``quadrature`` in the class docstring).
+        """
+        q = self.quadrature
+        h = np.full(len(cells), np.inf)
+        for e in self.enrichments if self._resolve else ():
+            s = e.length_scale(cells)
+            if s is not None:
+                h = np.minimum(h, s)
+        if not np.isfinite(h).any():
+            return [(cells, q.points, q.weights)]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            subdiv = resolved_subdivisions(cell_diameters(self.mesh, cells) / h, q.subdivisions)
+        out = []
+        for s in np.unique(subdiv):
+            rule = q if s == q.subdivisions else self._rule(int(s))
+            out.append((cells[subdiv == s], rule.points, rule.weights))
+        return out
+
+    def _rule(self, subdivisions: int) -> QuadratureRule:
+        """The default rule's Gauss degree on ``subdivisions`` sub-cells per edge (cached)."""
+        cache = self.__dict__.setdefault("_rules", {})
+        if subdivisions not in cache:
+            cache[subdivisions] = subcell_rule(self.mesh.topology.cell_name(),
+                                               self.quadrature.degree, subdivisions)
+        return cache[subdivisions]
 
     def owned_dof_groups(self) -> npt.NDArray[np.int64]:
         """Group id (rank-local) of every owned unrolled enrichment row (for block scaling).
