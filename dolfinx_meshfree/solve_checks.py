@@ -49,10 +49,12 @@ def check_direct_solve(
     if rel > 1e-6 or not np.isfinite(rel):
         raise RuntimeError(
             f"The direct solve failed: relative residual {rel:.1e} ({nulls} null pivots "
-            "reported). The system matrix is singular: typically a part of the domain "
-            "without Dirichlet data (a rigid piece cut off by a crack) or enrichment "
-            "functions without support on any integration point. Check the bcs and the "
-            "enrichments."
+            "reported). The system matrix is singular or numerically singular: typically a "
+            "part of the domain without Dirichlet data (a rigid piece cut off by a crack), "
+            "enrichment functions without support on any integration point, or nearly "
+            "dependent enrichment functions (e.g. too many plane-wave directions for the "
+            "mesh: the condition number grows by orders of magnitude per direction added). "
+            "Check the bcs and the enrichments."
         )
     if nulls > 0:
         warnings.warn(
