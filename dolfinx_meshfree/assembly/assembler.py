@@ -46,6 +46,7 @@ from .nitsche import (
     facet_reference_points,
     nitsche_blocks,
 )
+from .restrict import restricted_form
 from .vci import VciCorrection, vci_corrections
 
 __all__ = ["EnrichedAssembler", "NitscheData"]
@@ -86,10 +87,23 @@ class EnrichedAssembler:
         self._pa = pointwise_bilinear(a, self.V)
         self._pl = pointwise_linear(L, self.V)
         opts = (repr(form_compiler_options), repr(jit_options))
+        # cells the plugin integrates itself (cut) or not at all (void): dolfinx skips them
+        drop = np.union1d(W.replaced_cells, W.void_cells).astype(np.int32)
+        if self.V.mesh.comm.allreduce(len(drop), op=MPI.SUM):
+            # the same key on every rank: a cache hit on some ranks only would hang fem.form
+            opts = (*opts, hash(tuple(self.V.mesh.comm.allgather(hash(drop.tobytes())))))
+
+            def restrict(f):
+                return restricted_form(f, self.V.mesh, drop)
+        else:
+            def restrict(f):
+                return f
         self.a = memoized("form", a, self.V, lambda: fem.form(
-            a, form_compiler_options=form_compiler_options, jit_options=jit_options), opts)
+            restrict(a), form_compiler_options=form_compiler_options, jit_options=jit_options),
+            opts)
         self.L = memoized("form", L, self.V, lambda: fem.form(
-            L, form_compiler_options=form_compiler_options, jit_options=jit_options), opts)
+            restrict(L), form_compiler_options=form_compiler_options, jit_options=jit_options),
+            opts)
         self.layout = W.layout
         bs = W.bs
         im = self.V.dofmap.index_map
@@ -271,7 +285,7 @@ class EnrichedAssembler:
     def _element_blocks(self, matrix: bool, vector: bool):
         """Yield dicts of element blocks for every enriched integral (cells, ds, Nitsche)."""
         msh = self.V.mesh
-        enr = self.W.cells
+        enr = np.setdiff1d(self.W.cells, self.W.void_cells).astype(np.int32)
         enriched = np.zeros(msh.topology.index_map(msh.topology.dim).size_local, dtype=bool)
         enriched[enr] = True
         # cell integrals of a and L: one tabulation per batch of cells, shared by all groups

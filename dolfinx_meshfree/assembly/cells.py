@@ -119,17 +119,40 @@ def bilinear_blocks(blk: dict, XiF, XiE, D, ff: bool = False) -> None:
 
 
 # -- the operator D (or l) ------------------------------------------------------------------------
-def operator_at(P, grp, cells, X, lattice):
-    """D (or l) at reference points: shared points directly, per-cell points interpolated.
+def _physical(P, grp):
+    """The exact point evaluator of an operator of x and Constants only (None otherwise)."""
+    from ..enrichments.pu_functions import PhysicalExpression, is_physical
 
-    ``fem.Expression`` compiles its points into the kernel, so for per-cell (runtime) points
-    D is evaluated at the Lagrange points of degree ``operator_degree`` (the ``lattice``
-    element) and interpolated with that Lagrange basis: exact when D is a polynomial of that
-    degree on the reference cell (constant or P1/P2 coefficients on affine cells), otherwise
-    accurate to O(h^(degree+1)).
+    key = "physical"
+    if key not in grp._expressions:
+        op = grp.operator
+        grp._expressions[key] = (
+            PhysicalExpression(op, P.mesh.ufl_domain(), P.mesh.geometry.dim)
+            if op is not None and is_physical(op) else None)
+    return grp._expressions[key]
+
+
+def operator_at(P, grp, cells, X, lattice):
+    """D (or l) at reference points: shared points directly, per-cell points exactly or by P2.
+
+    ``fem.Expression`` compiles its points into the kernel. For per-cell (runtime) points an
+    operator of x and Constants only (e.g. a coefficient ``ufl.conditional`` on a level set of
+    x, which jumps inside cut cells) is evaluated exactly at the physical points
+    (:class:`~dolfinx_meshfree.enrichments.pu_functions.PhysicalExpression`); an operator with
+    Functions is evaluated at the Lagrange points of degree ``operator_degree`` (the
+    ``lattice`` element) and interpolated with that Lagrange basis: exact when D is a
+    polynomial of that degree on the reference cell (constant, DG0, P1/P2 coefficients on
+    affine cells), otherwise accurate to O(h^(degree+1)) (a jump of a Function-valued
+    coefficient inside a cell is smeared).
     """
     if X.ndim == 2:
         return P.evaluate(grp, cells, X)
+    ev = _physical(P, grp)
+    if ev is not None and len(cells):
+        msh = P.mesh
+        x = cell_geometry(msh, cells, X)[0][..., : msh.geometry.dim]
+        nc, nq = X.shape[:2]
+        return ev(x.reshape(nc * nq, -1)).reshape(nc, nq, *ev.shape)
     Dn = P.evaluate(grp, cells, lattice.points)  # (nc, nn, ...)
     nc, nq, tdim = X.shape
     tab = lattice.tabulate(0, X.reshape(-1, tdim))[0, :, :, 0].reshape(nc, nq, -1)
@@ -177,6 +200,9 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 groups.append((kind, P, grp, member))
     if not groups:
         return
+    # FE-FE blocks and FE loads of the cells the plugin integrates instead of dolfinx
+    replaced = np.zeros(ncells, dtype=bool)
+    replaced[asm.W.replaced_cells] = True
     # a 4-tuple batch carries SCNI smoothing domains (smoothing.py, seed eq. 91): the
     # gradient rows of the tables are replaced by the smoothed gradients
     for cb, X, w, *sm in asm.W.quadrature_batches(cells, smoothing=True):
@@ -206,8 +232,12 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 else:
                     cc, Xr, wr, sf, se, st = c, Xc, wq, SF, SE, ST
                     blk = {"fe": fe, "en": en}
+                rep = replaced[cc]
                 if kind == "a":  # st: the enrichment test functions (VCI-corrected)
                     D = asm._operator(P, grp, cc, Xr) * wr[:, :, None, None]
+                    if rep.any():
+                        blk["FF"] = asm._blocked_matrix(sf, D, sf) * rep[:, None, None]
+                        blk["replace"] = True
                     blk["FE"] = asm._blocked_matrix(sf, D, se)
                     if st is se and is_symmetric(D):  # a(u, v) = a(v, u): EF = FEᵀ
                         blk["EF"] = blk["FE"].transpose(0, 2, 1)
@@ -217,6 +247,8 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 else:
                     lv = asm._operator(P, grp, cc, Xr) * wr[:, :, None]
                     blk["bE"] = asm._blocked_vector(st, lv)
+                    if rep.any():
+                        blk["bF"] = asm._blocked_vector(sf, lv) * rep[:, None]
                 yield blk
 
 

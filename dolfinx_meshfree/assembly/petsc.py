@@ -219,7 +219,9 @@ def insert(A: PETSc.Mat, blk: dict, layout, bc_mask: npt.NDArray[np.bool_],
     el = to_local(layout, None, en_keep)
     nc = len(fe)
     add = PETSc.InsertMode.ADD_VALUES
-    if nc == 0 or "EE" not in blk:
+    if nc and blk.get("replace"):  # FE-FE of cells dolfinx does not integrate (cut cells)
+        A.setValuesLocalRCV(fl, fl, np.ascontiguousarray(blk["FF"]).reshape(nc, -1), addv=add)
+    if nc == 0 or "EE" not in blk or el.shape[1] == 0:
         return
     A.setValuesLocalRCV(fl, el, np.ascontiguousarray(blk["FE"]).reshape(nc, -1), addv=add)
     A.setValuesLocalRCV(el, fl, np.ascontiguousarray(blk["EF"]).reshape(nc, -1), addv=add)

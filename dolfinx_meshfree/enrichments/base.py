@@ -72,6 +72,13 @@ class Enrichment:
             spacing sizes the default multiplier lattice); None (default): not particle based.
         singular_facets: Dirichlet facets whose particles carry boundary singular kernels
             (seed eqs. 73–74); None (default): no singular kernels.
+        replaced_cells: Owned cells whose FE-FE block (and FE load) the plugin integrates
+            with this enrichment's per-cell rule instead of dolfinx's Gauss rule: cells cut by
+            a material interface or a void boundary, where the coefficient or the material
+            ends inside the cell. None (default): none.
+        void_cells: Owned cells outside the material, dropped from every integral (dolfinx's
+            and the plugin's); the FE nodes they alone carry are fixed to zero. None
+            (default): none.
     """
 
     index_map: dolfinx.cpp.common.IndexMap
@@ -84,6 +91,8 @@ class Enrichment:
     default_scaling: str = "none"
     particles: object | None = None
     singular_facets: npt.NDArray[np.int32] | None = None
+    replaced_cells: npt.NDArray[np.int32] | None = None
+    void_cells: npt.NDArray[np.int32] | None = None
 
     def expand(self, V: fem.FunctionSpace) -> list[Enrichment]:
         """The enrichments this one stands for on ``V`` (default: itself; one per crack tip)."""

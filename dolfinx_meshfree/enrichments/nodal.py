@@ -53,6 +53,17 @@ def _node_enrichment_map(
     return im, sub2parent
 
 
+def _nodes_of_cells(V: fem.FunctionSpace, cells: npt.NDArray[np.int32]) -> npt.NDArray:
+    """Nodes of local ``cells``, consistent across ranks (reverse add, then forward)."""
+    im = V.dofmap.index_map
+    vec = dolfinx.la.vector(im, 1, dtype=np.float64)
+    vec.array[:] = 0.0
+    vec.array[V.dofmap.list[cells].ravel()] = 1.0
+    vec.scatter_reverse(dolfinx.la.InsertMode.add)
+    vec.scatter_forward()
+    return np.flatnonzero(vec.array > 0.0).astype(np.int32)
+
+
 class _NodeEnrichment(Enrichment):
     r"""Shared machinery: ``nfun`` functions :math:`N_J (F_l - F_l(x_J))` per enriched node.
 

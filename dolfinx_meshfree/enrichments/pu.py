@@ -34,7 +34,7 @@ from dolfinx import fem
 
 from ..geometry import cell_geometry, cell_node_coordinates, tabulate_basis
 from ..quadrature.rules import QuadratureRule, subcell_rule
-from .nodal import _NodeEnrichment
+from .nodal import _NodeEnrichment, _nodes_of_cells
 from .pu_functions import EnrichmentFunctions
 
 __all__ = ["NearPoint", "PUEnrichment", "near_point"]
@@ -79,17 +79,6 @@ def _owner_decides(V: fem.FunctionSpace, own_mark: npt.NDArray[np.bool_]) -> npt
     return np.flatnonzero(vec.array > 0.0).astype(np.int32)
 
 
-def _nodes_of_cells(V: fem.FunctionSpace, cells: npt.NDArray[np.int32]) -> npt.NDArray:
-    """Nodes of local ``cells``, consistent across ranks (reverse add, then forward)."""
-    im = V.dofmap.index_map
-    vec = dolfinx.la.vector(im, 1, dtype=np.float64)
-    vec.array[:] = 0.0
-    vec.array[V.dofmap.list[cells].ravel()] = 1.0
-    vec.scatter_reverse(dolfinx.la.InsertMode.add)
-    vec.scatter_forward()
-    return np.flatnonzero(vec.array > 0.0).astype(np.int32)
-
-
 class PUEnrichment(_NodeEnrichment):
     r"""Shifted PU enrichment :math:`\psi_{Ij} = N_I (L_j - L_j(x_I))` with the user's functions.
 
@@ -128,6 +117,22 @@ class PUEnrichment(_NodeEnrichment):
     """
 
     default_degree: int = 6
+
+    @staticmethod
+    def ridge(level_set, degree: int = 4):
+        r"""Moës et al. (2003) ridge enrichment of the material interface :math:`\phi = 0`.
+
+        :math:`\psi = \sum_I N_I|\phi_I| - |\sum_I N_I \phi_I|` on the nodes of the cells
+        the level set cuts, integrated on the level-set sub-triangles; see
+        :class:`~dolfinx_meshfree.enrichments.ridge.Ridge` (P1 on affine triangles).
+
+        Args:
+            level_set: A callable ``x (3, n) -> phi (n,)`` or a scalar dolfinx ``Function``.
+            degree: Gauss degree on each sub-triangle.
+        """
+        from .ridge import Ridge
+
+        return Ridge(level_set, degree=degree)
 
     def __init__(
         self,

@@ -53,7 +53,6 @@ class _UFLEvaluator:
         self.m = len(exprs)
         el = basix.ufl.element("Lagrange", _SIMPLEX[gdim], 1, shape=(gdim,))
         self._domain = ufl.Mesh(el)
-        self._aux: dolfinx.mesh.Mesh | None = None
         comps = []
         for f in exprs:
             if f.ufl_shape != ():
@@ -75,40 +74,69 @@ class _UFLEvaluator:
         domains = {ufl.domain.extract_unique_domain(f) for f in exprs} - {None}
         vec = replace(vec, {ufl.SpatialCoordinate(d): xa for d in domains})
         self._vec = vec
-        self._expr: fem.Expression | None = None
-
-    def _mesh(self) -> dolfinx.mesh.Mesh:
-        """The auxiliary mesh of ``CHUNK`` disjoint unit simplices on COMM_SELF (made once)."""
-        if self._aux is None:
-            d = self.gdim
-            corners = np.vstack([np.zeros(d), np.eye(d)])
-            x = np.tile(corners, (CHUNK, 1)) + np.repeat(3.0 * np.arange(CHUNK), d + 1)[:, None]
-            cells = np.arange(CHUNK * (d + 1), dtype=np.int64).reshape(CHUNK, d + 1)
-            self._aux = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, self._domain, x)
-            self._dm = np.asarray(self._aux.geometry.dofmaps[0])
-            self._expr = fem.Expression(
-                self._vec, np.zeros((1, d)), comm=MPI.COMM_SELF,
-                dtype=dolfinx.default_scalar_type,
-            )
-        return self._aux
+        self._expr: PhysicalExpression | None = None
 
     def __call__(self, x: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
         """F (n, m) and grad F (n, m, gdim) at the points x (n, gdim), in chunks."""
+        if x.shape[0] == 0:
+            return np.zeros((0, self.m)), np.zeros((0, self.m, self.gdim))
+        if self._expr is None:
+            self._expr = PhysicalExpression(self._vec, self._domain, self.gdim)
         n, d = x.shape[0], self.gdim
-        out = np.zeros((n, self.m * (d + 1)))
-        if n == 0:
-            return out[:, : self.m], out[:, self.m :].reshape(n, self.m, d)
-        aux = self._mesh()
-        X = aux.geometry.x
+        out = self._expr(x).reshape(n, self.m * (d + 1))
+        return out[:, : self.m].copy(), out[:, self.m :].reshape(n, self.m, d).copy()
+
+
+def is_physical(expr: ufl.core.expr.Expr) -> bool:
+    """Whether ``expr`` depends on x only (no Function, no geometry but the coordinate)."""
+    from ufl.algorithms.analysis import extract_coefficients, extract_type
+
+    geo = extract_type(expr, ufl.classes.GeometricQuantity)
+    return not extract_coefficients(expr) and all(
+        isinstance(g, ufl.classes.SpatialCoordinate) for g in geo)
+
+
+class PhysicalExpression:
+    """A UFL expression of the spatial coordinate (and Constants) at any physical points.
+
+    The expression is compiled once (``COMM_SELF``) at the reference point :math:`X = 0` of an
+    auxiliary mesh of ``CHUNK`` disjoint simplices whose vertex 0 is moved onto each point
+    (:math:`F_T(0) = x`); its cells carry the ufl ``domain`` of the expression, so no
+    replacement is needed and Constants keep their current values.
+
+    Args:
+        expr: A UFL expression with :func:`is_physical`.
+        domain: Its ufl domain (e.g. ``msh.ufl_domain()``).
+        gdim: Geometric dimension.
+    """
+
+    def __init__(self, expr: ufl.core.expr.Expr, domain: ufl.Mesh, gdim: int):
+        self.gdim = gdim
+        self.shape = tuple(expr.ufl_shape)
+        d = gdim
+        corners = np.vstack([np.zeros(d), np.eye(d)])
+        x = np.tile(corners, (CHUNK, 1)) + np.repeat(3.0 * np.arange(CHUNK), d + 1)[:, None]
+        cells = np.arange(CHUNK * (d + 1), dtype=np.int64).reshape(CHUNK, d + 1)
+        self._aux = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, domain, x)
+        self._dm = np.asarray(self._aux.geometry.dofmaps[0])
+        self._expr = fem.Expression(expr, np.zeros((1, d)), comm=MPI.COMM_SELF,
+                                    dtype=dolfinx.default_scalar_type)
+
+    def __call__(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """Values ``(n, *shape)`` at the points x (n, gdim), in chunks of ``CHUNK``."""
+        n, d = x.shape[0], self.gdim
+        size = int(np.prod(self.shape, dtype=np.int64))
+        out = np.zeros((n, size))
+        X = self._aux.geometry.x
         shifts = np.vstack([np.zeros(d), np.eye(d)])
         for s in range(0, n, CHUNK):  # a few chunks; vectorised inside
-            xs = x[s : s + CHUNK]
+            xs = x[s : s + CHUNK, :d]
             k = len(xs)
             for j in range(d + 1):  # keep the moved cells non-degenerate (unused at X = 0)
                 X[self._dm[:k, j], :d] = xs + shifts[j]
-            v = self._expr.eval(aux, np.arange(k, dtype=np.int32)).reshape(k, -1)
-            out[s : s + k] = v.real
-        return out[:, : self.m].copy(), out[:, self.m :].reshape(n, self.m, d).copy()
+            out[s : s + k] = self._expr.eval(self._aux, np.arange(k, dtype=np.int32)).reshape(
+                k, -1).real
+        return out.reshape(n, *self.shape)
 
 
 class EnrichmentFunctions:

@@ -7,6 +7,7 @@ nodal integration (SCNI, seed eqs. 89–91).
 """
 
 from .cut import CutRule, cell_polygons, side_areas, split_cells
+from .level_set_cut import split_by_level_set
 from .rules import (
     QuadratureRule,
     boundary_facet_rule,
@@ -35,6 +36,7 @@ __all__ = [
     "scni_rules",
     "side_areas",
     "smoothed_tables",
+    "split_by_level_set",
     "split_cells",
     "subcell_rule",
     "tip_rule",

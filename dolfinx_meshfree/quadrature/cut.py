@@ -349,13 +349,20 @@ def _assemble(
     x: npt.NDArray[np.float64],
     wdet: npt.NDArray[np.float64],
     tri_owner: npt.NDArray[np.int64],
-    crack: Crack,
+    crack: Crack | None,
+    tri_side: npt.NDArray[np.int8] | None = None,
 ) -> CutRule:
-    """Pad per-triangle points ``(nt, nqt, 2)`` into a per-cell :class:`CutRule`."""
+    """Pad per-triangle points ``(nt, nqt, 2)`` into a per-cell :class:`CutRule`.
+
+    The side of a point is the crack's signed distance there, or with ``tri_side`` (a level
+    set) the side of its triangle.
+    """
     nc = len(cells)
     nt, nqt = wdet.shape
     order = np.argsort(tri_owner, kind="stable")
     x, wdet, tri_owner = x[order], wdet[order], tri_owner[order]
+    if tri_side is not None:
+        tri_side = tri_side[order]
     ntri = np.bincount(tri_owner, minlength=nc)
     start = np.concatenate([[0], np.cumsum(ntri)[:-1]])
     rank = np.arange(nt) - start[tri_owner]
@@ -387,7 +394,9 @@ def _assemble(
         detJ = np.zeros((0, nq_max))
     w = np.where(real, W / np.where(real, detJ, 1.0), 0.0)
     side = np.ones((nc, nq_max), dtype=np.int8)
-    if len(rr):
+    if tri_side is not None:
+        side[row, col] = np.repeat(tri_side, nqt)
+    elif len(rr):
         side[rr, cc] = np.where(crack.signed_distance(xs[rr, cc]) >= 0.0, 1, -1)
     return CutRule(cells, X, xs, W, w, side, nq.astype(np.int64))
 
@@ -434,3 +443,4 @@ def split_cells(
          + Xg[None, :, 1, None] * (T[:, None, 2] - T[:, None, 0]))
     wdet = 2.0 * A[:, None] * wg[None, :]
     return _assemble(msh, cells, x, wdet, own, crack)
+

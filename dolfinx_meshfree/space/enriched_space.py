@@ -74,6 +74,10 @@ class EnrichedSpace:
         for e in self.enrichments:
             mask[e.cells] = True
         self.cells = np.flatnonzero(mask).astype(np.int32)
+        # cells whose FE-FE block the plugin integrates (cut by an interface or a void), and
+        # cells outside the material (dropped from every integral)
+        self.replaced_cells = self._union(ncells, "replaced_cells")
+        self.void_cells = self._union(ncells, "void_cells")
         if quadrature is None:
             rules = [e.quadrature_rule() for e in self.enrichments]
             quadrature = max(rules, key=lambda r: len(r.weights))
@@ -93,6 +97,14 @@ class EnrichedSpace:
                 "constraint and direct nodal integration is unstable with or without it: use "
                 "integration='gauss' with vci=True."
             )
+
+    def _union(self, ncells: int, attr: str) -> npt.NDArray[np.int32]:
+        mask = np.zeros(ncells, dtype=bool)
+        for e in self.enrichments:
+            c = getattr(e, attr, None)
+            if c is not None:
+                mask[c] = True
+        return np.flatnonzero(mask).astype(np.int32)
 
     def fe_constraints(self) -> list[fem.DirichletBC]:
         """FE dofs the space fixes (none here; see :class:`MeshfreeSpace`)."""

@@ -1,0 +1,109 @@
+r"""Level sets on the FE nodes: nodal values, cut cells and their sub-triangle rule.
+
+Shared by the ridge enrichment of material interfaces (:mod:`~.enrichments.ridge`) and the void
+(:mod:`~.enrichments.void`): a level set :math:`\phi` is known through its nodal values
+:math:`\phi_I` (decided by the owner of each node and sent to the ghosts, so every rank sees
+the same cut cells), its geometry is the zero line of the P1 interpolant
+:math:`\phi_h = \sum_I N_I \phi_I`, and the cut cells get the level-set split of
+:func:`~dolfinx_meshfree.quadrature.cut.split_by_level_set`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from mpi4py import MPI
+
+import numpy as np
+import numpy.typing as npt
+
+import dolfinx
+from dolfinx import fem
+
+__all__: list[str] = []
+
+LevelSet = Callable | fem.Function
+
+
+def check_space(V: fem.FunctionSpace, who: str) -> None:
+    """Level-set enrichments need P1 on affine triangles (phi_h is linear on each cell)."""
+    msh = V.mesh
+    if (msh.topology.cell_type != dolfinx.mesh.CellType.triangle
+            or V.element.basix_element.degree != 1 or msh.geometry.cmaps[0].degree != 1):
+        raise NotImplementedError(
+            f"{who}: level sets are implemented for P1 spaces on affine triangle meshes "
+            f"(got degree {V.element.basix_element.degree} on {msh.topology.cell_name()}s)."
+        )
+
+
+def nodal_values(V: fem.FunctionSpace, level_set: LevelSet, who: str) -> npt.NDArray:
+    r"""The level set at every local FE node (owned and ghost), as the owner computes it.
+
+    Args:
+        V: The FE space (scalar or blocked); node ``i`` is blocked local dof ``i``.
+        level_set: A callable ``x (3, n) -> (n,)`` (the convention of ``Function.interpolate``)
+            or a scalar dolfinx ``Function`` on the mesh of ``V`` (interpolated into the
+            scalar space of ``V``'s element first).
+        who: The caller's name for error messages.
+    """
+    im = V.dofmap.index_map
+    nloc = im.size_local + im.num_ghosts
+    vec = dolfinx.la.vector(im, 1)
+    vec.array[:] = 0.0
+    if isinstance(level_set, fem.Function):
+        if level_set.function_space.mesh is not V.mesh:
+            raise ValueError(f"{who}: the level-set Function lives on another mesh.")
+        if level_set.function_space.dofmap.index_map_bs != 1 or level_set.ufl_shape != ():
+            raise ValueError(f"{who}: the level-set Function must be scalar.")
+        if V.dofmap.index_map_bs == 1:
+            Vs, node = V, np.arange(nloc)
+        else:
+            Vs, dofs = V.sub(0).collapse()
+            node = np.asarray(dofs) // V.dofmap.index_map_bs
+        f = fem.Function(Vs)
+        f.interpolate(level_set)
+        vec.array[node] = f.x.array[: len(node)]
+    elif callable(level_set):
+        x = V.tabulate_dof_coordinates()[: im.size_local].T.copy()
+        val = np.asarray(level_set(x), dtype=np.float64).reshape(-1)
+        if val.shape != (im.size_local,):
+            raise ValueError(
+                f"{who}: level_set(x) returned {val.shape} values for {im.size_local} points; "
+                "expected one value per point (x of shape (3, n))."
+            )
+        vec.array[: im.size_local] = val
+    else:
+        raise TypeError(f"{who}: level_set must be a callable x -> phi(x) or a dolfinx Function.")
+    vec.scatter_forward()
+    phi = vec.array.copy()
+    bad = int(V.mesh.comm.allreduce(int((~np.isfinite(phi[: im.size_local])).sum()), op=MPI.SUM))
+    if bad:
+        raise ValueError(f"{who}: the level set is NaN/inf at {bad} FE nodes.")
+    return phi
+
+
+def cut_cells(V: fem.FunctionSpace, phi: npt.NDArray, who: str) -> npt.NDArray[np.int32]:
+    """Owned cells whose nodal values change sign (collective: none anywhere is an error)."""
+    msh = V.mesh
+    ncells = msh.topology.index_map(msh.topology.dim).size_local
+    p = phi[V.dofmap.list[:ncells]]
+    cut = np.flatnonzero((p.min(axis=1) < 0.0) & (p.max(axis=1) > 0.0)).astype(np.int32)
+    if msh.comm.allreduce(len(cut), op=MPI.SUM) == 0:
+        lo = msh.comm.allreduce(float(phi.min(initial=np.inf)), op=MPI.MIN)
+        hi = msh.comm.allreduce(float(phi.max(initial=-np.inf)), op=MPI.MAX)
+        raise ValueError(
+            f"{who}: the level set cuts no cell (nodal values in [{lo:.3g}, {hi:.3g}]: it "
+            "does not change sign across any cell). Check its sign convention and that its "
+            "zero set lies inside the mesh; an interface along cell edges needs no enrichment."
+        )
+    return cut
+
+
+def cut_rule(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArray[np.int32],
+             degree: int):
+    """The level-set sub-triangle rule on ``cells`` (:func:`~.quadrature.split_by_level_set`)."""
+    from ..quadrature.level_set_cut import split_by_level_set
+
+    dm = V.dofmap.list[cells]
+    xn = V.tabulate_dof_coordinates()[dm]
+    return split_by_level_set(V.mesh, cells, phi[dm], xn, degree=degree)
