@@ -18,7 +18,15 @@ except ImportError:  # another dolfinx >= 0.11 installation
 from .assembly import UnsupportedFormError
 from .assembly.dirichlet import dirichletbc
 from .boundary import MeshfreeSpace, MultiplierSpace, boundary_layer
-from .enrichments import CrackTip, Enrichment, Heaviside, PUEnrichment, RKEnrichment, near_point
+from .enrichments import (
+    CrackTip,
+    Enrichment,
+    Heaviside,
+    PUEnrichment,
+    RKEnrichment,
+    Void,
+    near_point,
+)
 from .fracture import Crack, interaction_integral, output, stress_intensity_factors
 from .function import EnrichedFunction, error_norms
 from .geometry import PointsOutsideMeshError
@@ -47,6 +55,7 @@ __all__ = [
     "RKShapeFunctions",
     "SingularMomentMatrixError",
     "UnsupportedFormError",
+    "Void",
     "boundary_layer",
     "dirichletbc",
     "error_norms",

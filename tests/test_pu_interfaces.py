@@ -201,3 +201,127 @@ def test_ridge_needs_p1_triangles():
     V = fem.functionspace(msh, ("Lagrange", 2))
     with pytest.raises(NotImplementedError, match="P1 spaces on affine triangle"):
         dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=_line)])
+
+
+# -- holes described by a level set: Void -------------------------------------------------------
+MU_K, NU_K = 1.0 / (2 * 1.3), 0.3  # E = 1, nu = 0.3
+LAM_K, KAPPA_K = 1.0 * NU_K / (1.3 * 0.4), 3 - 4 * NU_K  # plane strain
+
+
+def _kirsch(x):
+    r"""Kirsch's displacement (plane strain) around a hole of radius 1, sigma_xx = 1 at infinity.
+
+    :math:`u_r = \frac{1}{4\mu}[r(\frac{\kappa-1}{2} + \cos 2\theta) + \frac{a^2}{r}(1 + (1+\kappa)
+    \cos 2\theta) - \frac{a^4}{r^3}\cos 2\theta]`, :math:`u_\theta = \frac{1}{4\mu}[(1-\kappa)
+    \frac{a^2}{r} - r - \frac{a^4}{r^3}]\sin 2\theta`, :math:`\kappa = 3 - 4\nu` (checked by finite
+    differences: sigma_xx(0, a) = 3, traction-free hole, sigma -> diag(1, 0) far away).
+    """
+    r = np.maximum(np.hypot(x[0], x[1]), 1e-12)
+    t = np.arctan2(x[1], x[0])
+    c2, s2 = np.cos(2 * t), np.sin(2 * t)
+    ur = (r * ((KAPPA_K - 1) / 2 + c2) + (1 + (1 + KAPPA_K) * c2) / r - c2 / r**3) / (4 * MU_K)
+    ut = ((1 - KAPPA_K) / r - r - 1 / r**3) * s2 / (4 * MU_K)
+    return np.array([ur * np.cos(t) - ut * np.sin(t), ur * np.sin(t) + ut * np.cos(t)])
+
+
+def _elastic(msh, degree):
+    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(2 * MU_K * eps(u) + LAM_K * ufl.tr(eps(u)) * ufl.Identity(2), eps(v)) * ufl.dx
+    L = ufl.inner(fem.Constant(msh, (0.0, 0.0)), v) * ufl.dx
+    return V, a, L
+
+
+def _stress(G):
+    e = 0.5 * (G + np.swapaxes(G, -1, -2))
+    return 2 * MU_K * e + LAM_K * np.trace(e, axis1=-2, axis2=-1)[..., None, None] * np.eye(2)
+
+
+def plate_with_hole(comm, n, degree=2, half=3.0):
+    """[-half, half]^2, hole r < 1 given by phi = r - 1 only, exact Kirsch data on the sides."""
+    msh = mesh.create_rectangle(comm, [[-half, -half], [half, half]], [n, n])
+    V, a, L = _elastic(msh, degree)
+    g = fem.Function(V)
+    g.interpolate(_kirsch)
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    hole = dmf.Void(level_set=lambda x: np.hypot(x[0], x[1]) - 1.0)
+    W = dmf.EnrichedSpace(V, [hole])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=f"kir_{comm.size}_{n}_",
+                           petsc_options=DIRECT).solve()
+    top = np.array([[0.0, 1.0 + 1e-9, 0.0]])  # the hole's top point, from the material side
+    return uh, hole, _stress(np.asarray(uh.eval_gradient(top)).reshape(2, 2))[0, 0]
+
+
+def test_kirsch_stress_at_a_level_set_hole():
+    """sigma_xx at the top of the hole: Kirsch's 3 within 2 %.
+
+    Exact Kirsch displacement as Dirichlet data on a plate of 6 radii (cheaper than a plate of
+    >= 10 radii with a far-field traction, and exact). P2 on a structured 101 x 101 mesh
+    (h = 0.059 a), the hole only through phi = r - a. Measured sigma_xx = 2.982 (n = 75:
+    2.998; n = 25, 37: 2.891, 2.930). The P1 chords of the circle turn by h / a at each
+    vertex, which bounds the accuracy of boundary stresses to O(h / a). n is odd: for even n
+    the point lies on the mesh line x = 0, on the edge between two cut cells whose (cell-wise)
+    stresses differ, and the value depends on the cell point location picks (n = 50, 100:
+    3.125, 3.131, from cells with 47 % and 11.5 % material; small cut cells are not
+    stabilized, no ghost penalty).
+    """
+    _, hole, sxx = plate_with_hole(MPI.COMM_WORLD, 101)
+    print("sigma_xx", sxx, "void cells", hole.num_void_cells, "cut cells", hole.num_cut_cells)
+    assert abs(sxx - 3.0) < 0.02 * 3.0, sxx  # measured 2.982
+    assert hole.num_void_cells == 1678 and hole.num_cut_cells == 230
+
+
+def test_void_nodes_are_fixed_and_the_hole_is_traction_free():
+    """A straight traction-free edge cut through the mesh, uniaxial stress along it.
+
+    Material where phi = 0.6137 + 0.2 x - y > 0 (a line through the cells), exact linear
+    displacement of sigma = t (x) t (t the edge direction, so sigma n = 0 on the cut) as
+    Dirichlet data on the square's sides: P1 holds it, every integral is exact on the
+    material sub-triangles, so the FE values equal it at every node of a material cell to
+    1e-12 (measured 1e-15); the nodes only void cells carry are fixed to 0.
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 9, 9)
+    V, a, L = _elastic(msh, 1)
+    t = np.array([1.0, 0.2]) / np.hypot(1.0, 0.2)
+    sig = np.outer(t, t)
+    eps = (sig - LAM_K / (2 * MU_K + 2 * LAM_K) * np.trace(sig) * np.eye(2)) / (2 * MU_K)
+
+    def exact(x):
+        return eps @ x[:2]
+
+    g = fem.Function(V)
+    g.interpolate(exact)
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(
+        msh.topology)))
+    hole = dmf.Void(level_set=lambda x: 0.6137 + 0.2 * x[0] - x[1])
+    W = dmf.EnrichedSpace(V, [hole])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="voidpatch_",
+                           petsc_options=DIRECT).solve()
+    u = uh.fe.x.array.reshape(-1, 2)
+    mat = hole.material_nodes()
+    fixed = np.setdiff1d(np.arange(len(u)), mat)
+    assert np.abs(u[mat] - g.x.array.reshape(-1, 2)[mat]).max() < 1e-12
+    assert np.all(u[fixed] == 0.0)
+    assert MPI.COMM_WORLD.allreduce(len(fixed)) > 0
+
+
+def test_void_two_ranks_equal_serial():
+    """Each rank solves on COMM_SELF too: the same sigma_xx and cell counts on 2 ranks."""
+    _, hs, serial = plate_with_hole(MPI.COMM_SELF, 25)
+    _, hd, dist = plate_with_hole(MPI.COMM_WORLD, 25)
+    assert (hs.num_void_cells, hs.num_cut_cells) == (hd.num_void_cells, hd.num_cut_cells)
+    assert abs(serial - dist) <= 1e-10 * abs(serial)
+
+
+def test_void_that_cuts_no_cell_is_a_named_error():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    with pytest.raises(ValueError, match="cuts no cell"):
+        dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - 5.0)])

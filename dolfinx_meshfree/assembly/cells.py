@@ -67,9 +67,9 @@ def _component_rows(bs: int, gdim: int) -> list[npt.NDArray[np.int64]]:
 
 def contract(Xi_test, DXi):
     """K[c,i,j] = Σ_{q,a} Xi_test[c,q,a,i] DXi[c,q,a,j] as one batched matmul."""
-    nc = Xi_test.shape[0]
-    A = Xi_test.reshape(nc, -1, Xi_test.shape[-1])
-    B = DXi.reshape(nc, -1, DXi.shape[-1])
+    nc, nq, na = Xi_test.shape[:3]  # explicit sizes: a void has no functions (last axis 0)
+    A = Xi_test.reshape(nc, nq * na, Xi_test.shape[-1])
+    B = DXi.reshape(nc, nq * na, DXi.shape[-1])
     return np.matmul(A.transpose(0, 2, 1), B)
 
 

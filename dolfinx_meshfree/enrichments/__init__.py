@@ -9,7 +9,9 @@ and crack-tip branch functions (eqs. 34, 45–47) and the user's own functions
 
 from .base import Enrichment, EnrichmentTable, fe_polynomial_exponents
 from .pu import PUEnrichment, near_point
+from .ridge import Ridge
 from .rk import RKEnrichment
+from .void import Void
 from .xfem import CrackTip, Heaviside
 
 __all__ = [
@@ -19,6 +21,8 @@ __all__ = [
     "Heaviside",
     "PUEnrichment",
     "RKEnrichment",
+    "Ridge",
+    "Void",
     "fe_polynomial_exponents",
     "near_point",
 ]

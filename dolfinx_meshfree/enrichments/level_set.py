@@ -82,11 +82,16 @@ def nodal_values(V: fem.FunctionSpace, level_set: LevelSet, who: str) -> npt.NDA
     return phi
 
 
-def cut_cells(V: fem.FunctionSpace, phi: npt.NDArray, who: str) -> npt.NDArray[np.int32]:
-    """Owned cells whose nodal values change sign (collective: none anywhere is an error)."""
+def cut_cells(V: fem.FunctionSpace, phi: npt.NDArray, who: str,
+              vertices: int | None = None) -> npt.NDArray[np.int32]:
+    """Owned cells whose nodal values change sign (collective: none anywhere is an error).
+
+    ``vertices``: use only the first ``vertices`` nodes of each cell (the vertices of a
+    Lagrange cell), whose P1 interpolant is the geometry.
+    """
     msh = V.mesh
     ncells = msh.topology.index_map(msh.topology.dim).size_local
-    p = phi[V.dofmap.list[:ncells]]
+    p = phi[V.dofmap.list[:ncells, :vertices]]
     cut = np.flatnonzero((p.min(axis=1) < 0.0) & (p.max(axis=1) > 0.0)).astype(np.int32)
     if msh.comm.allreduce(len(cut), op=MPI.SUM) == 0:
         lo = msh.comm.allreduce(float(phi.min(initial=np.inf)), op=MPI.MIN)

@@ -107,8 +107,26 @@ class EnrichedSpace:
         return np.flatnonzero(mask).astype(np.int32)
 
     def fe_constraints(self) -> list[fem.DirichletBC]:
-        """FE dofs the space fixes (none here; see :class:`MeshfreeSpace`)."""
-        return []
+        """FE dofs the space fixes: the nodes only void cells carry (collective).
+
+        A node all of whose cells lie in a :class:`~dolfinx_meshfree.Void` has an empty row;
+        it is fixed to zero by an identity row (a homogeneous ``fem.dirichletbc``). None
+        without a void (see :class:`MeshfreeSpace` for the meshfree interior).
+        """
+        voids = [e for e in self.enrichments if hasattr(e, "material_nodes")]
+        if not voids:
+            return []
+        if getattr(self, "_void_bc", None) is None:
+            im = self.V.dofmap.index_map
+            free = np.ones(im.size_local + im.num_ghosts, dtype=bool)
+            for e in voids:
+                mat = np.zeros_like(free)
+                mat[e.material_nodes()] = True
+                free &= mat
+            dofs = np.flatnonzero(~free).astype(np.int32)
+            zero = np.zeros(self.bs) if self.bs > 1 else np.float64(0.0)
+            self._void_bc = fem.dirichletbc(zero, dofs, self.V)
+        return [self._void_bc]
 
     @property
     def num_enrichment_dofs(self) -> int:

@@ -1,0 +1,108 @@
+r"""A hole described by a level set on a mesh that ignores it (Sukumar et al. 2001).
+
+Material only where :math:`\phi > 0`. Sukumar, Chopp, Moës and Belytschko (CMAME 190, 2001)
+model a hole in X-FEM without enrichment functions: the weak form is integrated over the
+material part only, so a cell in the hole contributes nothing and a cell the boundary cuts
+only its material part. The geometry is the zero line of the P1 interpolant of the nodal
+level set (vertex values for P2), as for the ridge enrichment.
+
+:class:`Void` adds no function: it tells the space and the assembler which owned cells are in
+the hole (``void_cells``: dolfinx's form is restricted to the other cells and the plugin skips
+them) and which are cut (``replaced_cells``: their FE-FE block and load are integrated by the
+plugin on the material sub-triangles). The FE nodes that only void cells carry would get empty
+rows; they are fixed to zero by identity rows (:meth:`EnrichedSpace.fe_constraints`, the
+mechanism of the meshfree interior), so the FE dofs are not removed and
+``fem.dirichletbc`` on the others works unchanged.
+"""
+
+from __future__ import annotations
+
+from mpi4py import MPI
+
+import numpy as np
+import numpy.typing as npt
+
+import dolfinx
+from dolfinx import fem
+
+from ..quadrature.rules import QuadratureRule, gauss
+from . import level_set as _ls
+from .base import Enrichment, EnrichmentTable
+
+__all__ = ["Void"]
+
+
+class Void(Enrichment):
+    r"""Material only where the level set is positive: a hole without a fitted mesh.
+
+    Args:
+        level_set: :math:`\phi` (> 0 in the material): a callable ``x (3, n) -> (n,)`` or a
+            scalar dolfinx ``Function`` on the mesh; only its values at the vertices are used.
+        degree: Gauss degree on each material sub-triangle of a cut cell.
+
+    Attributes:
+        num_void_cells: Global number of cells entirely in the hole (after setup).
+        num_cut_cells: Global number of cells the boundary cuts.
+
+    Raises:
+        ValueError: At setup (collective): the level set cuts no cell.
+        NotImplementedError: A mesh of other cells than affine triangles.
+    """
+
+    rule_priority = 1
+
+    def __init__(self, level_set: _ls.LevelSet, degree: int = 4):
+        self.level_set = level_set
+        self.degree = int(degree)
+
+    def setup(self, V: fem.FunctionSpace) -> None:
+        """Nodal level set, void and cut cells (collective); no dofs."""
+        who = "Void"
+        msh = V.mesh
+        if (msh.topology.cell_type != dolfinx.mesh.CellType.triangle
+                or msh.geometry.cmaps[0].degree != 1):
+            raise NotImplementedError("Void: level sets are implemented on affine triangles.")
+        self.V = V
+        self._phi = _ls.nodal_values(V, self.level_set, who)
+        ncells = msh.topology.index_map(msh.topology.dim).size_local
+        pv = self._phi[V.dofmap.list[:ncells, :3]]  # the vertices (Lagrange: first 3 dofs)
+        self.cells = _ls.cut_cells(V, self._phi, who, vertices=3)
+        self.replaced_cells = self.cells
+        self.void_cells = np.flatnonzero(pv.max(axis=1) <= 0.0).astype(np.int32)
+        self.num_void_cells = int(msh.comm.allreduce(len(self.void_cells), op=MPI.SUM))
+        self.num_cut_cells = int(msh.comm.allreduce(len(self.cells), op=MPI.SUM))
+        self.index_map = dolfinx.cpp.common.IndexMap(msh.comm, 0)
+
+    def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
+        """No functions."""
+        return -np.ones((len(cells), 0), dtype=np.int32)
+
+    def tabulate(
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+    ) -> EnrichmentTable:
+        """An empty table (the void changes the integration, not the space)."""
+        nc, nq, gdim = len(cells), X.shape[-2], self.V.mesh.geometry.dim
+        return EnrichmentTable(self.cell_dofs(cells), np.zeros((nc, nq, 0)),
+                               np.zeros((nc, nq, 0, gdim)))
+
+    def quadrature_rule(self) -> QuadratureRule:
+        """Gauss rule of degree 2p (unused: every active cell has its cut rule)."""
+        return gauss(self.V.mesh.topology.cell_name(), 2 * self.V.element.basix_element.degree)
+
+    def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
+        """The material sub-triangles of the cut cells (weights of the void side zeroed)."""
+        cut = np.intersect1d(cells, self.cells).astype(np.int32)
+        if len(cut) == 0:
+            return []
+        r = _ls.cut_rule(self.V, self._phi, cut, self.degree)
+        return [(r.cells, r.X, np.where(r.side > 0, r.w, 0.0))]
+
+    def material_nodes(self) -> npt.NDArray[np.int32]:
+        """FE nodes (blocked local dofs, owned and ghost) of the cells with material."""
+        from .nodal import _nodes_of_cells
+
+        msh = self.V.mesh
+        ncells = msh.topology.index_map(msh.topology.dim).size_local
+        mat = np.ones(ncells, dtype=bool)
+        mat[self.void_cells] = False
+        return _nodes_of_cells(self.V, np.flatnonzero(mat).astype(np.int32))
