@@ -161,3 +161,18 @@ def test_pu_corner_quick(tmp_path):
     # at the finest error of the run (coarser: refinement toward the corner can be faster)
     wins = [line for line in proc.stdout.splitlines() if "winner per second" in line]
     assert "winner per second: P1 + corner PU" in wins[-1]
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
+def test_pu_inclusion_quick(tmp_path):
+    """demo_pu_inclusion.py: the ridge converges at rate ~1 in h (uniform P1/P2: ~1/2)."""
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_inclusion.py")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "pu_inclusion.png").stat().st_size > 0
+    assert (tmp_path / "pu_inclusion.bp").is_dir()
+    rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("P1 + ridge")]
+    assert len(rows) == 3 and all(float(r[-2]) > 0.95 for r in rows[1:])  # measured 1.12, 1.22
+    wins = [line for line in proc.stdout.splitlines() if "winner per second" in line]
+    assert "winner per second: P1 + ridge" in wins[-1]

@@ -14,7 +14,9 @@ Numbers asserted and where they come from:
   coefficients :math:`-\gamma` to 1e-12 (measured 1.5e-15);
 - circular inclusion (below): P1 + ridge H1 rates 1.11, 1.25 at n = 16, 32, 64 (asserted
   >= 0.95); unenriched P1 (dolfinx, the same conditional coefficient) 0.25, 0.66, mean 0.46
-  (asserted < 0.7: the kink inside the cells limits P1 to O(h^1/2));
+  (asserted < 0.7: the kink inside the cells limits P1 to O(h^1/2)). On finer meshes (not
+  run here) the ridge rate oscillates about 1 as the circle crosses the cells differently:
+  n = 64, 96, 128, 192, 256 give 0.79, 0.88, 1.11, 1.01 (16 -> 256 overall: 1.04);
 - 2 ranks give the serial error and dof count to 1e-10 (each rank also solves on COMM_SELF);
 - a level set that cuts no cell and a non-P1 space are named errors.
 

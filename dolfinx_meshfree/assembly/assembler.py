@@ -189,9 +189,9 @@ class EnrichedAssembler:
     def _bilinear_blocks(self, blk, XiF, XiE, D, ff: bool = False):
         _cells.bilinear_blocks(blk, XiF, XiE, D, ff)
 
-    def _operator(self, P, grp, cells, X):
+    def _operator(self, P, grp, cells, X, exact=False):
         """D (or l) at reference points (see :func:`~.assembly.cells.operator_at`)."""
-        return _cells.operator_at(P, grp, cells, X, self._lattice)
+        return _cells.operator_at(P, grp, cells, X, self._lattice, exact)
 
     def _facet_points(self, cells, lf):
         return _cells.facet_points(self.V.mesh, self._facet_rule, cells, lf)

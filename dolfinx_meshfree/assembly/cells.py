@@ -132,22 +132,23 @@ def _physical(P, grp):
     return grp._expressions[key]
 
 
-def operator_at(P, grp, cells, X, lattice):
+def operator_at(P, grp, cells, X, lattice, exact=False):
     """D (or l) at reference points: shared points directly, per-cell points exactly or by P2.
 
-    ``fem.Expression`` compiles its points into the kernel. For per-cell (runtime) points an
+    ``fem.Expression`` compiles its points into the kernel. For per-cell (runtime) points on
+    cells cut by a level set (``exact``: the ``replaced_cells`` of a ridge or a void) an
     operator of x and Constants only (e.g. a coefficient ``ufl.conditional`` on a level set of
-    x, which jumps inside cut cells) is evaluated exactly at the physical points
-    (:class:`~dolfinx_meshfree.enrichments.pu_functions.PhysicalExpression`); an operator with
-    Functions is evaluated at the Lagrange points of degree ``operator_degree`` (the
-    ``lattice`` element) and interpolated with that Lagrange basis: exact when D is a
-    polynomial of that degree on the reference cell (constant, DG0, P1/P2 coefficients on
-    affine cells), otherwise accurate to O(h^(degree+1)) (a jump of a Function-valued
-    coefficient inside a cell is smeared).
+    x, which jumps inside those cells) is evaluated exactly at the physical points
+    (:class:`~dolfinx_meshfree.enrichments.pu_functions.PhysicalExpression`). Otherwise, and
+    for an operator with Functions, D is evaluated at the Lagrange points of degree
+    ``operator_degree`` (the ``lattice`` element) and interpolated with that Lagrange basis:
+    exact when D is a polynomial of that degree on the reference cell (constant, DG0, P1/P2
+    coefficients on affine cells), otherwise accurate to O(h^(degree+1)); a jump of a
+    Function-valued coefficient inside a cell is smeared.
     """
     if X.ndim == 2:
         return P.evaluate(grp, cells, X)
-    ev = _physical(P, grp)
+    ev = _physical(P, grp) if exact else None
     if ev is not None and len(cells):
         msh = P.mesh
         x = cell_geometry(msh, cells, X)[0][..., : msh.geometry.dim]
@@ -234,7 +235,7 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                     blk = {"fe": fe, "en": en}
                 rep = replaced[cc]
                 if kind == "a":  # st: the enrichment test functions (VCI-corrected)
-                    D = asm._operator(P, grp, cc, Xr) * wr[:, :, None, None]
+                    D = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None, None]
                     if rep.any():
                         blk["FF"] = asm._blocked_matrix(sf, D, sf) * rep[:, None, None]
                         blk["replace"] = True
@@ -245,7 +246,7 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                         blk["EF"] = asm._blocked_matrix(st, D, sf)
                     blk["EE"] = asm._blocked_matrix(st, D, se)
                 else:
-                    lv = asm._operator(P, grp, cc, Xr) * wr[:, :, None]
+                    lv = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None]
                     blk["bE"] = asm._blocked_vector(st, lv)
                     if rep.any():
                         blk["bF"] = asm._blocked_vector(sf, lv) * rep[:, None]
