@@ -67,9 +67,9 @@ def _component_rows(bs: int, gdim: int) -> list[npt.NDArray[np.int64]]:
 
 def contract(Xi_test, DXi):
     """K[c,i,j] = Σ_{q,a} Xi_test[c,q,a,i] DXi[c,q,a,j] as one batched matmul."""
-    nc = Xi_test.shape[0]
-    A = Xi_test.reshape(nc, -1, Xi_test.shape[-1])
-    B = DXi.reshape(nc, -1, DXi.shape[-1])
+    nc, nq, na = Xi_test.shape[:3]  # explicit sizes: a void has no functions (last axis 0)
+    A = Xi_test.reshape(nc, nq * na, Xi_test.shape[-1])
+    B = DXi.reshape(nc, nq * na, DXi.shape[-1])
     return np.matmul(A.transpose(0, 2, 1), B)
 
 
@@ -119,17 +119,41 @@ def bilinear_blocks(blk: dict, XiF, XiE, D, ff: bool = False) -> None:
 
 
 # -- the operator D (or l) ------------------------------------------------------------------------
-def operator_at(P, grp, cells, X, lattice):
-    """D (or l) at reference points: shared points directly, per-cell points interpolated.
+def _physical(P, grp):
+    """The exact point evaluator of an operator of x and Constants only (None otherwise)."""
+    from ..enrichments.pu_functions import PhysicalExpression, is_physical
 
-    ``fem.Expression`` compiles its points into the kernel, so for per-cell (runtime) points
-    D is evaluated at the Lagrange points of degree ``operator_degree`` (the ``lattice``
-    element) and interpolated with that Lagrange basis: exact when D is a polynomial of that
-    degree on the reference cell (constant or P1/P2 coefficients on affine cells), otherwise
-    accurate to O(h^(degree+1)).
+    key = "physical"
+    if key not in grp._expressions:
+        op = grp.operator
+        grp._expressions[key] = (
+            PhysicalExpression(op, P.mesh.ufl_domain(), P.mesh.geometry.dim)
+            if op is not None and is_physical(op) else None)
+    return grp._expressions[key]
+
+
+def operator_at(P, grp, cells, X, lattice, exact=False):
+    """D (or l) at reference points: shared points directly, per-cell points exactly or by P2.
+
+    ``fem.Expression`` compiles its points into the kernel. For per-cell (runtime) points on
+    cells cut by a level set (``exact``: the ``replaced_cells`` of a ridge or a void) an
+    operator of x and Constants only (e.g. a coefficient ``ufl.conditional`` on a level set of
+    x, which jumps inside those cells) is evaluated exactly at the physical points
+    (:class:`~dolfinx_meshfree.enrichments.pu_functions.PhysicalExpression`). Otherwise, and
+    for an operator with Functions, D is evaluated at the Lagrange points of degree
+    ``operator_degree`` (the ``lattice`` element) and interpolated with that Lagrange basis:
+    exact when D is a polynomial of that degree on the reference cell (constant, DG0, P1/P2
+    coefficients on affine cells), otherwise accurate to O(h^(degree+1)); a jump of a
+    Function-valued coefficient inside a cell is smeared.
     """
     if X.ndim == 2:
         return P.evaluate(grp, cells, X)
+    ev = _physical(P, grp) if exact else None
+    if ev is not None and len(cells):
+        msh = P.mesh
+        x = cell_geometry(msh, cells, X)[0][..., : msh.geometry.dim]
+        nc, nq = X.shape[:2]
+        return ev(x.reshape(nc * nq, -1)).reshape(nc, nq, *ev.shape)
     Dn = P.evaluate(grp, cells, lattice.points)  # (nc, nn, ...)
     nc, nq, tdim = X.shape
     tab = lattice.tabulate(0, X.reshape(-1, tdim))[0, :, :, 0].reshape(nc, nq, -1)
@@ -177,6 +201,9 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 groups.append((kind, P, grp, member))
     if not groups:
         return
+    # FE-FE blocks and FE loads of the cells the plugin integrates instead of dolfinx
+    replaced = np.zeros(ncells, dtype=bool)
+    replaced[asm.W.replaced_cells] = True
     # a 4-tuple batch carries SCNI smoothing domains (smoothing.py, seed eq. 91): the
     # gradient rows of the tables are replaced by the smoothed gradients
     for cb, X, w, *sm in asm.W.quadrature_batches(cells, smoothing=True):
@@ -206,8 +233,12 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 else:
                     cc, Xr, wr, sf, se, st = c, Xc, wq, SF, SE, ST
                     blk = {"fe": fe, "en": en}
+                rep = replaced[cc]
                 if kind == "a":  # st: the enrichment test functions (VCI-corrected)
-                    D = asm._operator(P, grp, cc, Xr) * wr[:, :, None, None]
+                    D = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None, None]
+                    if rep.any():
+                        blk["FF"] = asm._blocked_matrix(sf, D, sf) * rep[:, None, None]
+                        blk["replace"] = True
                     blk["FE"] = asm._blocked_matrix(sf, D, se)
                     if st is se and is_symmetric(D):  # a(u, v) = a(v, u): EF = FEᵀ
                         blk["EF"] = blk["FE"].transpose(0, 2, 1)
@@ -215,8 +246,10 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                         blk["EF"] = asm._blocked_matrix(st, D, sf)
                     blk["EE"] = asm._blocked_matrix(st, D, se)
                 else:
-                    lv = asm._operator(P, grp, cc, Xr) * wr[:, :, None]
+                    lv = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None]
                     blk["bE"] = asm._blocked_vector(st, lv)
+                    if rep.any():
+                        blk["bF"] = asm._blocked_vector(sf, lv) * rep[:, None]
                 yield blk
 
 

@@ -1,0 +1,329 @@
+r"""Material interfaces on meshes that ignore them: the ridge enrichment (issue 8, seed eqs. 45–47).
+
+``dmf.PUEnrichment.ridge(level_set=phi)`` is the kink enrichment of Moës et al. (CMAME 192,
+2003), :math:`\psi = \sum_I N_I|\phi_I| - |\sum_I N_I\phi_I|`, on the nodes of the cut cells;
+cut cells are integrated on the level-set sub-triangles, their FE-FE block included, so a
+coefficient that jumps across :math:`\phi = 0` is sampled on one side per point.
+
+Numbers asserted and where they come from:
+
+- reproduction: a straight interface :math:`\phi = g\cdot x + c` across the unit square and
+  :math:`u = \alpha + \beta\cdot x + \gamma|\phi|` (scalar and vector). :math:`|\phi| = I_h|\phi|
+  - \psi` lies in span{P1, ridge} and every integrand is a polynomial on each side, so the
+  H1 projection (with the jumping coefficient) returns u: FE coefficients u(x_I) and ridge
+  coefficients :math:`-\gamma` to 1e-12 (measured 1.5e-15);
+- circular inclusion (below): P1 + ridge H1 rates 1.11, 1.25 at n = 16, 32, 64 (asserted
+  >= 0.95); unenriched P1 (dolfinx, the same conditional coefficient) 0.25, 0.66, mean 0.46
+  (asserted < 0.7: the kink inside the cells limits P1 to O(h^1/2)). On finer meshes (not
+  run here) the ridge rate oscillates about 1 as the circle crosses the cells differently:
+  n = 64, 96, 128, 192, 256 give 0.79, 0.88, 1.11, 1.01 (16 -> 256 overall: 1.04);
+- 2 ranks give the serial error and dof count to 1e-10 (each rank also solves on COMM_SELF);
+- a level set that cuts no cell and a non-P1 space are named errors.
+
+The bimaterial cylinder (plane strain; Sukumar et al., CMAME 190, 2001, section 6.2): an
+inclusion r < a (E_1 = 10) in a matrix (E_2 = 1), ν = 0.3 in both, radial displacement
+:math:`u_r(b) = b` at r = b. The displacement is radial, :math:`u = u_r(r)\,x / r`, with
+equilibrium :math:`(r^{-1}(r u_r)')' = 0` on each side, so
+
+.. math::
+    u_r = c_1 r \quad (r \le a), \qquad u_r = c_2 r + c_3 / r \quad (a \le r \le b)
+
+(no 1/r term at the centre). In plane strain :math:`\sigma_{rr} = (\lambda + 2\mu) u_r' +
+\lambda u_r / r`, i.e. :math:`2(\lambda_1 + \mu_1) c_1` inside and :math:`2(\lambda_2 + \mu_2)
+c_2 - 2\mu_2 c_3 / r^2` outside. Continuity of :math:`u_r` and :math:`\sigma_{rr}` at r = a and
+:math:`u_r(b) = b` give the 3x3 system of :func:`_cylinder_constants`. The mesh is the square
+[-1, 1]^2 (structured, interface radius a = 0.4123 so that no node lies on it) inside the
+cylinder of radius b = 2, with the exact displacement as Dirichlet data on its boundary (the
+outer formula is an exact elasticity solution wherever it is used).
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from manufactured import DIRECT
+
+import dolfinx.fem.petsc
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+# -- reproduction across a straight interface ---------------------------------------------------
+GRAD, OFF = np.array([1.0, 0.37]), -0.52  # phi = g . x + c crosses the unit square
+K_IN, K_OUT = 1.0, 7.0
+
+
+def _line(x):
+    return GRAD[0] * x[0] + GRAD[1] * x[1] + OFF
+
+
+@pytest.mark.parametrize("bs, kind", [(1, "callable"), (1, "function"), (2, "callable")])
+def test_reproduces_fields_in_the_ridge_span(bs, kind):
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 7, 7)
+    V = fem.functionspace(msh, ("Lagrange", 1, (bs,)) if bs > 1 else ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    phi = _line(x)
+    kappa = ufl.conditional(ufl.lt(phi, 0.0), K_IN, K_OUT)
+    alpha, beta = np.array([0.3, -1.1])[:bs], np.array([[0.7, -0.4], [1.3, 0.2]])[:bs]
+    gamma = np.array([-0.9, 0.6])[:bs]
+    if bs == 1:
+        ue = alpha[0] + beta[0, 0] * x[0] + beta[0, 1] * x[1] + gamma[0] * abs(phi)
+    else:
+        ue = ufl.as_vector([alpha[i] + beta[i, 0] * x[0] + beta[i, 1] * x[1]
+                            + gamma[i] * abs(phi) for i in range(bs)])
+    if kind == "function":
+        level_set = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
+        level_set.interpolate(_line)
+    else:
+        level_set = _line
+    W = dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=level_set)])
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = (kappa * ufl.inner(ufl.grad(u), ufl.grad(v)) + ufl.inner(u, v)) * ufl.dx
+    L = (kappa * ufl.inner(ufl.grad(ue), ufl.grad(v)) + ufl.inner(ue, v)) * ufl.dx
+    uh = dmf.LinearProblem(a, L, W, bcs=[], petsc_options_prefix=f"rip_{bs}_{kind}_",
+                           petsc_options=DIRECT).solve()
+    xd = V.tabulate_dof_coordinates()[:, :2].T
+    exact = (alpha[:, None] + beta @ xd + gamma[:, None] * np.abs(_line(xd))).T.ravel()
+    assert np.abs(uh.fe.x.array - exact).max() < 1e-12
+    d = uh.enrichment.reshape(-1, bs)
+    assert d.shape[0] > 0 or MPI.COMM_WORLD.size > 1
+    assert np.abs(d + gamma).max(initial=0.0) < 1e-12  # |phi| = I_h|phi| - psi
+
+
+# -- the circular inclusion -----------------------------------------------------------------------
+RADIUS, OUTER = 0.4123, 2.0
+E_IN, E_OUT, NU = 10.0, 1.0, 0.3
+
+
+def _lame(E):
+    return E * NU / ((1 + NU) * (1 - 2 * NU)), E / (2 * (1 + NU))
+
+
+def _cylinder_constants():
+    """c1, c2, c3 of u_r: continuity of u_r and sigma_rr at r = a, u_r(b) = b."""
+    (l1, m1), (l2, m2) = _lame(E_IN), _lame(E_OUT)
+    a, b = RADIUS, OUTER
+    M = np.array([[a, -a, -1 / a], [2 * (l1 + m1), -2 * (l2 + m2), 2 * m2 / a**2], [0, b, 1 / b]])
+    return np.linalg.solve(M, [0.0, 0.0, b])
+
+
+C1, C2, C3 = _cylinder_constants()
+
+
+def _u_exact(x):
+    r2 = np.maximum(x[0] ** 2 + x[1] ** 2, 1e-300)
+    f = np.where(r2 < RADIUS**2, C1, C2 + C3 / r2)
+    return np.array([f * x[0], f * x[1]])
+
+
+def _grad_exact(x):
+    r2 = np.maximum(x[0] ** 2 + x[1] ** 2, 1e-300)
+    inside = r2 < RADIUS**2
+    g = np.zeros((2, 2, x.shape[1]))
+    for i in range(2):
+        for j in range(2):
+            outside = C2 * (i == j) + C3 * ((i == j) / r2 - 2 * x[i] * x[j] / r2**2)
+            g[i, j] = np.where(inside, C1 * (i == j), outside)
+    return g
+
+
+def _circle(x):
+    return np.hypot(x[0], x[1]) - RADIUS
+
+
+def inclusion(comm, n, enrich=True):
+    """P1 (+ ridge) on an n x n mesh of [-1, 1]^2: returns (dofs, H1 seminorm error)."""
+    msh = mesh.create_rectangle(comm, [[-1.0, -1.0], [1.0, 1.0]], [n, n])
+    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    x = ufl.SpatialCoordinate(msh)
+    r = ufl.sqrt(x[0] ** 2 + x[1] ** 2)
+    E = ufl.conditional(ufl.lt(r, RADIUS), E_IN, E_OUT)
+    lmbda, mu = E * NU / ((1 + NU) * (1 - 2 * NU)), E / (2 * (1 + NU))
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(2 * mu * eps(u) + lmbda * ufl.tr(eps(u)) * ufl.Identity(2), eps(v)) * ufl.dx
+    L = ufl.inner(fem.Constant(msh, (0.0, 0.0)), v) * ufl.dx
+    g = fem.Function(V)
+    g.interpolate(_u_exact)
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    prefix = f"incl_{comm.size}_{n}_{int(enrich)}_"
+    if not enrich:
+        uh = dolfinx.fem.petsc.LinearProblem(a, L, bcs=[bc], petsc_options_prefix=prefix,
+                                             petsc_options=DIRECT).solve()
+        f = ufl.conditional(ufl.lt(r, RADIUS), C1, C2 + C3 / r**2)
+        e = ufl.grad(uh - f * x)
+        h1 = comm.allreduce(fem.assemble_scalar(fem.form(ufl.inner(e, e) * ufl.dx(degree=8))))
+        return V.dofmap.index_map.size_global * 2, np.sqrt(h1)
+    W = dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=_circle)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=prefix,
+                           petsc_options=DIRECT).solve()
+    err = dmf.error_norms(uh, _u_exact, _grad_exact)
+    return V.dofmap.index_map.size_global * 2 + W.num_enrichment_dofs, err["H1_semi"]
+
+
+def _rates(errs):
+    e = np.asarray(errs)
+    return np.log2(e[:-1] / e[1:])
+
+
+def test_inclusion_rates():
+    comm = MPI.COMM_WORLD
+    ns = (16, 32, 64)
+    ridge = [inclusion(comm, n)[1] for n in ns]
+    plain = [inclusion(comm, n, enrich=False)[1] for n in ns]
+    print("ridge", ridge, _rates(ridge), "P1", plain, _rates(plain))
+    assert np.all(_rates(ridge) >= 0.95), _rates(ridge)  # measured 1.11, 1.25
+    assert _rates(plain).mean() < 0.7, _rates(plain)  # measured 0.25, 0.66
+    assert ridge[-1] < plain[-1] / 4  # measured 0.048 vs 0.287
+
+
+def test_two_ranks_equal_serial():
+    """Each rank solves on COMM_SELF too: the distributed run must give the same numbers."""
+    serial = inclusion(MPI.COMM_SELF, 16)
+    dist = inclusion(MPI.COMM_WORLD, 16)
+    assert serial[0] == dist[0]
+    assert abs(serial[1] - dist[1]) <= 1e-10 * serial[1]
+
+
+# -- bad input ------------------------------------------------------------------------------------
+def test_level_set_that_cuts_no_cell_is_a_named_error():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    with pytest.raises(ValueError, match="cuts no cell"):
+        dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=lambda x: x[0] + 2.0)])
+
+
+def test_ridge_needs_p1_triangles():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    V = fem.functionspace(msh, ("Lagrange", 2))
+    with pytest.raises(NotImplementedError, match="P1 spaces on affine triangle"):
+        dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=_line)])
+
+
+# -- holes described by a level set: Void -------------------------------------------------------
+MU_K, NU_K = 1.0 / (2 * 1.3), 0.3  # E = 1, nu = 0.3
+LAM_K, KAPPA_K = 1.0 * NU_K / (1.3 * 0.4), 3 - 4 * NU_K  # plane strain
+
+
+def _kirsch(x):
+    r"""Kirsch's displacement (plane strain) around a hole of radius 1, sigma_xx = 1 at infinity.
+
+    :math:`u_r = \frac{1}{4\mu}[r(\frac{\kappa-1}{2} + \cos 2\theta) + \frac{a^2}{r}(1 + (1+\kappa)
+    \cos 2\theta) - \frac{a^4}{r^3}\cos 2\theta]`, :math:`u_\theta = \frac{1}{4\mu}[(1-\kappa)
+    \frac{a^2}{r} - r - \frac{a^4}{r^3}]\sin 2\theta`, :math:`\kappa = 3 - 4\nu` (checked by finite
+    differences: sigma_xx(0, a) = 3, traction-free hole, sigma -> diag(1, 0) far away).
+    """
+    r = np.maximum(np.hypot(x[0], x[1]), 1e-12)
+    t = np.arctan2(x[1], x[0])
+    c2, s2 = np.cos(2 * t), np.sin(2 * t)
+    ur = (r * ((KAPPA_K - 1) / 2 + c2) + (1 + (1 + KAPPA_K) * c2) / r - c2 / r**3) / (4 * MU_K)
+    ut = ((1 - KAPPA_K) / r - r - 1 / r**3) * s2 / (4 * MU_K)
+    return np.array([ur * np.cos(t) - ut * np.sin(t), ur * np.sin(t) + ut * np.cos(t)])
+
+
+def _elastic(msh, degree):
+    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
+
+    def eps(w):
+        return ufl.sym(ufl.grad(w))
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(2 * MU_K * eps(u) + LAM_K * ufl.tr(eps(u)) * ufl.Identity(2), eps(v)) * ufl.dx
+    L = ufl.inner(fem.Constant(msh, (0.0, 0.0)), v) * ufl.dx
+    return V, a, L
+
+
+def _stress(G):
+    e = 0.5 * (G + np.swapaxes(G, -1, -2))
+    return 2 * MU_K * e + LAM_K * np.trace(e, axis1=-2, axis2=-1)[..., None, None] * np.eye(2)
+
+
+def plate_with_hole(comm, n, degree=2, half=3.0):
+    """[-half, half]^2, hole r < 1 given by phi = r - 1 only, exact Kirsch data on the sides."""
+    msh = mesh.create_rectangle(comm, [[-half, -half], [half, half]], [n, n])
+    V, a, L = _elastic(msh, degree)
+    g = fem.Function(V)
+    g.interpolate(_kirsch)
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    hole = dmf.Void(level_set=lambda x: np.hypot(x[0], x[1]) - 1.0)
+    W = dmf.EnrichedSpace(V, [hole])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=f"kir_{comm.size}_{n}_",
+                           petsc_options=DIRECT).solve()
+    top = np.array([[0.0, 1.0 + 1e-9, 0.0]])  # the hole's top point, from the material side
+    return uh, hole, _stress(np.asarray(uh.eval_gradient(top)).reshape(2, 2))[0, 0]
+
+
+def test_kirsch_stress_at_a_level_set_hole():
+    """sigma_xx at the top of the hole: Kirsch's 3 within 2 %.
+
+    Exact Kirsch displacement as Dirichlet data on a plate of 6 radii (cheaper than a plate of
+    >= 10 radii with a far-field traction, and exact). P2 on a structured 101 x 101 mesh
+    (h = 0.059 a), the hole only through phi = r - a. Measured sigma_xx = 2.982 (n = 75:
+    2.998; n = 25, 37: 2.891, 2.930). The P1 chords of the circle turn by h / a at each
+    vertex, which bounds the accuracy of boundary stresses to O(h / a). n is odd: for even n
+    the point lies on the mesh line x = 0, on the edge between two cut cells whose (cell-wise)
+    stresses differ, and the value depends on the cell point location picks (n = 50, 100:
+    3.125, 3.131, from cells with 47 % and 11.5 % material; small cut cells are not
+    stabilized, no ghost penalty).
+    """
+    _, hole, sxx = plate_with_hole(MPI.COMM_WORLD, 101)
+    print("sigma_xx", sxx, "void cells", hole.num_void_cells, "cut cells", hole.num_cut_cells)
+    assert abs(sxx - 3.0) < 0.02 * 3.0, sxx  # measured 2.982
+    assert hole.num_void_cells == 1678 and hole.num_cut_cells == 230
+
+
+def test_void_nodes_are_fixed_and_the_hole_is_traction_free():
+    """A straight traction-free edge cut through the mesh, uniaxial stress along it.
+
+    Material where phi = 0.6137 + 0.2 x - y > 0 (a line through the cells), exact linear
+    displacement of sigma = t (x) t (t the edge direction, so sigma n = 0 on the cut) as
+    Dirichlet data on the square's sides: P1 holds it, every integral is exact on the
+    material sub-triangles, so the FE values equal it at every node of a material cell to
+    1e-12 (measured 1e-15); the nodes only void cells carry are fixed to 0.
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 9, 9)
+    V, a, L = _elastic(msh, 1)
+    t = np.array([1.0, 0.2]) / np.hypot(1.0, 0.2)
+    sig = np.outer(t, t)
+    eps = (sig - LAM_K / (2 * MU_K + 2 * LAM_K) * np.trace(sig) * np.eye(2)) / (2 * MU_K)
+
+    def exact(x):
+        return eps @ x[:2]
+
+    g = fem.Function(V)
+    g.interpolate(exact)
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(
+        msh.topology)))
+    hole = dmf.Void(level_set=lambda x: 0.6137 + 0.2 * x[0] - x[1])
+    W = dmf.EnrichedSpace(V, [hole])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="voidpatch_",
+                           petsc_options=DIRECT).solve()
+    u = uh.fe.x.array.reshape(-1, 2)
+    mat = hole.material_nodes()
+    fixed = np.setdiff1d(np.arange(len(u)), mat)
+    assert np.abs(u[mat] - g.x.array.reshape(-1, 2)[mat]).max() < 1e-12
+    assert np.all(u[fixed] == 0.0)
+    assert MPI.COMM_WORLD.allreduce(len(fixed)) > 0
+
+
+def test_void_two_ranks_equal_serial():
+    """Each rank solves on COMM_SELF too: the same sigma_xx and cell counts on 2 ranks."""
+    _, hs, serial = plate_with_hole(MPI.COMM_SELF, 25)
+    _, hd, dist = plate_with_hole(MPI.COMM_WORLD, 25)
+    assert (hs.num_void_cells, hs.num_cut_cells) == (hd.num_void_cells, hd.num_cut_cells)
+    assert abs(serial - dist) <= 1e-10 * abs(serial)
+
+
+def test_void_that_cuts_no_cell_is_a_named_error():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    with pytest.raises(ValueError, match="cuts no cell"):
+        dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - 5.0)])
