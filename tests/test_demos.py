@@ -197,3 +197,28 @@ def test_pu_inclusion_quick(tmp_path):
     assert len(rows) == 3 and all(float(r[-2]) > 0.95 for r in rows[1:])  # measured 1.12, 1.22
     wins = [line for line in proc.stdout.splitlines() if "winner per second" in line]
     assert "winner per second: P1 + ridge" in wins[-1]
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
+def test_pu_waves_quick(tmp_path):
+    """demo_pu_waves.py (Helmholtz, k = 20, plane wave at pi/7, none of the directions):
+    the plane-wave PU error falls exponentially with the number of directions (Babuška &
+    Melenk; measured on 8 x 8: 2.0e-1, 1.8e-3, 2.1e-6, 4.3e-8 for 2, 4, 6, 8 directions) while
+    the condition number grows by orders of magnitude (4.0e3, 8.1e4, 7.3e7, 8.5e10); with 8
+    directions the 8 x 8 mesh (1 377 dofs) is 4 orders below uniform P2 on 20 x 20 (1 681
+    dofs, 1.1e-1)."""
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_waves.py")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "pu_waves_k20.png").stat().st_size > 0
+    assert (tmp_path / "pu_waves.bp").is_dir()
+    lines = proc.stdout.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith("k = 20, 8 x 8 mesh"))
+    rows = np.array([[float(t) for t in line.split()] for line in lines[i + 1:i + 5]])
+    err, cond = rows[:, 2], rows[:, 3]
+    assert list(rows[:, 0]) == [2, 4, 6, 8]
+    assert np.all(err[1:] < 0.05 * err[:-1]) and err[-1] < 1e-6
+    assert np.all(cond[1:] > 10 * cond[:-1])
+    p2 = _table_row(proc.stdout, "P2 uniform")  # the first (coarsest) P2 row
+    assert err[-1] < 1e-4 * p2[1]
