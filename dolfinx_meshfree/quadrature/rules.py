@@ -21,6 +21,7 @@ Sub-division of the reference cell with ``s`` subdivisions per edge:
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -28,6 +29,8 @@ import numpy as np
 import numpy.typing as npt
 
 import basix
+
+from ..geometry import cell_diameters
 
 __all__ = [
     "FACET_DEGREE",
@@ -38,6 +41,7 @@ __all__ = [
     "facet_rule",
     "gauss",
     "reference_subcells",
+    "resolved_batches",
     "resolved_subdivisions",
     "subcell_rule",
     "to_basix_cell",
@@ -302,3 +306,32 @@ def resolved_subdivisions(
         k = np.ceil(np.log2(np.maximum(r, 1e-300) / SPACING_RATIO))
     k = np.clip(k, 0, MAX_EXTRA_LEVELS).astype(np.int64)
     return int(subdivisions) * 2**k
+
+
+@functools.cache
+def _subcell_rule_cached(cell: str, degree: int, subdivisions: int) -> QuadratureRule:
+    return subcell_rule(cell, degree, subdivisions)
+
+
+def resolved_batches(msh, cells: npt.NDArray[np.int32], rule: QuadratureRule,
+                     spacing: npt.NDArray[np.float64]) -> list[tuple]:
+    """Batches ``(cells, X, w)`` of ``rule``, finer on cells much larger than their particles.
+
+    The subdivisions come from :func:`resolved_subdivisions` of diameter / ``spacing``.
+
+    Args:
+        msh: The mesh of ``cells`` (local indices).
+        cells: The cells.
+        rule: The default (composite) rule.
+        spacing: Smallest particle spacing per cell (inf: no particles).
+    """
+    if not np.isfinite(spacing).any():
+        return [(cells, rule.points, rule.weights)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        subdiv = resolved_subdivisions(cell_diameters(msh, cells) / spacing, rule.subdivisions)
+    out = []
+    for s in np.unique(subdiv):
+        r = rule if s == rule.subdivisions else _subcell_rule_cached(
+            msh.topology.cell_name(), rule.degree, int(s))
+        out.append((cells[subdiv == s], r.points, r.weights))
+    return out

@@ -10,8 +10,7 @@ import numpy.typing as npt
 from dolfinx import fem
 
 from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_exponents
-from ..geometry import cell_diameters
-from ..quadrature.rules import QuadratureRule, resolved_subdivisions, subcell_rule
+from ..quadrature.rules import QuadratureRule, resolved_batches
 from .layout import SystemLayout, combine_index_maps
 from .nullspace import NullSpace, select_pivots
 
@@ -212,29 +211,12 @@ class EnrichedSpace:
 
         Only with the default rule (see ``quadrature`` in the class docstring).
         """
-        q = self.quadrature
         h = np.full(len(cells), np.inf)
         for e in self.enrichments if self._resolve else ():
             s = e.length_scale(cells)
             if s is not None:
                 h = np.minimum(h, s)
-        if not np.isfinite(h).any():
-            return [(cells, q.points, q.weights)]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            subdiv = resolved_subdivisions(cell_diameters(self.mesh, cells) / h, q.subdivisions)
-        out = []
-        for s in np.unique(subdiv):
-            rule = q if s == q.subdivisions else self._rule(int(s))
-            out.append((cells[subdiv == s], rule.points, rule.weights))
-        return out
-
-    def _rule(self, subdivisions: int) -> QuadratureRule:
-        """The default rule's Gauss degree on ``subdivisions`` sub-cells per edge (cached)."""
-        cache = self.__dict__.setdefault("_rules", {})
-        if subdivisions not in cache:
-            cache[subdivisions] = subcell_rule(self.mesh.topology.cell_name(),
-                                               self.quadrature.degree, subdivisions)
-        return cache[subdivisions]
+        return resolved_batches(self.mesh, cells, self.quadrature, h)
 
     def owned_dof_groups(self) -> npt.NDArray[np.int64]:
         """Group id (rank-local) of every owned unrolled enrichment row (for block scaling).
