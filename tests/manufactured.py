@@ -122,6 +122,28 @@ def poisson(
     return msh, problem.solve(), problem
 
 
+def boundary_kept_cloud(msh, n, jitter=0.3, seed=3):
+    """The lattice of spacing 1/n on the unit square jittered by ``jitter`` spacings, except
+    that particles on a side move only along it (corners stay), so Γ_D keeps its particles.
+
+    ``sprinkle(jitter=)`` moves about half the boundary particles into the domain, which the
+    nodal Dirichlet methods (transformation, singular kernel) cannot live with; this is the
+    jittered cloud they need. Rank 0 submits every point (partition independent).
+    """
+    h = 1.0 / n
+    k = np.stack(np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij"), -1).reshape(-1, 2)
+    d = jitter * h * (2.0 * np.random.default_rng(seed).random(k.shape) - 1.0)
+    x = k * h + np.where((k == 0) | (k == n), 0.0, d)  # a coordinate on a side stays there
+    return dmf.Particles.from_points(msh, x if msh.comm.rank == 0 else x[:0], spacing=h,
+                                     volume=h * h)
+
+
+def slopes(errors, ns, keys=("H1_semi", "L2")):
+    """Least-squares slopes of -log(error) against log(n) (the rate over all meshes)."""
+    ln = np.log(np.asarray(ns, dtype=float))
+    return {k: -np.polyfit(ln, np.log([r[k] for r in errors]), 1)[0] for k in keys}
+
+
 def fe_errors(uh, degree=6):
     """L2 and H1-seminorm errors of a plain dolfinx Function against u_exact."""
     msh = uh.function_space.mesh

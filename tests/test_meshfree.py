@@ -19,6 +19,7 @@ from manufactured import (
     grad_el,
     grad_exact,
     rates,
+    slopes,
     u_el,
     u_exact,
 )
@@ -232,3 +233,28 @@ def test_elasticity_fe_layer_and_pure_rk_optimal_rates(layers, order):
     print(f"elasticity layers={layers} order={order} L2 {r_l2} H1 {r_h1}")
     assert r_l2.min() >= order + 1 - 0.1
     assert r_h1.min() >= order - 0.1
+
+
+def test_jittered_cloud_pure_rk_elasticity_with_vci_is_optimal():
+    """Pure quadratic RK, vector elasticity, Nitsche on Γ_D, cloud jittered by 0.3 spacings.
+
+    Measured (n = 8, 16, 32, 48): with the default rule H1 2.08, 1.93, 1.81 / L2 3.16, 2.88,
+    2.60 (falling: the quadrature, see test_convergence.py's jittered elasticity test); with
+    quadratic VCI (``vci=True``, same rule) 2.09, 1.95, 1.96 / 3.16, 2.95, 2.87, and with 64
+    sub-triangles 2.09, 1.95, 1.95 / 3.16, 2.96, 2.95. Asserted on n = 8, 16, 32 with VCI: the
+    least-squares slopes (measured 2.02, 3.05) and every rate at the optimal ones.
+    """
+    ns = (8, 16, 32)
+    e = []
+    for n in ns:
+        msh, V, a, L, _, bc = dirichlet_square(n, elasticity=True)
+        W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n, jitter=0.3), V, order=2, support=2.5,
+                              vci=True)
+        uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="mfj_",
+                               petsc_options=DIRECT, dirichlet_values=[u_el]).solve()
+        e.append(dmf.error_norms(uh, u_el, grad_el))
+    slope = slopes(e, ns)
+    r_h1, r_l2 = rates(e, "H1_semi"), rates(e, "L2")
+    print("jittered pure RK elasticity + VCI: slopes", slope, "H1", r_h1, "L2", r_l2)
+    assert slope["H1_semi"] >= 1.9 and slope["L2"] >= 2.9
+    assert r_h1.min() >= 1.9 and r_l2.min() >= 2.9
