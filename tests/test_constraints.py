@@ -21,11 +21,13 @@ import pytest
 from manufactured import (
     DIRECT,
     assert_same_values,
+    boundary_kept_cloud,
     dirichlet_square,
     grad_el,
     grad_exact,
     rates,
     run_script,
+    slopes,
     u_el,
     u_exact,
 )
@@ -46,10 +48,12 @@ def flux_exact(x, nrm):
 
 
 def solve(n, order, method, multipliers=None, support=None, transformation="boundary",
-          singular=False):
+          singular=False, cloud=None):
+    """``cloud(msh, n)``: the particles (default: the lattice of spacing 1/n on the nodes)."""
     msh, V, a, L, facets, bc = dirichlet_square(n)
     u_fn = u_exact
-    W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1.0 / n), V, order=order,
+    particles = dmf.sprinkle(msh, 1.0 / n) if cloud is None else cloud(msh, n)
+    W = dmf.MeshfreeSpace(particles, V, order=order,
                           support=order + 0.5 if support is None else support,
                           singular_facets=facets if singular else None)
     P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cons_",
@@ -79,6 +83,25 @@ def test_lagrange_multipliers_optimal_rates(order, degree):
     print(f"LM degree {degree} order {order}: L2 {r_l2} H1 {r_h1}", [x["H1_semi"] for x in e])
     assert r_l2.min() >= order + 1 - 0.1
     assert r_h1.min() >= order - 0.1
+
+
+def test_jittered_cloud_lagrange_multipliers_rates():
+    """Quadratic RK, P1 multiplier hats on 2 spacings, cloud jittered by 0.3 spacings.
+
+    Measured (n = 8, 16, 32, 48): H1 2.17, 1.92, 1.96 / L2 3.23, 2.90, 2.96 (quadratic VCI
+    changes them by < 0.01: the 16 -> 32 dip is the jitter pattern, not the quadrature; P0
+    multipliers: 1.85, 2.01 / 2.90, 3.03 on n = 8, 16, 32). Asserted on n = 8, 16, 32: the
+    least-squares slopes (measured 2.05, 3.06) at the optimal rates, every rate within 0.15.
+    """
+    ns = (8, 16, 32)
+    e = [dmf.error_norms(solve(n, 2, "lagrange", dmf.MultiplierSpace(2.0 / n, 1),
+                               cloud=lambda m, n: dmf.sprinkle(m, 1.0 / n, jitter=0.3))[1],
+                         u_exact, grad_exact) for n in ns]
+    slope = slopes(e, ns)
+    r_h1, r_l2 = rates(e, "H1_semi"), rates(e, "L2")
+    print("jittered LM: slopes", slope, "H1", r_h1, "L2", r_l2)
+    assert slope["H1_semi"] >= 1.9 and slope["L2"] >= 2.9
+    assert r_h1.min() >= 1.75 and r_l2.min() >= 2.75
 
 
 def test_lagrange_multiplier_approximates_the_flux():
@@ -239,8 +262,12 @@ def test_nodal_methods_warn_about_uncovered_boundary(recwarn):
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a, L = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx, fem.Constant(msh, 1.0) * v * ufl.dx
-    for jitter, expect in ((0.0, False), (0.3, True)):
-        W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / 8, jitter=jitter), V, order=1, support=1.5)
+    # boundary_kept_cloud: interior jittered, boundary particles moved along Γ_D; some facets
+    # then hold no particle, but every midpoint has one on Γ_D within 0.8 spacings (no warning)
+    clouds = {0.0: dmf.sprinkle(msh, 1 / 8), 0.3: dmf.sprinkle(msh, 1 / 8, jitter=0.3),
+              "kept": boundary_kept_cloud(msh, 8)}
+    for jitter, expect in ((0.0, False), (0.3, True), ("kept", False)):
+        W = dmf.MeshfreeSpace(clouds[jitter], V, order=1, support=1.5)
         P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cov_",
                               petsc_options=DIRECT, enrichment_dirichlet="transformation")
         with warnings.catch_warnings(record=True) as rec:
@@ -248,3 +275,31 @@ def test_nodal_methods_warn_about_uncovered_boundary(recwarn):
             _ = P.constraints
         hit = [w for w in rec if "no particle on Γ_D" in str(w.message)]
         assert bool(hit) == expect, (jitter, [str(w.message) for w in rec])
+
+
+@pytest.mark.parametrize("method", ["transformation", "singular_kernel"])
+def test_nodal_methods_on_jittered_clouds(method):
+    """Linear RK, nodal enforcement (eqs. 71, 73) on jittered clouds.
+
+    Interior particles jittered by 0.3 spacings, those on Γ_D moved only along it
+    (manufactured.boundary_kept_cloud): optimal, measured (n = 8, 16, 32) transformation L2
+    2.15, 2.00 / H1 0.95, 1.03, singular kernel 2.03, 2.03 / 0.99, 1.05 (lattice: 2.03, 2.01 /
+    1.09, 1.05). With ``sprinkle(jitter=0.3)`` about half the boundary particles move into the
+    domain and the data hold only at the rest (the RuntimeWarning of
+    test_nodal_methods_warn_about_uncovered_boundary): the H1 error does not converge,
+    measured 1.03, 0.88, 0.83 (transformation) and 1.05, 0.89, 0.84 (singular kernel) against
+    0.21, 0.11, 0.053 with the boundary kept. (Quadratic RK on the kept cloud stays capped:
+    measured H1 rates 0.59, 0.58 transformation="full", 1.42, 0.89 singular kernel.)
+    """
+    singular = method == "singular_kernel"
+    e = [dmf.error_norms(solve(n, 1, method, singular=singular, cloud=boundary_kept_cloud)[1],
+                         u_exact, grad_exact) for n in (8, 16, 32)]
+    r_l2, r_h1 = rates(e, "L2"), rates(e, "H1_semi")
+    with pytest.warns(RuntimeWarning, match="no particle on Γ_D"):
+        off = dmf.error_norms(solve(16, 1, method, singular=singular,
+                                    cloud=lambda m, n: dmf.sprinkle(m, 1.0 / n, jitter=0.3))[1],
+                              u_exact, grad_exact)
+    print(f"{method} jittered, boundary kept: L2 {r_l2} H1 {r_h1}; boundary jittered off at "
+          f"n = 16: H1 {off['H1_semi']:.3g} (kept {e[1]['H1_semi']:.3g})")
+    assert r_l2.min() >= 1.9 and r_h1.min() >= 0.9
+    assert off["H1_semi"] > 0.5 and off["H1_semi"] > 5 * e[1]["H1_semi"]

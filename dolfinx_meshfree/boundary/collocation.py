@@ -57,6 +57,8 @@ def boundary_dofs(asm) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32],
     mark.array[:] = 0.0
     bcid = dolfinx.la.vector(W.im_enr, bs)
     bcid.array[:] = 0.0
+    on_gamma = dolfinx.la.vector(W.im_enr, 1)  # particles on some Γ_D facet
+    on_gamma.array[:] = 0.0
     if len(cells):
         msh.topology.create_connectivity(tdim, fdim)
         c2f = msh.topology.connectivity(tdim, fdim)
@@ -70,15 +72,21 @@ def boundary_dofs(asm) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.int32],
         d2 = _facet_squared_distance(msh, facets[fi].astype(np.int32), xd[dofs])
         h = cell_diameters(msh, cells)[fi]
         on = d2 < (1e-9 * h) ** 2
-        # coverage: a Γ_D facet with no boundary particle within one spacing of its midpoint
-        # is not held by the nodal conditions (e.g. particles jittered off the boundary)
+        on_gamma.array[dofs[on]] = 1.0
+    # coverage: a Γ_D facet with no particle on Γ_D (on this facet or another one, on any
+    # rank) within one spacing of its midpoint is not held by the nodal conditions (e.g.
+    # particles jittered off the boundary)
+    on_gamma.scatter_reverse(dolfinx.la.InsertMode.add)
+    on_gamma.scatter_forward()
+    if len(cells):
+        near = on_gamma.array[dofs] > 0.0
         gdim = msh.geometry.dim
         fx = dolfinx.mesh.entities_to_geometry(msh, fdim, facets.astype(np.int32))
         mid = msh.geometry.x[fx].mean(axis=1)[:, :gdim]
         dm = np.full(len(cells), np.inf)
-        if on.any():
-            dd = np.linalg.norm(xd[dofs[on], :gdim] - mid[fi[on]], axis=1)
-            np.minimum.at(dm, fi[on], dd)
+        if near.any():
+            dd = np.linalg.norm(xd[dofs[near], :gdim] - mid[fi[near]], axis=1)
+            np.minimum.at(dm, fi[near], dd)
         spacing = np.full(len(cells), np.inf)
         for e in W.enrichments:
             ls = e.length_scale(cells)
