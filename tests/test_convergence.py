@@ -166,3 +166,20 @@ def test_jittered_cloud_elasticity_rates_need_a_finer_rule():
     assert f_h1.min() >= 1.9 and f_l2.min() >= 2.9
     assert ratio["H1_semi"] > 1.05 and ratio["L2"] > 1.08
     assert d_h1[-1] < f_h1[-1] - 0.05 and d_l2[-1] < f_l2[-1] - 0.08
+
+
+def test_graded_cloud_default_rule_loses_the_rates():
+    """Known failure the README states: a graded cloud (``pattern="cells"``, spacing 0.7 h at
+    x = 0 to 1.3 h at x = 1, support 3.5) with the default 16-sub-triangle rule.
+
+    Measured (n = 8, 16, 32): H1 2.56, 1.07 / L2 3.70, 2.34; 64 sub-triangles x 6 points
+    restore 2.66, 2.37 / 3.75, 3.52 (not run here: the cause, the quadrature, is asserted on
+    the jittered elasticity cloud above). Asserted: the last rates stay more than 0.5 below
+    the optimal 2 / 3, and the first are optimal (the degradation sets in as h shrinks).
+    """
+    e = [dmf.error_norms(poisson(n, jitter=0.0, graded=True, support=3.5)[1], u_exact,
+                         grad_exact) for n in (8, 16, 32)]
+    r_h1, r_l2 = rates(e, "H1_semi"), rates(e, "L2")
+    print("graded cloud, default rule: H1", r_h1, "L2", r_l2)
+    assert r_h1[0] >= 1.9 and r_l2[0] >= 2.9
+    assert r_h1[-1] < 1.5 and r_l2[-1] < 2.5
