@@ -290,3 +290,16 @@ def test_ufl_expression_and_finer_function_give_the_exact_data_errors():
     print("L2 errors", err)  # measured 2.7525e-4, 2.7521e-4, 2.7519e-4
     assert abs(err["ufl"] / err["exact"] - 1) < 0.01
     assert abs(err["p2"] / err["exact"] - 1) < 0.05
+
+
+def test_recovered_data_cost_almost_nothing_against_exact_data():
+    """README: at n = 32 the recovered data's L2 error is 1.05x that with the exact data, the
+    P1 interpolant's 110x (measured 1.050 / 108; H1 1.023 / 27.3). At n = 16, run here:
+    L2 1.11x against 44.6x, H1 1.06x against 17.3x; the gap grows with n (O(h^3) recovered
+    data against O(h^2) interpolated data under an h^3 error)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the P1 cap warning of the second run
+        rec, p1 = _errors(16), _errors(16, dirichlet_recovery=False)
+    ex = _errors(16, exact_bc=True)
+    assert rec["L2"] < 1.2 * ex["L2"] and rec["H1_semi"] < 1.1 * ex["H1_semi"]
+    assert p1["L2"] > 30 * ex["L2"] and p1["H1_semi"] > 10 * ex["H1_semi"]
