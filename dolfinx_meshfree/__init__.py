@@ -25,6 +25,7 @@ from .enrichments import (
     PUEnrichment,
     RKEnrichment,
     Void,
+    cut_by,
     near_point,
 )
 from .fracture import Crack, interaction_integral, output, stress_intensity_factors
@@ -57,6 +58,7 @@ __all__ = [
     "UnsupportedFormError",
     "Void",
     "boundary_layer",
+    "cut_by",
     "dirichletbc",
     "error_norms",
     "gauss",

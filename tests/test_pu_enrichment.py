@@ -188,6 +188,21 @@ def test_where_by_cells_tags_and_callable_agree():
     assert counts == [27, 27, 27]  # the 3 x 9 nodes with x <= 1/4
 
 
+def test_where_cut_by_a_level_set_selects_the_nodes_of_the_cut_cells():
+    # phi = x - 0.37 cuts the column of cells between x = 1/4 and 3/8 (8 x 8 mesh): their
+    # 2 x 9 nodes; a level set that cuts no cell is a named error (level_set.cut_cells)
+    _, V, x = _space()
+    e = dmf.PUEnrichment([ufl.sin(3 * x[0]) * x[1]], where=dmf.cut_by(lambda y: y[0] - 0.37))
+    dmf.EnrichedSpace(V, [e])
+    assert e.num_nodes == 18
+    nown = V.dofmap.index_map.size_local
+    xs = V.tabulate_dof_coordinates()[:nown][e._selected[:nown]]
+    assert np.all(np.isclose(xs[:, 0], 0.25) | np.isclose(xs[:, 0], 0.375))
+    bad = dmf.PUEnrichment([ufl.sin(x[0])], where=dmf.cut_by(lambda y: y[0] + 2.0))
+    with pytest.raises(ValueError, match="cuts no cell"):
+        dmf.EnrichedSpace(V, [bad])
+
+
 def test_empty_node_set_is_a_named_error():
     _, V, x = _space()
     e = dmf.PUEnrichment([ufl.sin(x[0])], where=dmf.near_point([5.0, 5.0], 0.1))

@@ -8,7 +8,7 @@ and crack-tip branch functions (eqs. 34, 45–47) and the user's own functions
 """
 
 from .base import Enrichment, EnrichmentTable, fe_polynomial_exponents
-from .pu import PUEnrichment, near_point
+from .pu import PUEnrichment, cut_by, near_point
 from .ridge import Ridge
 from .rk import RKEnrichment
 from .void import Void
@@ -23,6 +23,7 @@ __all__ = [
     "RKEnrichment",
     "Ridge",
     "Void",
+    "cut_by",
     "fe_polynomial_exponents",
     "near_point",
 ]

@@ -34,10 +34,11 @@ from dolfinx import fem
 
 from ..geometry import cell_geometry, cell_node_coordinates, tabulate_basis
 from ..quadrature.rules import QuadratureRule, subcell_rule
+from .level_set import LevelSet, check_space, cut_cells, nodal_values
 from .nodal import _NodeEnrichment, _nodes_of_cells
 from .pu_functions import EnrichmentFunctions
 
-__all__ = ["NearPoint", "PUEnrichment", "near_point"]
+__all__ = ["CutBy", "NearPoint", "PUEnrichment", "cut_by", "near_point"]
 
 #: Relative size of :math:`L - I_h L` on the enriched patch below which L counts as reproduced.
 DEPENDENCE_RTOL = 1e-9
@@ -69,6 +70,36 @@ def near_point(point: npt.ArrayLike, radius: float) -> NearPoint:
     return NearPoint(point, radius)
 
 
+class CutBy:
+    r"""Node selector: the nodes of the cells a level set cuts (a ``where=`` of PUEnrichment).
+
+    A cell is cut where the nodal values of :math:`\phi` change sign over its vertices (the
+    zero line of the P1 interpolant crosses it), as for :meth:`PUEnrichment.ridge` and
+    :class:`~dolfinx_meshfree.Void`; the owner of each node evaluates :math:`\phi`, so every
+    rank selects the same nodes.
+
+    Attributes:
+        level_set: A numpy callable ``x (3, n) -> (n,)`` or a scalar P1 ``fem.Function``.
+    """
+
+    def __init__(self, level_set: LevelSet):
+        self.level_set = level_set
+
+    def cells(self, V: fem.FunctionSpace) -> npt.NDArray[np.int32]:
+        """The owned cells the level set cuts (collective; none anywhere is an error)."""
+        who = "PUEnrichment(where=cut_by(...))"
+        check_space(V, who)
+        return cut_cells(V, nodal_values(V, self.level_set, who), who)
+
+    def __repr__(self) -> str:
+        return f"cut_by({self.level_set!r})"
+
+
+def cut_by(level_set: LevelSet) -> CutBy:
+    """The nodes of the cells ``level_set`` cuts: a ``where=`` of :class:`PUEnrichment`."""
+    return CutBy(level_set)
+
+
 def _owner_decides(V: fem.FunctionSpace, own_mark: npt.NDArray[np.bool_]) -> npt.NDArray:
     """Blocked local dofs (owned and ghost) marked by their owner (scatter_forward)."""
     im = V.dofmap.index_map
@@ -93,7 +124,8 @@ class PUEnrichment(_NodeEnrichment):
         where: The enriched FE nodes: None (all), a callable on node coordinates
             ``x (3, n) -> bool (n,)`` (as ``fem.locate_dofs_geometrically``), e.g.
             :func:`near_point`; or cells (a cell ``MeshTags``: all tagged cells, or an array of
-            local cell indices): their nodes.
+            local cell indices): their nodes; or :func:`cut_by` a level set: the nodes of the
+            cells it cuts.
         singular_point: A point where the functions are singular (2D): the cells containing it
             get the almost-polar rule of the crack tip (:func:`~.quadrature.tip.point_rule`),
             the cells within ``near`` cell diameters the Gauss rule split in 4.
@@ -202,6 +234,8 @@ class PUEnrichment(_NodeEnrichment):
         w = self.where
         if w is None:
             return np.arange(nloc, dtype=np.int32)
+        if isinstance(w, CutBy):
+            return _nodes_of_cells(V, w.cells(V))
         if callable(w):
             x = V.tabulate_dof_coordinates()[: im.size_local]
             mark = np.asarray(w(x.T.copy()), dtype=bool).reshape(-1)
