@@ -23,10 +23,17 @@ def run_ladders(methods):
     return results
 
 def time_at(rows, target, error="H1"):
-    """Wall time a method needs for the error ``target``: log-log interpolation between its
-    runs, or extrapolation from its last two runs below its finest error (then True)."""
+    """Wall time a method needs for the error ``target``, and whether it is extrapolated.
+
+    Errors falling run by run: log-log interpolation between the runs, or extrapolation from
+    the last two below the finest error (inf if the error did not fall there). Otherwise (an
+    erratic error): the time of the cheapest run that reached the target, inf if none did.
+    """
     e = np.log([r[error] for r in rows])
     t = np.log([r["time"] for r in rows])
+    if np.any(np.diff(e) >= 0):
+        reached = [r["time"] for r in rows if r[error] <= target * (1 + 1e-12)]
+        return (min(reached) if reached else float("inf")), False
     if np.log(target) >= e[-1] - 1e-12:
         return float(np.exp(np.interp(np.log(target), e[::-1], t[::-1]))), False
     slope = (t[-1] - t[-2]) / (e[-1] - e[-2])

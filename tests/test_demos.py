@@ -222,3 +222,20 @@ def test_pu_waves_quick(tmp_path):
     assert np.all(cond[1:] > 10 * cond[:-1])
     p2 = _table_row(proc.stdout, "P2 uniform")  # the first (coarsest) P2 row
     assert err[-1] < 1e-4 * p2[1]
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
+def test_pu_hole_quick(tmp_path):
+    """demo_pu_hole.py: a hole given only by a level set (dmf.Void) on a structured mesh; with
+    P2, sigma_xx at the hole top is within 2 % of Kirsch's 3 at n = 25 (measured 2.9617; the
+    full run's n = 97: 2.9994) and its error falls at rate ~2 per h (measured 2.11)."""
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_hole.py")],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "pu_hole.png").stat().st_size > 0 and (tmp_path / "pu_hole.bp").is_dir()
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("P2 + Void, n = 25"))
+    sxx = float(line.split("= ")[2].split()[0])
+    assert abs(sxx - 3.0) < 0.02 * 3.0
+    rows = [x.split() for x in proc.stdout.splitlines() if x.startswith("P2 + Void (struct")]
+    assert len(rows) == 2 and float(rows[1][-2]) > 1.5
