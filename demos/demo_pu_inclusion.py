@@ -25,11 +25,8 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from cost_chart import report, run_ladders
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -143,62 +140,15 @@ def solve_ridge(n, keep=None):
 
 sizes = [8, 16, 32] if QUICK else [8, 16, 32, 64, 128]
 finest = {}
-methods = {
-    "P1 + ridge": lambda n: solve_ridge(n, finest),
-    "P1 uniform": lambda n: solve_fe(lambda: square(n), 1, "P1 uniform"),
-    "P2 uniform": lambda n: solve_fe(lambda: square(n), 2, "P2 uniform"),
-    "P1 refined at r = a": lambda n: solve_fe(lambda: refined_square(n), 1,
-                                              "P1 refined at r = a"),
-}
-ladders = {"P1 uniform": [2 * s for s in sizes]}  # P1 is cheap: one size finer
-results = {}
-for name, run in methods.items():
-    run(4)  # JIT warm-up, not timed
-    results[name] = [run(n) for n in ladders.get(name, sizes)]
-
-# --- table, rates and who wins per second -------------------------------------------------------
-if comm.rank == 0:
-    print(f"circular inclusion, E_in/E_out = {E_IN / E_OUT:g}, {comm.size} rank(s)")
-    print(f"{'method':<22} {'dofs':>7} {'H1 error':>10} {'rate/h':>7} {'time [s]':>9}")
-    for name, rows in results.items():
-        for i, r in enumerate(rows):
-            p = rows[i - 1]
-            slope = -2 * np.log(r["H1"] / p["H1"]) / np.log(r["dofs"] / p["dofs"]) if i else 0
-            rate = f"{slope:.2f}" if i else ""
-            print(f"{name:<22} {r['dofs']:>7d} {r['H1']:>10.3e} {rate:>7} {r['time']:>9.2f}")
-
-    # the time each method needs for a given error: log-log interpolation between its runs,
-    # or extrapolation from its last two runs (marked *) below its finest error
-    def time_at(rows, target):
-        e = np.log([r["H1"] for r in rows])
-        t = np.log([r["time"] for r in rows])
-        if np.log(target) >= e.min() - 1e-12:
-            order = np.argsort(e)
-            return float(np.exp(np.interp(np.log(target), e[order], t[order]))), False
-        slope = (t[-1] - t[-2]) / (e[-1] - e[-2])
-        return float(np.exp(t[-1] + slope * (np.log(target) - e[-1]))), True
-
-    for target in sorted((rows[-1]["H1"] for rows in results.values()), reverse=True):
-        need = {k: time_at(rows, target) for k, rows in results.items()}
-        best = min(need, key=lambda k: need[k][0])
-        print(f"time to reach the H1 error {target:.2e} (* extrapolated): " + ", ".join(
-            f"{k} {v:.2f} s{'*' if ex else ''}" for k, (v, ex) in need.items()))
-        print(f"  winner per second: {best}, " + ", ".join(
-            f"{need[k][0] / need[best][0]:.1f}x faster than {k}" for k in need if k != best))
-
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
-    for name, rows in results.items():
-        for ax, key in zip(axes, ("dofs", "time")):
-            ax.loglog([r[key] for r in rows], [r["H1"] for r in rows], "o-", label=name)
-    axes[0].set(xlabel="dofs", ylabel="H1 error", title="error against dofs")
-    axes[1].set(xlabel="wall time [s] (mesh, space, assembly, solve)", ylabel="H1 error",
-                title="error against wall time")
-    axes[0].legend()
-    for ax in axes:
-        ax.grid(True, which="both", alpha=0.3)
-    fig.savefig(OUT / "pu_inclusion.png", dpi=130)
-    plt.close(fig)
-    print(f"wrote {OUT}/pu_inclusion.png")
+results = run_ladders({
+    "P1 + ridge": (sizes, lambda n: solve_ridge(n, finest)),
+    "P1 uniform": ([2 * s for s in sizes],  # P1 is cheap: one size finer
+                   lambda n: solve_fe(lambda: square(n), 1, "P1 uniform")),
+    "P2 uniform": (sizes, lambda n: solve_fe(lambda: square(n), 2, "P2 uniform")),
+    "P1 refined at r = a": (sizes, lambda n: solve_fe(lambda: refined_square(n), 1,
+                                                      "P1 refined at r = a")),
+})
+report(results, f"circular inclusion, E_in/E_out = {E_IN / E_OUT:g}", OUT / "pu_inclusion.png")
 
 # --- output: VTX of the enriched displacement on the finest mesh (collective) --------------------
 u_out = finest["uh"].to_dolfinx()
