@@ -360,3 +360,24 @@ def test_problems_release_their_communicators():
     gc.collect()
     lost = before - _free_context_ids()
     assert MPI.COMM_WORLD.allreduce(lost, op=MPI.MAX) <= 0, f"{lost} communicators leaked"
+
+
+def test_an_error_on_one_rank_is_raised_on_every_rank(monkeypatch):
+    # a failure of the local element loop on one rank only (here rank 0's tabulation; in
+    # practice a singular RK moment matrix at its points) must not leave the other ranks
+    # waiting in the matrix assembly that follows: every rank raises (collective.py)
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[-1, -1], [1, 1]], [6, 6])
+    V, a, L = _elasticity(msh)
+    crack = dmf.Crack([TIP - 2.0 * DIR, TIP])
+    bc = _boundary_bc(msh, V, lambda x: np.zeros((2, x.shape[1])))
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.3)])
+    problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="one_rank_",
+                                petsc_options=DIRECT)
+    if MPI.COMM_WORLD.rank == 0:
+        def fail(cells, X):
+            raise ValueError("a failure on rank 0 only")
+
+        monkeypatch.setattr(W, "tabulate", fail)
+    expected = "rank 0 only" if MPI.COMM_WORLD.rank == 0 else "failed on another MPI rank"
+    with pytest.raises((ValueError, RuntimeError), match=expected):
+        problem.solve()

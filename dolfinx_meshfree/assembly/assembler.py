@@ -33,6 +33,7 @@ import basix
 import ufl
 from dolfinx import fem
 
+from ..collective import raised_together
 from ..quadrature.rules import boundary_facet_rule
 from ..space.enriched_space import EnrichedSpace
 from . import cells as _cells
@@ -228,11 +229,12 @@ class EnrichedAssembler:
             A = self.create_matrix()
         if b is None:
             b = self.layout.create_vector()
-        self._fe_matrix_begin(A)
         loc = np.zeros(len(self.layout.local_to_global))
-        for blk in self._element_blocks(matrix=True, vector=True):
-            self._insert(A, blk)
-            self._accumulate(loc, blk)
+        with self._local_phase("assembling the enriched system"):
+            self._fe_matrix_begin(A)
+            for blk in self._element_blocks(matrix=True, vector=True):
+                self._insert(A, blk)
+                self._accumulate(loc, blk)
         self._fe_matrix_end(A)
         self._finish_vector(b, loc)
         return A, b
@@ -241,9 +243,10 @@ class EnrichedAssembler:
         """Assemble the enriched matrix (FE block by dolfinx, enrichment blocks here)."""
         if A is None:
             A = self.create_matrix()
-        self._fe_matrix_begin(A)
-        for blk in self._element_blocks(matrix=True, vector=False):
-            self._insert(A, blk)
+        with self._local_phase("assembling the enriched matrix"):
+            self._fe_matrix_begin(A)
+            for blk in self._element_blocks(matrix=True, vector=False):
+                self._insert(A, blk)
         self._fe_matrix_end(A)
         return A
 
@@ -256,10 +259,20 @@ class EnrichedAssembler:
         if b is None:
             b = self.layout.create_vector()
         loc = np.zeros(len(self.layout.local_to_global))
-        for blk in self._element_blocks(matrix=True, vector=True):
-            self._accumulate(loc, blk)
+        with self._local_phase("assembling the enriched vector"):
+            for blk in self._element_blocks(matrix=True, vector=True):
+                self._accumulate(loc, blk)
         self._finish_vector(b, loc)
         return b
+
+    def _local_phase(self, what: str):
+        """The element loop, its errors raised on every rank (:mod:`..collective`).
+
+        The lazily collective VCI corrections are computed before it.
+        """
+        if self.W.vci:
+            self._vci_xi()
+        return raised_together(self.V.mesh.comm, what)
 
     def _fe_matrix_begin(self, A: PETSc.Mat) -> None:
         self._isfe = _petsc.fe_matrix_begin(A, self.layout, self.a, self.bcs)
