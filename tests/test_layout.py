@@ -24,6 +24,7 @@ FLOORS = {
     "assembly": 5,
     "boundary": 6,
     "arrays": 0,
+    "collective": 0,
     "function": 7,
     "solve_checks": 7,
     "problem": 8,
