@@ -37,6 +37,15 @@ def _import_demo(name, tmp_path, monkeypatch):
     return importlib.import_module(name)
 
 
+def _quick(tmp_path, demo, timeout=120):
+    """Run demos/<demo> with DMF_DEMO_QUICK=1 into tmp_path; the finished process."""
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
+    proc = subprocess.run([sys.executable, str(ROOT / "demos" / demo)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc
+
+
 def _table_row(stdout, label):
     """The numbers after ``label`` in a demo's table line (a trailing ° is dropped)."""
     for line in stdout.splitlines():
@@ -120,10 +129,7 @@ def test_growth_bouchard_quick(tmp_path):
     """Both cracks turn towards their holes from the first steps (Bouchard et al. 2003, fig. 14):
     the left crack (y = -2.15) rises towards the hole at (-7, 2), the right one (y = 2.15)
     descends towards the hole at (7, -2)."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_growth_bouchard.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    _quick(tmp_path, "demo_growth_bouchard.py")
     out = tmp_path / "bouchard_max_hoop_stress"
     for name in ("paths.png", "sifs.png", "history.csv", "state.json", "path_crack0.csv"):
         assert (out / name).stat().st_size > 0
@@ -138,10 +144,7 @@ def test_growth_bouchard_quick(tmp_path):
 def test_growth_dcb_quick(tmp_path):
     """The offset DCB crack is unstable: every kink turns it further from the centre line
     (Belytschko & Black 1999; Sutula et al.), so |y| grows at every step."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_growth_dcb.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    _quick(tmp_path, "demo_growth_dcb.py")
     path = np.loadtxt(tmp_path / "growth_dcb" / "path_crack0.csv", delimiter=",", skiprows=1)
     y = path[1:, 2]  # from the initial tip on
     assert len(y) == 5 and np.all(np.diff(y) > 0) and y[-1] > 3 * 0.05
@@ -153,10 +156,7 @@ def test_reentrant_corner_quick(tmp_path):
     """demo_reentrant_corner.py: the graded RK cloud converges at rate ~1 in h where uniform
     P1 and P2 give the singularity's 2/3 (measured 1.03 against 0.67, 0.69, n = 8 -> 16); it
     writes the pictures, the field and the error-against-cost chart."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_reentrant_corner.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = _quick(tmp_path, "demo_reentrant_corner.py")
     for png in ("reentrant_corner.png", "reentrant_corner_cost.png"):
         assert (tmp_path / png).stat().st_size > 0
     assert (tmp_path / "reentrant_corner.bp").is_dir()
@@ -172,10 +172,7 @@ def test_reentrant_corner_quick(tmp_path):
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
 def test_pu_corner_quick(tmp_path):
     """demo_pu_corner.py: the corner PU converges at rate ~1 in h (uniform P1/P2: 2/3)."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_corner.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = _quick(tmp_path, "demo_pu_corner.py")
     assert (tmp_path / "pu_corner.png").stat().st_size > 0
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("P1 + corner")]
     assert len(rows) == 3 and all(float(r[-2]) > 0.95 for r in rows[1:])  # measured 1.08, 1.04
@@ -187,10 +184,7 @@ def test_pu_corner_quick(tmp_path):
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
 def test_pu_inclusion_quick(tmp_path):
     """demo_pu_inclusion.py: the ridge converges at rate ~1 in h (uniform P1/P2: ~1/2)."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_inclusion.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = _quick(tmp_path, "demo_pu_inclusion.py")
     assert (tmp_path / "pu_inclusion.png").stat().st_size > 0
     assert (tmp_path / "pu_inclusion.bp").is_dir()
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("P1 + ridge")]
@@ -207,10 +201,7 @@ def test_pu_waves_quick(tmp_path):
     the condition number grows by orders of magnitude (4.0e3, 8.1e4, 7.3e7, 8.5e10); with 8
     directions the 8 x 8 mesh (1 377 dofs) is 4 orders below uniform P2 on 20 x 20 (1 681
     dofs, 1.1e-1)."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_waves.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = _quick(tmp_path, "demo_pu_waves.py")
     assert (tmp_path / "pu_waves_k20.png").stat().st_size > 0
     assert (tmp_path / "pu_waves.bp").is_dir()
     lines = proc.stdout.splitlines()
@@ -229,10 +220,7 @@ def test_pu_hole_quick(tmp_path):
     """demo_pu_hole.py: a hole given only by a level set (dmf.Void) on a structured mesh; with
     P2, sigma_xx at the hole top is within 2 % of Kirsch's 3 at n = 25 (measured 2.9617; the
     full run's n = 97: 2.9994) and its error falls at rate ~2 per h (measured 2.11)."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / "demo_pu_hole.py")],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = _quick(tmp_path, "demo_pu_hole.py")
     assert (tmp_path / "pu_hole.png").stat().st_size > 0 and (tmp_path / "pu_hole.bp").is_dir()
     line = next(x for x in proc.stdout.splitlines() if x.startswith("P2 + Void, n = 25"))
     sxx = float(line.split("= ")[2].split()[0])
