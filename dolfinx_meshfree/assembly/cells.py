@@ -29,7 +29,6 @@ __all__ = [
     "contract",
     "facet_group",
     "facet_points",
-    "is_symmetric",
     "operator_at",
     "scalar_tables",
     "xi_tables",
@@ -90,12 +89,6 @@ def blocked_matrix(bs: int, S_test, D, S_trial):
             Dab = Da[:, :, :, rows[b]]
             K[:, a::bs, b::bs] = contract(S_test, np.matmul(Dab, S_trial))
     return K
-
-
-def is_symmetric(D) -> bool:
-    """Whether the pointwise operator D (nc, nq, nξ, nξ) is symmetric (to round-off)."""
-    scale = float(np.abs(D).max(initial=0.0))
-    return bool(np.all(np.abs(D - D.swapaxes(2, 3)) <= 1e-13 * scale))
 
 
 def blocked_vector(bs: int, S_test, lv):
@@ -236,21 +229,30 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 rep = replaced[cc]
                 if kind == "a":  # st: the enrichment test functions (VCI-corrected)
                     D = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None, None]
-                    if rep.any():
-                        blk["FF"] = asm._blocked_matrix(sf, D, sf) * rep[:, None, None]
-                        blk["replace"] = True
-                    blk["FE"] = asm._blocked_matrix(sf, D, se)
-                    if st is se and is_symmetric(D):  # a(u, v) = a(v, u): EF = FEᵀ
-                        blk["EF"] = blk["FE"].transpose(0, 2, 1)
-                    else:
-                        blk["EF"] = asm._blocked_matrix(st, D, sf)
-                    blk["EE"] = asm._blocked_matrix(st, D, se)
+                    _matrix_blocks(asm, blk, sf, se, st, D, rep)
                 else:
                     lv = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None]
                     blk["bE"] = asm._blocked_vector(st, lv)
                     if rep.any():
                         blk["bF"] = asm._blocked_vector(sf, lv) * rep[:, None]
                 yield blk
+
+
+def _matrix_blocks(asm: EnrichedAssembler, blk: dict, sf, se, st, D, rep) -> None:
+    """FE-enrichment, enrichment-FE, enrichment-enrichment (and replaced FE-FE) blocks.
+
+    One contraction of the joint tables [FE | enrichment]: the D-weighted trial table is formed
+    once for all blocks and the batched matmuls are larger (measured 1.6x faster for vector
+    P1 + quadratic RK than contracting the blocks one by one).
+    """
+    trial = np.concatenate([sf, se], axis=3)
+    test = trial if st is se else np.concatenate([sf, st], axis=3)
+    K = asm._blocked_matrix(test, D, trial)
+    nf = sf.shape[-1] * asm.W.bs
+    if rep.any():
+        blk["FF"] = K[:, :nf, :nf] * rep[:, None, None]
+        blk["replace"] = True
+    blk["FE"], blk["EF"], blk["EE"] = K[:, :nf, nf:], K[:, nf:, :nf], K[:, nf:, nf:]
 
 
 def facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf):
