@@ -42,7 +42,7 @@ def scalar_tables(V, W, cells, X):
     N = np.broadcast_to(N, dN.shape[:3])
     t = W.tabulate(cells, X)
     SF = np.concatenate([N[:, :, None, :], np.swapaxes(dN, 2, 3)], axis=2)
-    SE = np.concatenate([t.psi[:, :, None, :], np.swapaxes(t.dpsi, 2, 3)], axis=2)
+    SE = t.stacked()
     return SF, SE, t.dofs
 
 

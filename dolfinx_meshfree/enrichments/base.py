@@ -35,11 +35,31 @@ class EnrichmentTable:
         dofs: (nc, k) local enrichment indices (owned then ghost), -1 where padded.
         psi: (nc, nq, k) values.
         dpsi: (nc, nq, k, gdim) physical gradients.
+        stack: None, or the array ``[psi; dpsi]`` (nc, nq, 1+gdim, k) of which ``psi`` and
+            ``dpsi`` are views (see :meth:`stacked`).
     """
 
     dofs: npt.NDArray[np.int32]
     psi: npt.NDArray[np.float64]
     dpsi: npt.NDArray[np.float64]
+    stack: npt.NDArray[np.float64] | None = None
+
+    @classmethod
+    def from_stack(
+        cls, dofs: npt.NDArray[np.int32], stack: npt.NDArray[np.float64]
+    ) -> EnrichmentTable:
+        """The table whose ``psi`` and ``dpsi`` are views of ``stack`` (nc, nq, 1+gdim, k)."""
+        return cls(dofs, stack[:, :, 0], stack[:, :, 1:].swapaxes(2, 3), stack)
+
+    def stacked(self) -> npt.NDArray[np.float64]:
+        """Values and gradients as one array ``[ψ; ∇ψ]`` (nc, nq, 1+gdim, k).
+
+        No copy when ``psi`` and ``dpsi`` are views of ``stack`` (``stack[:, :, 0]`` and
+        ``stack[:, :, 1:].swapaxes(2, 3)``, as the RK enrichment tabulates them).
+        """
+        if self.stack is not None:
+            return self.stack
+        return np.concatenate([self.psi[:, :, None, :], np.swapaxes(self.dpsi, 2, 3)], axis=2)
 
 
 class Enrichment:

@@ -40,8 +40,8 @@ def hierarchical_values(
     cand: npt.NDArray[np.int64],
     dof_x: npt.NDArray[np.float64],
     node_mask: npt.NDArray[np.float64] | None,
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    r"""Values (nc, nq, k) and gradients (nc, nq, k, gdim) of :math:`\bar\Phi_I` (seed eq. 77).
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    r"""Values (nc, nq, k), gradients (nc, nq, k, gdim) of :math:`\bar\Phi_I` (seed eq. 77).
 
     .. math::
         \bar\Phi_I(x) = \Phi_I(x) - \sum_{J\in B} N_J(x)\,\Phi_I(x_J),
@@ -56,20 +56,30 @@ def hierarchical_values(
         cand: Candidate particles (nc, k) of each cell, -1 padded.
         dof_x: Coordinates of the FE dofs of ``V``.
         node_mask: The nodes B, from :func:`fe_node_mask`.
+
+    Returns:
+        ``psi``, ``dpsi`` and ``stack``: values and gradients are views of one array
+        ``stack = [psi; grad psi]`` (nc, nq, 1+gdim, k) (see
+        :meth:`~.base.EnrichmentTable.stacked`).
     """
     msh = V.mesh
     x = cell_geometry(msh, cells, X)[0]
     xn = dof_x[V.dofmap.list[cells]]
-    nq = x.shape[1]
+    nc, nq = x.shape[:2]
     # one evaluation at the quadrature points and the FE nodes (shared per-cell set-up)
     val = rk.evaluate(np.concatenate([x, xn], axis=1), cand, derivatives=1)
     phin = val.phi[:, nq:]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
     if node_mask is not None:  # eq. 77 over the nodes B only
         phin = phin * node_mask[V.dofmap.list[cells]][:, :, None]
     N, dN = tabulate_basis(V, cells, X)
-    psi = val.phi[:, :nq] - np.matmul(N, phin)
-    dpsi = val.dphi[:, :nq] - np.einsum("cqjd,cjk->cqkd", dN, phin, optimize=True)
-    return psi, dpsi
+    k, gdim, nn = phin.shape[2], dN.shape[3], dN.shape[2]
+    # [psi; grad psi] in one (nc, nq, 1+gdim, k) array, the layout the assembler contracts
+    stack = np.empty((nc, nq, 1 + gdim, k))
+    np.subtract(val.phi[:, :nq], np.matmul(N, phin), out=stack[:, :, 0])
+    dNt = np.ascontiguousarray(dN.swapaxes(2, 3)).reshape(nc, nq * gdim, nn)
+    dI = np.matmul(dNt, phin).reshape(nc, nq, gdim, k)  # grad of the interpolant
+    np.subtract(val.dphi[:, :nq].swapaxes(2, 3), dI, out=stack[:, :, 1:])
+    return stack[:, :, 0], stack[:, :, 1:].swapaxes(2, 3), stack
 
 
 def reproduction_coefficients(

@@ -226,11 +226,11 @@ class RKEnrichment(Enrichment):
             raise ValueError("tabulate() called on cells where the RK enrichment is not active.")
         dofs = self._cand_dofs[rows]
         cand = self._cand_halo[rows].astype(np.int64)
-        psi, dpsi = hierarchical_values(
+        psi, dpsi, stack = hierarchical_values(
             self._rk, self.V, cells, X, cand, self._dof_x, self._node_mask
         )
-        apply_ramp(self._V1, self._r, self._full, cells, X, psi, dpsi)
-        return EnrichmentTable(dofs, psi, dpsi)
+        apply_ramp(self._V1, self._r, self._full, cells, X, psi, dpsi)  # in place: views
+        return EnrichmentTable(dofs, psi, dpsi, stack)
 
     def dof_coordinates(self) -> npt.NDArray[np.float64]:
         """Particle coordinates of the local functions (owned then ghost)."""

@@ -146,34 +146,30 @@ class EnrichedSpace:
         """
         cells = np.asarray(cells, dtype=np.int32)
         nc = len(cells)
+        nq, gdim = X.shape[-2], self.mesh.geometry.dim
         tables = []
         for e, lmap in zip(self.enrichments, self._enr_maps):
             act = np.isin(cells, e.cells)
             if not act.any():
                 continue
             t = e.tabulate(cells[act], X if X.ndim == 2 else X[act])
-            k = t.dofs.shape[1]
-            nq = t.psi.shape[1]
-            gdim = t.dpsi.shape[-1]
-            dofs = -np.ones((nc, k), dtype=np.int32)
-            psi = np.zeros((nc, nq, k))
-            dpsi = np.zeros((nc, nq, k, gdim))
-            dofs[act] = np.where(t.dofs >= 0, lmap[np.maximum(t.dofs, 0)], -1)
-            psi[act] = t.psi
-            dpsi[act] = t.dpsi
-            tables.append(EnrichmentTable(dofs, psi, dpsi))
+            dofs = np.where(t.dofs >= 0, lmap[np.maximum(t.dofs, 0)], -1).astype(np.int32)
+            if act.all():  # no padding: the enrichment's own arrays
+                tables.append(EnrichmentTable(dofs, t.psi, t.dpsi, t.stack))
+                continue
+            full = -np.ones((nc, dofs.shape[1]), dtype=np.int32)
+            stack = np.zeros((nc, nq, 1 + gdim, dofs.shape[1]))
+            full[act] = dofs
+            stack[act] = t.stacked()
+            tables.append(EnrichmentTable.from_stack(full, stack))
         if len(tables) == 1:
             return tables[0]
         if not tables:
-            gdim = self.mesh.geometry.dim
-            nq = X.shape[-2]
-            return EnrichmentTable(
-                -np.ones((nc, 0), np.int32), np.zeros((nc, nq, 0)), np.zeros((nc, nq, 0, gdim))
-            )
-        return EnrichmentTable(
+            return EnrichmentTable.from_stack(
+                -np.ones((nc, 0), np.int32), np.zeros((nc, nq, 1 + gdim, 0)))
+        return EnrichmentTable.from_stack(
             np.concatenate([t.dofs for t in tables], axis=1),
-            np.concatenate([t.psi for t in tables], axis=2),
-            np.concatenate([t.dpsi for t in tables], axis=2),
+            np.concatenate([t.stacked() for t in tables], axis=3),
         )
 
     def quadrature_batches(
