@@ -107,9 +107,11 @@ def _contract_nodes(tab: npt.NDArray, xc: npt.NDArray, per_cell: bool) -> npt.ND
 
 def _grad_ref_to_phys(K: npt.NDArray, dtab: npt.NDArray, per_cell: bool) -> npt.NDArray:
     """``dN[c,q,k,d] = sum_j K[c,q,j,d] dtab[j,(c,)q,k]``."""
-    if per_cell:
-        return np.einsum("cqjd,jcqk->cqkd", K, dtab)
-    return np.einsum("cqjd,jqk->cqkd", K, dtab)
+    tab = dtab if per_cell else dtab[:, None]  # (tdim, c or 1, q, k)
+    out = tab[0][..., None] * K[:, :, None, 0, :]  # a sum of tdim products: no einsum loops
+    for j in range(1, K.shape[2]):
+        out += tab[j][..., None] * K[:, :, None, j, :]
+    return out
 
 
 def _tabulate_points(
