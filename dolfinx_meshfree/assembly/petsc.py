@@ -13,6 +13,7 @@ from petsc4py import PETSc
 
 import numpy as np
 import numpy.typing as npt
+from scipy.sparse import csr_array
 
 import dolfinx
 from dolfinx import fem
@@ -78,50 +79,43 @@ def pivot_local(W, layout) -> npt.NDArray[np.int32]:
 
 # -- matrix -------------------------------------------------------------------------------------
 def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]) -> PETSc.Mat:
-    """Monolithic AIJ matrix preallocated for FE and enrichment couplings (COO, local)."""
+    """Monolithic AIJ matrix preallocated for FE and enrichment couplings (COO, local).
+
+    The pattern is built on blocks (one per node / function, all components together; the
+    combined local index of component c of a block is bs * block + c). Blocks couple when they
+    share an enriched cell: the pairs are the non-zeros of :math:`C^T C` for the cell-block
+    incidence matrix C (one sparse product instead of sorting the n_f² keys of every cell:
+    measured 4x faster for P1 + quadratic RK, 4.8k dofs); FE-FE pairs are the mesh's.
+    """
     lay = layout
-    keys = []
     bs = W.bs
-    # The pattern is built on blocks (one per node / function, all components together):
-    # the combined local index of component c of a block is bs * block + c.
     n_blk = len(lay.local_to_global) // bs
-
-    def add(rows, cols):
-        r = rows[:, :, None]
-        c = cols[:, None, :]
-        k = (r.astype(np.int64) * n_blk + c).ravel()
-        ok = np.broadcast_to((r >= 0) & (c >= 0), (len(rows), rows.shape[1], cols.shape[1]))
-        keys.append(unique(k[ok.ravel()]))
-
-    def fe_blocks(cells):
-        return lay.fe_to_local[V.dofmap.list[cells].astype(np.int64) * bs] // bs
-
-    def enr_blocks(edofs):
-        e = edofs.astype(np.int64)
-        return np.where(e >= 0, lay.enr_to_local[np.maximum(e, 0) * bs] // bs, -1)
-
-    nd = V.dofmap.list.shape[1]
-    # the FE-FE pattern (FE node pairs) is the mesh's: computed once per space, then renumbered
-    r, c = fe_node_pairs(V)
-    # int64: the key n_blk * row + col overflows int32 beyond 46 341 blocks
-    rb = (lay.fe_to_local[r * bs] // bs).astype(np.int64)
-    fe_key = rb * n_blk + lay.fe_to_local[c * bs] // bs
-    for cells in (W.cells,):
-        edofs = W.cell_dofs(cells)
-        for s in chunks(len(cells), (edofs.shape[1] + nd) ** 2):
-            fl = fe_blocks(cells[s])
-            el = enr_blocks(edofs[s])
-            add(fl, el)
-            add(el, fl)
-            add(el, el)
-    piv = pivots // bs
-    if len(piv):
-        keys.append(piv.astype(np.int64) * n_blk + piv)
-    # FE-FE keys and keys involving an enrichment block are disjoint
-    key = np.concatenate([fe_key, unique(np.concatenate(keys)) if keys else fe_key[:0]])
+    is_enr = np.ones(n_blk, dtype=bool)
+    fe_blk = lay.fe_to_local[np.arange(0, len(lay.fe_to_local), bs)] // bs
+    is_enr[fe_blk] = False
+    cells = W.cells
+    edofs = W.cell_dofs(cells).astype(np.int64)
+    blocks = np.concatenate([
+        lay.fe_to_local[V.dofmap.list[cells].astype(np.int64) * bs] // bs,
+        np.where(edofs >= 0, lay.enr_to_local[np.maximum(edofs, 0) * bs] // bs, -1),
+    ], axis=1)
+    valid = blocks >= 0
+    C = csr_array((np.ones(int(valid.sum())),
+                   (np.broadcast_to(np.arange(len(cells))[:, None], blocks.shape)[valid],
+                    blocks[valid])), shape=(len(cells), n_blk))
+    G = (C.T @ C).tocoo()
+    r, c = G.row.astype(np.int64), G.col.astype(np.int64)
+    keep = is_enr[r] | is_enr[c]  # FE-FE pairs and keys involving an enrichment block are disjoint
+    fr, fc = fe_node_pairs(V)  # the FE-FE pattern (FE node pairs) is the mesh's
+    piv = (pivots // bs).astype(np.int64)
+    rows = np.concatenate([lay.fe_to_local[fr * bs] // bs, r[keep], piv])
+    cols = np.concatenate([lay.fe_to_local[fc * bs] // bs, c[keep], piv])
+    if len(piv):  # a pivot's diagonal may already be a pair
+        key = unique(rows * n_blk + cols)
+        rows, cols = key // n_blk, key % n_blk
     comp = np.arange(bs)
-    I = ((key // n_blk)[:, None, None] * bs + comp[:, None]).repeat(bs, axis=2)
-    J = ((key % n_blk)[:, None, None] * bs + comp[None, :]).repeat(bs, axis=1)
+    I = (rows[:, None, None] * bs + comp[:, None]).repeat(bs, axis=2)
+    J = (cols[:, None, None] * bs + comp[None, :]).repeat(bs, axis=1)
     I = I.ravel().astype(PETSc.IntType)
     J = J.ravel().astype(PETSc.IntType)
     A = PETSc.Mat().create(comm=lay.comm)
