@@ -206,6 +206,9 @@ def error_norms(
 ) -> dict[str, float]:
     r"""L2 and H1-seminorm errors, integrated with the enriched quadrature on enriched cells.
 
+    The cells of a :class:`~dolfinx_meshfree.Void` are not part of the body: cells entirely in
+    it are skipped, cut cells are integrated over their material part (their default rule).
+
     Args:
         uh: The enriched function.
         u_exact: x (gdim, n) -> (n,) scalar values or (bs, n).
@@ -225,6 +228,7 @@ def error_norms(
     fe_rule = gauss(msh.topology.cell_name(), degree if degree is not None else 2 * p + 4)
     mask = np.zeros(ncells, dtype=bool)
     mask[W.cells] = True
+    mask[getattr(W, "void_cells", np.zeros(0, np.int32))] = True  # not the body: no error there
     sums = np.zeros(4)
     fe_cells = np.flatnonzero(~mask).astype(np.int32)
     batches = [(fe_cells, fe_rule.points, fe_rule.weights)]

@@ -229,8 +229,9 @@ def test_bad_input_gives_clear_errors():
 
 
 def test_recovery_is_the_same_on_every_partition():
-    # the Γ_D edges are all-gathered: neighbours on another rank count like local ones, so the
-    # recovered data of a distributed mesh equal those of the whole mesh on one rank
+    # each rank receives the other ranks' Γ_D edges near it (never all of them): neighbours on
+    # another rank count like local ones, so on the points of its own edges (where a rank
+    # evaluates the data) a distributed mesh gives the recovered data of the whole mesh
     def recovered(comm):
         msh = mesh.create_unit_square(comm, 7, 5)
         msh.topology.create_connectivity(1, 2)
@@ -240,10 +241,15 @@ def test_recovery_is_the_same_on_every_partition():
         dofs = fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(msh.topology))
         return EdgeRecovery(V, fem.dirichletbc(g, dofs))
 
+    whole, split = recovered(MPI.COMM_SELF), recovered(MPI.COMM_WORLD)
+    t = np.random.default_rng(1).random(5)
+    own = split._pts[: split.num_owned_edges]  # (m, 2, 2)
+    x = (own[:, None, 0] + t[None, :, None] * (own[:, None, 1] - own[:, None, 0])).reshape(-1, 2)
+    assert MPI.COMM_WORLD.allreduce(len(own)) == 2 * (7 + 5)  # every edge on some rank
+    assert np.allclose(split.evaluate(x), whole.evaluate(x), rtol=1e-13, atol=1e-14)
+    assert split.linear_fraction == whole.linear_fraction == 0.0
     s = np.random.default_rng(1).random(50)
     x = np.concatenate([np.c_[s, 0 * s], np.c_[1 + 0 * s, s], np.c_[s, 1 + 0 * s]])
-    whole, split = recovered(MPI.COMM_SELF), recovered(MPI.COMM_WORLD)
-    assert np.allclose(split.evaluate(x), whole.evaluate(x), rtol=1e-13, atol=1e-14)
     err = np.abs(whole.evaluate(x)[:, 0] - u_exact(x.T)).max()
     whole._nbr[:] = -1  # no neighbours: the P1 interpolant
     err1 = np.abs(whole.evaluate(x)[:, 0] - u_exact(x.T)).max()

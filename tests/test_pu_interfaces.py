@@ -312,6 +312,12 @@ def test_void_nodes_are_fixed_and_the_hole_is_traction_free():
     assert np.abs(u[mat] - g.x.array.reshape(-1, 2)[mat]).max() < 1e-12
     assert np.all(u[fixed] == 0.0)
     assert MPI.COMM_WORLD.allreduce(len(fixed)) > 0
+    # error norms over the body only: exact there; the norm of 1 is the material area
+    # int_0^1 (0.6137 + 0.2 x) dx = 0.7137 per component (void cells counted before: 1e-1)
+    e = dmf.error_norms(uh, exact, lambda x: np.broadcast_to(eps[:, :, None], (2, 2, x.shape[1])))
+    assert e["L2"] < 1e-12 and e["H1_semi"] < 1e-12
+    one = dmf.error_norms(uh, lambda x: np.ones((2, x.shape[1])))
+    assert abs(one["L2_exact"] ** 2 - 2 * 0.7137) < 1e-12
 
 
 def test_void_two_ranks_equal_serial():

@@ -9,12 +9,14 @@ neighbours (a cubic inside a side, a quadratic on the edges next to a corner; ne
 corner) is :math:`O(h^3)`–:math:`O(h^4)` accurate, and the optimal rates return
 (``tests/test_dirichlet_defaults.py``).
 
-2D only (edges of a polygonal boundary). MPI: the Γ_D edges of the bc (two end points and
-values each, O(n) data in 2D) are all-gathered once, so a neighbour on another rank is found
-like a local one.
+2D only (edges of a polygonal boundary). MPI: each rank receives the Γ_D edges of the other
+ranks near its own cells (never all of them), so a neighbour on another rank is found like a
+local one.
 """
 
 from __future__ import annotations
+
+from mpi4py import MPI
 
 import numpy as np
 import numpy.typing as npt
@@ -22,6 +24,8 @@ from scipy.spatial import cKDTree
 
 import dolfinx
 from dolfinx import fem
+
+from ..rk.exchange import allgather_boxes, exchange, in_boxes, local_box, owned_cells
 
 __all__ = ["EdgeRecovery", "dirichlet_edges"]
 
@@ -31,7 +35,7 @@ _COLLINEAR = 1e-8  # |sin| of the angle between an edge and its neighbour
 def dirichlet_edges(
     V: fem.FunctionSpace, bc: fem.DirichletBC
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64], list[int]]:
-    """The owned exterior edges of a 2D P1 space whose two nodes the bc constrains.
+    """The owned exterior edges of a 2D P1 space whose two nodes the bc constrains (collective).
 
     Returns:
         ``(vertices, points, values, comps)``: global node indices (m, 2), end points (m, 2, 3),
@@ -42,7 +46,10 @@ def dirichlet_edges(
     im = V.dofmap.index_map
     nloc = im.size_local + im.num_ghosts
     dofs = bc.dof_indices()[0]
-    comps = sorted({int(c) for c in np.unique(dofs % bs)})
+    here = np.zeros(bs, dtype=np.int8)
+    here[np.unique(dofs % bs)] = 1
+    msh.comm.Allreduce(MPI.IN_PLACE, here, op=MPI.MAX)  # the same components on every rank
+    comps = [int(c) for c in np.flatnonzero(here)]
     g = np.zeros(nloc * bs)
     bc.set(g)
     marked = np.zeros(nloc, dtype=bool)
@@ -70,6 +77,31 @@ def dirichlet_edges(
     return gid, pts, vals, comps
 
 
+
+def _with_neighbour_edges(
+    msh: dolfinx.mesh.Mesh, gid: npt.NDArray[np.int64], pts: npt.NDArray[np.float64],
+    vals: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The owned Γ_D edges followed by the other ranks' Γ_D edges near this rank (collective).
+
+    A collinear neighbour of an owned edge shares a vertex with it, so its midpoint lies within
+    half its length of this rank's box of owned cells: every owned edge goes to the ranks whose
+    box, padded by the longest Γ_D edge, contains its midpoint (the boxes are all-gathered,
+    2 gdim floats per rank; the edges travel by ``Alltoallv`` to those ranks only).
+    """
+    comm = msh.comm
+    if comm.size == 1:
+        return gid, pts, vals
+    gdim = msh.geometry.dim
+    length = np.linalg.norm(pts[:, 1] - pts[:, 0], axis=1)
+    pad = comm.allreduce(float(length.max(initial=0.0)), op=MPI.MAX)
+    boxes = allgather_boxes(comm, local_box(msh, owned_cells(msh)))
+    near = in_boxes(pts.mean(axis=1)[:, :gdim], boxes, pad)
+    near[:, comm.rank] = False
+    dest, edge = np.nonzero(near.T)  # sorted by rank
+    (rg, rp, rv), _ = exchange(comm, dest, [gid[edge], pts[edge], vals[edge]])
+    return np.concatenate([gid, rg]), np.concatenate([pts, rp]), np.concatenate([vals, rv])
+
 class EdgeRecovery:
     r"""Boundary data from the P1 nodal values of a bc: Lagrange polynomials along straight sides.
 
@@ -85,6 +117,9 @@ class EdgeRecovery:
 
     Attributes:
         linear_fraction: Fraction of the Γ_D edges with no collinear neighbour (data stay P1).
+        num_owned_edges: The Γ_D edges of this rank (the first of the edges it holds; the
+            others are the other ranks' edges near it). Points on the owned edges are the ones
+            this rank evaluates.
     """
 
     def __init__(self, V: fem.FunctionSpace, bc: fem.DirichletBC, nodes: int = 4):
@@ -92,16 +127,18 @@ class EdgeRecovery:
             raise ValueError(f"nodes must be 3 or 4, got {nodes}")
         comm = V.mesh.comm
         gid, pts, vals, comps = dirichlet_edges(V, bc)
-        gid = np.concatenate(comm.allgather(gid)).reshape(-1, 2)
-        pts = np.concatenate(comm.allgather(pts)).reshape(-1, 2, 3)[:, :, :2]
-        vals = np.concatenate(comm.allgather(vals)).reshape(len(gid), 2, len(comps))
+        n_own = len(gid)
+        gid, pts, vals = _with_neighbour_edges(V.mesh, gid, pts, vals)
+        self.num_owned_edges = n_own
+        pts = pts[:, :, :2]
         self.bs = V.dofmap.index_map_bs
         self.comps = comps
         self.nodes = nodes
         self._pts, self._vals = pts, vals
         self._nbr = self._neighbours(gid, pts)  # (m, 2) neighbour edge at end 0/1, -1 if none
-        m = max(len(gid), 1)
-        self.linear_fraction = float((self._nbr < 0).all(axis=1).sum() / m) if len(gid) else 0.0
+        counts = np.array([(self._nbr[:n_own] < 0).all(axis=1).sum(), n_own], dtype=np.int64)
+        comm.Allreduce(MPI.IN_PLACE, counts, op=MPI.SUM)
+        self.linear_fraction = float(counts[0] / counts[1]) if counts[1] else 0.0
         mid = pts.mean(axis=1)
         self._tree = cKDTree(mid) if len(gid) else None
 
