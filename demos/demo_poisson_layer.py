@@ -29,7 +29,8 @@ What to look at: the table compares P1 on the coarse mesh, the same mesh with lo
 enrichment, P1 on a uniformly refined mesh with about the same number of dofs, and a much
 finer P1 mesh, which shows how many dofs plain P1 needs to match the enriched H1 error.
 ``poisson_layer_cost.png`` and the second table chart the H1 error against dofs and wall time
-for P1 + RK, uniform P1 and P2, and P1 refined toward the layer with ``dolfinx.mesh.refine``,
+for P1 + RK (particles at a third and at half the mesh size), uniform P1 and P2, and P1
+refined toward the layer with ``dolfinx.mesh.refine``,
 in one run, with the winner per second at each method's finest error. The other
 PNG files show the solution, the particles over the mesh (cells where the enrichment is fully
 active or blended) and the pointwise error of P1 and P1 + RK on the coarse mesh.
@@ -138,12 +139,14 @@ def in_band(x):
     return np.abs(radius(x) - R0) < BAND
 
 
-def solve_enriched(n):
-    """P1 on the n x n mesh + order-2 RK particles in the band: the table row and the objects."""
+def solve_enriched(n, per_cell=3):
+    """P1 on the n x n mesh + order-2 RK particles in the band: the table row and the objects.
+
+    The particle spacing is the mesh size over ``per_cell`` (3: a third of the mesh size).
+    """
     t0 = time.perf_counter()
     msh, V, a, L, bc, _ = poisson(n)
-    # particle spacing: a third of the mesh size
-    particles = dmf.sprinkle(msh, 1.0 / (3 * n), where=in_band, jitter=0.2, seed=1)
+    particles = dmf.sprinkle(msh, 1.0 / (per_cell * n), where=in_band, jitter=0.2, seed=1)
     rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
     W = dmf.EnrichedSpace(V, [rk])
     problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_",
@@ -245,8 +248,11 @@ def main():
     # --- 4. error against wall time: P1 + RK against what a dolfinx user would do -----------------
     sizes = [8, 16] if QUICK else [8, 16, 32]
     fe = [16, 32, 64] if QUICK else [16, 32, 64, 128, 256]
+    # particles at half the mesh size on twice the mesh: fewer functions and quadrature
+    # sub-cells per cell for the same error (measured 3x faster per error than a third)
     results = run_ladders({
         "P1 + RK": (sizes, lambda n: solve_enriched(n)[0]),
+        "P1 + RK, particles h/2": ([2 * n for n in sizes], lambda n: solve_enriched(n, 2)[0]),
         "P1 uniform": (fe, lambda n: solve_p1(n, "P1")),
         "P2 uniform": (fe[:-1], lambda n: solve_p1(n, "P2", degree=2)),
         # three refinements of the cells near the layer (bands 0.2, 0.1, 0.05 around r0)
