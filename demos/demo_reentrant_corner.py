@@ -16,7 +16,8 @@ the FE nodes) and blended to zero at the outer edge of the cloud.
 
 What to look at: the table and ``reentrant_corner_cost.png``: H1 error against dofs and against
 wall time for P1 + graded RK (the cloud refined with the mesh: spacings scaled by 16/n), uniform
-P1 and P2, and P1 refined toward the corner with ``dolfinx.mesh.refine``, in one run, with the
+P1 and P2, P1 refined toward the corner with ``dolfinx.mesh.refine``, and that refined mesh with
+one RK particle per cell near the corner, in one run, with the
 winner per second at each method's finest error; ``reentrant_corner.png`` (the particles over the
 mesh of h = 1/16, the enriched solution, the pointwise error of P1 and P1 + RK near the corner);
 ``reentrant_corner.bp`` (VTX, the enriched solution interpolated into P3). The problem, meshes
@@ -41,6 +42,7 @@ from lshape import (
     grad_exact,
     l_shape,
     laplace,
+    refined_l_shape,
     u_exact,
 )
 from matplotlib.tri import Triangulation
@@ -84,8 +86,28 @@ def solve_graded_rk(n):
                 particles=particles, rk=rk, msh=msh)
 
 
+def solve_rk_on_refined(n):
+    """The other way round: P1 on the mesh refined toward the corner (the dolfinx baseline's)
+    plus one order-2 RK particle per cell where r < R_CLOUD (polynomial reproduction only:
+    no help with r^(2/3))."""
+    t0 = time.perf_counter()
+    msh = refined_l_shape(n, int(np.log2(n)) - 1)
+    V, a, L, bc = laplace(msh, 1)
+    near = lambda x: np.hypot(x[0], x[1]) < R_CLOUD  # noqa: E731
+    particles = dmf.sprinkle(msh, 1.0, where=near, pattern="cells", jitter=0.2, seed=4)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(particles, order=2, support=3.0)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="enr_refined_",
+                           petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
+    elapsed = time.perf_counter() - t0
+    err = dmf.error_norms(uh, u_exact, grad_exact)
+    return dict(label="P1 refined + RK", dofs=V.dofmap.index_map.size_global
+                + W.num_enrichment_dofs, H1=err["H1_semi"], time=elapsed)
+
+
 sizes = [8, 16] if QUICK else [8, 16, 32]
-results = run_ladders({"P1 + graded RK": (sizes, solve_graded_rk), **fe_baselines(sizes)})
+results = run_ladders({"P1 + graded RK": (sizes, solve_graded_rk),
+                       "P1 refined + RK": (sizes[:2], solve_rk_on_refined),
+                       **fe_baselines(sizes)})
 report(results, "L-shape, u = r^(2/3) sin(2 theta/3)", OUT / "reentrant_corner_cost.png")
 show = results["P1 + graded RK"][1]  # h = 1/16: the pictures
 uh, W, particles, rk, msh = show["uh"], show["W"], show["particles"], show["rk"], show["msh"]

@@ -168,6 +168,15 @@ def test_reentrant_corner_quick(tmp_path):
     assert len(rates("P1 + graded RK")) == 1 and rates("P1 + graded RK")[0] > 0.9
     assert all(abs(r - 2 / 3) < 0.05 for r in rates("P1 uniform") + rates("P2 uniform"))
 
+    def errors(label):
+        return [float(line[26:].split()[1]) for line in proc.stdout.splitlines()
+                if line[:26].strip() == label]
+
+    # README: one RK particle per cell on the corner-refined mesh gains only ~1.2x in H1 error
+    # (measured 5.74e-2 -> 4.78e-2, 2.60e-2 -> 2.15e-2): reproduction does not capture r^(2/3)
+    gain = np.array(errors("P1 refined to the corner")) / np.array(errors("P1 refined + RK"))
+    assert len(gain) == 2 and np.all((gain > 1.1) & (gain < 1.3))
+
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
 def test_pu_corner_quick(tmp_path):
