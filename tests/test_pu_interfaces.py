@@ -320,6 +320,73 @@ def test_void_nodes_are_fixed_and_the_hole_is_traction_free():
     assert abs(one["L2_exact"] ** 2 - 2 * 0.7137) < 1e-12
 
 
+def _sliver(degree, delta, gamma, comm=MPI.COMM_WORLD, ghost_mode=mesh.GhostMode.shared_facet):
+    """-Δu = 1 right of the void x < x0, u'(x0) = 0, u(1) = 0; x0 = 0.5 - δ/8 on 8 x 8 cells,
+    so the column of cut cells has material at distance δh from its right edge (area fraction
+    ~δ² in the smallest piece). u is quadratic: P2 holds it."""
+    msh = mesh.create_unit_square(comm, 8, 8, ghost_mode=ghost_mode)
+    V = fem.functionspace(msh, ("Lagrange", degree))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = fem.Constant(msh, 1.0) * v * ufl.dx
+    right = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[0], 1.0))
+    bc = fem.dirichletbc(0.0, fem.locate_dofs_topological(V, 1, right), V)
+    x0 = 0.5 - delta / 8
+    W = dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - x0, ghost_penalty=gamma)])
+    lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="sliver_",
+                           petsc_options=DIRECT)
+    uh = lp.solve()
+    e = dmf.error_norms(uh, lambda x: ((1 - x0) ** 2 - (x[0] - x0) ** 2) / 2)
+    return lp.condition_number(), e["L2"] / e["L2_exact"], W.enrichments[0]
+
+
+@pytest.mark.parametrize("degree,small", [(1, 1e-5), (2, 1e-4)])
+def test_void_ghost_penalty_bounds_the_condition_number(degree, small):
+    """Small cut cells: the condition number grows like δ^(-2p) without the ghost penalty
+    (measured P1 7.7e2 -> 7.3e10 from δ = 1e-1 to 1e-5, P2 8.5e5 -> 1.3e18 to 1e-4, with the
+    setup warning) and stays bounded with it (γ = 0.01: P1 2.2e2 -> 7.5e2, P2 2.9e3 -> 9.4e3,
+    also at δ = 1e-6); the penalty is consistent: P2 still reproduces the quadratic solution."""
+    c_big, _, _ = _sliver(degree, 1e-1, None)
+    with pytest.warns(RuntimeWarning, match="ghost_penalty=0.01"):
+        c_small, _, void = _sliver(degree, small, None)
+    assert void.min_material_fraction < 2 * small**2
+    assert c_small / c_big > 1e5
+    g_big, err_big, _ = _sliver(degree, 1e-1, 0.01)
+    g_small, err_small, _ = _sliver(degree, small, 0.01)
+    print(f"P{degree}: cond {c_big:.2e} -> {c_small:.2e} without, {g_big:.2e} -> {g_small:.2e} "
+          f"with the ghost penalty")
+    assert g_small / g_big < 10 and g_small < 1e5
+    if degree == 2:
+        assert err_big < 1e-12 and err_small < 1e-12
+
+
+def test_void_ghost_penalty_two_ranks_equal_serial():
+    """The penalised facets across a rank boundary see both cells (ghosts): same solution."""
+    u_s, u_d = _sliver_solution(MPI.COMM_SELF), _sliver_solution(MPI.COMM_WORLD)
+    assert abs(u_s - u_d) <= 1e-10 * abs(u_s)
+
+
+def _sliver_solution(comm):
+    """||u_h||_L2 of the P1 sliver with a ghost penalty, on ``comm``."""
+    msh = mesh.create_unit_square(comm, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    right = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[0], 1.0))
+    bc = fem.dirichletbc(0.0, fem.locate_dofs_topological(V, 1, right), V)
+    W = dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - 0.4, ghost_penalty=1.0)])
+    uh = dmf.LinearProblem(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx,
+                           fem.Constant(msh, 1.0) * v * ufl.dx, W, bcs=[bc],
+                           petsc_options_prefix="sliver_u_", petsc_options=DIRECT).solve()
+    return dmf.error_norms(uh, lambda x: 0 * x[0])["L2"]
+
+
+def test_void_ghost_penalty_without_ghost_cells_is_a_named_error():
+    if MPI.COMM_WORLD.size == 1:
+        pytest.skip("ghost cells matter on more than one rank")
+    with pytest.raises(ValueError, match=r"GhostMode\.shared_facet"):
+        _sliver(1, 1e-1, 0.01, ghost_mode=mesh.GhostMode.none)
+
+
 def test_void_two_ranks_equal_serial():
     """Each rank solves on COMM_SELF too: the same sigma_xx and cell counts on 2 ranks."""
     _, hs, serial = plate_with_hole(MPI.COMM_SELF, 25)

@@ -40,6 +40,7 @@ from . import cells as _cells
 from . import petsc as _petsc
 from .dirichlet import boundary_data
 from .forms import memoized, pointwise_bilinear, pointwise_linear
+from .ghost_penalty import ghost_penalty
 from .nitsche import (
     NitscheData,
     dirichlet_facets,
@@ -99,9 +100,17 @@ class EnrichedAssembler:
         else:
             def restrict(f):
                 return f
+        # the ghost penalty of cut void cells joins dolfinx's FE form (it is FE-FE only)
+        self._gp = ghost_penalty(W, self._pa, W.quadrature.points)
+        gp_key = opts if self._gp is None else (*opts, self._gp.key)
+
+        def fe_a():
+            f = restrict(a)
+            return f if self._gp is None else f + self._gp.form
+
         self.a = memoized("form", a, self.V, lambda: fem.form(
-            restrict(a), form_compiler_options=form_compiler_options, jit_options=jit_options),
-            opts)
+            fe_a(), form_compiler_options=form_compiler_options, jit_options=jit_options),
+            gp_key)
         self.L = memoized("form", L, self.V, lambda: fem.form(
             restrict(L), form_compiler_options=form_compiler_options, jit_options=jit_options),
             opts)
@@ -219,7 +228,8 @@ class EnrichedAssembler:
     # -- matrix and vector ------------------------------------------------------------------
     def create_matrix(self) -> PETSc.Mat:
         """Monolithic AIJ matrix preallocated for FE and enrichment couplings (COO, local)."""
-        return _petsc.create_matrix(self.V, self.W, self.layout, self._pivot_local())
+        extra = None if self._gp is None else (self._gp.rows, self._gp.cols)
+        return _petsc.create_matrix(self.V, self.W, self.layout, self._pivot_local(), extra)
 
     def assemble_system(
         self, A: PETSc.Mat | None = None, b: PETSc.Vec | None = None

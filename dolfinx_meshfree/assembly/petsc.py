@@ -78,14 +78,17 @@ def pivot_local(W, layout) -> npt.NDArray[np.int32]:
 
 
 # -- matrix -------------------------------------------------------------------------------------
-def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]) -> PETSc.Mat:
+def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32],
+                  fe_pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None,
+                  ) -> PETSc.Mat:
     """Monolithic AIJ matrix preallocated for FE and enrichment couplings (COO, local).
 
     The pattern is built on blocks (one per node / function, all components together; the
     combined local index of component c of a block is bs * block + c). Blocks couple when they
     share an enriched cell: the pairs are the non-zeros of :math:`C^T C` for the cell-block
     incidence matrix C (one sparse product instead of sorting the n_f² keys of every cell:
-    measured 4x faster for P1 + quadratic RK, 4.8k dofs); FE-FE pairs are the mesh's.
+    measured 4x faster for P1 + quadratic RK, 4.8k dofs); FE-FE pairs are the mesh's, plus
+    ``fe_pairs`` (local FE nodes coupled across facets, e.g. by a ghost penalty).
     """
     lay = layout
     bs = W.bs
@@ -107,10 +110,12 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     r, c = G.row.astype(np.int64), G.col.astype(np.int64)
     keep = is_enr[r] | is_enr[c]  # FE-FE pairs and keys involving an enrichment block are disjoint
     fr, fc = fe_node_pairs(V)  # the FE-FE pattern (FE node pairs) is the mesh's
+    if fe_pairs is not None:
+        fr, fc = np.concatenate([fr, fe_pairs[0]]), np.concatenate([fc, fe_pairs[1]])
     piv = (pivots // bs).astype(np.int64)
     rows = np.concatenate([lay.fe_to_local[fr * bs] // bs, r[keep], piv])
     cols = np.concatenate([lay.fe_to_local[fc * bs] // bs, c[keep], piv])
-    if len(piv):  # a pivot's diagonal may already be a pair
+    if len(piv) or fe_pairs is not None:  # a pivot's diagonal, a facet pair may repeat
         key = unique(rows * n_blk + cols)
         rows, cols = key // n_blk, key % n_blk
     comp = np.arange(bs)

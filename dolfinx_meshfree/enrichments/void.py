@@ -17,6 +17,8 @@ mechanism of the meshfree interior), so the FE dofs are not removed and
 
 from __future__ import annotations
 
+import warnings
+
 from mpi4py import MPI
 
 import numpy as np
@@ -31,6 +33,8 @@ from .base import Enrichment, EnrichmentTable
 
 __all__ = ["Void"]
 
+_COND_WARN = 1e8  # the condition-number growth f^(-p) above which setup warns
+
 
 class Void(Enrichment):
     r"""Material only where the level set is positive: a hole without a fitted mesh.
@@ -39,10 +43,19 @@ class Void(Enrichment):
         level_set: :math:`\phi` (> 0 in the material): a callable ``x (3, n) -> (n,)`` or a
             scalar dolfinx ``Function`` on the mesh; only its values at the vertices are used.
         degree: Gauss degree on each material sub-triangle of a cut cell.
+        ghost_penalty: γ of the face ghost penalty on the facets of the cut cells
+            (:mod:`~dolfinx_meshfree.assembly.ghost_penalty`), e.g. 0.01: keeps the condition
+            number bounded however little material a cut cell has (consistent, but it
+            perturbs the stresses at the boundary: in ``demo_pu_hole.py`` σ_xx(0, a) = 2.9950
+            instead of 2.9994 at n = 97). None (default): no penalty, and a warning at setup
+            if a cut cell has so little material that the condition number exceeds ~1e8.
 
     Attributes:
         num_void_cells: Global number of cells entirely in the hole (after setup).
         num_cut_cells: Global number of cells the boundary cuts.
+        min_material_fraction: Smallest fraction f of a cut cell's area in the material
+            (all ranks); without the penalty the condition number grows like f^(-p) (p the
+            FE degree; a cut at distance δh from a vertex gives f ~ δ²).
 
     Raises:
         ValueError: At setup (collective): the level set cuts no cell.
@@ -51,9 +64,13 @@ class Void(Enrichment):
 
     rule_priority = 1
 
-    def __init__(self, level_set: _ls.LevelSet, degree: int = 4):
+    def __init__(self, level_set: _ls.LevelSet, degree: int = 4,
+                 ghost_penalty: float | None = None):
+        if ghost_penalty is not None and not ghost_penalty > 0.0:
+            raise ValueError(f"ghost_penalty must be positive or None, got {ghost_penalty!r}")
         self.level_set = level_set
         self.degree = int(degree)
+        self.ghost_penalty = ghost_penalty
 
     def setup(self, V: fem.FunctionSpace) -> None:
         """Nodal level set, void and cut cells (collective); no dofs."""
@@ -72,6 +89,25 @@ class Void(Enrichment):
         self.num_void_cells = int(msh.comm.allreduce(len(self.void_cells), op=MPI.SUM))
         self.num_cut_cells = int(msh.comm.allreduce(len(self.cells), op=MPI.SUM))
         self.index_map = dolfinx.cpp.common.IndexMap(msh.comm, 0)
+        self.min_material_fraction = self._min_fraction()
+        p = V.element.basix_element.degree
+        growth = self.min_material_fraction ** (-float(p))  # measured: δ^-2 P1, δ^-4 P2
+        if self.ghost_penalty is None and growth > _COND_WARN:
+            warnings.warn(
+                f"Void: a cut cell has only {self.min_material_fraction:.1e} of its area in "
+                f"the material; the condition number grows like that to the power -{p} "
+                f"(~{growth:.0e} here) and iterative solvers will stall. Pass "
+                "Void(..., ghost_penalty=0.01) to bound it (consistent; it perturbs the "
+                "boundary stresses slightly).", RuntimeWarning, stacklevel=3)
+
+    def _min_fraction(self) -> float:
+        """The smallest material fraction of a cut cell, on every rank (collective)."""
+        frac = 1.0
+        if len(self.cells):
+            r = _ls.cut_rule(self.V, self._phi, self.cells, self.degree)
+            mat = np.where(r.side > 0, r.w, 0.0).sum(axis=1)
+            frac = float((mat / r.w.sum(axis=1)).min())
+        return float(self.V.mesh.comm.allreduce(frac, op=MPI.MIN))
 
     def cell_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int32]:
         """No functions."""
