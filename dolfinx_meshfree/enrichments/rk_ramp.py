@@ -109,17 +109,19 @@ def regular_cells(
     # other rules (cut cells, J-integral discs, output) evaluate at other points of the cell
     lattice = basix.create_lattice(msh.basix_cell(), 4, basix.LatticeType.equispaced, True)
     Xq = np.concatenate([quadrature_rule().points, lattice])
+    sure = np.zeros(ncells, dtype=bool)  # regular at all the points (tested once)
     for _ in range(4):
         r = vertex_all(V1, d1, capable)
         active = r[d1].max(axis=1) > 0.0
         if covers:
             break
-        chk = owned[active]
+        chk = owned[active & ~sure]
         failed = np.zeros(0, np.int64)
         if len(chk):
             xq = cell_geometry(msh, chk, Xq)[0]
-            okq = rk.evaluate(xq, cand[chk], derivatives=0, on_singular="mask").ok
-            failed = chk[~okq.all(axis=1)]
+            okq = rk.evaluate(xq, cand[chk], derivatives=0, on_singular="mask").ok.all(axis=1)
+            sure[chk[okq]] = True  # the functions do not change: tested once is enough
+            failed = chk[~okq]
         if comm.allreduce(len(failed)) == 0:
             break
         capable[failed] = False
