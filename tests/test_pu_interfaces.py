@@ -344,7 +344,7 @@ def _sliver(degree, delta, gamma, comm=MPI.COMM_WORLD, ghost_mode=mesh.GhostMode
 def test_void_ghost_penalty_bounds_the_condition_number(degree, small):
     """Small cut cells: the condition number grows like δ^(-2p) without the ghost penalty
     (measured P1 7.7e2 -> 7.3e10 from δ = 1e-1 to 1e-5, P2 8.5e5 -> 1.3e18 to 1e-4, with the
-    setup warning) and stays bounded with it (γ = 0.01: P1 2.2e2 -> 7.5e2, P2 2.9e3 -> 9.4e3,
+    setup warning) and stays bounded with it (γ = 0.01: P1 2.2e2 -> 7.5e2, P2 2.5e3 -> 8.8e3,
     also at δ = 1e-6); the penalty is consistent: P2 still reproduces the quadratic solution."""
     c_big, _, _ = _sliver(degree, 1e-1, None)
     with pytest.warns(RuntimeWarning, match="ghost_penalty=0.01"):

@@ -45,10 +45,11 @@ class Void(Enrichment):
         degree: Gauss degree on each material sub-triangle of a cut cell.
         ghost_penalty: γ of the face ghost penalty on the facets of the cut cells
             (:mod:`~dolfinx_meshfree.assembly.ghost_penalty`), e.g. 0.01: keeps the condition
-            number bounded however little material a cut cell has (consistent, but it
-            perturbs the stresses at the boundary: in ``demo_pu_hole.py`` σ_xx(0, a) = 2.9950
-            instead of 2.9994 at n = 97). None (default): no penalty, and a warning at setup
-            if a cut cell has so little material that the condition number exceeds ~1e8.
+            number bounded however little material a cut cell has (consistent; it changes
+            the stresses at the boundary a little: in ``demo_pu_hole.py`` σ_xx(0, a) = 2.979
+            instead of 2.962 at n = 25, 2.9983 instead of 2.9994 at n = 97). None (default):
+            no penalty, and a warning at setup if a cut cell has so little material that the
+            condition number exceeds ~1e8.
 
     Attributes:
         num_void_cells: Global number of cells entirely in the hole (after setup).
