@@ -97,8 +97,9 @@ class Void(Enrichment):
             warnings.warn(
                 f"Void: a cut cell has only {self.min_material_fraction:.1e} of its area in "
                 f"the material; the condition number grows like that to the power -{p} "
-                f"(~{growth:.0e} here) and iterative solvers will stall. Pass "
-                "Void(..., ghost_penalty=0.01) to bound it (consistent; it perturbs the "
+                f"(~{growth:.0e} here): direct solves lose digits and Krylov solvers slow down "
+                "(P2, CG + GAMG: 82 -> 536 iterations as a cut approaches a vertex). Pass "
+                "Void(..., ghost_penalty=0.01) to bound it (consistent; it changes the "
                 "boundary stresses slightly).", RuntimeWarning, stacklevel=3)
 
     def _min_fraction(self) -> float:
