@@ -320,10 +320,9 @@ def test_void_nodes_are_fixed_and_the_hole_is_traction_free():
     assert abs(one["L2_exact"] ** 2 - 2 * 0.7137) < 1e-12
 
 
-def _sliver(degree, delta, gamma, comm=MPI.COMM_WORLD, ghost_mode=mesh.GhostMode.shared_facet):
-    """-Δu = 1 right of the void x < x0, u'(x0) = 0, u(1) = 0; x0 = 0.5 - δ/8 on 8 x 8 cells,
-    so the column of cut cells has material at distance δh from its right edge (area fraction
-    ~δ² in the smallest piece). u is quadratic: P2 holds it."""
+def _sliver_problem(degree, x0, gamma, comm=MPI.COMM_WORLD,
+                    ghost_mode=mesh.GhostMode.shared_facet):
+    """-Δu = 1 right of the void x < x0, u'(x0) = 0, u(1) = 0, on 8 x 8 cells: (problem, W)."""
     msh = mesh.create_unit_square(comm, 8, 8, ghost_mode=ghost_mode)
     V = fem.functionspace(msh, ("Lagrange", degree))
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
@@ -331,10 +330,17 @@ def _sliver(degree, delta, gamma, comm=MPI.COMM_WORLD, ghost_mode=mesh.GhostMode
     L = fem.Constant(msh, 1.0) * v * ufl.dx
     right = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[0], 1.0))
     bc = fem.dirichletbc(0.0, fem.locate_dofs_topological(V, 1, right), V)
-    x0 = 0.5 - delta / 8
     W = dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - x0, ghost_penalty=gamma)])
-    lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="sliver_",
-                           petsc_options=DIRECT)
+    return dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="sliver_",
+                             petsc_options=DIRECT), W
+
+
+def _sliver(degree, delta, gamma, comm=MPI.COMM_WORLD, ghost_mode=mesh.GhostMode.shared_facet):
+    """The sliver problem with x0 = 0.5 - δ/8: the column of cut cells has material at distance
+    δh from its right edge (area fraction ~δ² in the smallest piece). u is quadratic: P2 holds
+    it. Returns (condition number, relative L2 error, the Void)."""
+    x0 = 0.5 - delta / 8
+    lp, W = _sliver_problem(degree, x0, gamma, comm, ghost_mode)
     uh = lp.solve()
     e = dmf.error_norms(uh, lambda x: ((1 - x0) ** 2 - (x[0] - x0) ** 2) / 2)
     return lp.condition_number(), e["L2"] / e["L2_exact"], W.enrichments[0]
@@ -367,17 +373,9 @@ def test_void_ghost_penalty_two_ranks_equal_serial():
 
 
 def _sliver_solution(comm):
-    """||u_h||_L2 of the P1 sliver with a ghost penalty, on ``comm``."""
-    msh = mesh.create_unit_square(comm, 8, 8)
-    V = fem.functionspace(msh, ("Lagrange", 1))
-    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    right = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[0], 1.0))
-    bc = fem.dirichletbc(0.0, fem.locate_dofs_topological(V, 1, right), V)
-    W = dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - 0.4, ghost_penalty=1.0)])
-    uh = dmf.LinearProblem(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx,
-                           fem.Constant(msh, 1.0) * v * ufl.dx, W, bcs=[bc],
-                           petsc_options_prefix="sliver_u_", petsc_options=DIRECT).solve()
-    return dmf.error_norms(uh, lambda x: 0 * x[0])["L2"]
+    """||u_h||_L2 of the P1 sliver (x0 = 0.4) with a ghost penalty, on ``comm``."""
+    lp, _ = _sliver_problem(1, 0.4, 1.0, comm)
+    return dmf.error_norms(lp.solve(), lambda x: 0 * x[0])["L2"]
 
 
 def test_void_ghost_penalty_without_ghost_cells_is_a_named_error():
