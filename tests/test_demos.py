@@ -46,6 +46,17 @@ def _quick(tmp_path, demo, timeout=120):
     return proc
 
 
+def _dofs_at(stdout, label, target):
+    """Dofs a ladder of ``cost_chart.report``'s table needs for the error ``target``: log-log
+    interpolation of its rows, or extrapolation from its last two."""
+    rows = [line[26:].split() for line in stdout.splitlines()
+            if line[:26].strip() == label and len(line[26:].split()) in (3, 4)]
+    d, e = np.log([float(r[0]) for r in rows]), np.log([float(r[1]) for r in rows])
+    if np.log(target) >= e[-1]:
+        return float(np.exp(np.interp(np.log(target), e[::-1], d[::-1])))
+    return float(np.exp(d[-1] + (d[-1] - d[-2]) / (e[-1] - e[-2]) * (np.log(target) - e[-1])))
+
+
 def _table_row(stdout, label):
     """The numbers after ``label`` in a demo's table line (a trailing ° is dropped)."""
     for line in stdout.splitlines():
@@ -185,9 +196,14 @@ def test_pu_corner_quick(tmp_path):
     assert (tmp_path / "pu_corner.png").stat().st_size > 0
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("P1 + corner")]
     assert len(rows) == 3 and all(float(r[-2]) > 0.95 for r in rows[1:])  # measured 1.08, 1.04
-    # at the finest error of the run (coarser: refinement toward the corner can be faster)
-    wins = [line for line in proc.stdout.splitlines() if "winner per second" in line]
-    assert "winner per second: P1 + corner PU" in wins[-1]
+    # at the corner PU's finest error (7.4e-3 at 3 907 dofs), refinement toward the corner (rate
+    # 1.02) needs 2.8e4 dofs (extrapolated), uniform P2 2.2e5. Counted in dofs, not seconds: the
+    # quick runs take 0.1 s, which a loaded CI machine cannot time (the README's per-second
+    # ratios come from the full run).
+    target = float(rows[-1][-3])
+    need = {m: _dofs_at(proc.stdout, m, target)
+            for m in ("P1 refined to the corner", "P2 uniform")}
+    assert need["P1 refined to the corner"] > 5 * int(rows[-1][-4]) and need["P2 uniform"] > 1e5
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
@@ -198,8 +214,11 @@ def test_pu_inclusion_quick(tmp_path):
     assert (tmp_path / "pu_inclusion.bp").is_dir()
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith("P1 + ridge")]
     assert len(rows) == 3 and all(float(r[-2]) > 0.95 for r in rows[1:])  # measured 1.12, 1.22
-    wins = [line for line in proc.stdout.splitlines() if "winner per second" in line]
-    assert "winner per second: P1 + ridge" in wins[-1]
+    # at the ridge's finest error (1.13e-1 at 2 358 dofs), refinement at r = a (rate 0.94) needs
+    # 1.8e4 dofs (extrapolated), uniform P2 2.2e5; in dofs, not seconds (see test_pu_corner_quick)
+    target = float(rows[-1][-3])
+    need = {m: _dofs_at(proc.stdout, m, target) for m in ("P1 refined at r = a", "P2 uniform")}
+    assert need["P1 refined at r = a"] > 5 * int(rows[-1][-4]) and need["P2 uniform"] > 1e5
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
