@@ -228,14 +228,16 @@ def error_norms(
     fe_rule = gauss(msh.topology.cell_name(), degree if degree is not None else 2 * p + 4)
     mask = np.zeros(ncells, dtype=bool)
     mask[W.cells] = True
-    mask[getattr(W, "void_cells", np.zeros(0, np.int32))] = True  # not the body: no error there
+    mask[W.void_cells] = True  # not the body: no error there
     sums = np.zeros(4)
     fe_cells = np.flatnonzero(~mask).astype(np.int32)
+    # enriched cells in the body (an enrichment may also be active on void cells)
+    body = np.setdiff1d(W.cells, W.void_cells).astype(np.int32)
     batches = [(fe_cells, fe_rule.points, fe_rule.weights)]
     if quadrature is not None:
-        batches.append((W.cells, quadrature.points, quadrature.weights))
+        batches.append((body, quadrature.points, quadrature.weights))
     else:
-        batches += W.quadrature_batches(W.cells)
+        batches += W.quadrature_batches(body)
     for cells, Xb, wb in batches:
         per = Xb.shape[-2] * (W.V.dofmap.list.shape[1] + 64) * bs * (gdim + 1)
         for s in _slices(len(cells), per):

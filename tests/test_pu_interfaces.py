@@ -37,6 +37,8 @@ cylinder of radius b = 2, with the exact displacement as Dirichlet data on its b
 outer formula is an exact elasticity solution wherever it is used).
 """
 
+import warnings
+
 from mpi4py import MPI
 
 import numpy as np
@@ -398,3 +400,62 @@ def test_void_that_cuts_no_cell_is_a_named_error():
     V = fem.functionspace(msh, ("Lagrange", 1))
     with pytest.raises(ValueError, match="cuts no cell"):
         dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - 5.0)])
+
+
+@pytest.mark.parametrize("tilt, pu", [(0.0, False), (0.2, False), (0.2, True)])
+def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu):
+    """Neumann and Robin data on sides a Void cuts: only the material part of each facet.
+
+    Void phi = n.x - d < 0 (n the unit normal of a line through the cells, tilted by ``tilt``),
+    u = (t.x + 1)^2 + phi^2 (t the line's direction): -Δu = -4, and du/dn = 2 phi = 0 on the
+    line (the Void's natural condition). Flux on the bottom (ds(1)), Robin du/dn + 3u = g on
+    the top (ds(2)), flux on the right side (ds(3)). P2 holds u; so does P1 + the PU enrichment
+    with u itself on the nodes of the cells with material (``pu``: u = I_h u + sum_J N_J (u -
+    u(x_J)) there, so the clipped facets' enrichment blocks count too). Every integral is exact
+    on the material sub-triangles and sub-segments, so the error is rounding (measured 1e-14,
+    3e-15). Integrating the whole facets of the cut cells, void parts included (before), gave
+    P2 L2 errors of 3.6e-2 and 5.6e-2; and error_norms counted the void cells an enrichment
+    also covers (L2 0.09 for the exact ``pu`` solution).
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1 if pu else 2))
+    nrm = np.array([1.0, -tilt]) / np.hypot(1.0, tilt)
+    tng, d = np.array([nrm[1], -nrm[0]]), nrm @ [0.4137, 0.5]
+    x = ufl.SpatialCoordinate(msh)
+    phi = nrm[0] * x[0] + nrm[1] * x[1] - d
+    u_ex = (tng[0] * x[0] + tng[1] * x[1] + 1) ** 2 + phi**2
+    fdim = msh.topology.dim - 1
+    sides = [mesh.locate_entities_boundary(msh, fdim, m) for m in (
+        lambda x: np.isclose(x[1], 0.0), lambda x: np.isclose(x[1], 1.0),
+        lambda x: np.isclose(x[0], 1.0))]
+    facets = np.concatenate(sides)
+    order = np.argsort(facets)
+    ids = np.concatenate([np.full(len(f), k + 1, dtype=np.int32) for k, f in enumerate(sides)])
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=mesh.meshtags(msh, fdim, facets[order],
+                                                                      ids[order]))
+    n = ufl.FacetNormal(msh)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    alpha = fem.Constant(msh, 3.0)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + alpha * u * v * ds(2)
+    flux = ufl.dot(ufl.grad(u_ex), n)
+    L = -4.0 * v * ufl.dx + flux * v * (ds(1) + ds(3)) + (flux + alpha * u_ex) * v * ds(2)
+
+    def level_set(x):
+        return nrm[0] * x[0] + nrm[1] * x[1] - d
+
+    hole = dmf.Void(level_set=level_set)
+    enr = [hole]
+    if pu:  # the nodes of the cells with material (a node in the void alone has no equation)
+        void = mesh.locate_entities(msh, 2, lambda x: level_set(x) <= 0.0)
+        ncells = msh.topology.index_map(2).size_local
+        enr.append(dmf.PUEnrichment([u_ex], where=np.setdiff1d(np.arange(ncells), void)))
+    W = dmf.EnrichedSpace(V, enr)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a singular system would warn
+        uh = dmf.LinearProblem(a, L, W, petsc_options_prefix=f"voidds{tilt}{pu}_",
+                               petsc_options=DIRECT).solve()
+
+    def exact(x):
+        return ((tng @ x[:2] + 1) ** 2 + (nrm @ x[:2] - d) ** 2)[None, :]
+
+    assert dmf.error_norms(uh, exact)["L2"] < 1e-11

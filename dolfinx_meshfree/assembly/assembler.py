@@ -38,6 +38,7 @@ from ..quadrature.rules import boundary_facet_rule
 from ..space.enriched_space import EnrichedSpace
 from . import cells as _cells
 from . import petsc as _petsc
+from .clipped_facets import clipped_facet_group, facet_lattice, split_facets, whole_facets
 from .dirichlet import boundary_data
 from .forms import memoized, pointwise_bilinear, pointwise_linear
 from .ghost_penalty import ghost_penalty
@@ -95,8 +96,10 @@ class EnrichedAssembler:
             # the same key on every rank: a cache hit on some ranks only would hang fem.form
             opts = (*opts, hash(tuple(self.V.mesh.comm.allgather(hash(drop.tobytes())))))
 
+            keep = whole_facets(W) if W.cuts_facets else None
+
             def restrict(f):
-                return restricted_form(f, self.V.mesh, drop)
+                return restricted_form(f, self.V.mesh, drop, keep)
         else:
             def restrict(f):
                 return f
@@ -143,6 +146,7 @@ class EnrichedAssembler:
         msh = self.V.mesh
         self._facet_rule = boundary_facet_rule(msh.topology.cell_name())
         self._facet_X = facet_reference_points(msh, self._facet_rule.points)
+        self._facet_lattice = facet_lattice(msh, operator_degree)
         self._lattice = basix.create_element(
             basix.ElementFamily.P, msh.basix_cell(), operator_degree,
             basix.LagrangeVariant.equispaced,
@@ -150,7 +154,8 @@ class EnrichedAssembler:
         # compile every pointwise Expression on every rank (JIT compilation is collective)
         nitsche_X = self._facet_X if self.nitsche.enabled and self.user_bcs else []
         _cells.compile_expressions(self._pa, self._pl, W.quadrature.points, self._lattice.points,
-                                   nitsche_X, self._facet_rule.points)
+                                   nitsche_X, self._facet_rule.points,
+                                   self._facet_lattice.points if W.cuts_facets else None)
 
     # -- index helpers ---------------------------------------------------------------------
     def _fe_dofs(self, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.int64]:
@@ -319,7 +324,10 @@ class EnrichedAssembler:
             for grp in P.groups:
                 if grp.integral_type == "exterior_facet":
                     c, lf = P.facets(grp)
-                    keep = enriched[c]
+                    whole, clipped, iv = split_facets(self.W, c, lf)
+                    keep = enriched[c] & whole
                     yield from _cells.facet_group(self, kind, P, grp, c[keep], lf[keep])
+                    yield from clipped_facet_group(self, kind, P, grp, c[clipped], lf[clipped],
+                                                   None if iv is None else iv[clipped])
         if self._nitsche_facets is not None:
             yield from nitsche_blocks(self, matrix, vector)

@@ -153,11 +153,12 @@ def operator_at(P, grp, cells, X, lattice, exact=False):
     return np.einsum("cqn,cn...->cq...", tab, Dn)
 
 
-def compile_expressions(pa, pl, X_cell, X_lattice, X_nitsche, Xf) -> None:
+def compile_expressions(pa, pl, X_cell, X_lattice, X_nitsche, Xf, Xf_lattice=None) -> None:
     """Compile every pointwise Expression on every rank (JIT compilation is collective).
 
     ``X_nitsche``: the facet points in the reference cell at which the cell D of ``pa`` is
-    needed (the Nitsche term; empty without it); ``Xf``: the facet rule of ``ds`` groups.
+    needed (the Nitsche term; empty without it); ``Xf``: the facet rule of ``ds`` groups;
+    ``Xf_lattice``: the facet lattice of clipped facets (None: no facet is clipped).
     """
     e = np.zeros(0, dtype=np.int32)
     for P in (pa, pl):
@@ -170,6 +171,8 @@ def compile_expressions(pa, pl, X_cell, X_lattice, X_nitsche, Xf) -> None:
                         P.evaluate(grp, e, X)
             else:
                 P.evaluate_facets(grp, e, e, Xf)
+                if Xf_lattice is not None:
+                    P.evaluate_facets(grp, e, e, Xf_lattice)
 
 
 # -- the element blocks -------------------------------------------------------------------------

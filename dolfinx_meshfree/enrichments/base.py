@@ -99,6 +99,8 @@ class Enrichment:
         void_cells: Owned cells outside the material, dropped from every integral (dolfinx's
             and the plugin's); the FE nodes they alone carry are fixed to zero. None
             (default): none.
+        cuts_facets: Whether :meth:`facet_material` can clip exterior facets (a void that
+            reaches the boundary); False (default): every facet is whole material.
     """
 
     index_map: dolfinx.cpp.common.IndexMap
@@ -113,6 +115,7 @@ class Enrichment:
     singular_facets: npt.NDArray[np.int32] | None = None
     replaced_cells: npt.NDArray[np.int32] | None = None
     void_cells: npt.NDArray[np.int32] | None = None
+    cuts_facets: bool = False
 
     def expand(self, V: fem.FunctionSpace) -> list[Enrichment]:
         """The enrichments this one stands for on ``V`` (default: itself; one per crack tip)."""
@@ -148,6 +151,17 @@ class Enrichment:
         """Group id of every local function: functions scaled together (default: alone)."""
         n = self.index_map.size_local + self.index_map.num_ghosts
         return np.arange(n, dtype=np.int64)
+
+    def facet_material(self, cells: npt.NDArray[np.int32],
+                       local_facets: npt.NDArray[np.int32]) -> npt.NDArray[np.float64] | None:
+        """The material part of exterior facets; None (default): all of every facet.
+
+        Returns:
+            ``[s0, s1]`` per (cell, local facet) pair, ``(ne, 2)``: the part of the facet's
+            reference interval in the material (``s`` from its first basix vertex to its
+            second; empty when ``s1 <= s0``).
+        """
+        return None
 
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
         """Per-cell rules ``(cells, X (nc,nq,tdim), w (nc,nq))`` this enrichment needs, if any."""

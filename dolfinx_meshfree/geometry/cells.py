@@ -303,7 +303,8 @@ def facet_geometry(
         msh: The mesh.
         cells: Local cells ``(nc,)``.
         local_facets: Local facet index of each cell ``(nc,)``.
-        Xf: Reference facet points ``(nqf, tdim - 1)``.
+        Xf: Reference facet points ``(nqf, tdim - 1)``, or ``(nc, nqf, tdim - 1)`` per pair
+            (the material sub-segments of cut facets).
 
     Returns:
         ``X (nc, nqf, tdim)`` reference-cell points, ``x (nc, nqf, gdim)`` physical points,
@@ -316,6 +317,8 @@ def facet_geometry(
     ct = msh.basix_cell()
     if Xf.ndim == 1:
         Xf = Xf.reshape(-1, tdim - 1)
+    if Xf.ndim == 2:
+        Xf = np.broadcast_to(Xf, (len(cells), *Xf.shape))
     ref_x = basix.geometry(ct)
     fverts = basix.topology(ct)[tdim - 1]
     v0 = np.array([ref_x[v[0]] for v in fverts])  # (nfacets, tdim), tiny per-facet-type loop
@@ -324,7 +327,7 @@ def facet_geometry(
     else:
         Jref = np.asarray(basix.cell.facet_jacobians(ct)).reshape(len(fverts), tdim, tdim - 1)
     nref = np.asarray(basix.cell.facet_outward_normals(ct)).reshape(len(fverts), tdim)
-    X = v0[lf][:, None, :] + np.einsum("cij,qj->cqi", Jref[lf], Xf)
+    X = v0[lf][:, None, :] + np.einsum("cij,cqj->cqi", Jref[lf], Xf)
     x, J, _, K = cell_geometry(msh, cells, X)
     Jt = np.einsum("cqij,cjk->cqik", J, Jref[lf])
     if tdim == 1:

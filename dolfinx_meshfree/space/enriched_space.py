@@ -81,6 +81,8 @@ class EnrichedSpace:
         # cells outside the material (dropped from every integral)
         self.replaced_cells = self._union(ncells, "replaced_cells")
         self.void_cells = self._union(ncells, "void_cells")
+        # exterior facets a void may clip (the user's ds integrals then skip the void part)
+        self.cuts_facets = any(e.cuts_facets for e in self.enrichments)
         if quadrature is None:
             rules = [e.quadrature_rule() for e in self.enrichments]
             quadrature = max(rules, key=lambda r: len(r.weights))
