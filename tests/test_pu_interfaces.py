@@ -410,8 +410,9 @@ def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu):
     u = (t.x + 1)^2 + phi^2 (t the line's direction): -Δu = -4, and du/dn = 2 phi = 0 on the
     line (the Void's natural condition). Flux on the bottom (ds(1)), Robin du/dn + 3u = g on
     the top (ds(2)), flux on the right side (ds(3)). P2 holds u; so does P1 + the PU enrichment
-    with u itself on the nodes of the cells with material (``pu``: u = I_h u + sum_J N_J (u -
-    u(x_J)) there, so the clipped facets' enrichment blocks count too). Every integral is exact
+    with u itself on every node (``pu``: u = I_h u + sum_J N_J (u - u(x_J)), so the clipped
+    facets' enrichment blocks count too; the functions of nodes only void cells carry are fixed
+    to zero, as the FE nodes there). Every integral is exact
     on the material sub-triangles and sub-segments, so the error is rounding (measured 1e-14,
     3e-15). Integrating the whole facets of the cut cells, void parts included (before), gave
     P2 L2 errors of 3.6e-2 and 5.6e-2; and error_norms counted the void cells an enrichment
@@ -445,13 +446,11 @@ def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu):
 
     hole = dmf.Void(level_set=level_set)
     enr = [hole]
-    if pu:  # the nodes of the cells with material (a node in the void alone has no equation)
-        void = mesh.locate_entities(msh, 2, lambda x: level_set(x) <= 0.0)
-        ncells = msh.topology.index_map(2).size_local
-        enr.append(dmf.PUEnrichment([u_ex], where=np.setdiff1d(np.arange(ncells), void)))
+    if pu:  # on every node: the functions of nodes in the void alone are fixed to 0
+        enr.append(dmf.PUEnrichment([u_ex]))
     W = dmf.EnrichedSpace(V, enr)
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # a singular system would warn
+        warnings.simplefilter("error")  # a singular system would warn (before: 25 null pivots)
         uh = dmf.LinearProblem(a, L, W, petsc_options_prefix=f"voidds{tilt}{pu}_",
                                petsc_options=DIRECT).solve()
 

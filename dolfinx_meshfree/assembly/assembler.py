@@ -137,6 +137,7 @@ class EnrichedAssembler:
         self._pivot_mask = np.zeros((W.im_enr.size_local + W.im_enr.num_ghosts) * bs, dtype=bool)
         if W.null_space is not None:
             self._pivot_mask[W.null_space.pivots_local] = True
+        self._pivot_mask[W.void_dofs] = True
         self._gamma_d = dirichlet_facets(self.V, W, self.user_bcs, self._bc_index)
         self._nitsche_facets = self._find_nitsche_facets() if self.nitsche.enabled else None
         order = max((e.order or 1 for e in W.enrichments), default=1)  # None: not polynomial

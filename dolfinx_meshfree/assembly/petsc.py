@@ -70,10 +70,12 @@ def to_local(layout, fe: npt.NDArray | None, en: npt.NDArray | None) -> npt.NDAr
 
 
 def pivot_local(W, layout) -> npt.NDArray[np.int32]:
-    """Combined local indices of the null-space pivots (rows replaced by identity rows)."""
-    if W.null_space is None:
-        return np.zeros(0, np.int32)
-    p = W.null_space.pivots_local
+    """Combined local indices of the rows replaced by identity rows.
+
+    The null-space pivots and the enrichment functions that live on void cells only.
+    """
+    p = W.void_dofs if W.null_space is None else np.union1d(W.null_space.pivots_local,
+                                                           W.void_dofs)
     return layout.enr_to_local[p].astype(np.int32)
 
 

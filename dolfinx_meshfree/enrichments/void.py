@@ -12,7 +12,9 @@ them) and which are cut (``replaced_cells``: their FE-FE block and load are inte
 plugin on the material sub-triangles). The FE nodes that only void cells carry would get empty
 rows; they are fixed to zero by identity rows (:meth:`EnrichedSpace.fe_constraints`, the
 mechanism of the meshfree interior), so the FE dofs are not removed and
-``fem.dirichletbc`` on the others works unchanged.
+``fem.dirichletbc`` on the others works unchanged. Likewise the functions of other enrichments
+that are non-zero on void cells only (:func:`void_enrichment_dofs`) are fixed to zero, like the
+pivots of the enriched null space.
 """
 
 from __future__ import annotations
@@ -167,3 +169,27 @@ class Void(Enrichment):
         mat = np.ones(ncells, dtype=bool)
         mat[self.void_cells] = False
         return _nodes_of_cells(self.V, np.flatnonzero(mat).astype(np.int32))
+
+
+def void_enrichment_dofs(W) -> npt.NDArray[np.int32]:
+    """Local enrichment dofs (unrolled, owned and ghost) non-zero on void cells only.
+
+    Such a function (e.g. a PU function on a node whose cells are all in the hole) has an
+    empty row; it is fixed to zero like a null-space pivot. Collective: a function counts as
+    used if some rank's body cells carry it.
+
+    Args:
+        W: The :class:`~dolfinx_meshfree.EnrichedSpace`.
+    """
+    im = W.im_enr
+    empty = np.zeros(0, dtype=np.int32)
+    if W.mesh.comm.allreduce(len(W.void_cells), op=MPI.SUM) == 0 or im.size_global == 0:
+        return empty
+    used = dolfinx.la.vector(im, 1)
+    used.array[:] = 0.0
+    d = W.cell_dofs(np.setdiff1d(W.cells, W.void_cells).astype(np.int32))
+    used.array[d[d >= 0]] = 1.0
+    used.scatter_reverse(dolfinx.la.InsertMode.add)
+    used.scatter_forward()
+    free = np.flatnonzero(used.array == 0.0)
+    return (free[:, None] * W.bs + np.arange(W.bs)).ravel().astype(np.int32)

@@ -10,6 +10,7 @@ import numpy.typing as npt
 from dolfinx import fem
 
 from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_exponents
+from ..enrichments.void import void_enrichment_dofs
 from ..quadrature.rules import QuadratureRule, resolved_batches
 from .layout import SystemLayout, combine_index_maps
 from .nullspace import NullSpace, select_pivots
@@ -88,6 +89,7 @@ class EnrichedSpace:
             quadrature = max(rules, key=lambda r: len(r.weights))
         self.quadrature = quadrature
         self.null_space = self._null_space() if remove_null_space else None
+        self.void_dofs = void_enrichment_dofs(self)  # fixed to zero, as the pivots
         self.vci = bool(vci)
         if self.vci and not all(e.fe_nodes is not None for e in self.enrichments):
             raise ValueError(
