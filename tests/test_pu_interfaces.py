@@ -92,6 +92,44 @@ def test_reproduces_fields_in_the_ridge_span(bs, kind):
     assert np.abs(d + gamma).max(initial=0.0) < 1e-12  # |phi| = I_h|phi| - psi
 
 
+@pytest.mark.parametrize("kind", ["callable", "function"])
+def test_ridge_neumann_data_across_the_interface(kind):
+    """The flux on sides the interface crosses: each piece of a facet sees its own side.
+
+    u = alpha + beta.x + gamma|phi| with gamma = (K_in - K_out) beta.grad(phi) / ((K_in +
+    K_out) |grad(phi)|^2), so that the flux kappa du/dn is continuous across phi = 0; then
+    -div(kappa grad u) + u = u holds on each side and u is the solution of (kappa grad u,
+    grad v) + (u, v) = (u, v) + <kappa grad(u).n, v> on the boundary. The flux jumps where phi
+    = 0 meets the boundary, so the facets there are split at the root and each piece gets the
+    exact flux of its side: FE coefficients u(x_I) and ridge coefficients -gamma to 1e-12
+    (measured 1e-14; the whole facets, dolfinx's Gauss rule for the FE part, gave 0.23).
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 7, 7)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    phi = _line(x)
+    kappa = ufl.conditional(ufl.lt(phi, 0.0), K_IN, K_OUT)
+    alpha, beta = 0.3, np.array([0.7, -0.4])
+    gamma = (K_IN - K_OUT) * (beta @ GRAD) / ((K_IN + K_OUT) * (GRAD @ GRAD))
+    ue = alpha + beta[0] * x[0] + beta[1] * x[1] + gamma * abs(phi)
+    if kind == "function":
+        level_set = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
+        level_set.interpolate(_line)
+    else:
+        level_set = _line
+    W = dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=level_set)])
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    n = ufl.FacetNormal(msh)
+    a = (kappa * ufl.inner(ufl.grad(u), ufl.grad(v)) + u * v) * ufl.dx
+    L = ue * v * ufl.dx + kappa * ufl.dot(ufl.grad(ue), n) * v * ufl.ds
+    uh = dmf.LinearProblem(a, L, W, petsc_options_prefix=f"ridge_ds_{kind}_",
+                           petsc_options=DIRECT).solve()
+    xd = V.tabulate_dof_coordinates()[:, :2].T
+    exact = alpha + beta @ xd + gamma * np.abs(_line(xd))
+    assert np.abs(uh.fe.x.array - exact).max() < 1e-12
+    assert np.abs(uh.enrichment + gamma).max(initial=0.0) < 1e-12
+
+
 # -- the circular inclusion -----------------------------------------------------------------------
 RADIUS, OUTER = 0.4123, 2.0
 E_IN, E_OUT, NU = 10.0, 1.0, 0.3
@@ -436,7 +474,11 @@ def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu):
                                                                       ids[order]))
     n = ufl.FacetNormal(msh)
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-    alpha = fem.Constant(msh, 3.0)
+    if pu:  # a Function in the Robin term: D interpolated along the pieces (exact here)
+        alpha = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
+        alpha.x.array[:] = 3.0
+    else:  # D of x, Constants and n only: evaluated exactly at the pieces' points
+        alpha = fem.Constant(msh, 3.0)
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + alpha * u * v * ds(2)
     flux = ufl.dot(ufl.grad(u_ex), n)
     L = -4.0 * v * ufl.dx + flux * v * (ds(1) + ds(3)) + (flux + alpha * u_ex) * v * ds(2)

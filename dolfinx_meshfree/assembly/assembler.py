@@ -38,7 +38,7 @@ from ..quadrature.rules import boundary_facet_rule
 from ..space.enriched_space import EnrichedSpace
 from . import cells as _cells
 from . import petsc as _petsc
-from .clipped_facets import clipped_facet_group, facet_lattice, split_facets, whole_facets
+from .cut_facets import cut_facet_group, facet_lattice, split_facets, whole_facets
 from .dirichlet import boundary_data
 from .forms import memoized, pointwise_bilinear, pointwise_linear
 from .ghost_penalty import ghost_penalty
@@ -325,10 +325,9 @@ class EnrichedAssembler:
             for grp in P.groups:
                 if grp.integral_type == "exterior_facet":
                     c, lf = P.facets(grp)
-                    whole, clipped, iv = split_facets(self.W, c, lf)
+                    whole, pieces = split_facets(self.W, c, lf)
                     keep = enriched[c] & whole
                     yield from _cells.facet_group(self, kind, P, grp, c[keep], lf[keep])
-                    yield from clipped_facet_group(self, kind, P, grp, c[clipped], lf[clipped],
-                                                   None if iv is None else iv[clipped])
+                    yield from cut_facet_group(self, kind, P, grp, c, lf, pieces)
         if self._nitsche_facets is not None:
             yield from nitsche_blocks(self, matrix, vector)

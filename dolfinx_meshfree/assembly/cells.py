@@ -158,7 +158,7 @@ def compile_expressions(pa, pl, X_cell, X_lattice, X_nitsche, Xf, Xf_lattice=Non
 
     ``X_nitsche``: the facet points in the reference cell at which the cell D of ``pa`` is
     needed (the Nitsche term; empty without it); ``Xf``: the facet rule of ``ds`` groups;
-    ``Xf_lattice``: the facet lattice of clipped facets (None: no facet is clipped).
+    ``Xf_lattice``: the facet lattice of split facets (None: no facet is split).
     """
     e = np.zeros(0, dtype=np.int32)
     for P in (pa, pl):

@@ -5,7 +5,7 @@ the plugin integrates the FE-FE block itself, on the level-set sub-triangles; on
 void (``void_cells``) nothing is integrated. dolfinx must then skip those cells: every ``dx``
 integral of the form is given the ``[(id, cells)]`` subdomain data of its own cells minus the
 dropped ones. Where a void clips exterior facets, every ``ds`` integral is likewise given its
-own facets minus those not entirely in the material (:mod:`.clipped_facets`).
+own facets minus those a level set splits or voids (:mod:`.cut_facets`).
 """
 
 from __future__ import annotations

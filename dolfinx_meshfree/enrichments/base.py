@@ -99,8 +99,11 @@ class Enrichment:
         void_cells: Owned cells outside the material, dropped from every integral (dolfinx's
             and the plugin's); the FE nodes they alone carry are fixed to zero. None
             (default): none.
-        cuts_facets: Whether :meth:`facet_material` can clip exterior facets (a void that
-            reaches the boundary); False (default): every facet is whole material.
+        cuts_facets: Whether the enrichment's level set (:meth:`facet_level_set`) splits
+            exterior facets: a void or an interface that reaches the boundary, where the
+            user's ``ds`` integrands end or jump inside a facet; False (default).
+        void_side: With ``cuts_facets``: whether the level set's non-positive side is void
+            (no material: a :class:`~dolfinx_meshfree.Void`); False: both sides are material.
     """
 
     index_map: dolfinx.cpp.common.IndexMap
@@ -116,6 +119,7 @@ class Enrichment:
     replaced_cells: npt.NDArray[np.int32] | None = None
     void_cells: npt.NDArray[np.int32] | None = None
     cuts_facets: bool = False
+    void_side: bool = False
 
     def expand(self, V: fem.FunctionSpace) -> list[Enrichment]:
         """The enrichments this one stands for on ``V`` (default: itself; one per crack tip)."""
@@ -152,14 +156,13 @@ class Enrichment:
         n = self.index_map.size_local + self.index_map.num_ghosts
         return np.arange(n, dtype=np.int64)
 
-    def facet_material(self, cells: npt.NDArray[np.int32],
-                       local_facets: npt.NDArray[np.int32]) -> npt.NDArray[np.float64] | None:
-        """The material part of exterior facets; None (default): all of every facet.
+    def facet_level_set(self, cells: npt.NDArray[np.int32],
+                        local_facets: npt.NDArray[np.int32]) -> tuple | None:
+        """The enrichment's level set along exterior facets; None (default): no level set.
 
         Returns:
-            ``[s0, s1]`` per (cell, local facet) pair, ``(ne, 2)``: the part of the facet's
-            reference interval in the material (``s`` from its first basix vertex to its
-            second; empty when ``s1 <= s0``).
+            ``(phi_a, phi_b)`` per (cell, local facet) pair: its values at the facet's first
+            and second basix vertex (linear in between).
         """
         return None
 

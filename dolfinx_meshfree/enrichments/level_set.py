@@ -17,6 +17,7 @@ from mpi4py import MPI
 import numpy as np
 import numpy.typing as npt
 
+import basix
 import dolfinx
 from dolfinx import fem
 
@@ -112,3 +113,19 @@ def cut_rule(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArray[np.int32
     dm = V.dofmap.list[cells]
     xn = V.tabulate_dof_coordinates()[dm]
     return split_by_level_set(V.mesh, cells, phi[dm], xn, degree=degree)
+
+
+def facet_vertex_values(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArray[np.int32],
+                        local_facets: npt.NDArray[np.int32]) -> tuple[npt.NDArray, npt.NDArray]:
+    r"""The nodal level set at the two vertices of (cell, local facet) pairs of a triangle mesh.
+
+    Returns:
+        ``(phi_a, phi_b)``: the values at the facet's first and second basix vertex, between
+        which the P1 level set is linear: :math:`\phi(s) = \phi_a + s(\phi_b - \phi_a)` at
+        the reference facet coordinate s (:func:`~dolfinx_meshfree.geometry.facet_geometry`).
+    """
+    fv = np.asarray(basix.topology(V.mesh.basix_cell())[1], dtype=np.int64)
+    pv = phi[V.dofmap.list[np.asarray(cells, dtype=np.int32), :3]]  # the vertices
+    ab = fv[np.asarray(local_facets, dtype=np.int64)]
+    return (np.take_along_axis(pv, ab[:, :1], axis=1)[:, 0],
+            np.take_along_axis(pv, ab[:, 1:], axis=1)[:, 0])

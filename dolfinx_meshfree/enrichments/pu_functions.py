@@ -87,13 +87,18 @@ class _UFLEvaluator:
         return out[:, : self.m].copy(), out[:, self.m :].reshape(n, self.m, d).copy()
 
 
-def is_physical(expr: ufl.core.expr.Expr) -> bool:
-    """Whether ``expr`` depends on x only (no Function, no geometry but the coordinate)."""
+def is_physical(expr: ufl.core.expr.Expr, normal: bool = False) -> bool:
+    """Whether ``expr`` depends on x only (no Function, no geometry but the coordinate).
+
+    With ``normal``, the facet normal is allowed too (a ``ds`` integrand; see
+    :class:`PhysicalExpression`).
+    """
     from ufl.algorithms.analysis import extract_coefficients, extract_type
 
+    allowed = ((ufl.classes.SpatialCoordinate, ufl.classes.FacetNormal) if normal
+               else ufl.classes.SpatialCoordinate)
     geo = extract_type(expr, ufl.classes.GeometricQuantity)
-    return not extract_coefficients(expr) and all(
-        isinstance(g, ufl.classes.SpatialCoordinate) for g in geo)
+    return not extract_coefficients(expr) and all(isinstance(g, allowed) for g in geo)
 
 
 class PhysicalExpression:
@@ -104,6 +109,10 @@ class PhysicalExpression:
     (:math:`F_T(0) = x`); its cells carry the ufl ``domain`` of the expression, so no
     replacement is needed and Constants keep their current values.
 
+    A ``FacetNormal`` in the expression (``is_physical(expr, normal=True)``: a ``ds``
+    integrand) is replaced by a DG0 vector Function of the auxiliary mesh, set per point from
+    the normals passed to the call.
+
     Args:
         expr: A UFL expression with :func:`is_physical`.
         domain: Its ufl domain (e.g. ``msh.ufl_domain()``).
@@ -111,6 +120,8 @@ class PhysicalExpression:
     """
 
     def __init__(self, expr: ufl.core.expr.Expr, domain: ufl.Mesh, gdim: int):
+        from ufl.algorithms.analysis import extract_type
+
         self.gdim = gdim
         self.shape = tuple(expr.ufl_shape)
         d = gdim
@@ -119,24 +130,39 @@ class PhysicalExpression:
         cells = np.arange(CHUNK * (d + 1), dtype=np.int64).reshape(CHUNK, d + 1)
         self._aux = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, domain, x)
         self._dm = np.asarray(self._aux.geometry.dofmaps[0])
+        self._normal = None
+        normals = extract_type(expr, ufl.classes.FacetNormal)
+        if normals:
+            self._normal = fem.Function(fem.functionspace(self._aux, ("DG", 0, (d,))))
+            self._ndofs = np.asarray(self._normal.function_space.dofmap.list)[:, 0]
+            expr = ufl.replace(expr, dict.fromkeys(normals, self._normal))
         self._expr = fem.Expression(expr, np.zeros((1, d)), comm=MPI.COMM_SELF,
                                     dtype=dolfinx.default_scalar_type)
 
-    def __call__(self, x: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """Values ``(n, *shape)`` at the points x (n, gdim), in chunks of ``CHUNK``."""
-        n, d = x.shape[0], self.gdim
+    def __call__(self, x: npt.NDArray[np.float64],
+                 n: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float64]:
+        """Values ``(n, *shape)`` at the points x (n, gdim), in chunks of ``CHUNK``.
+
+        ``n`` (n, gdim): the facet normal at each point, for an expression with one.
+        """
+        if self._normal is not None and n is None:
+            raise ValueError("PhysicalExpression: this expression needs the facet normals n.")
+        n_pts, d = x.shape[0], self.gdim
+        normal = self._normal.x.array.reshape(-1, d) if self._normal is not None else None
         size = int(np.prod(self.shape, dtype=np.int64))
-        out = np.zeros((n, size))
+        out = np.zeros((n_pts, size))
         X = self._aux.geometry.x
         shifts = np.vstack([np.zeros(d), np.eye(d)])
-        for s in range(0, n, CHUNK):  # a few chunks; vectorised inside
+        for s in range(0, n_pts, CHUNK):  # a few chunks; vectorised inside
             xs = x[s : s + CHUNK, :d]
             k = len(xs)
             for j in range(d + 1):  # keep the moved cells non-degenerate (unused at X = 0)
                 X[self._dm[:k, j], :d] = xs + shifts[j]
+            if normal is not None:
+                normal[self._ndofs[:k]] = n[s : s + k, :d]
             out[s : s + k] = self._expr.eval(self._aux, np.arange(k, dtype=np.int32)).reshape(
                 k, -1).real
-        return out.reshape(n, *self.shape)
+        return out.reshape(n_pts, *self.shape)
 
 
 class EnrichmentFunctions:

@@ -56,6 +56,7 @@ class Ridge(_NodeEnrichment):
 
     nfun = 1
     rule_priority = 1
+    cuts_facets = True
 
     def __init__(self, level_set: _ls.LevelSet, degree: int = 4):
         self.level_set = level_set
@@ -108,6 +109,11 @@ class Ridge(_NodeEnrichment):
     def quadrature_rule(self) -> QuadratureRule:
         """Gauss rule on enriched cells without a cut rule (none: every active cell is cut)."""
         return gauss(self.V.mesh.topology.cell_name(), self.degree)
+
+    def facet_level_set(self, cells: npt.NDArray[np.int32],
+                        local_facets: npt.NDArray[np.int32]) -> tuple:
+        """The nodal level set at the facets' vertices (the interface where it is 0)."""
+        return _ls.facet_vertex_values(self.V, self._phi, cells, local_facets)
 
     def cell_rules(self, cells: npt.NDArray[np.int32]) -> list[tuple]:
         """The level-set sub-triangles on the cut cells among ``cells``."""

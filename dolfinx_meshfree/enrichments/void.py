@@ -26,7 +26,6 @@ from mpi4py import MPI
 import numpy as np
 import numpy.typing as npt
 
-import basix
 import dolfinx
 from dolfinx import fem
 
@@ -68,6 +67,7 @@ class Void(Enrichment):
 
     rule_priority = 1
     cuts_facets = True
+    void_side = True
 
     def __init__(self, level_set: _ls.LevelSet, degree: int = 4,
                  ghost_penalty: float | None = None):
@@ -139,26 +139,10 @@ class Void(Enrichment):
         r = _ls.cut_rule(self.V, self._phi, cut, self.degree)
         return [(r.cells, r.X, np.where(r.side > 0, r.w, 0.0))]
 
-    def facet_material(self, cells: npt.NDArray[np.int32],
-                       local_facets: npt.NDArray[np.int32]) -> npt.NDArray[np.float64]:
-        r"""Where the linear level set along each facet is positive: ``[s0, s1]`` per row.
-
-        On the facet from vertex a to vertex b, :math:`\phi(s) = \phi_a + s(\phi_b -
-        \phi_a)`, so the material is all of it (both > 0, or one = 0), none of it (both <= 0)
-        or the part on the positive side of :math:`s^* = \phi_a / (\phi_a - \phi_b)`.
-        """
-        fv = np.asarray(basix.topology(self.V.mesh.basix_cell())[1], dtype=np.int64)
-        pv = self._phi[self.V.dofmap.list[cells, :3]]  # vertex values
-        ab = fv[np.asarray(local_facets, dtype=np.int64)]
-        pa = np.take_along_axis(pv, ab[:, :1], axis=1)[:, 0]
-        pb = np.take_along_axis(pv, ab[:, 1:], axis=1)[:, 0]
-        out = np.zeros((len(pa), 2))
-        out[:, 1] = np.where((pa > 0.0) | (pb > 0.0), 1.0, 0.0)
-        cut = ((pa > 0.0) & (pb < 0.0)) | ((pa < 0.0) & (pb > 0.0))
-        root = pa[cut] / (pa[cut] - pb[cut])
-        out[cut, 0] = np.where(pa[cut] > 0.0, 0.0, root)
-        out[cut, 1] = np.where(pa[cut] > 0.0, root, 1.0)
-        return out
+    def facet_level_set(self, cells: npt.NDArray[np.int32],
+                        local_facets: npt.NDArray[np.int32]) -> tuple:
+        """The nodal level set at the facets' vertices (the void is where it is <= 0)."""
+        return _ls.facet_vertex_values(self.V, self._phi, cells, local_facets)
 
     def material_nodes(self) -> npt.NDArray[np.int32]:
         """FE nodes (blocked local dofs, owned and ghost) of the cells with material."""
