@@ -360,6 +360,49 @@ def test_void_nodes_are_fixed_and_the_hole_is_traction_free():
     assert abs(one["L2_exact"] ** 2 - 2 * 0.7137) < 1e-12
 
 
+def test_void_dirichlet_side_with_enrichment_counts_only_the_material():
+    """Nitsche's Dirichlet term of the enrichment on a side a Void crosses: material part only.
+
+    The problem of the test above (tilt 0.2, P1 + the PU function u on every node), with u
+    given on the bottom instead of its flux (``fem.dirichletbc`` on the FE dofs, the exact u
+    for the enrichment's Nitsche term): exact to rounding (measured 3e-16). With the Nitsche
+    term over the whole facets, the void part added the flux term there: L2 error 0.18.
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    nrm = np.array([1.0, -0.2]) / np.hypot(1.0, 0.2)
+    tng, d = np.array([nrm[1], -nrm[0]]), nrm @ [0.4137, 0.5]
+    x = ufl.SpatialCoordinate(msh)
+    phi = nrm[0] * x[0] + nrm[1] * x[1] - d
+    u_ex = (tng[0] * x[0] + tng[1] * x[1] + 1) ** 2 + phi**2
+
+    def exact(x):
+        return ((tng @ x[:2] + 1) ** 2 + (nrm @ x[:2] - d) ** 2)[None, :]
+
+    fdim = msh.topology.dim - 1
+    sides = [mesh.locate_entities_boundary(msh, fdim, m) for m in (
+        lambda x: np.isclose(x[1], 1.0), lambda x: np.isclose(x[0], 1.0))]
+    facets = np.concatenate(sides)
+    order = np.argsort(facets)
+    ids = np.concatenate([np.full(len(f), k + 1, dtype=np.int32) for k, f in enumerate(sides)])
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=mesh.meshtags(msh, fdim, facets[order],
+                                                                      ids[order]))
+    n = ufl.FacetNormal(msh)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    flux = ufl.dot(ufl.grad(u_ex), n)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + 3.0 * u * v * ds(1)
+    L = -4.0 * v * ufl.dx + (flux + 3.0 * u_ex) * v * ds(1) + flux * v * ds(2)
+    g = fem.Function(V)
+    g.interpolate(exact)
+    bottom = mesh.locate_entities_boundary(msh, fdim, lambda x: np.isclose(x[1], 0.0))
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, fdim, bottom))
+    W = dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: nrm @ x[:2] - d),
+                              dmf.PUEnrichment([u_ex])])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], dirichlet_values=[exact],
+                           petsc_options_prefix="voidnitsche_", petsc_options=DIRECT).solve()
+    assert dmf.error_norms(uh, exact)["L2"] < 1e-11
+
+
 def _sliver_problem(degree, x0, gamma, comm=MPI.COMM_WORLD,
                     ghost_mode=mesh.GhostMode.shared_facet):
     """-Δu = 1 right of the void x < x0, u'(x0) = 0, u(1) = 0, on 8 x 8 cells: (problem, W)."""

@@ -20,7 +20,7 @@ import dolfinx
 from dolfinx import fem
 
 from ..arrays import unique
-from ..geometry import cell_diameters, tabulate_basis
+from ..geometry import cell_diameters, facet_geometry, tabulate_basis
 from .cells import contract
 from .petsc import chunks
 
@@ -168,57 +168,98 @@ def nitsche_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool):
     eqs. 62–66); ``"flux"`` only the first.
     """
     cells, lf, comp = asm._nitsche_facets
+    for c, P, which, X, x, wq, n, D in _nitsche_points(asm, cells, lf, comp):
+        if D is None:
+            return
+        yield _nitsche_block(asm, c, P, which, X, x, wq, n, D, matrix, vector)
+
+
+def _nitsche_points(asm: EnrichedAssembler, cells, lf, comp):
+    """Batches ``(cells, comp, which, X, x, w ds, n, D)`` of the Γ_D facets.
+
+    The facet rule on facets no level set splits, and on each material piece of the others
+    (:func:`~.cut_facets.split_facets`): a void's part of a facet gets no Dirichlet term, and
+    each side of an interface its own D.
+    """
+    from .cut_facets import split_facets
+
+    msh = asm.V.mesh
+    whole, pieces = split_facets(asm.W, cells, lf)
+    sel = np.flatnonzero(whole)
+    for s in chunks(len(sel), 4000):
+        e = sel[s]
+        c, f = cells[e], lf[e]
+        _fr, X, x, wq, n = asm._facet_points(c, f)
+        yield (c, comp[e], asm._nitsche_bc[e], X, x, wq, n,
+               cell_operator_at(asm._pa, asm._facet_X, c, f, X))
+    if pieces is None:
+        return
+    rule, (pair, s0, s1) = asm._facet_rule, pieces
+    for s in chunks(len(pair), 4000):
+        e = pair[s]
+        c, f, length = cells[e], lf[e], s1[s] - s0[s]
+        S = s0[s][:, None] + length[:, None] * rule.points[None, :, 0]
+        X, x, dsm, n = facet_geometry(msh, c, f, S[..., None])
+        D = None
+        for grp in asm._pa.groups:
+            if grp.integral_type != "cell":
+                continue
+            inside = np.flatnonzero(np.isin(c, asm._pa.cells(grp)))
+            Dg = asm._operator(asm._pa, grp, c[inside], X[inside], True)
+            if D is None:
+                D = np.zeros((len(c), X.shape[1], *Dg.shape[2:]))
+            D[inside] += Dg
+        yield (c, comp[e], asm._nitsche_bc[e], X, x,
+               dsm * rule.weights[None, :] * length[:, None], n, D)
+
+
+def _nitsche_block(asm: EnrichedAssembler, c, P, which, X, x, wq, n, D, matrix, vector):
+    """The element blocks of the Dirichlet term on one batch of facet points."""
     msh = asm.V.mesh
     gdim, bs = msh.geometry.dim, asm.W.bs
     gamma = asm.nitsche.gamma
-    for s in chunks(len(cells), 4000):
-        c, f, P = cells[s], lf[s], comp[s]
-        _fr, X, x, wq, n = asm._facet_points(c, f)
-        D = cell_operator_at(asm._pa, asm._facet_X, c, f, X)
-        if D is None:
-            return
-        nc, nq = D.shape[:2]
-        Dg = D[:, :, bs:, :].reshape(nc, nq, bs, gdim, -1)
-        T = np.einsum("cqd,cqedb->cqeb", n, Dg)  # t(u) = T xi(u)
-        Dgt = D[:, :, :, bs:].reshape(nc, nq, -1, bs, gdim)
-        Ts = np.einsum("cqd,cqaed->cqea", n, Dgt)  # t*(v) = Ts xi(v)
-        kap = np.abs(np.diagonal(D[:, :, bs:, bs:], axis1=2, axis2=3)).max(axis=2)
-        beta = gamma * kap / nitsche_length(msh, asm.W, c)[:, None]
-        XiF, XiE, edofs = asm._tables(c, X)
-        Xi = np.concatenate([XiF, XiE], axis=3)
-        Vv = Xi[:, :, :bs, :]
-        PV = P[:, None, :, None] * Vv
-        Tu = np.matmul(T, Xi)
-        Tsv = np.matmul(Ts, Xi)
-        w = wq[:, :, None, None]
-        blk = {"fe": asm._fe_dofs(c), "en": asm._enr_dofs(edofs), "nitsche": True}
-        nF = XiF.shape[3]
-        method = asm.nitsche.method
-        if method == "penalty":  # seed eqs. 62-66: alpha ∫ u·v, alpha ∫ g·v
-            beta = np.full_like(beta, asm.nitsche.alpha)
-        if matrix or vector:
-            K = np.zeros((nc, Xi.shape[3], Xi.shape[3]))
-            if method in ("nitsche", "flux"):
-                K -= contract(PV, w * Tu)
-            if method == "nitsche":
-                K -= contract(Tsv, w * PV)
-            if method in ("nitsche", "penalty"):
-                K += contract(PV, (w * beta[:, :, None, None]) * PV)
-            blk["FF"] = K[:, :nF, :nF]
-            blk["FE"] = K[:, :nF, nF:]
-            blk["EF"] = K[:, nF:, :nF]
-            blk["EE"] = K[:, nF:, nF:]
-        if vector:
-            g = asm._nitsche_values(c, X, x, asm._nitsche_bc[s])
-            Pg = P[:, None, :] * g
-            rhs = np.zeros((nc, Xi.shape[3]))
-            if method == "nitsche":
-                rhs -= np.einsum("cqai,cqa->ci", Tsv, wq[:, :, None] * Pg)
-            if method in ("nitsche", "penalty"):
-                rhs += np.einsum("cqai,cqa->ci", PV, (wq * beta)[:, :, None] * Pg)
-            blk["bF"] = rhs[:, :nF]
-            blk["bE"] = rhs[:, nF:]
-        yield blk
+    nc, nq = D.shape[:2]
+    Dg = D[:, :, bs:, :].reshape(nc, nq, bs, gdim, -1)
+    T = np.einsum("cqd,cqedb->cqeb", n, Dg)  # t(u) = T xi(u)
+    Dgt = D[:, :, :, bs:].reshape(nc, nq, -1, bs, gdim)
+    Ts = np.einsum("cqd,cqaed->cqea", n, Dgt)  # t*(v) = Ts xi(v)
+    kap = np.abs(np.diagonal(D[:, :, bs:, bs:], axis1=2, axis2=3)).max(axis=2)
+    beta = gamma * kap / nitsche_length(msh, asm.W, c)[:, None]
+    XiF, XiE, edofs = asm._tables(c, X)
+    Xi = np.concatenate([XiF, XiE], axis=3)
+    Vv = Xi[:, :, :bs, :]
+    PV = P[:, None, :, None] * Vv
+    Tu = np.matmul(T, Xi)
+    Tsv = np.matmul(Ts, Xi)
+    w = wq[:, :, None, None]
+    blk = {"fe": asm._fe_dofs(c), "en": asm._enr_dofs(edofs), "nitsche": True}
+    nF = XiF.shape[3]
+    method = asm.nitsche.method
+    if method == "penalty":  # seed eqs. 62-66: alpha ∫ u·v, alpha ∫ g·v
+        beta = np.full_like(beta, asm.nitsche.alpha)
+    if matrix or vector:
+        K = np.zeros((nc, Xi.shape[3], Xi.shape[3]))
+        if method in ("nitsche", "flux"):
+            K -= contract(PV, w * Tu)
+        if method == "nitsche":
+            K -= contract(Tsv, w * PV)
+        if method in ("nitsche", "penalty"):
+            K += contract(PV, (w * beta[:, :, None, None]) * PV)
+        blk["FF"] = K[:, :nF, :nF]
+        blk["FE"] = K[:, :nF, nF:]
+        blk["EF"] = K[:, nF:, :nF]
+        blk["EE"] = K[:, nF:, nF:]
+    if vector:
+        g = asm._nitsche_values(c, X, x, which)
+        Pg = P[:, None, :] * g
+        rhs = np.zeros((nc, Xi.shape[3]))
+        if method == "nitsche":
+            rhs -= np.einsum("cqai,cqa->ci", Tsv, wq[:, :, None] * Pg)
+        if method in ("nitsche", "penalty"):
+            rhs += np.einsum("cqai,cqa->ci", PV, (wq * beta)[:, :, None] * Pg)
+        blk["bF"] = rhs[:, :nF]
+        blk["bE"] = rhs[:, nF:]
+    return blk
 
 
 def nitsche_length(msh: dolfinx.mesh.Mesh, W, cells):
