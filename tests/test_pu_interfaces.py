@@ -403,6 +403,74 @@ def test_void_dirichlet_side_with_enrichment_counts_only_the_material():
     assert dmf.error_norms(uh, exact)["L2"] < 1e-11
 
 
+def test_cells_two_voids_cut_are_split_by_both():
+    """A strip of material between two voids, thinner than the cells: both lines cut them.
+
+    Material where d1 < n.x < d2 (width 0.06, half a cell of the 8 x 8 mesh), u = (t.x + 1)^2
+    along the strip (t its direction): -Δu = -2 and du/dn = 0 on both lines, u on the
+    square's sides. The cells both lines cut get the rule split by both
+    (``split_by_level_sets``), so P2 holds u to rounding (measured 2e-14); with the rule of
+    one void alone (before) the other void's part counted as material: L2 error 9.8e-3.
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 2))
+    nrm = np.array([1.0, -0.2]) / np.hypot(1.0, 0.2)
+    tng, d1 = np.array([nrm[1], -nrm[0]]), nrm @ [0.4137, 0.5]
+    d2 = d1 + 0.06
+
+    def exact(x):
+        return ((tng @ x[:2] + 1) ** 2)[None, :]
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = -2.0 * v * ufl.dx
+    g = fem.Function(V)
+    g.interpolate(exact)
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, mesh.exterior_facet_indices(
+        msh.topology)))
+    W = dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: nrm @ x[:2] - d1),
+                              dmf.Void(level_set=lambda x: d2 - nrm @ x[:2])])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="twovoids_",
+                           petsc_options=DIRECT).solve()
+    assert dmf.error_norms(uh, exact)["L2"] < 1e-11
+    # the norm of 1 is the strip's area: its length across the square times its width
+    one = dmf.error_norms(uh, lambda x: np.ones((1, x.shape[1])))
+    assert abs(one["L2_exact"] ** 2 - 0.06 * np.hypot(1.0, 0.2)) < 1e-12
+
+
+def test_ridge_and_void_in_one_cell():
+    """An interface and a void boundary crossing inside cells: the rule split by both lines.
+
+    The H1 projection (with the jumping coefficient) of u = alpha + beta.x + gamma|phi| in
+    span{P1, ridge} onto the body above the void line 0.31 - 0.3 x - y < 0 is exact on any
+    domain; what the cells both lines cross change is the domain: split by both lines, the
+    norm of 1 is the body's area to 1e-12 (with one line's rule, before, the void part of those
+    cells counted: area 0.8714).
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 7, 7)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    phi = _line(x)
+    kappa = ufl.conditional(ufl.lt(phi, 0.0), K_IN, K_OUT)
+    ue = 0.3 + 0.7 * x[0] - 0.4 * x[1] - 0.9 * abs(phi)
+    W = dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=_line),
+                              dmf.Void(level_set=lambda x: x[1] + 0.3 * x[0] - 0.31)])
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = (kappa * ufl.inner(ufl.grad(u), ufl.grad(v)) + u * v) * ufl.dx
+    L = (kappa * ufl.inner(ufl.grad(ue), ufl.grad(v)) + ue * v) * ufl.dx
+    uh = dmf.LinearProblem(a, L, W, petsc_options_prefix="ridgevoid_",
+                           petsc_options=DIRECT).solve()
+
+    def exact(x):
+        return (0.3 + 0.7 * x[0] - 0.4 * x[1] - 0.9 * np.abs(_line(x)))[None, :]
+
+    assert dmf.error_norms(uh, exact)["L2"] < 1e-12
+    # the body's area int_0^1 (1 - 0.31 + 0.3 x) dx = 0.84
+    one = dmf.error_norms(uh, lambda x: np.ones((1, x.shape[1])))
+    assert abs(one["L2_exact"] ** 2 - 0.84) < 1e-12
+
+
 def _sliver_problem(degree, x0, gamma, comm=MPI.COMM_WORLD,
                     ghost_mode=mesh.GhostMode.shared_facet):
     """-Δu = 1 right of the void x < x0, u'(x0) = 0, u(1) = 0, on 8 x 8 cells: (problem, W)."""

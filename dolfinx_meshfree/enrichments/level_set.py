@@ -129,3 +129,33 @@ def facet_vertex_values(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArr
     ab = fv[np.asarray(local_facets, dtype=np.int64)]
     return (np.take_along_axis(pv, ab[:, :1], axis=1)[:, 0],
             np.take_along_axis(pv, ab[:, 1:], axis=1)[:, 0])
+
+
+def multi_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tuple]:
+    """The rule of the cells among ``cells`` that several level sets cut: ``[(cells, X, w)]``.
+
+    Each level-set enrichment (a :class:`~dolfinx_meshfree.Void` or a ridge: ``cuts_facets``)
+    supplies the sub-triangle rule of its own cut cells; where two of them cut one cell, the
+    cell is split by all their zero lines (:func:`~.quadrature.level_set_cut.
+    split_by_level_sets`) and the weights of the points on a void's side are zeroed.
+    Otherwise ``[]``.
+    """
+    from ..quadrature.level_set_cut import split_by_level_sets
+
+    level = [e for e in enrichments if e.cuts_facets]
+    if len(level) < 2 or len(cells) == 0:
+        return []
+    count = sum(np.isin(cells, e.cells).astype(np.int64) for e in level)
+    multi = np.asarray(cells, dtype=np.int32)[count >= 2]
+    if len(multi) == 0:
+        return []
+    V = level[0].V
+    dm = V.dofmap.list[multi]
+    xn = V.tabulate_dof_coordinates()[dm]
+    rule, sides = split_by_level_sets(V.mesh, multi, [e._phi[dm] for e in level], xn,
+                                      degree=max(e.degree for e in level))
+    w = rule.w.copy()
+    for e, side in zip(level, sides):
+        if e.void_side:
+            w[side < 0] = 0.0
+    return [(rule.cells, rule.X, w)]

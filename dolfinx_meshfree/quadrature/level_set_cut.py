@@ -25,7 +25,7 @@ from .cut import (
     cell_polygons,
 )
 
-__all__ = ["split_by_level_set"]
+__all__ = ["split_by_level_set", "split_by_level_sets"]
 
 
 def split_by_level_set(
@@ -57,29 +57,66 @@ def split_by_level_set(
         The padded :class:`CutRule`; ``side`` is the sign of :math:`\phi_h` on each piece
         (``+1`` where :math:`\phi_h \ge 0`).
     """
+    r, _ = split_by_level_sets(msh, cells, [phi], nodes, degree, snap)
+    return r
+
+
+def split_by_level_sets(
+    msh: dolfinx.mesh.Mesh,
+    cells: npt.ArrayLike,
+    phis: list[npt.NDArray[np.float64]],
+    nodes: npt.NDArray[np.float64],
+    degree: int = 2,
+    snap: float = 1e-9,
+) -> tuple[CutRule, npt.NDArray[np.int8]]:
+    r"""Quadrature on triangles split along the zero lines of several P1 level sets.
+
+    The cell polygon is clipped by the zero line of each level set in turn (as in
+    :func:`split_by_level_set`), into up to :math:`2^m` convex pieces on which every
+    :math:`\operatorname{sign}\phi_{h,k}` is constant: the rule of a cell that two voids, or
+    a void and an interface, cross (the combination GetFEM's ``mesh_im_level_set`` offers).
+
+    Args:
+        msh: Mesh of affine triangles.
+        cells: Local cells ``(nc,)``.
+        phis: The nodal values ``(nc, k)`` of each level set at ``nodes``.
+        nodes: The points ``(nc, k, >= 2)`` of the values (the P1 nodes, ``k = 3``).
+        degree: Gauss degree on each sub-triangle.
+        snap: Vertex distances to a line below ``snap * h_T`` count as on it.
+
+    Returns:
+        The padded :class:`CutRule` (its ``side``: the first level set's) and the sides
+        ``(m, nc, nq)`` of every level set at its points (``+1`` where :math:`\phi_{h,k} \ge
+        0`; padding +1).
+    """
     tri = msh.topology.cell_type == dolfinx.mesh.CellType.triangle
     if not tri or msh.geometry.cmaps[0].degree != 1:
         raise NotImplementedError("Level-set cuts are implemented for affine triangles.")
     cells = np.asarray(cells, dtype=np.int32).ravel()
     nc = len(cells)
     v = np.asarray(nodes, dtype=np.float64)[:, :3, :2]
-    phi = np.asarray(phi, dtype=np.float64)[:, :3]
     # phi_h = g . x + c on each cell: solve [x y 1] [g; c] = phi at three nodes
     M = np.concatenate([v, np.ones((nc, 3, 1))], axis=2)
-    coef = np.linalg.solve(M, phi[..., None])[..., 0] if nc else np.zeros((0, 3))
-    g = coef[:, :2]
-    gn = np.maximum(np.linalg.norm(g, axis=1), 1e-300)
-    n = g / gn[:, None]
-    a = -(coef[:, 2] / gn)[:, None] * n  # a point of the line: n . a = -c / |g|
     P = cell_polygons(msh, cells)
     tol = _cell_tol(P, snap)
-    Pp, nvp, Pm, nvm = _clip(P, np.full(nc, 3, np.int64), a, n, tol)
-    rows = np.arange(nc)
-    Q = np.concatenate([Pp[nvp >= 3], Pm[nvm >= 3]])
-    nv = np.concatenate([nvp[nvp >= 3], nvm[nvm >= 3]])
-    owner = np.concatenate([rows[nvp >= 3], rows[nvm >= 3]])
-    pside = np.concatenate([np.ones(int((nvp >= 3).sum()), np.int8),
-                            -np.ones(int((nvm >= 3).sum()), np.int8)])
+    Q, nv, owner = P, np.full(nc, 3, np.int64), np.arange(nc)
+    sides = np.ones((len(phis), nc), np.int8)  # per piece, per level set
+    for k, phi in enumerate(phis):
+        phi = np.asarray(phi, dtype=np.float64)[:, :3]
+        coef = np.linalg.solve(M, phi[..., None])[..., 0] if nc else np.zeros((0, 3))
+        g = coef[:, :2]
+        gn = np.maximum(np.linalg.norm(g, axis=1), 1e-300)
+        n = g / gn[:, None]
+        a = -(coef[:, 2] / gn)[:, None] * n  # a point of the line: n . a = -c / |g|
+        Pp, nvp, Pm, nvm = _clip(Q, nv, a[owner], n[owner], tol[owner])
+        hp, hm = nvp >= 3, nvm >= 3
+        width = max(Pp.shape[1], Pm.shape[1])
+        Q = np.concatenate([_pad(Pp[hp], width), _pad(Pm[hm], width)])
+        nv = np.concatenate([nvp[hp], nvm[hm]])
+        sides = np.concatenate([sides[:, hp], sides[:, hm]], axis=1)
+        sides[k] = np.concatenate([np.ones(int(hp.sum()), np.int8),
+                                   -np.ones(int(hm.sum()), np.int8)])
+        owner = np.concatenate([owner[hp], owner[hm]])
     T, town = _fan(Q, nv, np.arange(len(nv)))
     keep = _tri_area(T) > AREA_TOL * np.abs(_poly_area(P))[owner[town]]
     T, town = T[keep], town[keep]
@@ -88,4 +125,14 @@ def split_by_level_set(
     x = (T[:, None, 0] + Xg[None, :, 0, None] * (T[:, None, 1] - T[:, None, 0])
          + Xg[None, :, 1, None] * (T[:, None, 2] - T[:, None, 0]))
     wdet = 2.0 * A[:, None] * wg[None, :]
-    return _assemble(msh, cells, x, wdet, owner[town], None, tri_side=pside[town])
+    rule = _assemble(msh, cells, x, wdet, owner[town], None, tri_side=sides[0, town])
+    out = np.ones((len(phis), *rule.w.shape), np.int8)
+    out[0] = rule.side
+    for k in range(1, len(phis)):
+        out[k] = _assemble(msh, cells, x, wdet, owner[town], None, tri_side=sides[k, town]).side
+    return rule, out
+
+
+def _pad(P: npt.NDArray, width: int) -> npt.NDArray:
+    """Polygons ``(m, nv, 2)`` padded (with zeros) to ``width`` vertices."""
+    return np.concatenate([P, np.zeros((len(P), width - P.shape[1], 2))], axis=1)

@@ -10,6 +10,7 @@ import numpy.typing as npt
 from dolfinx import fem
 
 from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_exponents
+from ..enrichments.level_set import multi_cut_rules
 from ..enrichments.void import void_enrichment_dofs
 from ..quadrature.rules import QuadratureRule, resolved_batches
 from .layout import SystemLayout, combine_index_maps
@@ -195,7 +196,12 @@ class EnrichedSpace:
         batches = []
         # the most demanding rule wins (crack tip > cut cell > default)
         ranked = sorted(self.enrichments, key=lambda e: -e.rule_priority)
+        joint = multi_cut_rules(self.enrichments, cells)  # cells several level sets cut
         for e in ranked:
+            if joint and e.rule_priority <= 1:
+                for rule in joint:
+                    taken |= np.isin(cells, rule[0])
+                batches, joint = batches + joint, []
             for rule in e.cell_rules(cells[~taken]):
                 if len(rule) > 3 and not smoothing:
                     continue
