@@ -196,8 +196,8 @@ class EnrichedAssembler:
         """Scalar tables S = [N; ∇N] (nc, nq, 1+gdim, n) of FE and enrichment functions."""
         return _cells.scalar_tables(self.V, self.W, cells, X)
 
-    def _blocked_matrix(self, S_test, D, S_trial):
-        return _cells.blocked_matrix(self.W.bs, S_test, D, S_trial)
+    def _blocked_matrix(self, S_test, D, S_trial, w=None):
+        return _cells.blocked_matrix(self.W.bs, S_test, D, S_trial, w)
 
     def _blocked_vector(self, S_test, lv):
         return _cells.blocked_vector(self.W.bs, S_test, lv)

@@ -64,6 +64,11 @@ def _component_rows(bs: int, gdim: int) -> list[npt.NDArray[np.int64]]:
     return [np.array([c] + [bs + c * gdim + d for d in range(gdim)]) for c in range(bs)]
 
 
+def _xi_index(bs: int, gdim: int) -> npt.NDArray[np.int64]:
+    """Row of ξ of (scalar table row i, component c), shape (1+gdim, bs)."""
+    return np.stack(_component_rows(bs, gdim), axis=1)
+
+
 def contract(Xi_test, DXi):
     """K[c,i,j] = Σ_{q,a} Xi_test[c,q,a,i] DXi[c,q,a,j] as one batched matmul."""
     nc, nq, na = Xi_test.shape[:3]  # explicit sizes: a void has no functions (last axis 0)
@@ -72,23 +77,76 @@ def contract(Xi_test, DXi):
     return np.matmul(A.transpose(0, 2, 1), B)
 
 
-def blocked_matrix(bs: int, S_test, D, S_trial):
-    """K[c, k*bs+a, l*bs+b] = Σ_q S_test[:, k]ᵀ D[rows_a, rows_b] S_trial[:, l].
+def blocked_matrix(bs: int, S_test, D, S_trial, w=None):
+    """K[c, k*bs+a, l*bs+b] = Σ_q w_q S_test[:, k]ᵀ D[rows_a, rows_b] S_trial[:, l].
 
     Exploits the block structure of vector fields: each pair of components uses its
-    (1+gdim)² sub-block of D, instead of contracting mostly-zero ξ-tables.
+    (1+gdim)² sub-block of D, instead of contracting mostly-zero ξ-tables. Rows i of the
+    scalar tables whose ξ-rows are zero in D on the whole batch (the value rows of a
+    stiffness operator) are left out of the sums.
+
+    Args:
+        bs: Block size.
+        S_test: Scalar test table (nc, nq, 1+gdim, nt).
+        D: The operator (nc, nq, nξ, nξ), nξ = bs(1+gdim).
+        S_trial: Scalar trial table (nc, nq, 1+gdim, ns).
+        w: Quadrature weights (nc, nq) by which D is multiplied (None: already in D).
+
+    Returns:
+        K (nc, nt*bs, ns*bs), C-contiguous.
     """
     if bs == 1:
-        return contract(S_test, np.matmul(D, S_trial))
-    nc, nt, ns = S_test.shape[0], S_test.shape[-1], S_trial.shape[-1]
-    rows = _component_rows(bs, S_test.shape[2] - 1)
-    K = np.empty((nc, nt * bs, ns * bs))
-    for a in range(bs):
-        Da = D[:, :, rows[a], :]
-        for b in range(bs):
-            Dab = Da[:, :, :, rows[b]]
-            K[:, a::bs, b::bs] = contract(S_test, np.matmul(Dab, S_trial))
-    return K
+        Dw = D if w is None else D * w[:, :, None, None]
+        return contract(S_test, np.matmul(Dw, S_trial))
+    xi = _xi_index(bs, S_test.shape[2] - 1)
+    nz = np.any(D != 0, axis=(0, 1))
+    rows = [i for i in range(len(xi)) if nz[xi[i]].any()]
+    cols = [j for j in range(len(xi)) if nz[:, xi[j]].any()]
+    if w is not None and bool((D == D[:, :1]).all()):  # D = w(x) C on each cell
+        return _separable_matrix(S_test, D[:, 0], S_trial, w, xi, rows, cols)
+    Dw = D if w is None else D * w[:, :, None, None]
+    return _pointwise_matrix(S_test, Dw, S_trial, xi, rows, cols)
+
+
+def _sub_rows(S, rows):
+    """The rows ``rows`` of a table (nc, nq, 1+gdim, n), the table itself when all."""
+    return S if len(rows) == S.shape[2] else S[:, :, rows]
+
+
+def _pointwise_matrix(S_test, D, S_trial, xi, rows, cols):
+    """Blocked K for a weighted D varying over the points: one T = D S, one matmul.
+
+    T[c,q,i,a,l,b] = Σ_j D[c,q,ξ(i,a),ξ(j,b)] S_trial[c,q,j,l] (einsum over the small j axis,
+    no per-point matmuls), then K[c,k,(a,l,b)] = Σ_{q,i} S_test[c,q,i,k] T[c,q,i,(a,l,b)] is
+    one batched matmul whose output already has the unrolled layout (k*bs+a, l*bs+b).
+    """
+    nc, nq = S_test.shape[:2]
+    nt, ns, bs = S_test.shape[-1], S_trial.shape[-1], xi.shape[1]
+    ri, cj = xi[rows], xi[cols]
+    Dp = D[:, :, ri[:, :, None, None], cj[None, None, :, :]]  # (nc, nq, ni, bs, nj, bs)
+    T = np.einsum("cqiajb,cqjl->cqiabl", Dp, _sub_rows(S_trial, cols), optimize=True)
+    A = _sub_rows(S_test, rows).reshape(nc, nq * len(rows), nt)
+    Kp = np.matmul(A.transpose(0, 2, 1), T.reshape(nc, nq * len(rows), bs * bs * ns))
+    K = np.ascontiguousarray(Kp.reshape(nc, nt, bs, bs, ns).transpose(0, 1, 2, 4, 3))
+    return K.reshape(nc, nt * bs, ns * bs)
+
+
+def _separable_matrix(S_test, C, S_trial, w, xi, rows, cols):
+    """Blocked K for D = w(x) C with C constant on each cell (constant coefficients).
+
+    M[c,i,k,j,l] = Σ_q S_test[c,q,i,k] w S_trial[c,q,j,l] is one batched matmul over the
+    points only (the component pairs are not in its inner sum), then
+    K[c,k,a,l,b] = Σ_{i,j} C[c,ξ(i,a),ξ(j,b)] M[c,i,k,j,l] a small einsum: about 3x fewer
+    flops than contracting D S for bs = 2.
+    """
+    nc, nq = S_test.shape[:2]
+    nt, ns, bs = S_test.shape[-1], S_trial.shape[-1], xi.shape[1]
+    A = _sub_rows(S_test, rows).reshape(nc, nq, len(rows) * nt)
+    B = (w[:, :, None, None] * _sub_rows(S_trial, cols)).reshape(nc, nq, len(cols) * ns)
+    M = np.matmul(A.transpose(0, 2, 1), B).reshape(nc, len(rows), nt, len(cols), ns)
+    Cp = C[:, xi[rows][:, None, :, None], xi[cols][None, :, None, :]]  # (nc, ni, nj, bs, bs)
+    K = np.einsum("cikjl,cijab->ckalb", M, Cp, optimize=True)
+    return K.reshape(nc, nt * bs, ns * bs)
 
 
 def blocked_vector(bs: int, S_test, lv):
@@ -231,8 +289,8 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                     blk = {"fe": fe, "en": en}
                 rep = replaced[cc]
                 if kind == "a":  # st: the enrichment test functions (VCI-corrected)
-                    D = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None, None]
-                    _matrix_blocks(asm, blk, sf, se, st, D, rep)
+                    D = asm._operator(P, grp, cc, Xr, rep.any())
+                    _matrix_blocks(asm, blk, sf, se, st, D, wr, rep)
                 else:
                     lv = asm._operator(P, grp, cc, Xr, rep.any()) * wr[:, :, None]
                     blk["bE"] = asm._blocked_vector(st, lv)
@@ -241,7 +299,7 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
                 yield blk
 
 
-def _matrix_blocks(asm: EnrichedAssembler, blk: dict, sf, se, st, D, rep) -> None:
+def _matrix_blocks(asm: EnrichedAssembler, blk: dict, sf, se, st, D, w, rep) -> None:
     """FE-enrichment, enrichment-FE, enrichment-enrichment (and replaced FE-FE) blocks.
 
     One contraction of the joint tables [FE | enrichment]: the D-weighted trial table is formed
@@ -250,7 +308,7 @@ def _matrix_blocks(asm: EnrichedAssembler, blk: dict, sf, se, st, D, rep) -> Non
     """
     trial = np.concatenate([sf, se], axis=3)
     test = trial if st is se else np.concatenate([sf, st], axis=3)
-    K = asm._blocked_matrix(test, D, trial)
+    K = asm._blocked_matrix(test, D, trial, w)
     nf = sf.shape[-1] * asm.W.bs
     if rep.any():
         blk["FF"] = K[:, :nf, :nf] * rep[:, None, None]

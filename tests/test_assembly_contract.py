@@ -1,0 +1,75 @@
+"""The blocked contraction of enriched element matrices against a plain ξ-table einsum.
+
+:func:`~dolfinx_meshfree.assembly.cells.blocked_matrix` takes shortcuts (ξ-rows of D that are
+zero on the batch are left out, D = w(x) C with C constant on each cell is contracted over the
+points first, the output is written in the unrolled layout directly); every shortcut must give
+K[c] = Σ_q Ξ_testᵀ (w D) Ξ_trial to round-off, for scalar and vector spaces.
+"""
+
+from __future__ import annotations
+
+import dolfinx_meshfree  # noqa: F401  (must precede dolfinx)
+
+# isort: split
+
+import numpy as np
+import pytest
+
+from dolfinx_meshfree.assembly.cells import blocked_matrix, xi_tables
+
+TOL = 1e-13
+
+
+def _reference(bs, S_test, D, S_trial, w):
+    Dw = D if w is None else D * w[:, :, None, None]
+    Xt, Xs = xi_tables(bs, S_test), xi_tables(bs, S_trial)
+    return np.einsum("cqai,cqab,cqbj->cij", Xt, Dw, Xs)
+
+
+def _check(bs, S_test, D, S_trial, w):
+    K = blocked_matrix(bs, S_test, D, S_trial, w)
+    ref = _reference(bs, S_test, D, S_trial, w)
+    assert K.shape == ref.shape
+    assert K.flags.c_contiguous
+    assert np.abs(K - ref).max() <= TOL * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("gdim", [2, 3])
+@pytest.mark.parametrize("bs", [1, 2, 3])
+@pytest.mark.parametrize("kind", ["pointwise", "cellwise", "stiffness"])
+@pytest.mark.parametrize("same", [True, False])
+def test_blocked_matrix_matches_einsum(bs, gdim, kind, same):
+    """Random tables, random non-symmetric D; D varying per point, constant per cell, or with
+    zero value rows and columns (a stiffness operator); test and trial the same object or not.
+    """
+    rng = np.random.default_rng(10 * bs + gdim)
+    nc, nq, nt, ns = 5, 7, 6, 4
+    nxi = bs * (1 + gdim)
+    S_test = rng.standard_normal((nc, nq, 1 + gdim, nt))
+    S_trial = S_test if same else rng.standard_normal((nc, nq, 1 + gdim, ns))
+    if kind == "pointwise":
+        D = rng.standard_normal((nc, nq, nxi, nxi))
+    else:
+        D = np.broadcast_to(rng.standard_normal((nc, 1, nxi, nxi)), (nc, nq, nxi, nxi)).copy()
+    if kind == "stiffness":
+        D[:, :, :bs, :] = 0.0
+        D[:, :, :, :bs] = 0.0
+    w = rng.random((nc, nq))
+    _check(bs, S_test, D, S_trial, w)
+    _check(bs, S_test, D * w[:, :, None, None], S_trial, None)
+
+
+@pytest.mark.parametrize("bs", [1, 2, 3])
+def test_blocked_matrix_degenerate(bs):
+    """A D that is zero everywhere, and a table without functions (a void cell's)."""
+    rng = np.random.default_rng(bs)
+    nc, nq, gdim = 3, 4, 2
+    nxi = bs * (1 + gdim)
+    S = rng.standard_normal((nc, nq, 1 + gdim, 5))
+    w = rng.random((nc, nq))
+    K = blocked_matrix(bs, S, np.zeros((nc, nq, nxi, nxi)), S, w)
+    assert K.shape == (nc, 5 * bs, 5 * bs) and not K.any()
+    E = np.zeros((nc, nq, 1 + gdim, 0))
+    D = rng.standard_normal((nc, nq, nxi, nxi))
+    assert blocked_matrix(bs, S, D, E, w).shape == (nc, 5 * bs, 0)
+    assert blocked_matrix(bs, E, D, E, w).shape == (nc, 0, 0)
