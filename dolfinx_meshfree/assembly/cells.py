@@ -304,15 +304,19 @@ def _matrix_blocks(asm: EnrichedAssembler, blk: dict, sf, se, st, D, w, rep) -> 
 
     One contraction of the joint tables [FE | enrichment]: the D-weighted trial table is formed
     once for all blocks and the batched matmuls are larger (measured 1.6x faster for vector
-    P1 + quadratic RK than contracting the blocks one by one).
+    P1 + quadratic RK than contracting the blocks one by one). The whole block goes to
+    :func:`~.petsc.insert` as ``K`` (one PETSc call), its FE-FE part zeroed on the cells
+    dolfinx integrates.
     """
     trial = np.concatenate([sf, se], axis=3)
     test = trial if st is se else np.concatenate([sf, st], axis=3)
     K = asm._blocked_matrix(test, D, trial, w)
     nf = sf.shape[-1] * asm.W.bs
+    K[:, :nf, :nf] *= rep[:, None, None]  # dolfinx integrates the FE-FE block elsewhere
     if rep.any():
-        blk["FF"] = K[:, :nf, :nf] * rep[:, None, None]
+        blk["FF"] = K[:, :nf, :nf]
         blk["replace"] = True
+    blk["K"] = K  # the whole block, inserted by one call (FE-FE zero where not replaced)
     blk["FE"], blk["EF"], blk["EE"] = K[:, :nf, nf:], K[:, nf:, :nf], K[:, nf:, nf:]
 
 

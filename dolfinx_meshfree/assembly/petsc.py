@@ -210,16 +210,27 @@ def fe_matrix_end(
 
 def insert(A: PETSc.Mat, blk: dict, layout, bc_mask: npt.NDArray[np.bool_],
            pivot_mask: npt.NDArray[np.bool_]) -> None:
-    """Add a block's FE-enrichment and enrichment-enrichment parts (bc and pivot rows dropped)."""
+    """Add a block's FE-enrichment and enrichment-enrichment parts (bc and pivot rows dropped).
+
+    A block with the whole element matrix ``K`` over [FE | enrichment] (its FE-FE part zero
+    where dolfinx integrates it) is added by one call with the joint local indices; PETSc
+    skips the negative ones (bc rows and columns, pivots, padding).
+    """
     bcm, pm = bc_mask, pivot_mask
     fe, en = blk["fe"], blk["en"]
     fe_rows = np.where(bcm[fe], -1, fe)
     en_keep = np.where(en >= 0, en, -1)
     en_keep = np.where((en_keep >= 0) & pm[np.maximum(en_keep, 0)], -1, en_keep)
-    fl = to_local(layout, fe_rows, None)
-    el = to_local(layout, None, en_keep)
     nc = len(fe)
     add = PETSc.InsertMode.ADD_VALUES
+    if "K" in blk:
+        if nc:
+            idx = to_local(layout, fe_rows, en_keep)
+            A.setValuesLocalRCV(idx, idx, np.ascontiguousarray(blk["K"]).reshape(nc, -1),
+                                addv=add)
+        return
+    fl = to_local(layout, fe_rows, None)
+    el = to_local(layout, None, en_keep)
     if nc and blk.get("replace"):  # FE-FE of cells dolfinx does not integrate (cut cells)
         A.setValuesLocalRCV(fl, fl, np.ascontiguousarray(blk["FF"]).reshape(nc, -1), addv=add)
     if nc == 0 or "EE" not in blk or el.shape[1] == 0:
