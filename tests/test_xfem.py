@@ -374,7 +374,7 @@ def test_an_error_on_one_rank_is_raised_on_every_rank(monkeypatch):
     problem = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="one_rank_",
                                 petsc_options=DIRECT)
     if MPI.COMM_WORLD.rank == 0:
-        def fail(cells, X):
+        def fail(cells, X, fe=None):
             raise ValueError("a failure on rank 0 only")
 
         monkeypatch.setattr(W, "tabulate", fail)

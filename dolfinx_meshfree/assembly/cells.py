@@ -40,7 +40,7 @@ def scalar_tables(V, W, cells, X):
     """Scalar tables S = [N; ∇N] (nc, nq, 1+gdim, n) of FE and enrichment functions."""
     N, dN = tabulate_basis(V, cells, X)
     N = np.broadcast_to(N, dN.shape[:3])
-    t = W.tabulate(cells, X)
+    t = W.tabulate(cells, X, fe=(V, N, dN))
     SF = np.concatenate([N[:, :, None, :], np.swapaxes(dN, 2, 3)], axis=2)
     SE = t.stacked()
     return SF, SE, t.dofs

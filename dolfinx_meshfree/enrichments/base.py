@@ -99,6 +99,9 @@ class Enrichment:
         void_cells: Owned cells outside the material, dropped from every integral (dolfinx's
             and the plugin's); the FE nodes they alone carry are fixed to zero. None
             (default): none.
+        uses_fe_basis: Whether :meth:`tabulate` takes ``fe=(V, N, dN)``, the FE basis the
+            assembler has tabulated at the same points (so it is not tabulated twice);
+            False (default): ``tabulate(cells, X)`` only.
         cuts_facets: Whether the enrichment's level set (:meth:`facet_level_set`) splits
             exterior facets: a void or an interface that reaches the boundary, where the
             user's ``ds`` integrands end or jump inside a facet; False (default).
@@ -120,6 +123,7 @@ class Enrichment:
     void_cells: npt.NDArray[np.int32] | None = None
     cuts_facets: bool = False
     void_side: bool = False
+    uses_fe_basis: bool = False
 
     def expand(self, V: fem.FunctionSpace) -> list[Enrichment]:
         """The enrichments this one stands for on ``V`` (default: itself; one per crack tip)."""

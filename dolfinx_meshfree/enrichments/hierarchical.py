@@ -14,7 +14,7 @@ import numpy.typing as npt
 
 from dolfinx import fem
 
-from ..geometry import cell_geometry, tabulate_basis
+from ..geometry import push_forward, tabulate_basis
 from ..rk.shape_functions import RKShapeFunctions
 
 __all__ = ["fe_node_mask", "hierarchical_values", "reproduction_coefficients"]
@@ -40,6 +40,7 @@ def hierarchical_values(
     cand: npt.NDArray[np.int64],
     dof_x: npt.NDArray[np.float64],
     node_mask: npt.NDArray[np.float64] | None,
+    basis: tuple[npt.NDArray, npt.NDArray] | None = None,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     r"""Values (nc, nq, k), gradients (nc, nq, k, gdim) of :math:`\bar\Phi_I` (seed eq. 77).
 
@@ -56,6 +57,8 @@ def hierarchical_values(
         cand: Candidate particles (nc, k) of each cell, -1 padded.
         dof_x: Coordinates of the FE dofs of ``V``.
         node_mask: The nodes B, from :func:`fe_node_mask`.
+        basis: ``(N, dN)`` of :func:`~dolfinx_meshfree.geometry.tabulate_basis` on ``cells``
+            at ``X``, if the caller has them (else tabulated here).
 
     Returns:
         ``psi``, ``dpsi`` and ``stack``: values and gradients are views of one array
@@ -63,7 +66,7 @@ def hierarchical_values(
         :meth:`~.base.EnrichmentTable.stacked`).
     """
     msh = V.mesh
-    x = cell_geometry(msh, cells, X)[0]
+    x = push_forward(msh, cells, X)
     xn = dof_x[V.dofmap.list[cells]]
     nc, nq = x.shape[:2]
     # one evaluation at the quadrature points and the FE nodes (shared per-cell set-up)
@@ -71,7 +74,7 @@ def hierarchical_values(
     phin = val.phi[:, nq:]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
     if node_mask is not None:  # eq. 77 over the nodes B only
         phin = phin * node_mask[V.dofmap.list[cells]][:, :, None]
-    N, dN = tabulate_basis(V, cells, X)
+    N, dN = tabulate_basis(V, cells, X) if basis is None else basis
     k, gdim, nn = phin.shape[2], dN.shape[3], dN.shape[2]
     # [psi; grad psi] in one (nc, nq, 1+gdim, k) array, the layout the assembler contracts
     stack = np.empty((nc, nq, 1 + gdim, k))

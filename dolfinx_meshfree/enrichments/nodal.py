@@ -14,7 +14,7 @@ import dolfinx
 from dolfinx import fem
 
 from ..arrays import unique
-from ..geometry import cell_geometry, tabulate_basis
+from ..geometry import push_forward, tabulate_basis
 from ..quadrature.rules import QuadratureRule, enriched_rule
 from .base import Enrichment, EnrichmentTable
 
@@ -81,6 +81,7 @@ class _NodeEnrichment(Enrichment):
     nfun: int = 1
     rule_priority: int = 1
     default_scaling: str = "block"
+    uses_fe_basis: bool = True
     #: FE-node coefficients (owned and ghost) of a ramp :math:`R = \sum_K r_K N_K` that
     #: multiplies every function (corrected blending, Fries 2008); None: no ramp.
     _ramp: npt.NDArray[np.float64] | None = None
@@ -142,15 +143,18 @@ class _NodeEnrichment(Enrichment):
         return self._functions(xn)[0]
 
     def tabulate(
-        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating], fe: tuple | None = None
     ) -> EnrichmentTable:
-        r"""Values and gradients of :math:`N_J (F_l - F_l(x_J))` on ``cells`` at ``X``."""
+        r"""Values and gradients of :math:`N_J (F_l - F_l(x_J))` on ``cells`` at ``X``.
+
+        ``fe``: ``(V, N, dN)``, the FE basis at these points if already tabulated.
+        """
         V, msh = self.V, self.V.mesh
         gdim = msh.geometry.dim
         nc = len(cells)
-        x = cell_geometry(msh, cells, X)[0]
+        x = push_forward(msh, cells, X)
         nq = x.shape[1]
-        N, dN = tabulate_basis(V, cells, X)
+        N, dN = fe[1:] if fe is not None and fe[0] is V else tabulate_basis(V, cells, X)
         N = np.broadcast_to(N, dN.shape[:3])
         F, dF = self._functions(x.reshape(-1, gdim))
         F = F.reshape(nc, nq, self.nfun)

@@ -57,6 +57,7 @@ class Ridge(_NodeEnrichment):
     nfun = 1
     rule_priority = 1
     cuts_facets = True
+    uses_fe_basis = False  # its own tabulate
 
     def __init__(self, level_set: _ls.LevelSet, degree: int = 4):
         self.level_set = level_set

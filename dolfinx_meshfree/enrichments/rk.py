@@ -81,6 +81,8 @@ class RKEnrichment(Enrichment):
         cut_degree: Gauss degree per sub-triangle of the cut cells (with ``cracks``).
     """
 
+    uses_fe_basis = True
+
     def __init__(
         self,
         particles: Particles,
@@ -212,13 +214,14 @@ class RKEnrichment(Enrichment):
         return enriched_rule(self.V.mesh.topology.cell_name(), self.order)
 
     def tabulate(
-        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating], fe: tuple | None = None
     ) -> EnrichmentTable:
         r"""Values and gradients of :math:`R\,\bar\Phi_I` (seed eqs. 75, 77) on active cells.
 
         Args:
             cells: Owned cells, all active (subset of ``self.cells``).
             X: Reference points, (nq, tdim) shared or (nc, nq, tdim) per cell.
+            fe: ``(V, N, dN)``: the FE basis at these points, if already tabulated.
         """
         assert self.V is not None and self._rk is not None
         rows = self._cell_row[cells]
@@ -227,7 +230,8 @@ class RKEnrichment(Enrichment):
         dofs = self._cand_dofs[rows]
         cand = self._cand_halo[rows].astype(np.int64)
         psi, dpsi, stack = hierarchical_values(
-            self._rk, self.V, cells, X, cand, self._dof_x, self._node_mask
+            self._rk, self.V, cells, X, cand, self._dof_x, self._node_mask,
+            fe[1:] if fe is not None and fe[0] is self.V else None,
         )
         apply_ramp(self._V1, self._r, self._full, cells, X, psi, dpsi)  # in place: views
         return EnrichmentTable(dofs, psi, dpsi, stack)

@@ -17,6 +17,7 @@ from .cells import (
     facet_geometry,
     inside_reference,
     pull_back,
+    push_forward,
     tabulate_basis,
 )
 from .locate import (
@@ -38,6 +39,7 @@ __all__ = [
     "inside_reference",
     "locate",
     "pull_back",
+    "push_forward",
     "simplex_squared_distance",
     "tabulate_basis",
 ]

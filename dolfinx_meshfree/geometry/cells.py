@@ -7,6 +7,8 @@ Python loop) and is local to the calling rank (no communication).
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import numpy.typing as npt
 
@@ -23,6 +25,7 @@ __all__ = [
     "facet_geometry",
     "inside_reference",
     "pull_back",
+    "push_forward",
     "tabulate_basis",
 ]
 
@@ -43,9 +46,24 @@ def coordinate_element(msh: dolfinx.mesh.Mesh) -> basix.finite_element.FiniteEle
         The Lagrange element of degree/variant ``msh.geometry.cmaps[0]``.
     """
     cmap = msh.geometry.cmaps[0]
-    return basix.create_element(
-        basix.ElementFamily.P, msh.basix_cell(), cmap.degree, basix.LagrangeVariant(cmap.variant)
-    )
+    return _lagrange(msh.basix_cell(), cmap.degree, int(cmap.variant))
+
+
+@functools.lru_cache(maxsize=16)
+def _lagrange(cell: basix.CellType, degree: int,
+              variant: int) -> basix.finite_element.FiniteElement:
+    """The basix Lagrange element (created once: 0.2 ms a call, per batch of cells)."""
+    return basix.create_element(basix.ElementFamily.P, cell, degree, basix.LagrangeVariant(variant))
+
+
+def push_forward(
+    msh: dolfinx.mesh.Mesh, cells: npt.ArrayLike, X: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
+    """Physical points ``x (nc, nq, gdim)`` of reference points ``X`` (``cell_geometry``'s x)."""
+    cells = np.asarray(cells, dtype=np.int32)
+    xc = cell_node_coordinates(msh, cells)
+    tab, per_cell = _tabulate_points(coordinate_element(msh), np.asarray(X), len(cells), 0)
+    return _contract_nodes(tab[0], xc, per_cell)
 
 
 def cell_node_coordinates(

@@ -81,8 +81,8 @@ class EnrichedSpace:
         self._resolve = quadrature is None
         # cells whose FE-FE block the plugin integrates (cut by an interface or a void), and
         # cells outside the material (dropped from every integral)
-        self.replaced_cells = self._union(ncells, "replaced_cells")
-        self.void_cells = self._union(ncells, "void_cells")
+        self.replaced_cells = _union(self.enrichments, ncells, "replaced_cells")
+        self.void_cells = _union(self.enrichments, ncells, "void_cells")
         # exterior facets a void may clip (the user's ds integrals then skip the void part)
         self.cuts_facets = any(e.cuts_facets for e in self.enrichments)
         if quadrature is None:
@@ -105,14 +105,6 @@ class EnrichedSpace:
                 "constraint and direct nodal integration is unstable with or without it: use "
                 "integration='gauss' with vci=True."
             )
-
-    def _union(self, ncells: int, attr: str) -> npt.NDArray[np.int32]:
-        mask = np.zeros(ncells, dtype=bool)
-        for e in self.enrichments:
-            c = getattr(e, attr, None)
-            if c is not None:
-                mask[c] = True
-        return np.flatnonzero(mask).astype(np.int32)
 
     def fe_constraints(self) -> list[fem.DirichletBC]:
         """FE dofs the space fixes: the nodes only void cells carry (collective).
@@ -142,9 +134,12 @@ class EnrichedSpace:
         return self.im_enr.size_global * self.bs
 
     def tabulate(
-        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating]
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating], fe: tuple | None = None
     ) -> EnrichmentTable:
         """Tabulate all enrichment functions on ``cells`` at reference points ``X``.
+
+        ``fe``: ``(V, N, dN)``, the FE basis already tabulated there (passed on to the
+        enrichments with ``uses_fe_basis``).
 
         Returns:
             Table with ``dofs`` in the combined enrichment local numbering (scalar functions).
@@ -157,7 +152,12 @@ class EnrichedSpace:
             act = np.isin(cells, e.cells)
             if not act.any():
                 continue
-            t = e.tabulate(cells[act], X if X.ndim == 2 else X[act])
+            Xa = X if X.ndim == 2 else X[act]
+            if fe is not None and e.uses_fe_basis:  # the caller's FE basis at the points
+                t = e.tabulate(cells[act], Xa, fe=fe if act.all() else (fe[0], *(
+                    b[act] for b in fe[1:])))
+            else:
+                t = e.tabulate(cells[act], Xa)
             dofs = np.where(t.dofs >= 0, lmap[np.maximum(t.dofs, 0)], -1).astype(np.int32)
             if act.all():  # no padding: the enrichment's own arrays
                 tables.append(EnrichmentTable(dofs, t.psi, t.dpsi, t.stack))
@@ -317,3 +317,13 @@ class EnrichedSpace:
         )
         local = np.flatnonzero(np.isin(glob, rows)).astype(np.int32)
         return NullSpace(Zu, rows, local)
+
+
+def _union(enrichments: list, ncells: int, attr: str) -> npt.NDArray[np.int32]:
+    """The owned cells any enrichment lists in its attribute ``attr`` (None: none)."""
+    mask = np.zeros(ncells, dtype=bool)
+    for e in enrichments:
+        c = getattr(e, attr, None)
+        if c is not None:
+            mask[c] = True
+    return np.flatnonzero(mask).astype(np.int32)
