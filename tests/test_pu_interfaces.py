@@ -551,8 +551,11 @@ def test_void_that_cuts_no_cell_is_a_named_error():
         dmf.EnrichedSpace(V, [dmf.Void(level_set=lambda x: x[0] - 5.0)])
 
 
-@pytest.mark.parametrize("tilt, pu", [(0.0, False), (0.2, False), (0.2, True)])
-def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu):
+@pytest.mark.parametrize("tilt, pu, cell", [
+    (0.0, False, mesh.CellType.triangle), (0.2, False, mesh.CellType.triangle),
+    (0.2, True, mesh.CellType.triangle), (0.2, False, mesh.CellType.quadrilateral),
+    (0.2, True, mesh.CellType.quadrilateral)])
+def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu, cell):
     """Neumann and Robin data on sides a Void cuts: only the material part of each facet.
 
     Void phi = n.x - d < 0 (n the unit normal of a line through the cells, tilted by ``tilt``),
@@ -567,7 +570,7 @@ def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu):
     P2 L2 errors of 3.6e-2 and 5.6e-2; and error_norms counted the void cells an enrichment
     also covers (L2 0.09 for the exact ``pu`` solution).
     """
-    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8, cell)
     V = fem.functionspace(msh, ("Lagrange", 1 if pu else 2))
     nrm = np.array([1.0, -tilt]) / np.hypot(1.0, tilt)
     tng, d = np.array([nrm[1], -nrm[0]]), nrm @ [0.4137, 0.5]
@@ -604,7 +607,7 @@ def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu):
     W = dmf.EnrichedSpace(V, enr)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a singular system would warn (before: 25 null pivots)
-        uh = dmf.LinearProblem(a, L, W, petsc_options_prefix=f"voidds{tilt}{pu}_",
+        uh = dmf.LinearProblem(a, L, W, petsc_options_prefix=f"voidds{tilt}{pu}{cell.name}_",
                                petsc_options=DIRECT).solve()
 
     def exact(x):

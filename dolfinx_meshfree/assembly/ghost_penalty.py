@@ -33,6 +33,7 @@ from mpi4py import MPI
 import numpy as np
 import numpy.typing as npt
 
+import basix
 import dolfinx
 import ufl
 from dolfinx import fem
@@ -62,7 +63,7 @@ class GhostPenalty:
 
 def _cell_states(V: fem.FunctionSpace, phi: npt.NDArray[np.float64]) -> npt.NDArray[np.int8]:
     """0 material, 1 cut, -1 void for every local cell (owned and ghost), from the vertices."""
-    p = phi[V.dofmap.list[:, :3]]
+    p = phi[V.dofmap.list[:, :len(basix.topology(V.mesh.basix_cell())[0])]]
     state = np.zeros(len(p), dtype=np.int8)
     state[(p.min(axis=1) < 0.0) & (p.max(axis=1) > 0.0)] = 1
     state[p.max(axis=1) <= 0.0] = -1

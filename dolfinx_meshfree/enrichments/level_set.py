@@ -117,7 +117,7 @@ def cut_rule(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArray[np.int32
 
 def facet_vertex_values(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArray[np.int32],
                         local_facets: npt.NDArray[np.int32]) -> tuple[npt.NDArray, npt.NDArray]:
-    r"""The nodal level set at the two vertices of (cell, local facet) pairs of a triangle mesh.
+    r"""The nodal level set at the two vertices of (cell, local facet) pairs of a 2D mesh.
 
     Returns:
         ``(phi_a, phi_b)``: the values at the facet's first and second basix vertex, between
@@ -125,7 +125,8 @@ def facet_vertex_values(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArr
         the reference facet coordinate s (:func:`~dolfinx_meshfree.geometry.facet_geometry`).
     """
     fv = np.asarray(basix.topology(V.mesh.basix_cell())[1], dtype=np.int64)
-    pv = phi[V.dofmap.list[np.asarray(cells, dtype=np.int32), :3]]  # the vertices
+    nv = len(basix.topology(V.mesh.basix_cell())[0])
+    pv = phi[V.dofmap.list[np.asarray(cells, dtype=np.int32), :nv]]  # the vertices
     ab = fv[np.asarray(local_facets, dtype=np.int64)]
     return (np.take_along_axis(pv, ab[:, :1], axis=1)[:, 0],
             np.take_along_axis(pv, ab[:, 1:], axis=1)[:, 0])

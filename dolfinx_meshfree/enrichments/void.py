@@ -62,7 +62,8 @@ class Void(Enrichment):
 
     Raises:
         ValueError: At setup (collective): the level set cuts no cell.
-        NotImplementedError: A mesh of other cells than affine triangles.
+        NotImplementedError: A mesh of other cells than straight-sided triangles and
+            quadrilaterals (a quadrilateral's level set is P1 on the halves of a diagonal).
     """
 
     rule_priority = 1
@@ -81,14 +82,18 @@ class Void(Enrichment):
         """Nodal level set, void and cut cells (collective); no dofs."""
         who = "Void"
         msh = V.mesh
-        if (msh.topology.cell_type != dolfinx.mesh.CellType.triangle
+        quad = msh.topology.cell_type == dolfinx.mesh.CellType.quadrilateral
+        if ((msh.topology.cell_type != dolfinx.mesh.CellType.triangle and not quad)
                 or msh.geometry.cmaps[0].degree != 1):
-            raise NotImplementedError("Void: level sets are implemented on affine triangles.")
+            raise NotImplementedError(
+                "Void: level sets are implemented on straight-sided triangles and "
+                "quadrilaterals.")
         self.V = V
         self._phi = _ls.nodal_values(V, self.level_set, who)
         ncells = msh.topology.index_map(msh.topology.dim).size_local
-        pv = self._phi[V.dofmap.list[:ncells, :3]]  # the vertices (Lagrange: first 3 dofs)
-        self.cells = _ls.cut_cells(V, self._phi, who, vertices=3)
+        nv = 4 if quad else 3
+        pv = self._phi[V.dofmap.list[:ncells, :nv]]  # the vertices (Lagrange: first dofs)
+        self.cells = _ls.cut_cells(V, self._phi, who, vertices=nv)
         self.replaced_cells = self.cells
         self.void_cells = np.flatnonzero(pv.max(axis=1) <= 0.0).astype(np.int32)
         self.num_void_cells = int(msh.comm.allreduce(len(self.void_cells), op=MPI.SUM))

@@ -46,7 +46,8 @@ def split_by_level_set(
     coefficient that jumps across :math:`\phi_h = 0`) are then integrated to the rule's degree.
 
     Args:
-        msh: Mesh of affine triangles.
+        msh: Mesh of straight-sided triangles or quadrilaterals (a quadrilateral is split
+            along a diagonal: the level set is P1 on each half, :func:`_linear_pieces`).
         cells: Local cells ``(nc,)`` (uncut cells are fanned whole).
         phi: Nodal values ``(nc, k)`` of the linear level set at ``nodes``.
         nodes: The points ``(nc, k, >= 2)`` of ``phi`` (the P1 nodes, ``k = 3``).
@@ -77,7 +78,8 @@ def split_by_level_sets(
     a void and an interface, cross (the combination GetFEM's ``mesh_im_level_set`` offers).
 
     Args:
-        msh: Mesh of affine triangles.
+        msh: Mesh of straight-sided triangles or quadrilaterals (a quadrilateral is split
+            along a diagonal: the level set is P1 on each half, :func:`_linear_pieces`).
         cells: Local cells ``(nc,)``.
         phis: The nodal values ``(nc, k)`` of each level set at ``nodes``.
         nodes: The points ``(nc, k, >= 2)`` of the values (the P1 nodes, ``k = 3``).
@@ -89,26 +91,33 @@ def split_by_level_sets(
         ``(m, nc, nq)`` of every level set at its points (``+1`` where :math:`\phi_{h,k} \ge
         0`; padding +1).
     """
-    tri = msh.topology.cell_type == dolfinx.mesh.CellType.triangle
-    if not tri or msh.geometry.cmaps[0].degree != 1:
-        raise NotImplementedError("Level-set cuts are implemented for affine triangles.")
     cells = np.asarray(cells, dtype=np.int32).ravel()
     nc = len(cells)
-    v = np.asarray(nodes, dtype=np.float64)[:, :3, :2]
-    # phi_h = g . x + c on each cell: solve [x y 1] [g; c] = phi at three nodes
-    M = np.concatenate([v, np.ones((nc, 3, 1))], axis=2)
+    halves = _linear_pieces(msh)
+    nodes = np.asarray(nodes, dtype=np.float64)
+    # the triangles on which each level set is linear: the cell, or the two halves of a quad
+    v = np.concatenate([nodes[:, h, :2] for h in halves])  # (nh nc, 3, 2)
+    cell_of = np.tile(np.arange(nc), len(halves))
+    flip = _tri_area(v) < 0.0  # counter-clockwise triangles
+    v[flip] = v[flip, ::-1]
     P = cell_polygons(msh, cells)
-    tol = _cell_tol(P, snap)
-    Q, nv, owner = P, np.full(nc, 3, np.int64), np.arange(nc)
-    sides = np.ones((len(phis), nc), np.int8)  # per piece, per level set
+    cell_area = np.abs(_poly_area(P))
+    tol = _cell_tol(P, snap)[cell_of]
+    M = np.concatenate([v, np.ones((len(v), 3, 1))], axis=2)
+    Q, nv = v.copy(), np.full(len(v), 3, np.int64)
+    src = np.arange(len(v))  # the triangle each convex piece lies in
+    sides = np.ones((len(phis), len(v)), np.int8)  # per piece, per level set
     for k, phi in enumerate(phis):
-        phi = np.asarray(phi, dtype=np.float64)[:, :3]
-        coef = np.linalg.solve(M, phi[..., None])[..., 0] if nc else np.zeros((0, 3))
+        phi = np.asarray(phi, dtype=np.float64)
+        ph = np.concatenate([phi[:, h] for h in halves])
+        ph[flip] = ph[flip, ::-1]
+        # phi_h = g . x + c on each triangle: solve [x y 1] [g; c] = phi at its vertices
+        coef = np.linalg.solve(M, ph[..., None])[..., 0][src] if len(v) else np.zeros((0, 3))
         g = coef[:, :2]
         gn = np.maximum(np.linalg.norm(g, axis=1), 1e-300)
         n = g / gn[:, None]
         a = -(coef[:, 2] / gn)[:, None] * n  # a point of the line: n . a = -c / |g|
-        Pp, nvp, Pm, nvm = _clip(Q, nv, a[owner], n[owner], tol[owner])
+        Pp, nvp, Pm, nvm = _clip(Q, nv, a, n, tol[src])
         hp, hm = nvp >= 3, nvm >= 3
         width = max(Pp.shape[1], Pm.shape[1])
         Q = np.concatenate([_pad(Pp[hp], width), _pad(Pm[hm], width)])
@@ -116,9 +125,10 @@ def split_by_level_sets(
         sides = np.concatenate([sides[:, hp], sides[:, hm]], axis=1)
         sides[k] = np.concatenate([np.ones(int(hp.sum()), np.int8),
                                    -np.ones(int(hm.sum()), np.int8)])
-        owner = np.concatenate([owner[hp], owner[hm]])
+        src = np.concatenate([src[hp], src[hm]])
+    owner = cell_of[src]
     T, town = _fan(Q, nv, np.arange(len(nv)))
-    keep = _tri_area(T) > AREA_TOL * np.abs(_poly_area(P))[owner[town]]
+    keep = _tri_area(T) > AREA_TOL * cell_area[owner[town]]
     T, town = T[keep], town[keep]
     Xg, wg = basix.make_quadrature(basix.CellType.triangle, max(int(degree), 0))
     A = _tri_area(T)
@@ -136,3 +146,21 @@ def split_by_level_sets(
 def _pad(P: npt.NDArray, width: int) -> npt.NDArray:
     """Polygons ``(m, nv, 2)`` padded (with zeros) to ``width`` vertices."""
     return np.concatenate([P, np.zeros((len(P), width - P.shape[1], 2))], axis=1)
+
+
+def _linear_pieces(msh: dolfinx.mesh.Mesh) -> list[list[int]]:
+    """The triangles (vertex lists, basix numbering) on which a level set is taken linear.
+
+    A triangle is one piece. A quadrilateral (vertices (0,0), (1,0), (0,1), (1,1)) is split
+    along its diagonal 0-3 into two: the P1 interpolant of the vertex values on each half is
+    the level set's geometry, linear along every edge, so it matches across facets.
+    """
+    if msh.geometry.cmaps[0].degree != 1:
+        raise NotImplementedError("Level-set cuts are implemented for straight-sided cells.")
+    ct = msh.topology.cell_type
+    if ct == dolfinx.mesh.CellType.triangle:
+        return [[0, 1, 2]]
+    if ct == dolfinx.mesh.CellType.quadrilateral:
+        return [[0, 1, 3], [0, 3, 2]]
+    raise NotImplementedError(f"Level-set cuts are implemented for triangles and "
+                              f"quadrilaterals, not {ct.name}.")
