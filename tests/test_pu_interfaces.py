@@ -614,3 +614,40 @@ def test_void_ds_counts_only_the_material_part_of_the_facets(tilt, pu, cell):
         return ((tng @ x[:2] + 1) ** 2 + (nrm @ x[:2] - d) ** 2)[None, :]
 
     assert dmf.error_norms(uh, exact)["L2"] < 1e-11
+
+
+def test_a_second_problem_on_the_mesh_after_exact_facet_operators():
+    """Problems built one after another on one mesh from the same forms, a Void then a ridge.
+
+    The Void's ds operator (a Constant) is evaluated exactly at the facet pieces on an
+    auxiliary mesh; creating that mesh re-bound the user's ufl domain to it, and the next
+    ``fem.form`` on the user's mesh failed ("Incompatible mesh"). Level set x - 0.03 on
+    8 x 8 cells cuts the first column and leaves no cell entirely negative, so both drop the
+    same cells while the left side lies in the Void's hole and in the ridge's material (the
+    cached dolfinx forms are keyed by the kept facets too). The ridge problem equals the one
+    built from fresh forms to 1e-12.
+    """
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+
+    def forms():
+        u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+        return (ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + u * v * ufl.ds,
+                fem.Constant(msh, 1.0) * v * ufl.ds)
+
+    def solve(W, a, L, tag):
+        return dmf.LinearProblem(a, L, W, petsc_options_prefix=f"samecut_{tag}_",
+                                 petsc_options=DIRECT).solve().fe.x.array.copy()
+
+    def level(x):
+        return x[0] - 0.03
+
+    a, L = forms()
+    void = dmf.EnrichedSpace(V, [dmf.Void(level_set=level)])
+    ridge = dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=level)])
+    assert len(void.void_cells) == 0
+    np.testing.assert_array_equal(void.replaced_cells, ridge.replaced_cells)
+    solve(void, a, L, "void")
+    after = solve(ridge, a, L, "ridge")
+    fresh = solve(ridge, *forms(), "fresh")
+    assert np.abs(after - fresh).max() < 1e-12

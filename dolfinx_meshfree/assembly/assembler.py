@@ -38,7 +38,13 @@ from ..quadrature.rules import boundary_facet_rule
 from ..space.enriched_space import EnrichedSpace
 from . import cells as _cells
 from . import petsc as _petsc
-from .cut_facets import cut_facet_group, facet_lattice, split_facets, whole_facets
+from .cut_facets import (
+    cut_facet_group,
+    exterior_key,
+    facet_lattice,
+    split_facets,
+    whole_facets,
+)
 from .dirichlet import boundary_data
 from .forms import memoized, pointwise_bilinear, pointwise_linear
 from .ghost_penalty import ghost_penalty
@@ -93,10 +99,10 @@ class EnrichedAssembler:
         # cells the plugin integrates itself (cut) or not at all (void): dolfinx skips them
         drop = np.union1d(W.replaced_cells, W.void_cells).astype(np.int32)
         if self.V.mesh.comm.allreduce(len(drop), op=MPI.SUM):
-            # the same key on every rank: a cache hit on some ranks only would hang fem.form
-            opts = (*opts, hash(tuple(self.V.mesh.comm.allgather(hash(drop.tobytes())))))
-
             keep = whole_facets(W) if W.cuts_facets else None
+            # the same key on every rank: a cache hit on some ranks only would hang fem.form
+            key = hash((drop.tobytes(), exterior_key(W, keep)))
+            opts = (*opts, hash(tuple(self.V.mesh.comm.allgather(key))))
 
             def restrict(f):
                 return restricted_form(f, self.V.mesh, drop, keep)

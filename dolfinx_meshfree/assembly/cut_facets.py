@@ -34,6 +34,8 @@ import numpy as np
 import numpy.typing as npt
 
 import basix
+import dolfinx
+from dolfinx import fem
 
 from ..geometry import facet_geometry
 from .petsc import chunks
@@ -42,7 +44,7 @@ if typing.TYPE_CHECKING:
     from ..space.enriched_space import EnrichedSpace
     from .assembler import EnrichedAssembler
 
-__all__ = ["cut_facet_group", "facet_lattice", "split_facets", "whole_facets"]
+__all__ = ["cut_facet_group", "exterior_key", "facet_lattice", "split_facets", "whole_facets"]
 
 
 def facet_lattice(msh, degree: int) -> basix.finite_element.FiniteElement:
@@ -81,6 +83,24 @@ def split_facets(W: EnrichedSpace, cells: npt.NDArray[np.int32], lf: npt.NDArray
     keep[whole] = False
     pair, piece = np.nonzero(keep)
     return whole, (pair.astype(np.int32), s0[pair, piece], s1[pair, piece])
+
+
+def exterior_key(W: EnrichedSpace, keep) -> bytes:
+    """The mask ``keep`` gives on all owned exterior facets (b"" without it).
+
+    Part of the key of the restricted dolfinx forms: two spaces may drop the same cells and
+    split other facets (e.g. a void and an interface with the same cut cells).
+    """
+    if keep is None:
+        return b""
+    msh = W.mesh
+    top = msh.topology
+    top.create_connectivity(top.dim - 1, top.dim)
+    ent = fem.compute_integration_domains(fem.IntegralType.exterior_facet, top,
+                                          dolfinx.mesh.exterior_facet_indices(top))
+    ent = np.asarray(ent, dtype=np.int32).reshape(-1, 2)
+    ent = ent[ent[:, 0] < top.index_map(top.dim).size_local]
+    return np.packbits(keep(ent[:, 0], ent[:, 1])).tobytes()
 
 
 def whole_facets(W: EnrichedSpace):

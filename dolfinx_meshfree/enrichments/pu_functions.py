@@ -128,16 +128,23 @@ class PhysicalExpression:
         corners = np.vstack([np.zeros(d), np.eye(d)])
         x = np.tile(corners, (CHUNK, 1)) + np.repeat(3.0 * np.arange(CHUNK), d + 1)[:, None]
         cells = np.arange(CHUNK * (d + 1), dtype=np.int64).reshape(CHUNK, d + 1)
-        self._aux = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, domain, x)
-        self._dm = np.asarray(self._aux.geometry.dofmaps[0])
-        self._normal = None
-        normals = extract_type(expr, ufl.classes.FacetNormal)
-        if normals:
-            self._normal = fem.Function(fem.functionspace(self._aux, ("DG", 0, (d,))))
-            self._ndofs = np.asarray(self._normal.function_space.dofmap.list)[:, 0]
-            expr = ufl.replace(expr, dict.fromkeys(normals, self._normal))
-        self._expr = fem.Expression(expr, np.zeros((1, d)), comm=MPI.COMM_SELF,
-                                    dtype=dolfinx.default_scalar_type)
+        # dolfinx binds a ufl domain to the last mesh created on it (its "cargo"): the user's
+        # mesh must stay bound, or their next fem.form on it fails ("Incompatible mesh")
+        cargo = getattr(domain, "_ufl_cargo", None)
+        try:
+            self._aux = dolfinx.mesh.create_mesh(MPI.COMM_SELF, cells, domain, x)
+            self._dm = np.asarray(self._aux.geometry.dofmaps[0])
+            self._normal = None
+            normals = extract_type(expr, ufl.classes.FacetNormal)
+            if normals:
+                self._normal = fem.Function(fem.functionspace(self._aux, ("DG", 0, (d,))))
+                self._ndofs = np.asarray(self._normal.function_space.dofmap.list)[:, 0]
+                expr = ufl.replace(expr, dict.fromkeys(normals, self._normal))
+            self._expr = fem.Expression(expr, np.zeros((1, d)), comm=MPI.COMM_SELF,
+                                        dtype=dolfinx.default_scalar_type)
+        finally:
+            if cargo is not None:
+                domain._ufl_cargo = cargo
 
     def __call__(self, x: npt.NDArray[np.float64],
                  n: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float64]:
