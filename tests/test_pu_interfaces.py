@@ -472,9 +472,9 @@ def test_ridge_and_void_in_one_cell():
 
 
 def _sliver_problem(degree, x0, gamma, comm=MPI.COMM_WORLD,
-                    ghost_mode=mesh.GhostMode.shared_facet):
+                    ghost_mode=mesh.GhostMode.shared_facet, cell=mesh.CellType.triangle):
     """-Δu = 1 right of the void x < x0, u'(x0) = 0, u(1) = 0, on 8 x 8 cells: (problem, W)."""
-    msh = mesh.create_unit_square(comm, 8, 8, ghost_mode=ghost_mode)
+    msh = mesh.create_unit_square(comm, 8, 8, cell, ghost_mode=ghost_mode)
     V = fem.functionspace(msh, ("Lagrange", degree))
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
@@ -515,6 +515,23 @@ def test_void_ghost_penalty_bounds_the_condition_number(degree, small):
     assert g_small / g_big < 10 and g_small < 1e5
     if degree == 2:
         assert err_big < 1e-12 and err_small < 1e-12
+
+
+@pytest.mark.filterwarnings("ignore:Void.*:RuntimeWarning")  # the setup's small-cut warning
+def test_void_ghost_penalty_on_quadrilaterals():
+    """Q2 on quadrilaterals, the sliver at δ = 1e-1 and 1e-4 (material fraction δ): the
+    condition number grows 1.3e9x without the ghost penalty (measured 1.8e5 -> 2.3e14) and
+    4x with it (7.5e2 -> 3.1e3); Q2 holds the quadratic solution either way (3e-15)."""
+    def run(delta, gamma):
+        x0 = 0.5 - delta / 8
+        lp, _ = _sliver_problem(2, x0, gamma, cell=mesh.CellType.quadrilateral)
+        e = dmf.error_norms(lp.solve(), lambda x: ((1 - x0) ** 2 - (x[0] - x0) ** 2) / 2)
+        return lp.condition_number(), e["L2"] / e["L2_exact"]
+
+    (c_big, _), (c_small, _) = run(1e-1, None), run(1e-4, None)
+    (g_big, e_big), (g_small, e_small) = run(1e-1, 0.01), run(1e-4, 0.01)
+    assert c_small / c_big > 1e8 and g_small / g_big < 10 and g_small < 1e4
+    assert e_big < 1e-12 and e_small < 1e-12
 
 
 def test_void_ghost_penalty_two_ranks_equal_serial():
