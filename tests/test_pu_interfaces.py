@@ -59,6 +59,15 @@ def _line(x):
     return GRAD[0] * x[0] + GRAD[1] * x[1] + OFF
 
 
+def _line_level_set(msh, kind):
+    """The straight interface as a callable or (``kind="function"``) a P1 Function."""
+    if kind != "function":
+        return _line
+    level_set = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
+    level_set.interpolate(_line)
+    return level_set
+
+
 @pytest.mark.parametrize("bs, kind", [(1, "callable"), (1, "function"), (2, "callable")])
 def test_reproduces_fields_in_the_ridge_span(bs, kind):
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 7, 7)
@@ -73,11 +82,7 @@ def test_reproduces_fields_in_the_ridge_span(bs, kind):
     else:
         ue = ufl.as_vector([alpha[i] + beta[i, 0] * x[0] + beta[i, 1] * x[1]
                             + gamma[i] * abs(phi) for i in range(bs)])
-    if kind == "function":
-        level_set = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
-        level_set.interpolate(_line)
-    else:
-        level_set = _line
+    level_set = _line_level_set(msh, kind)
     W = dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=level_set)])
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = (kappa * ufl.inner(ufl.grad(u), ufl.grad(v)) + ufl.inner(u, v)) * ufl.dx
@@ -112,11 +117,7 @@ def test_ridge_neumann_data_across_the_interface(kind):
     alpha, beta = 0.3, np.array([0.7, -0.4])
     gamma = (K_IN - K_OUT) * (beta @ GRAD) / ((K_IN + K_OUT) * (GRAD @ GRAD))
     ue = alpha + beta[0] * x[0] + beta[1] * x[1] + gamma * abs(phi)
-    if kind == "function":
-        level_set = fem.Function(fem.functionspace(msh, ("Lagrange", 1)))
-        level_set.interpolate(_line)
-    else:
-        level_set = _line
+    level_set = _line_level_set(msh, kind)
     W = dmf.EnrichedSpace(V, [dmf.PUEnrichment.ridge(level_set=level_set)])
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     n = ufl.FacetNormal(msh)

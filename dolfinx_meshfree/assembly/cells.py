@@ -170,16 +170,19 @@ def bilinear_blocks(blk: dict, XiF, XiE, D, ff: bool = False) -> None:
 
 
 # -- the operator D (or l) ------------------------------------------------------------------------
-def _physical(P, grp):
-    """The exact point evaluator of an operator of x and Constants only (None otherwise)."""
+def _physical(P, grp, normal: bool = False):
+    """The exact point evaluator of an operator of x and Constants only (None otherwise).
+
+    ``normal``: the facet normal is allowed too (a ``ds`` operator on facet pieces).
+    """
     from ..enrichments.pu_functions import PhysicalExpression, is_physical
 
-    key = "physical"
+    key = "physical_facet" if normal else "physical"
     if key not in grp._expressions:
         op = grp.operator
         grp._expressions[key] = (
             PhysicalExpression(op, P.mesh.ufl_domain(), P.mesh.geometry.dim)
-            if op is not None and is_physical(op) else None)
+            if op is not None and is_physical(op, normal=normal) else None)
     return grp._expressions[key]
 
 

@@ -38,6 +38,7 @@ import dolfinx
 from dolfinx import fem
 
 from ..geometry import facet_geometry
+from .cells import _physical
 from .petsc import chunks
 
 if typing.TYPE_CHECKING:
@@ -108,23 +109,10 @@ def whole_facets(W: EnrichedSpace):
     return lambda c, lf: split_facets(W, c, lf)[0]
 
 
-def _physical(P, grp):
-    """The exact evaluator of a facet operator of x, Constants and n (None otherwise)."""
-    from ..enrichments.pu_functions import PhysicalExpression, is_physical
-
-    key = "physical_facet"
-    if key not in grp._expressions:
-        op = grp.operator
-        grp._expressions[key] = (
-            PhysicalExpression(op, P.mesh.ufl_domain(), P.mesh.geometry.dim)
-            if op is not None and is_physical(op, normal=True) else None)
-    return grp._expressions[key]
-
-
 def _operator(P, grp, cells, lf, S, x, n, lattice):
     """D (or l) at per-piece reference points ``S`` (nc, nq); ``x``, ``n`` physical."""
     nc, nq = S.shape
-    ev = _physical(P, grp)
+    ev = _physical(P, grp, normal=True)
     if ev is not None:
         gdim = x.shape[-1]
         return ev(x.reshape(nc * nq, gdim), n.reshape(nc * nq, gdim)).reshape(nc, nq, *ev.shape)
