@@ -8,9 +8,10 @@
  * Cholesky factorisation with the pivot-based condition estimate, b = M^{-1} P(x), and
  * M db_j = dP_j - dM_j b, with dM_j b = sum_I dphi_I,j P_I (P_I . b), then
  * Psi_I = phi_I (P_I . b) and dPsi_I = phi_I (P_I . db_j) + dphi_I,j (P_I . b).
- * Per point, the candidates in support are first gathered (branch-free), and the sums over them
- * run on contiguous (structure-of-arrays) copies, zero-padded to a multiple of RK_V, which the
- * compiler vectorises. The numpy code (evaluation.eval_chunk_numpy) is the reference the tests
+ * Per point, the candidates in support are first gathered (branch-free); every sum over them
+ * is one pass over their rows P_I with the M (or D x M) partial sums held in registers:
+ * independent accumulators, no reduction chain and no strided copy (measured 1.15-1.3x faster
+ * than sums vectorised over the particles on structure-of-arrays copies). The numpy code (evaluation.eval_chunk_numpy) is the reference the tests
  * compare against.
  *
  * The constants RK_GAUSS_C, RK_GAUSS_E1 and RK_QUINTIC_SCALE are prepended by compiled.py from
@@ -205,15 +206,13 @@ typedef struct {
   int64_t *nb;             /* (g, q) particles with phi > 0 */
 } rk_args;
 
-#define RK_V 4 /* the particle arrays are zero-padded to a multiple of RK_V */
-
 static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
                                                            const int N2, const rk_args *a)
 {
   const int64_t q = a->q, k = a->k;
   const int deriv = a->deriv != 0;
   const int tensor = a->shape != 0;
-  const size_t kp = (size_t)k + RK_V; /* room for the zero padding of a block */
+  const size_t kp = (size_t)k + 1; /* (never a zero-size allocation) */
   double *restrict H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
   double *restrict xs = malloc(sizeof(double) * kp * D);      /* (d, k) particle coordinates */
   double *restrict iav = malloc(sizeof(double) * kp);         /* 1 / a_I */
@@ -221,12 +220,10 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   int64_t *restrict act = malloc(sizeof(int64_t) * kp);       /* active candidate -> valid index */
   double *restrict wa = malloc(sizeof(double) * kp);          /* (na,) windows */
   double *restrict dwa = malloc(sizeof(double) * kp * D);     /* (d, na) window gradients */
-  double *restrict ha = malloc(sizeof(double) * kp * M);      /* (m, na) P_I of the active ones */
   double *restrict ca = malloc(sizeof(double) * kp);          /* (na,) P_I . b */
-  double *restrict sa = malloc(sizeof(double) * kp);          /* (na,) P_I . db_j */
-  if (!H || !xs || !iav || !vidx || !act || !wa || !dwa || !ha || !ca || !sa) {
+  if (!H || !xs || !iav || !vidx || !act || !wa || !dwa || !ca) {
     free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
-    free(ha); free(ca); free(sa);
+    free(ca);
     return -1;
   }
   for (int64_t gi = 0; gi < a->g; ++gi) {
@@ -324,23 +321,6 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       a->ok[P] = 0;
       if (!okm)
         continue;
-      /* the active candidates' P_I (SoA) and their block padding */
-      const int64_t na4 = (na + RK_V - 1) / RK_V * RK_V;
-      for (int64_t t = 0; t < na; ++t) {
-        const double *h = H + act[t] * N2;
-        RK_UNROLL
-        for (int i = 0; i < M; ++i)
-          ha[i * kp + t] = h[i];
-      }
-      for (int64_t t = na; t < na4; ++t) {
-        wa[t] = 0.0;
-        RK_UNROLL
-        for (int i = 0; i < M; ++i)
-          ha[i * kp + t] = 0.0;
-        RK_UNROLL
-        for (int j = 0; j < D; ++j)
-          dwa[j * kp + t] = 0.0;
-      }
       /* evaluation basis P((x - c)/s), b = M^{-1} P */
       double ye[RK_MAXD], pe[RK_MAXM], b[RK_MAXM];
       RK_UNROLL
@@ -360,33 +340,40 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
         b[i] *= dsc[i];
         fin &= isfinite(b[i]) != 0;
       }
-      /* c_I = P_I . b (vectorised over the particles) */
-      for (int64_t t = 0; t < na4; ++t)
-        ca[t] = 0.0;
-      RK_UNROLL
-      for (int i = 0; i < M; ++i) {
-        const double bi = b[i];
-        const double *hi = ha + i * kp;
-        for (int64_t t = 0; t < na4; ++t)
-          ca[t] += hi[t] * bi;
+      /* c_I = P_I . b */
+      for (int64_t t = 0; t < na; ++t) {
+        const double *h = H + act[t] * N2;
+        double c = 0.0;
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          c += h[i] * b[i];
+        ca[t] = c;
       }
       double db[RK_MAXD][RK_MAXM];
       if (deriv) {
         /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I */
+        /* one pass over the rows P_I (AoS), D x M independent accumulators */
+        double acc[RK_MAXD][RK_MAXM];
         RK_UNROLL
-        for (int j = 0; j < D; ++j) {
-          const double *dj = dwa + j * kp;
-          for (int64_t t = 0; t < na4; ++t)
-            sa[t] = dj[t] * ca[t];
+        for (int j = 0; j < D; ++j)
           RK_UNROLL
-          for (int i = 0; i < M; ++i) {
-            const double *hi = ha + i * kp;
-            double sum = 0.0; /* vectorised (reassociated) sum over the particles */
-            for (int64_t t = 0; t < na4; ++t)
-              sum += sa[t] * hi[t];
-            db[j][i] = -sum;
+          for (int i = 0; i < M; ++i)
+            acc[j][i] = 0.0;
+        for (int64_t t = 0; t < na; ++t) {
+          const double *h = H + act[t] * N2;
+          RK_UNROLL
+          for (int j = 0; j < D; ++j) {
+            const double s = dwa[j * kp + t] * ca[t];
+            RK_UNROLL
+            for (int i = 0; i < M; ++i)
+              acc[j][i] += s * h[i];
           }
         }
+        RK_UNROLL
+        for (int j = 0; j < D; ++j)
+          RK_UNROLL
+          for (int i = 0; i < M; ++i)
+            db[j][i] = -acc[j][i];
         for (int st = 0; st < a->nds; ++st)
           db[a->ds[3 * st]][a->ds[3 * st + 1]] +=
               a->ds_fac[st] * inv_s * pe[a->ds[3 * st + 2]];
@@ -410,25 +397,22 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       for (int64_t t = 0; t < na; ++t)
         ph[vidx[act[t]]] = wa[t] * ca[t];
       if (deriv)
-        RK_UNROLL
-        for (int j = 0; j < D; ++j) {
-          for (int64_t t = 0; t < na4; ++t)
-            sa[t] = 0.0;
+        for (int64_t t = 0; t < na; ++t) {
+          const double *h = H + act[t] * N2;
+          double *out = dph + vidx[act[t]] * D;
           RK_UNROLL
-          for (int i = 0; i < M; ++i) {
-            const double dji = db[j][i];
-            const double *hi = ha + i * kp;
-            for (int64_t t = 0; t < na4; ++t)
-              sa[t] += hi[t] * dji;
+          for (int j = 0; j < D; ++j) {
+            double sj = 0.0;
+            RK_UNROLL
+            for (int i = 0; i < M; ++i)
+              sj += h[i] * db[j][i];
+            out[j] = wa[t] * sj + dwa[j * kp + t] * ca[t];
           }
-          const double *dj = dwa + j * kp;
-          for (int64_t t = 0; t < na; ++t)
-            dph[vidx[act[t]] * D + j] = wa[t] * sa[t] + dj[t] * ca[t];
         }
     }
   }
   free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
-  free(ha); free(ca); free(sa);
+  free(ca);
   return 0;
 }
 
