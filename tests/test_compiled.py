@@ -78,6 +78,15 @@ def test_compiled_matches_numpy(d, order, support, n, jitter):
     assert_close(*both(rk, x, cand, derivatives=0))
     xs = x.reshape(-1, 1, d)[::3]
     assert_close(*both(rk, xs, rk.candidates(xs[:, 0], 0.0)))
+    # the stacked layout (values and gradients in one (G, q, 1 + d, k) array, written directly
+    # by the kernel) holds the same numbers, on both backends
+    for name in ("numpy", "compiled"):
+        with compiled.backend(name):
+            st = rk.evaluate(x, cand, stacked=True)
+        assert st.stack.shape == (*x.shape[:2], 1 + d, cand.shape[1])
+        assert np.shares_memory(st.phi, st.stack) and np.shares_memory(st.dphi, st.stack)
+        assert compiled._stacked(st.phi[1:], st.dphi[1:])  # the kernel's in-place path
+        assert_close(ref, st)
 
 
 @pytest.mark.parametrize("kernel", KERNELS)

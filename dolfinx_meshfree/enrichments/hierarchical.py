@@ -69,19 +69,20 @@ def hierarchical_values(
     x = push_forward(msh, cells, X)
     xn = dof_x[V.dofmap.list[cells]]
     nc, nq = x.shape[:2]
-    # one evaluation at the quadrature points and the FE nodes (shared per-cell set-up)
-    val = rk.evaluate(np.concatenate([x, xn], axis=1), cand, derivatives=1)
-    phin = val.phi[:, nq:]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
+    # one evaluation at the quadrature points and the FE nodes (shared per-cell set-up), in
+    # the (nc, nq + ndofs, 1 + gdim, k) layout [Phi; grad Phi] the assembler contracts
+    val = rk.evaluate(np.concatenate([x, xn], axis=1), cand, derivatives=1, stacked=True)
+    phin = val.stack[:, nq:, 0]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
     if node_mask is not None:  # eq. 77 over the nodes B only
         phin = phin * node_mask[V.dofmap.list[cells]][:, :, None]
     N, dN = tabulate_basis(V, cells, X) if basis is None else basis
-    k, gdim, nn = phin.shape[2], dN.shape[3], dN.shape[2]
-    # [psi; grad psi] in one (nc, nq, 1+gdim, k) array, the layout the assembler contracts
-    stack = np.empty((nc, nq, 1 + gdim, k))
-    np.subtract(val.phi[:, :nq], np.matmul(N, phin), out=stack[:, :, 0])
-    dNt = np.ascontiguousarray(dN.swapaxes(2, 3)).reshape(nc, nq * gdim, nn)
-    dI = np.matmul(dNt, phin).reshape(nc, nq, gdim, k)  # grad of the interpolant
-    np.subtract(val.dphi[:, :nq].swapaxes(2, 3), dI, out=stack[:, :, 1:])
+    gdim, nn = dN.shape[3], dN.shape[2]
+    # [N; grad N] (nc, nq (1 + gdim), nn): one product gives the interpolant and its gradient
+    B = np.empty((nc, nq, 1 + gdim, nn))
+    B[:, :, 0] = N
+    B[:, :, 1:] = dN.swapaxes(2, 3)
+    stack = val.stack[:, :nq]  # a view: cell blocks of nq rows, in place
+    stack -= np.matmul(B.reshape(nc, nq * (1 + gdim), nn), phin).reshape(stack.shape)
     return stack[:, :, 0], stack[:, :, 1:].swapaxes(2, 3), stack
 
 

@@ -77,7 +77,7 @@ typedef struct {
   int32_t nds; const int32_t *ds; const double *ds_fac;
   int32_t kernel, shape, deriv;
   double cond_max;
-  double *phi; double *dphi; uint8_t *ok; double *cond; int64_t *nb;
+  double *phi; double *dphi; int32_t stacked; uint8_t *ok; double *cond; int64_t *nb;
 } rk_args;
 int rk_eval(int d, int order, const rk_args *a);
 """
@@ -317,9 +317,10 @@ def _evaluate(
         if out_dphi is not None:
             out_dphi[...] = 0.0
         return ok.astype(bool), cond, nb
-    phi = out_phi if out_phi.flags.c_contiguous else np.empty(out_phi.shape)
+    stacked = out_dphi is not None and _stacked(out_phi, out_dphi)
+    phi = out_phi if (stacked or out_phi.flags.c_contiguous) else np.empty(out_phi.shape)
     dphi = None
-    if out_dphi is not None:
+    if out_dphi is not None and not stacked:
         dphi = out_dphi if out_dphi.flags.c_contiguous else np.empty(out_dphi.shape)
     steps2, mom_index, ds_idx, ds_fac = _tables(d, rk.order)
     a = ffi.new("rk_args *")
@@ -342,10 +343,12 @@ def _evaluate(
     a.ds_fac = buf("double[]", ds_fac) if ds_fac.size else ffi.NULL
     a.kernel = KERNELS.index(rk.kernel)
     a.shape = SHAPES.index(rk.shape)
-    a.deriv = int(dphi is not None)
+    a.deriv = int(out_dphi is not None)
     a.cond_max = rk.cond_max
-    a.phi = buf("double[]", phi)
+    # stacked: one (g, q, 1 + d, k) slab, of which out_phi and out_dphi are views
+    a.phi = ffi.cast("double *", phi.ctypes.data) if stacked else buf("double[]", phi)
     a.dphi = ffi.NULL if dphi is None else buf("double[]", dphi)
+    a.stacked = int(stacked)
     a.ok = buf("uint8_t[]", ok)
     a.cond = buf("double[]", cond)
     a.nb = buf("int64_t[]", nb)
@@ -359,3 +362,24 @@ def _evaluate(
     if dphi is not None and dphi is not out_dphi:
         out_dphi[...] = dphi
     return ok.view(bool), cond, nb
+
+
+def _stacked(phi: npt.NDArray[np.float64], dphi: npt.NDArray[np.float64]) -> bool:
+    """Whether ``phi`` and ``dphi`` are views of one stacked array.
+
+    That is ``S[:, :, 0]`` and ``S[:, :, 1:].swapaxes(2, 3)`` of one C-contiguous
+    ``S (g, q, 1 + d, k)``, the layout of
+    :meth:`~.shape_functions.RKShapeFunctions.evaluate` with ``stacked=True``.
+    """
+    _, q, k = phi.shape
+    d = dphi.shape[3]
+    row = (1 + d) * k * 8
+    want_p, want_d = (q * row, row, 8), (q * row, row, 8, k * 8)
+    sizes_p, sizes_d = phi.shape, dphi.shape
+    if phi.dtype != np.float64 or dphi.dtype != np.float64:
+        return False
+    if any(n > 1 and st != w for n, st, w in zip(sizes_p, phi.strides, want_p, strict=True)):
+        return False
+    if any(n > 1 and st != w for n, st, w in zip(sizes_d, dphi.strides, want_d, strict=True)):
+        return False
+    return dphi.ctypes.data - phi.ctypes.data == k * 8

@@ -199,8 +199,9 @@ typedef struct {
   const double *ds_fac;    /* (nds,) */
   int32_t kernel, shape, deriv;
   double cond_max;
-  double *phi;             /* (g, q, k) */
-  double *dphi;            /* (g, q, k, d) or NULL */
+  double *phi;             /* (g, q, k); stacked: (g, q, 1 + d, k) [Psi; dPsi_1; ...] */
+  double *dphi;            /* (g, q, k, d) or NULL; ignored when stacked */
+  int32_t stacked;         /* 1: values and gradients in the one array phi (deriv only) */
   uint8_t *ok;             /* (g, q) */
   double *cond;            /* (g, q) */
   int64_t *nb;             /* (g, q) particles with phi > 0 */
@@ -211,6 +212,7 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
 {
   const int64_t q = a->q, k = a->k;
   const int deriv = a->deriv != 0;
+  const int stacked = deriv && a->stacked != 0;
   const int tensor = a->shape != 0;
   const size_t kp = (size_t)k + 1; /* (never a zero-size allocation) */
   double *restrict H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
@@ -266,10 +268,12 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
     for (int64_t p = 0; p < q; ++p) {
       const int64_t P = gi * q + p;
       const double *xx = xg + p * D;
-      double *ph = a->phi + P * k;
-      double *dph = deriv ? a->dphi + P * k * D : NULL;
-      memset(ph, 0, sizeof(double) * (size_t)k);
-      if (deriv)
+      /* gradient entry (I, j) at dph[I * si + j * sj] */
+      double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
+      double *dph = !deriv ? NULL : (stacked ? ph + k : a->dphi + P * k * D);
+      const int64_t si = stacked ? 1 : D, sj = stacked ? k : 1;
+      memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
+      if (deriv && !stacked)
         memset(dph, 0, sizeof(double) * (size_t)(k * D));
       /* candidates whose support (or its circumscribed ball) contains x: branch-free */
       int64_t na = 0;
@@ -399,14 +403,14 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       if (deriv)
         for (int64_t t = 0; t < na; ++t) {
           const double *h = H + act[t] * N2;
-          double *out = dph + vidx[act[t]] * D;
+          double *out = dph + vidx[act[t]] * si;
           RK_UNROLL
           for (int j = 0; j < D; ++j) {
-            double sj = 0.0;
+            double hdb = 0.0;
             RK_UNROLL
             for (int i = 0; i < M; ++i)
-              sj += h[i] * db[j][i];
-            out[j] = wa[t] * sj + dwa[j * kp + t] * ca[t];
+              hdb += h[i] * db[j][i];
+            out[j * sj] = wa[t] * hdb + dwa[j * kp + t] * ca[t];
           }
         }
     }

@@ -44,12 +44,15 @@ class RKValues:
             there are zero), shape ``(G, q)``.
         ddphi: Hessians :math:`\partial_j \partial_l \Psi_I(x)`, shape ``(G, q, k, d, d)``, or
             ``None`` unless ``derivatives=2``.
+        stack: With ``evaluate(..., stacked=True)``: the array ``(G, q, 1 + d, k)``
+            :math:`[\Psi; \partial_1\Psi; \dots]` of which ``phi`` and ``dphi`` are views.
     """
 
     phi: npt.NDArray[np.float64]
     dphi: npt.NDArray[np.float64] | None
     ok: npt.NDArray[np.bool_]
     ddphi: npt.NDArray[np.float64] | None = None
+    stack: npt.NDArray[np.float64] | None = None
 
 
 class RKShapeFunctions:
@@ -203,6 +206,7 @@ class RKShapeFunctions:
         cand: npt.ArrayLike,
         derivatives: int = 1,
         on_singular: str = "raise",
+        stacked: bool = False,
     ) -> RKValues:
         r"""Evaluate :math:`\Psi_I` (and :math:`\nabla \Psi_I`) on groups of points.
 
@@ -218,6 +222,9 @@ class RKShapeFunctions:
             on_singular: ``"raise"`` a :class:`SingularMomentMatrixError` if any moment matrix is
                 singular / ill-conditioned, or ``"mask"``: set ``ok`` False and the values there
                 to zero.
+            stacked: With ``derivatives=1``: values and gradients in one array ``(G, q, 1 + d,
+                k)`` (``RKValues.stack``; ``phi`` and ``dphi`` are views of it), the layout the
+                assembler contracts, written directly by the compiled kernel.
 
         Returns:
             :class:`RKValues` with ``phi (G, q, k)``, ``dphi (G, q, k, d)`` or ``None``,
@@ -247,8 +254,12 @@ class RKShapeFunctions:
             raise ValueError("cand contains indices outside [-1, N)")
         g, q, _ = xa.shape
         k = ca.shape[1]
-        phi = np.zeros((g, q, k))
-        dphi = np.zeros((g, q, k, d)) if derivatives >= 1 else None
+        stack = np.zeros((g, q, 1 + d, k)) if stacked and derivatives == 1 else None
+        if stack is not None:
+            phi, dphi = stack[:, :, 0], stack[:, :, 1:].swapaxes(2, 3)
+        else:
+            phi = np.zeros((g, q, k))
+            dphi = np.zeros((g, q, k, d)) if derivatives >= 1 else None
         ddphi = np.zeros((g, q, k, d, d)) if derivatives == 2 else None
         ok = np.ones((g, q), dtype=bool)
         if g * q * k == 0:
@@ -257,7 +268,7 @@ class RKShapeFunctions:
                 if on_singular == "raise" and g * q:
                     self._raise(xa.reshape(-1, d), np.zeros(g * q, np.int64),
                                 np.full(g * q, np.inf), g * q)
-            return RKValues(phi, dphi, ok, ddphi)
+            return RKValues(phi, dphi, ok, ddphi, stack)
         # A basis centred at the group centroid is ill-conditioned (like an unshifted basis) when
         # the group spreads over more than the supports; such groups are evaluated point by
         # point (centre = x), everything else shares one particle basis per group.
@@ -280,7 +291,7 @@ class RKShapeFunctions:
             self._raise(
                 np.concatenate(bad_x), np.concatenate(bad_nb), np.concatenate(bad_cond), g * q
             )
-        return RKValues(phi, dphi, ok, ddphi)
+        return RKValues(phi, dphi, ok, ddphi, stack)
 
     def __call__(
         self, x: npt.ArrayLike, derivatives: int = 1, on_singular: str = "raise"
