@@ -280,6 +280,39 @@ def test_two_cracks_three_rigid_pieces():
     assert e["L2"] < 1e-12 * e["L2_exact"] and e["H1_semi"] < 1e-11
 
 
+@pytest.mark.parametrize("cell", [mesh.CellType.triangle, mesh.CellType.quadrilateral])
+def test_two_cracks_cutting_the_same_cells(cell):
+    # Two parallel interior cracks (one kinked, both along t) cut the same cells. u = t . x has
+    # zero flux through the crack faces, so it solves the cracked problem and is in the space
+    # (FE part; enrichment coefficients 0): the discrete solution is exact iff every enriched
+    # integral is, i.e. iff the cells cut by both cracks are split along both. Before the joint
+    # rule (one crack's split only) the H1 error was 8.7e-4 (triangles), 1.2e-2 (quads).
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8, cell)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = fem.Constant(msh, 0.0) * v * ufl.dx
+    t = np.array([1.0, 0.3]) / np.hypot(1.0, 0.3)
+    c1 = dmf.Crack([[0.2, 0.40], [0.8, 0.58]])
+    c2 = dmf.Crack([[0.3, 0.475], [0.5, 0.535], [0.7, 0.595]])
+    both = np.intersect1d(c1.classify(msh).cut, c2.classify(msh).cut)
+    assert msh.comm.allreduce(len(both)) >= 2
+
+    def u_exact(x):
+        return t[0] * x[0] + t[1] * x[1]
+
+    g = fem.Function(V)
+    g.interpolate(u_exact)
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(
+        V, 1, mesh.exterior_facet_indices(msh.topology)))
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(c1), dmf.Heaviside(c2)])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="twocut_",
+                           petsc_options=DIRECT, dirichlet_values=[u_exact]).solve()
+    e = dmf.error_norms(uh, u_exact, lambda x: np.repeat(t[:, None], x.shape[1], axis=1))
+    assert e["H1_semi"] < 1e-12 and e["L2"] < 1e-12
+
+
 @pytest.mark.parametrize("degree,cell,tol", [(2, mesh.CellType.triangle, 2e-4),
                                              (1, mesh.CellType.quadrilateral, 1e-3)])
 def test_centre_crack_p2_and_quadrilaterals(degree, cell, tol):

@@ -18,7 +18,7 @@ from ..geometry import cell_geometry, cell_node_coordinates, cell_volumes
 from ..quadrature.rules import QuadratureRule, gauss, subcell_rule
 from .nodal import _NodeEnrichment
 
-__all__ = ["CrackTip", "Heaviside"]
+__all__ = ["CrackTip", "Heaviside", "multi_crack_rules"]
 
 
 class Heaviside(_NodeEnrichment):
@@ -249,3 +249,39 @@ class CrackTip(_NodeEnrichment):
         diam = np.linalg.norm(P[:, :, None] - P[:, None, :], axis=-1).max(axis=(1, 2))
         r = np.linalg.norm(P.mean(axis=1) - self._tip.position[: P.shape[2]], axis=1)
         return np.asarray(cells[r < self.near_tip * diam], dtype=np.int32)
+
+
+def multi_crack_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tuple]:
+    """The rule of the cells among ``cells`` where enrichments of two or more cracks act.
+
+    Each crack's enrichment (:class:`Heaviside`, :class:`CrackTip`) splits the cells it cuts
+    along its own crack only; a cell that one crack cuts and the functions of another crack
+    also live on (two cracks in one row of cells, a crack through another's tip zone) needs
+    pieces on one side of every crack, or the other crack's jump is integrated by a Gauss rule
+    across it. Such cells are split by the lines of all those cracks
+    (:func:`~dolfinx_meshfree.quadrature.cut.split_cells`), with the highest degree of the
+    enrichments. Tip cells keep the almost-polar rule of their tip. ``[(cells, X, w)]`` or
+    ``[]``.
+    """
+    from ..quadrature.cut import split_cells
+
+    mine = [e for e in enrichments if isinstance(e, Heaviside | CrackTip)]
+    cracks: dict[int, tuple] = {}  # id(crack) -> (crack, enrichments)
+    for e in mine:
+        cracks.setdefault(id(e.crack), (e.crack, []))[1].append(e)
+    if len(cracks) < 2 or len(cells) == 0:
+        return []
+    cells = np.asarray(cells, dtype=np.int32)
+    count = np.zeros(len(cells), dtype=np.int64)
+    cut = np.zeros(len(cells), dtype=bool)
+    tip = np.zeros(len(cells), dtype=bool)
+    for _crack, es in cracks.values():
+        count += np.isin(cells, np.concatenate([e.cells for e in es]))
+        cut |= np.isin(cells, es[0]._cc.cut)
+        tip |= np.isin(cells, es[0]._cc.all_tip_cells())
+    joint = cells[(count >= 2) & cut & ~tip]
+    if len(joint) == 0:
+        return []
+    r = split_cells(mine[0].V.mesh, joint, [c for c, _ in cracks.values()],
+                    degree=max(e.degree for e in mine))
+    return [(r.cells, r.X, r.w)]

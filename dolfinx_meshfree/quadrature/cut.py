@@ -7,6 +7,7 @@ polygon helpers also serve the tip rule (:mod:`.tip`) and the level-set tests of
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -323,13 +324,21 @@ def side_areas(
 
 
 def _split_cells_triangles(
-    P: npt.NDArray, crack: Crack, snap: float
+    P: npt.NDArray, crack: Crack | Sequence[Crack], snap: float
 ) -> tuple[npt.NDArray, npt.NDArray, npt.NDArray]:
-    """Triangles of the crack-split polygons, their owner rows and sides (by piece centroid)."""
+    """Triangles of the crack-split polygons, their owner rows and sides (by piece centroid).
+
+    With several cracks the pieces of the first are clipped by the lines of the next, and so
+    on (every piece then lies on one side of each crack); the side is that of the first.
+    """
+    cracks = [crack] if not isinstance(crack, Sequence) else list(crack)
+    crack = cracks[0]
     nc, V, _ = P.shape
     tol = _cell_tol(P, snap)
-    act = _active_lines(P, crack, tol, rays=True)
-    Q, nv, owner = _split_by_lines(P, np.full(nc, V, np.int64), np.arange(nc), act, crack, tol)
+    Q, nv, owner = P, np.full(nc, V, np.int64), np.arange(nc)
+    for c in cracks:
+        act = _active_lines(P, c, tol, rays=True)
+        Q, nv, owner = _split_by_lines(Q, nv, owner, act, c, tol)
     # side from the piece centroid (mean of its vertices: interior for a convex piece)
     mask = np.arange(Q.shape[1])[None, :] < nv[:, None]
     cen = (Q * mask[..., None]).sum(axis=1) / nv[:, None]
@@ -404,7 +413,7 @@ def _assemble(
 def split_cells(
     msh: dolfinx.mesh.Mesh,
     cells: npt.ArrayLike,
-    crack: Crack,
+    crack: Crack | Sequence[Crack],
     degree: int = 2,
     snap: float | None = None,
 ) -> CutRule:
@@ -425,16 +434,19 @@ def split_cells(
         msh: 2D mesh of triangles or quadrilaterals (straight sided).
         cells: Local cells to split ``(nc,)`` (typically ``classify(msh).cut``; any cell is
             accepted: an uncut cell is simply fanned into triangles).
-        crack: The :class:`~dolfinx_meshfree.Crack`.
+        crack: The :class:`~dolfinx_meshfree.Crack`, or several: the cells are split by the
+            lines of all of them (cells cut by two cracks), each piece on one side of each.
         degree: Degree of the Gauss rule on each sub-triangle (exact for physical
             polynomials of that degree on each side).
-        snap: Relative snapping tolerance (default ``crack.snap``).
+        snap: Relative snapping tolerance (default ``crack.snap`` of the first crack).
 
     Returns:
-        The padded :class:`CutRule`; ``side`` is the sign of the signed distance at each point.
+        The padded :class:`CutRule`; ``side`` is the sign of the (first) crack's signed
+        distance at each point.
     """
     cells = np.asarray(cells, dtype=np.int32).ravel()
-    snap = crack.snap if snap is None else float(snap)
+    first = crack[0] if isinstance(crack, Sequence) else crack
+    snap = first.snap if snap is None else float(snap)
     P = cell_polygons(msh, cells)
     T, own, _ = _split_cells_triangles(P, crack, snap)
     Xg, wg = basix.make_quadrature(basix.CellType.triangle, max(int(degree), 0))
@@ -442,5 +454,5 @@ def split_cells(
     x = (T[:, None, 0] + Xg[None, :, 0, None] * (T[:, None, 1] - T[:, None, 0])
          + Xg[None, :, 1, None] * (T[:, None, 2] - T[:, None, 0]))
     wdet = 2.0 * A[:, None] * wg[None, :]
-    return _assemble(msh, cells, x, wdet, own, crack)
+    return _assemble(msh, cells, x, wdet, own, first)
 

@@ -12,6 +12,7 @@ from dolfinx import fem
 from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_exponents
 from ..enrichments.level_set import multi_cut_rules
 from ..enrichments.void import void_enrichment_dofs
+from ..enrichments.xfem import multi_crack_rules
 from ..quadrature.rules import QuadratureRule, resolved_batches
 from .layout import SystemLayout, combine_index_maps
 from .nullspace import NullSpace, select_pivots
@@ -192,21 +193,7 @@ class EnrichedSpace:
         are an assembly device, not a quadrature of the true integrand.
         """
         cells = np.asarray(cells, dtype=np.int32)
-        taken = np.zeros(len(cells), dtype=bool)
-        batches = []
-        # the most demanding rule wins (crack tip > cut cell > default)
-        ranked = sorted(self.enrichments, key=lambda e: -e.rule_priority)
-        joint = multi_cut_rules(self.enrichments, cells)  # cells several level sets cut
-        for e in ranked:
-            if joint and e.rule_priority <= 1:
-                for rule in joint:
-                    taken |= np.isin(cells, rule[0])
-                batches, joint = batches + joint, []
-            for rule in e.cell_rules(cells[~taken]):
-                if len(rule) > 3 and not smoothing:
-                    continue
-                taken |= np.isin(cells, rule[0])
-                batches.append((np.asarray(rule[0], dtype=np.int32), *rule[1:]))
+        batches, taken = _ranked_rules(self.enrichments, cells, smoothing)
         rest = cells[~taken]
         if len(rest):
             batches[0:0] = self._default_batches(rest)
@@ -327,3 +314,37 @@ def _union(enrichments: list, ncells: int, attr: str) -> npt.NDArray[np.int32]:
         if c is not None:
             mask[c] = True
     return np.flatnonzero(mask).astype(np.int32)
+
+
+def _rows(rule: tuple, keep: npt.NDArray[np.bool_]) -> tuple:
+    """The rows ``keep`` of a per-cell rule ``(cells, X (nc, nq, tdim), w (nc, nq))``."""
+    cells, X, w = rule[:3]
+    return (np.asarray(cells, dtype=np.int32)[keep], X[keep], w[keep])
+
+
+def _ranked_rules(enrichments: list, cells: npt.NDArray[np.int32],
+                  smoothing: bool) -> tuple[list[tuple], npt.NDArray[np.bool_]]:
+    """The per-cell rules of the enrichments on ``cells``, and which cells they take.
+
+    The most demanding rule wins (crack tip > cut cell > default). Where several
+    discontinuities cut a cell, their joint rule goes before the rules of priority <= 2
+    (cracks: :func:`~.enrichments.xfem.multi_crack_rules`) or <= 1 (level sets:
+    :func:`~.enrichments.level_set.multi_cut_rules`).
+    """
+    taken = np.zeros(len(cells), dtype=bool)
+    batches: list[tuple] = []
+    ranked = sorted(enrichments, key=lambda e: -e.rule_priority)
+    joint = [(2, multi_crack_rules(enrichments, cells)), (1, multi_cut_rules(enrichments, cells))]
+    for e in ranked:
+        for level, rules in [j for j in joint if j[1] and e.rule_priority <= j[0]]:
+            for rule in rules:
+                free = ~np.isin(rule[0], cells[taken])
+                taken |= np.isin(cells, rule[0][free])
+                batches.append(_rows(rule, free))
+            joint = [j for j in joint if j[0] != level]
+        for rule in e.cell_rules(cells[~taken]):
+            if len(rule) > 3 and not smoothing:
+                continue
+            taken |= np.isin(cells, rule[0])
+            batches.append((np.asarray(rule[0], dtype=np.int32), *rule[1:]))
+    return batches, taken
