@@ -270,3 +270,20 @@ def test_simplex_squared_distance_exact(dim):
     assert np.all(np.sqrt(smin) - np.sqrt(d2) <= 2 * diam / k)
     gjk = dgeom.squared_distance(msh, dim, cells, np.ascontiguousarray(pts))
     assert np.all(d2 <= gjk + 1e-12)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+@pytest.mark.parametrize("cell", [mesh.CellType.triangle, mesh.CellType.quadrilateral])
+def test_dof_coordinates_exact_at_vertices(degree, cell):
+    """dof_coordinates: vertex dofs are the mesh vertices bit for bit (dolfinx's push-forward
+    leaves round-off of the basix tables, e.g. -2.7e-18 for 0); other dofs as dolfinx."""
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 5, 4, cell)
+    V = fem.functionspace(msh, ("Lagrange", degree))
+    x = G.dof_coordinates(V)
+    xd = V.tabulate_dof_coordinates()
+    assert np.abs(x - xd).max() < 1e-15
+    nv = 3 if cell == mesh.CellType.triangle else 4
+    for i in range(nv):
+        (d,) = V.dofmap.dof_layout.entity_dofs(0, i)
+        vx = msh.geometry.x[msh.geometry.dofmaps[0][:, i]]
+        assert np.array_equal(x[V.dofmap.list[:, d]], vx)

@@ -24,7 +24,7 @@ import dolfinx.fem.petsc
 import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
-from dolfinx_meshfree.geometry import cell_geometry
+from dolfinx_meshfree.geometry import cell_geometry, dof_coordinates
 from dolfinx_meshfree.quadrature import subcell_rule
 
 CENTRE, RADIUS = np.array([0.45, 0.55]), 0.3
@@ -235,7 +235,7 @@ def test_non_finite_function_is_a_named_error():
     W = dmf.EnrichedSpace(V, [dmf.PUEnrichment([f], where=dmf.near_point(p, 0.3),
                                                singular_point=p)])  # the fix
     assert W.num_enrichment_dofs > 0
-    node = V.tabulate_dof_coordinates()[0, :2] if msh.comm.rank == 0 else 0
+    node = dof_coordinates(V)[0, :2] if msh.comm.rank == 0 else 0  # exact, unlike dolfinx's
     node = msh.comm.bcast(node, root=0)
     g = 1.0 / ufl.sqrt((x[0] - node[0]) ** 2 + (x[1] - node[1]) ** 2)
     with pytest.raises(ValueError, match="at an enriched FE node"):

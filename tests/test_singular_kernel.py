@@ -144,9 +144,12 @@ def test_reproduction_near_singular_particles(d, order):
     support radii from a singular particle, for single points (basis centred on the nearest
     singular particle) and for groups sharing a candidate list (groups with a point closer than
     0.05 a_I are evaluated point by point). Measured (single points), values / gradients:
-    orders 1-2 <= 4e-14 / 4e-13 (plain RK: 2e-15 / 1e-13), order 3 <= 6e-13 / 3e-12 (plain:
-    4e-14 / 1e-12); no moment matrix is flagged ill-conditioned.
+    orders 1-2 <= 7e-14 / 5e-13 (plain RK: 2e-15 / 1e-13), order 3 <= 1.1e-12 / 6.2e-12 (plain:
+    4e-14 / 1e-12); no moment matrix is flagged ill-conditioned. These are rounding errors of
+    the moment solve and vary with the CPU's BLAS kernels (order 3 measured 6e-13 on an Intel
+    and 1.1e-12 on an AMD machine), so the tolerance is 10x the largest seen.
     """
+    tol = 1e-12 if order < 3 else 1e-11
     n = 10 if d == 1 else 8
     pts, onb, h = grid(d, n)
     support = 3.5 if order == 3 else 2.5
@@ -162,7 +165,7 @@ def test_reproduction_near_singular_particles(d, order):
     idx, v = rk(x)
     assert v.ok.all() and np.isfinite(v.dphi).all()
     rep, drep = reproduction_errors(rk, x, idx, v.phi, v.dphi)
-    assert rep < 1e-12 and drep < 1e-11
+    assert rep < tol and drep < 10 * tol
     # groups: each singular particle with the points near it and a spread of cell-like points
     groups = np.concatenate(
         [near.reshape(len(sing), len(zs), d), sing[:, None, :] + inward[:, None, :] * h * 0.5],
@@ -173,7 +176,7 @@ def test_reproduction_near_singular_particles(d, order):
     rep, drep = reproduction_errors(
         rk, groups, np.broadcast_to(cand[:, None, :], vg.phi.shape), vg.phi, vg.dphi
     )
-    assert vg.ok.all() and rep < 1e-12 and drep < 1e-11
+    assert vg.ok.all() and rep < tol and drep < 10 * tol
 
 
 @pytest.mark.parametrize("d", [1, 2])

@@ -32,7 +32,7 @@ import dolfinx
 import ufl
 from dolfinx import fem
 
-from ..geometry import cell_geometry, cell_node_coordinates, tabulate_basis
+from ..geometry import cell_geometry, cell_node_coordinates, dof_coordinates, tabulate_basis
 from ..quadrature.rules import QuadratureRule, subcell_rule
 from .level_set import LevelSet, check_space, cut_cells, nodal_values
 from .nodal import _NodeEnrichment, _nodes_of_cells
@@ -256,7 +256,10 @@ class PUEnrichment(_NodeEnrichment):
         """L_j at the owned FE nodes that are enriched (0 at the others): the shifts."""
         out = np.zeros((len(xn), self.nfun))
         sel = np.flatnonzero(self._selected[: len(xn)])
-        out[sel] = self._L(xn[sel])[0]
+        # at the nodes themselves: dolfinx's coordinates carry round-off, and a function
+        # singular at a node (1/r) would be huge there instead of inf, and pass the check
+        xe = dof_coordinates(self.V)[: len(xn), : xn.shape[1]]
+        out[sel] = self._L(xe[sel])[0]
         bad = ~np.isfinite(out[sel]).all(axis=0)
         self._node_bad = [self._L.names[j] for j in np.flatnonzero(bad)]
         return out
@@ -291,7 +294,7 @@ class PUEnrichment(_NodeEnrichment):
         nonfinite = np.zeros(self.nfun, dtype=bool)
         res = np.zeros(self.nfun)
         scale = np.zeros(self.nfun)
-        xdofs = self.V.tabulate_dof_coordinates()
+        xdofs = dof_coordinates(self.V)
         for batch in self._rules(self.cells):
             cells, X = batch[0], batch[1]
             F, dF = self._at(cells, X)

@@ -75,6 +75,28 @@ def cell_node_coordinates(
     return msh.geometry.x[msh.geometry.dofmaps[0][cells], :gdim]
 
 
+def dof_coordinates(V: dolfinx.fem.FunctionSpace) -> npt.NDArray[np.float64]:
+    """``V.tabulate_dof_coordinates()`` with the dofs at mesh vertices exactly on the vertices.
+
+    dolfinx pushes the reference dof points forward with basix tables whose zeros carry
+    round-off (a P1 vertex's coordinate 0 comes out as -2.7e-18 on some CPUs); a function
+    singular at an FE node then looks finite there. Dofs at vertices get the geometry's
+    coordinates; the other dofs keep dolfinx's values.
+    """
+    x = V.tabulate_dof_coordinates().copy()
+    msh = V.mesh
+    nv = dolfinx.cpp.mesh.cell_num_vertices(msh.topology.cell_type)
+    layout = V.dofmap.dof_layout
+    local = [layout.entity_dofs(0, i) for i in range(nv)]
+    if any(len(d) != 1 for d in local):
+        return x
+    dm = V.dofmap.list
+    gdm = msh.geometry.dofmaps[0]
+    for i, (d,) in enumerate(local):
+        x[dm[:, d]] = msh.geometry.x[gdm[:, i]]
+    return x
+
+
 def _inv_det(A: npt.NDArray[np.float64]) -> tuple[npt.NDArray, npt.NDArray]:
     """Inverse and determinant of stacked square matrices (closed form up to 3x3).
 
