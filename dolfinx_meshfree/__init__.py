@@ -32,10 +32,13 @@ from .fracture import Crack, interaction_integral, output, stress_intensity_fact
 from .function import EnrichedFunction, error_norms
 from .geometry import PointsOutsideMeshError
 from .growth import CrackGrowth
+from .heap import retain_freed_memory
 from .problem import LinearProblem
 from .quadrature import QuadratureRule, gauss, subcell_rule
 from .rk import Particles, RKShapeFunctions, SingularMomentMatrixError, sprinkle
 from .space import EnrichedSpace
+
+retain_freed_memory()  # batch temporaries stay in the heap: no page faults per batch
 
 __all__ = [
     "Crack",

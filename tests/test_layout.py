@@ -25,6 +25,7 @@ FLOORS = {
     "boundary": 6,
     "arrays": 0,
     "collective": 0,
+    "heap": 0,
     "function": 7,
     "solve_checks": 7,
     "problem": 8,
