@@ -184,6 +184,18 @@ def test_signed_distance_kinked():
     assert c.signed_distance(x)[1] > 0  # inside the acute wedge (left of both segments)
 
 
+def test_crossing():
+    """Crack.crossing: the first parameter s in (0, 1) where a -> b meets the polyline
+    (worked by hand for the kinked crack (0,0)-(1,0)-(1,1)); touching, parallel and missing
+    segments give NaN."""
+    c = Crack([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
+    a = np.array([[0.5, -0.5], [0.0, 0.5], [2.0, 0.5], [0.5, 0.0], [0.2, 0.0], [3.0, 3.0]])
+    b = np.array([[1.5, 1.5], [3.0, 0.5], [0.0, -0.5], [0.5, 1.0], [0.8, 0.0], [4.0, 4.0]])
+    s = c.crossing(a, b)
+    assert np.allclose(s[:3], [0.25, 1.0 / 3.0, 0.5], atol=1e-15)  # first of two hits, one, corner
+    assert np.isnan(s[3:]).all()  # from a point on the crack, along it, far away
+
+
 def test_signed_distance_brute_force():
     """|phi| is the distance to a densely sampled polyline; the sign flips only at the crack."""
     pts = np.array([[0.1, 0.2], [0.5, 0.6], [0.9, 0.4], [0.7, 0.1]])

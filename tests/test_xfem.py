@@ -414,3 +414,41 @@ def test_an_error_on_one_rank_is_raised_on_every_rank(monkeypatch):
     expected = "rank 0 only" if MPI.COMM_WORLD.rank == 0 else "failed on another MPI rank"
     with pytest.raises((ValueError, RuntimeError), match=expected):
         problem.solve()
+
+
+@pytest.mark.parametrize("cell", [mesh.CellType.triangle, mesh.CellType.quadrilateral])
+def test_ds_terms_on_facets_a_crack_crosses(cell):
+    # A through crack crosses the left and right sides inside a facet. On each piece
+    # u = a + b (t . x) (t along the crack) is harmonic with zero flux through the crack faces,
+    # so with the Robin condition du/dn + alpha u = g on all four sides (g jumps where the crack
+    # meets the side) it is the solution, and it lies in span{P1, Heaviside}: the discrete
+    # solution is exact iff the ds terms are split at the crack's crossings. Integrated over
+    # whole facets (before): L2 error 7.5e-3 (triangles), 5.7e-3 (quads).
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8, cell)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    p0, p1 = np.array([-0.1, 0.43]), np.array([1.1, 0.58])
+    crack = dmf.Crack([p0, p1])
+    t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    x, n = ufl.SpatialCoordinate(msh), ufl.FacetNormal(msh)
+    above = ufl.gt(-t[1] * (x[0] - p0[0]) + t[0] * (x[1] - p0[1]), 0)
+    tx = t[0] * x[0] + t[1] * x[1]
+    (a_top, b_top), (a_bot, b_bot), alpha = (1.0, 0.7), (-0.5, 0.3), 2.0
+    u_top, u_bot = a_top + b_top * tx, a_bot + b_bot * tx
+    g = ufl.conditional(above, ufl.dot(ufl.grad(u_top), n) + alpha * u_top,
+                        ufl.dot(ufl.grad(u_bot), n) + alpha * u_bot)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + alpha * u * v * ufl.ds
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack)])
+    uh = dmf.LinearProblem(a, g * v * ufl.ds, W, petsc_options_prefix="crackds_",
+                           petsc_options=DIRECT).solve()
+
+    def u_exact(X):
+        up, s = crack.signed_distance(X[:2].T) >= 0, t[0] * X[0] + t[1] * X[1]
+        return np.where(up, a_top + b_top * s, a_bot + b_bot * s)
+
+    def grad_exact(X):
+        b = np.where(crack.signed_distance(X[:2].T) >= 0, b_top, b_bot)
+        return np.array([b * t[0], b * t[1]])
+
+    e = dmf.error_norms(uh, u_exact, grad_exact)
+    assert e["L2"] < 1e-12 and e["H1_semi"] < 1e-12

@@ -40,7 +40,7 @@ from . import cells as _cells
 from . import petsc as _petsc
 from .cut_facets import (
     cut_facet_group,
-    exterior_key,
+    exterior_mask,
     facet_lattice,
     split_facets,
     whole_facets,
@@ -98,10 +98,13 @@ class EnrichedAssembler:
         opts = (repr(form_compiler_options), repr(jit_options))
         # cells the plugin integrates itself (cut) or not at all (void): dolfinx skips them
         drop = np.union1d(W.replaced_cells, W.void_cells).astype(np.int32)
-        if self.V.mesh.comm.allreduce(len(drop), op=MPI.SUM):
-            keep = whole_facets(W) if W.cuts_facets else None
+        # and the exterior facets a level set or a crack splits (the plugin integrates pieces)
+        keep = whole_facets(W) if W.cuts_facets else None
+        mask = exterior_mask(W, keep)
+        split = 0 if mask is None else int((~mask).sum())
+        if self.V.mesh.comm.allreduce(len(drop) + split, op=MPI.SUM):
             # the same key on every rank: a cache hit on some ranks only would hang fem.form
-            key = hash((drop.tobytes(), exterior_key(W, keep)))
+            key = hash((drop.tobytes(), b"" if mask is None else np.packbits(mask).tobytes()))
             opts = (*opts, hash(tuple(self.V.mesh.comm.allgather(key))))
 
             def restrict(f):

@@ -45,7 +45,7 @@ if typing.TYPE_CHECKING:
     from ..space.enriched_space import EnrichedSpace
     from .assembler import EnrichedAssembler
 
-__all__ = ["cut_facet_group", "exterior_key", "facet_lattice", "split_facets", "whole_facets"]
+__all__ = ["cut_facet_group", "exterior_mask", "facet_lattice", "split_facets", "whole_facets"]
 
 
 def facet_lattice(msh, degree: int) -> basix.finite_element.FiniteElement:
@@ -86,14 +86,14 @@ def split_facets(W: EnrichedSpace, cells: npt.NDArray[np.int32], lf: npt.NDArray
     return whole, (pair.astype(np.int32), s0[pair, piece], s1[pair, piece])
 
 
-def exterior_key(W: EnrichedSpace, keep) -> bytes:
-    """The mask ``keep`` gives on all owned exterior facets (b"" without it).
+def exterior_mask(W: EnrichedSpace, keep) -> npt.NDArray[np.bool_] | None:
+    """The mask ``keep`` gives on all owned exterior facets (None without it).
 
     Part of the key of the restricted dolfinx forms: two spaces may drop the same cells and
     split other facets (e.g. a void and an interface with the same cut cells).
     """
     if keep is None:
-        return b""
+        return None
     msh = W.mesh
     top = msh.topology
     top.create_connectivity(top.dim - 1, top.dim)
@@ -101,7 +101,7 @@ def exterior_key(W: EnrichedSpace, keep) -> bytes:
                                           dolfinx.mesh.exterior_facet_indices(top))
     ent = np.asarray(ent, dtype=np.int32).reshape(-1, 2)
     ent = ent[ent[:, 0] < top.index_map(top.dim).size_local]
-    return np.packbits(keep(ent[:, 0], ent[:, 1])).tobytes()
+    return np.asarray(keep(ent[:, 0], ent[:, 1]), dtype=bool)
 
 
 def whole_facets(W: EnrichedSpace):

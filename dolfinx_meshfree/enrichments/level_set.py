@@ -143,7 +143,8 @@ def multi_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tup
     """
     from ..quadrature.level_set_cut import split_by_level_sets
 
-    level = [e for e in enrichments if e.cuts_facets]
+    # nodal level sets only (a crack's Heaviside splits facets too; its cells: multi_crack_rules)
+    level = [e for e in enrichments if e.cuts_facets and getattr(e, "_phi", None) is not None]
     if len(level) < 2 or len(cells) == 0:
         return []
     count = sum(np.isin(cells, e.cells).astype(np.int64) for e in level)

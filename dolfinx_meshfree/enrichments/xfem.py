@@ -14,7 +14,7 @@ import basix
 import dolfinx
 from dolfinx import fem
 
-from ..geometry import cell_geometry, cell_node_coordinates, cell_volumes
+from ..geometry import cell_geometry, cell_node_coordinates, cell_volumes, facet_geometry
 from ..quadrature.rules import QuadratureRule, gauss, subcell_rule
 from .nodal import _NodeEnrichment
 
@@ -47,6 +47,8 @@ class Heaviside(_NodeEnrichment):
 
     nfun = 1
     rule_priority = 1
+    #: the crack's mouth splits the exterior facets it crosses (their ``ds`` terms jump there)
+    cuts_facets = True
 
     def __init__(
         self, crack, tip_radius: float | None = None, min_fraction: float = 1e-8,
@@ -119,6 +121,18 @@ class Heaviside(_NodeEnrichment):
         # the owner of the node only (see _bind_nodes).
         phi = self.crack.signed_distance(xn)
         return np.where(phi >= 0.0, 1.0, -1.0)[:, None]
+
+    def facet_level_set(self, cells: npt.NDArray[np.int32],
+                        local_facets: npt.NDArray[np.int32]) -> tuple:
+        """A linear level set along each exterior facet, rooted where the crack crosses it.
+
+        The root is :meth:`~dolfinx_meshfree.fracture.Crack.crossing`; 1 at both ends where
+        the crack does not cross. Only the root is used: both sides are material.
+        """
+        x = facet_geometry(self.V.mesh, cells, local_facets, np.array([[0.0], [1.0]]))[1]
+        s = self.crack.crossing(x[:, 0], x[:, 1])
+        cut = ~np.isnan(s)
+        return np.where(cut, -s, 1.0), np.where(cut, 1.0 - s, 1.0)
 
     def quadrature_rule(self) -> QuadratureRule:
         """Uncut cells of the support: the functions are FE polynomials there."""

@@ -196,6 +196,36 @@ class Crack:
             phi = np.where(np.abs(phi) < eps, eps, phi)
         return phi
 
+    def crossing(self, a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        r"""Where the segments :math:`a \to b` first cross the crack polyline.
+
+        Args:
+            a: Start points ``(n, 2)`` (or ``(n, 3)``, the third coordinate is ignored).
+            b: End points, same shape.
+
+        Returns:
+            ``s (n,)``: the smallest :math:`s \in (0, 1)` with :math:`a + s(b - a)` on the
+            crack (touching at :math:`a` or :math:`b`, or running along the crack, does not
+            count), NaN where the segment does not cross it.
+        """
+        a = np.asarray(a, dtype=np.float64).reshape(-1, np.shape(a)[-1])[:, :2]
+        b = np.asarray(b, dtype=np.float64).reshape(-1, np.shape(b)[-1])[:, :2]
+        d = (b - a)[:, None, :]  # (n, 1, 2)
+        e = np.diff(self.points, axis=0)[None]  # (1, k, 2)
+        w = self.points[:-1][None] - a[:, None, :]  # a + s d = p_j + r e_j
+
+        def cross(u, v):
+            return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+        den = cross(d, e)
+        par = np.abs(den) <= 1e-14 * np.linalg.norm(d, axis=-1) * np.linalg.norm(e, axis=-1)
+        den = np.where(par, 1.0, den)
+        s, r = cross(w, e) / den, cross(w, d) / den
+        eps = 1e-12
+        hit = ~par & (s > eps) & (s < 1.0 - eps) & (r >= -eps) & (r <= 1.0 + eps)
+        s = np.where(hit, s, np.inf).min(axis=1)
+        return np.where(np.isfinite(s), s, np.nan)
+
     def tangential(self, x: npt.ArrayLike, tip: Tip) -> npt.NDArray[np.float64]:
         r"""Tip level set :math:`\psi(x) = (x - x_{tip})\cdot d_{tip}` (``< 0`` behind the tip).
 
