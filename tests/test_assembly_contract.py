@@ -2,7 +2,8 @@
 
 :func:`~dolfinx_meshfree.assembly.cells.blocked_matrix` takes shortcuts (ξ-rows of D that are
 zero on the batch are left out, D = w(x) C with C constant on each cell is contracted over the
-points first, the output is written in the unrolled layout directly); every shortcut must give
+points first, a symmetric case is one product BᵀB that BLAS does as syrk, the output is
+written in the unrolled layout directly); every shortcut must give
 K[c] = Σ_q Ξ_testᵀ (w D) Ξ_trial to round-off, for scalar and vector spaces.
 """
 
@@ -36,11 +37,13 @@ def _check(bs, S_test, D, S_trial, w):
 
 @pytest.mark.parametrize("gdim", [2, 3])
 @pytest.mark.parametrize("bs", [1, 2, 3])
-@pytest.mark.parametrize("kind", ["pointwise", "cellwise", "stiffness"])
+@pytest.mark.parametrize("kind", ["pointwise", "cellwise", "stiffness", "diagonal", "signed"])
 @pytest.mark.parametrize("same", [True, False])
 def test_blocked_matrix_matches_einsum(bs, gdim, kind, same):
-    """Random tables, random non-symmetric D; D varying per point, constant per cell, or with
-    zero value rows and columns (a stiffness operator); test and trial the same object or not.
+    """Random tables, random non-symmetric D; D varying per point, constant per cell, with
+    zero value rows and columns (a stiffness operator), or diagonal (Poisson: B = sqrt(D) S,
+    K = BᵀB) with entries >= 0 or of both signs (no square root: the general path); test and
+    trial the same object or not.
     """
     rng = np.random.default_rng(10 * bs + gdim)
     nc, nq, nt, ns = 5, 7, 6, 4
@@ -54,6 +57,10 @@ def test_blocked_matrix_matches_einsum(bs, gdim, kind, same):
     if kind == "stiffness":
         D[:, :, :bs, :] = 0.0
         D[:, :, :, :bs] = 0.0
+    if kind in ("diagonal", "signed"):
+        d = rng.random((nc, nq, nxi)) - (0.5 if kind == "signed" else 0.0)
+        d[:, :, :bs] = 0.0  # no value rows: the range of rows left is a view
+        D = np.einsum("cqa,ab->cqab", d, np.eye(nxi))
     w = rng.random((nc, nq))
     _check(bs, S_test, D, S_trial, w)
     _check(bs, S_test, D * w[:, :, None, None], S_trial, None)

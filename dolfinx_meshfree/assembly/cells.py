@@ -97,6 +97,10 @@ def blocked_matrix(bs: int, S_test, D, S_trial, w=None):
     """
     if bs == 1:
         Dw = D if w is None else D * w[:, :, None, None]
+        if S_test is S_trial:  # symmetric: K = Bᵀ B with B = sqrt(D) S where D is diagonal
+            B = _diagonal_root(Dw, S_trial)
+            if B is not None:
+                return contract(B, B)
         return contract(S_test, np.matmul(Dw, S_trial))
     xi = _xi_index(bs, S_test.shape[2] - 1)
     nz = np.any(D != 0, axis=(0, 1))
@@ -106,6 +110,21 @@ def blocked_matrix(bs: int, S_test, D, S_trial, w=None):
         return _separable_matrix(S_test, D[:, 0], S_trial, w, xi, rows, cols)
     Dw = D if w is None else D * w[:, :, None, None]
     return _pointwise_matrix(S_test, Dw, S_trial, xi, rows, cols)
+
+
+def _diagonal_root(Dw, S):
+    """``sqrt(Dw) S`` on the rows where the diagonal Dw is not zero (None: not diagonal ≥ 0).
+
+    Then K = Bᵀ B is one batched matmul of a matrix with its own transpose, which numpy
+    hands to BLAS's syrk (half the flops of gemm).
+    """
+    d = np.einsum("cqii->cqi", Dw)
+    if np.any(d < 0.0) or np.count_nonzero(Dw) != np.count_nonzero(d):
+        return None
+    rows = np.flatnonzero(np.any(d != 0.0, axis=(0, 1)))
+    if len(rows) and rows[-1] - rows[0] == len(rows) - 1:  # a range: a view, not a copy
+        rows = slice(int(rows[0]), int(rows[-1]) + 1)
+    return np.multiply(np.sqrt(d[:, :, rows])[..., None], S[:, :, rows])
 
 
 def _sub_rows(S, rows):
@@ -141,8 +160,12 @@ def _separable_matrix(S_test, C, S_trial, w, xi, rows, cols):
     """
     nc, nq = S_test.shape[:2]
     nt, ns, bs = S_test.shape[-1], S_trial.shape[-1], xi.shape[1]
-    A = _sub_rows(S_test, rows).reshape(nc, nq, len(rows) * nt)
-    B = (w[:, :, None, None] * _sub_rows(S_trial, cols)).reshape(nc, nq, len(cols) * ns)
+    if S_test is S_trial and rows == cols and not np.any(w < 0.0):  # M = Aᵀ A: syrk
+        A = (np.sqrt(w)[:, :, None, None] * _sub_rows(S_test, rows)).reshape(nc, nq, -1)
+        B = A
+    else:
+        A = _sub_rows(S_test, rows).reshape(nc, nq, len(rows) * nt)
+        B = (w[:, :, None, None] * _sub_rows(S_trial, cols)).reshape(nc, nq, len(cols) * ns)
     M = np.matmul(A.transpose(0, 2, 1), B).reshape(nc, len(rows), nt, len(cols), ns)
     Cp = C[:, xi[rows][:, None, :, None], xi[cols][None, :, None, :]]  # (nc, ni, nj, bs, bs)
     K = np.einsum("cikjl,cijab->ckalb", M, Cp, optimize=True)
