@@ -40,7 +40,8 @@ Cell classes (:meth:`Crack.classify`, owned cells only):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import weakref
+from dataclasses import dataclass, field, replace
 
 from mpi4py import MPI
 
@@ -134,6 +135,7 @@ class Crack:
         self.tangents: npt.NDArray[np.float64] = t
         self.normals: npt.NDArray[np.float64] = np.stack([-t[:, 1], t[:, 0]], axis=1)
         self.snap = float(snap)
+        self._tip_cache: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
     @property
     def num_segments(self) -> int:
@@ -294,10 +296,18 @@ class Crack:
             ValueError: If the crack misses the mesh ("crack outside the domain").
         """
         _check_2d(msh)
-        P = cell_polygons(msh, _owned_cells(msh))
-        h = _global_h(msh, P)
-        self._check_inside(msh, self._touching(P, self.snap * h))
-        return self._tips(msh, h)
+        # a crack is asked for its tips many times per growth step: kept per mesh, keyed by
+        # the crack's and the mesh's coordinates (the same decision on every rank)
+        key = (self.points.tobytes(), self.snap, hash(msh.geometry.x.tobytes()))
+        hit = self._tip_cache.get(msh)
+        if hit is None or hit[0] != key:
+            P = cell_polygons(msh, _owned_cells(msh))
+            h = _global_h(msh, P)
+            self._check_inside(msh, self._touching(P, self.snap * h))
+            hit = (key, self._tips(msh, h))
+            self._tip_cache[msh] = hit
+        return [replace(t, position=t.position.copy(), direction=t.direction.copy())
+                for t in hit[1]]
 
     def _tips(self, msh: dolfinx.mesh.Mesh, h: float) -> list[Tip]:
         """:meth:`tips` once the crack is known to meet the mesh (collective)."""
