@@ -417,20 +417,26 @@ def test_an_error_on_one_rank_is_raised_on_every_rank(monkeypatch):
 
 
 @pytest.mark.parametrize("cell", [mesh.CellType.triangle, mesh.CellType.quadrilateral])
-def test_ds_terms_on_facets_a_crack_crosses(cell):
+@pytest.mark.parametrize("void", [False, True])
+def test_through_crack_with_robin_data_and_a_void(cell, void):
     # A through crack crosses the left and right sides inside a facet. On each piece
     # u = a + b (t . x) (t along the crack) is harmonic with zero flux through the crack faces,
     # so with the Robin condition du/dn + alpha u = g on all four sides (g jumps where the crack
     # meets the side) it is the solution, and it lies in span{P1, Heaviside}: the discrete
-    # solution is exact iff the ds terms are split at the crack's crossings. Integrated over
-    # whole facets (before): L2 error 7.5e-3 (triangles), 5.7e-3 (quads).
+    # solution is exact iff the ds terms are split at the crack's crossings and every cell the
+    # crack cuts is split along it. With `void`, a Void below a line parallel to the crack
+    # (0.05 below it: zero flux through its boundary too) leaves a strip of material under the
+    # crack, and the cells both cut are split by both lines. Before: whole facets, L2 error
+    # 7.5e-3 (triangles) / 5.7e-3 (quads); one of the two rules in the cells both cut, 1.1e-3 /
+    # 1.2e-3.
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8, cell)
     V = fem.functionspace(msh, ("Lagrange", 1))
     p0, p1 = np.array([-0.1, 0.43]), np.array([1.1, 0.58])
     crack = dmf.Crack([p0, p1])
     t = (p1 - p0) / np.linalg.norm(p1 - p0)
+    nrm = np.array([-t[1], t[0]])
     x, n = ufl.SpatialCoordinate(msh), ufl.FacetNormal(msh)
-    above = ufl.gt(-t[1] * (x[0] - p0[0]) + t[0] * (x[1] - p0[1]), 0)
+    above = ufl.gt(nrm[0] * (x[0] - p0[0]) + nrm[1] * (x[1] - p0[1]), 0)
     tx = t[0] * x[0] + t[1] * x[1]
     (a_top, b_top), (a_bot, b_bot), alpha = (1.0, 0.7), (-0.5, 0.3), 2.0
     u_top, u_bot = a_top + b_top * tx, a_bot + b_bot * tx
@@ -438,7 +444,14 @@ def test_ds_terms_on_facets_a_crack_crosses(cell):
                         ufl.dot(ufl.grad(u_bot), n) + alpha * u_bot)
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + alpha * u * v * ufl.ds
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack)])
+    enrichments = [dmf.Heaviside(crack)]
+    if void:
+        enrichments.insert(0, dmf.Void(
+            lambda X: nrm[0] * (X[0] - p0[0]) + nrm[1] * (X[1] - p0[1]) + 0.05))
+    W = dmf.EnrichedSpace(V, enrichments)
+    if void:
+        both = np.intersect1d(enrichments[0].cells, crack.classify(msh).cut)
+        assert msh.comm.allreduce(len(both)) >= 6
     uh = dmf.LinearProblem(a, g * v * ufl.ds, W, petsc_options_prefix="crackds_",
                            petsc_options=DIRECT).solve()
 

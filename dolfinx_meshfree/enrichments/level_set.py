@@ -133,29 +133,44 @@ def facet_vertex_values(V: fem.FunctionSpace, phi: npt.NDArray, cells: npt.NDArr
 
 
 def multi_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tuple]:
-    """The rule of the cells among ``cells`` that several level sets cut: ``[(cells, X, w)]``.
+    """The rule ``[(cells, X, w)]`` of the cells two level sets, or a level set and a crack, cut.
 
-    Each level-set enrichment (a :class:`~dolfinx_meshfree.Void` or a ridge: ``cuts_facets``)
-    supplies the sub-triangle rule of its own cut cells; where two of them cut one cell, the
-    cell is split by all their zero lines (:func:`~.quadrature.level_set_cut.
-    split_by_level_sets`) and the weights of the points on a void's side are zeroed.
+    Each level-set enrichment (a :class:`~dolfinx_meshfree.Void` or a ridge) supplies the
+    sub-triangle rule of its own cut cells, and a crack's enrichments the split along their
+    crack; where two of them cut one cell, the cell is split by all their zero lines and crack
+    segment lines (:func:`~.quadrature.level_set_cut.split_by_level_sets`) and the weights of
+    the points on a void's side are zeroed. Cells containing a crack tip keep the tip's rule.
     Otherwise ``[]``.
     """
     from ..quadrature.level_set_cut import split_by_level_sets
 
-    # nodal level sets only (a crack's Heaviside splits facets too; its cells: multi_crack_rules)
+    # nodal level sets (a crack's Heaviside splits facets too, but has no nodal level set)
     level = [e for e in enrichments if e.cuts_facets and getattr(e, "_phi", None) is not None]
-    if len(level) < 2 or len(cells) == 0:
+    if not level or len(cells) == 0:
         return []
+    cells = np.asarray(cells, dtype=np.int32)
     count = sum(np.isin(cells, e.cells).astype(np.int64) for e in level)
-    multi = np.asarray(cells, dtype=np.int32)[count >= 2]
+    crack_of: dict[int, tuple] = {}  # id(crack) -> (crack, its cut cells, its tip cells)
+    for e in enrichments:
+        cc = getattr(e, "_cc", None)
+        if cc is not None and getattr(e, "crack", None) is not None:
+            crack_of.setdefault(id(e.crack), (e.crack, cc.cut, cc.all_tip_cells()))
+    tip = np.zeros(len(cells), dtype=bool)
+    cracked = np.zeros(len(cells), dtype=bool)
+    for _c, cut, tips in crack_of.values():
+        cracked |= np.isin(cells, cut)
+        tip |= np.isin(cells, tips)
+    multi = cells[(count >= 1) & ((count >= 2) | cracked) & ~tip]
     if len(multi) == 0:
         return []
     V = level[0].V
     dm = V.dofmap.list[multi]
     xn = V.tabulate_dof_coordinates()[dm]
+    degree = max(getattr(e, "degree", 2) for e in (*level, *(
+        e for e in enrichments if getattr(e, "_cc", None) is not None)))
     rule, sides = split_by_level_sets(V.mesh, multi, [e._phi[dm] for e in level], xn,
-                                      degree=max(e.degree for e in level))
+                                      degree=degree,
+                                      cracks=[c for c, _, _ in crack_of.values()])
     w = rule.w.copy()
     for e, side in zip(level, sides):
         if e.void_side:

@@ -7,6 +7,8 @@ zero set of the P1 interpolant of nodal values.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import numpy.typing as npt
 
@@ -16,11 +18,13 @@ import dolfinx
 from .cut import (
     AREA_TOL,
     CutRule,
+    _active_lines,
     _assemble,
     _cell_tol,
     _clip,
     _fan,
     _poly_area,
+    _split_by_lines,
     _tri_area,
     cell_polygons,
 )
@@ -69,6 +73,7 @@ def split_by_level_sets(
     nodes: npt.NDArray[np.float64],
     degree: int = 2,
     snap: float = 1e-9,
+    cracks: Sequence = (),
 ) -> tuple[CutRule, npt.NDArray[np.int8]]:
     r"""Quadrature on triangles split along the zero lines of several P1 level sets.
 
@@ -76,6 +81,8 @@ def split_by_level_sets(
     :func:`split_by_level_set`), into up to :math:`2^m` convex pieces on which every
     :math:`\operatorname{sign}\phi_{h,k}` is constant: the rule of a cell that two voids, or
     a void and an interface, cross (the combination GetFEM's ``mesh_im_level_set`` offers).
+    With ``cracks``, the pieces are first clipped by the segment lines of each crack, as
+    :func:`~.cut.split_cells` does (a crack running into a void or across an interface).
 
     Args:
         msh: Mesh of straight-sided triangles or quadrilaterals (a quadrilateral is split
@@ -85,6 +92,8 @@ def split_by_level_sets(
         nodes: The points ``(nc, k, >= 2)`` of the values (the P1 nodes, ``k = 3``).
         degree: Gauss degree on each sub-triangle.
         snap: Vertex distances to a line below ``snap * h_T`` count as on it.
+        cracks: :class:`~dolfinx_meshfree.Crack` objects whose segment lines clip the cells
+            first (with each crack's own ``snap``).
 
     Returns:
         The padded :class:`CutRule` (its ``side``: the first level set's) and the sides
@@ -106,7 +115,11 @@ def split_by_level_sets(
     M = np.concatenate([v, np.ones((len(v), 3, 1))], axis=2)
     Q, nv = v.copy(), np.full(len(v), 3, np.int64)
     src = np.arange(len(v))  # the triangle each convex piece lies in
-    sides = np.ones((len(phis), len(v)), np.int8)  # per piece, per level set
+    for crack in cracks:  # every piece on one side of each crack (the lines of cut.py)
+        ctol = _cell_tol(P, crack.snap)
+        act = _active_lines(P, crack, ctol, rays=True)[cell_of]
+        Q, nv, src = _split_by_lines(Q, nv, src, act, crack, ctol[cell_of])
+    sides = np.ones((len(phis), len(Q)), np.int8)  # per piece, per level set
     for k, phi in enumerate(phis):
         phi = np.asarray(phi, dtype=np.float64)
         ph = np.concatenate([phi[:, h] for h in halves])
