@@ -56,6 +56,7 @@ from ..quadrature.cut import (
     cell_polygons,
     polygon_boxes,
     polygon_diameters,
+    polyline_crossings,
     segments_touch_polygons,
     side_areas,
 )
@@ -199,34 +200,12 @@ class Crack:
         return phi
 
     def crossing(self, a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.float64]:
-        r"""Where the segments :math:`a \to b` first cross the crack polyline.
+        r"""Where the segments :math:`a \to b` ``(n, 2)`` first cross the crack polyline.
 
-        Args:
-            a: Start points ``(n, 2)`` (or ``(n, 3)``, the third coordinate is ignored).
-            b: End points, same shape.
-
-        Returns:
-            ``s (n,)``: the smallest :math:`s \in (0, 1)` with :math:`a + s(b - a)` on the
-            crack (touching at :math:`a` or :math:`b`, or running along the crack, does not
-            count), NaN where the segment does not cross it.
+        Returns ``s (n,)``: the smallest :math:`s \in (0, 1)` with :math:`a + s(b - a)` on the
+        crack (:func:`~dolfinx_meshfree.quadrature.cut.polyline_crossings`), NaN if none.
         """
-        a = np.asarray(a, dtype=np.float64).reshape(-1, np.shape(a)[-1])[:, :2]
-        b = np.asarray(b, dtype=np.float64).reshape(-1, np.shape(b)[-1])[:, :2]
-        d = (b - a)[:, None, :]  # (n, 1, 2)
-        e = np.diff(self.points, axis=0)[None]  # (1, k, 2)
-        w = self.points[:-1][None] - a[:, None, :]  # a + s d = p_j + r e_j
-
-        def cross(u, v):
-            return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-
-        den = cross(d, e)
-        par = np.abs(den) <= 1e-14 * np.linalg.norm(d, axis=-1) * np.linalg.norm(e, axis=-1)
-        den = np.where(par, 1.0, den)
-        s, r = cross(w, e) / den, cross(w, d) / den
-        eps = 1e-12
-        hit = ~par & (s > eps) & (s < 1.0 - eps) & (r >= -eps) & (r <= 1.0 + eps)
-        s = np.where(hit, s, np.inf).min(axis=1)
-        return np.where(np.isfinite(s), s, np.nan)
+        return polyline_crossings(self.points, a, b)
 
     def tangential(self, x: npt.ArrayLike, tip: Tip) -> npt.NDArray[np.float64]:
         r"""Tip level set :math:`\psi(x) = (x - x_{tip})\cdot d_{tip}` (``< 0`` behind the tip).
@@ -296,18 +275,29 @@ class Crack:
             ValueError: If the crack misses the mesh ("crack outside the domain").
         """
         _check_2d(msh)
-        # a crack is asked for its tips many times per growth step: kept per mesh, keyed by
-        # the crack's and the mesh's coordinates (the same decision on every rank)
-        key = (self.points.tobytes(), self.snap, hash(msh.geometry.x.tobytes()))
-        hit = self._tip_cache.get(msh)
-        if hit is None or hit[0] != key:
+
+        def compute():
             P = cell_polygons(msh, _owned_cells(msh))
             h = _global_h(msh, P)
             self._check_inside(msh, self._touching(P, self.snap * h))
-            hit = (key, self._tips(msh, h))
-            self._tip_cache[msh] = hit
+            return self._tips(msh, h)
+
         return [replace(t, position=t.position.copy(), direction=t.direction.copy())
-                for t in hit[1]]
+                for t in self._cached(msh, "tips", compute)]
+
+    def _cached(self, msh: dolfinx.mesh.Mesh, what: str, compute):
+        """``compute()``, kept per mesh and keyed by the crack's and the mesh's coordinates.
+
+        A growth step asks a crack for its tips and cells several times (each a pass over all
+        cells); the key is the same on every rank, so collective computations stay aligned.
+        """
+        key = (what, self.points.tobytes(), self.snap, hash(msh.geometry.x.tobytes()))
+        kept = self._tip_cache.setdefault(msh, {})
+        if key not in kept:
+            for k in [k for k in kept if k[0] == what]:  # one entry per kind
+                del kept[k]
+            kept[key] = compute()
+        return kept[key]
 
     def _tips(self, msh: dolfinx.mesh.Mesh, h: float) -> list[Tip]:
         """:meth:`tips` once the crack is known to meet the mesh (collective)."""
@@ -349,6 +339,9 @@ class Crack:
             ValueError: If the crack misses the mesh ("crack outside the domain").
         """
         _check_2d(msh)
+        return self._cached(msh, "cells", lambda: self._classify(msh))
+
+    def _classify(self, msh: dolfinx.mesh.Mesh) -> CrackCells:
         cells = _owned_cells(msh)
         P = cell_polygons(msh, cells)
         h = _global_h(msh, P)
@@ -372,9 +365,11 @@ class Crack:
             two = np.all(areas > self.snap * hc[:, None] ** 2, axis=1)
         else:
             two = np.zeros(0, dtype=bool)
-        cut = cells[cand[change | two]]
-        return CrackCells(self, msh, cut.astype(np.int32), [t.astype(np.int32) for t in tip_cells],
-                          tips, h)
+        cut = cells[cand[change | two]].astype(np.int32)
+        tip_cells = [t.astype(np.int32) for t in tip_cells]
+        for a in (cut, *tip_cells):  # shared by every caller (see _cached)
+            a.flags.writeable = False
+        return CrackCells(self, msh, cut, tip_cells, tips, h)
 
 
 def _mark_nodes(V: dolfinx.fem.FunctionSpace, cells: npt.NDArray[np.int32]) -> npt.NDArray:

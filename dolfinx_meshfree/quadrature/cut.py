@@ -27,6 +27,7 @@ __all__ = [
     "cell_polygons",
     "polygon_boxes",
     "polygon_diameters",
+    "polyline_crossings",
     "segments_touch_polygons",
     "side_areas",
     "split_cells",
@@ -169,6 +170,35 @@ def segments_touch_polygons(
     sep = (pp.max(axis=2) < smin - tc[:, None]) | (smax < pp.min(axis=2) - tc[:, None])
     out[idx] = ~np.any(sep, axis=1)
     return out
+
+
+def polyline_crossings(points: npt.NDArray, a: npt.ArrayLike,
+                       b: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    r"""Where the segments :math:`a \to b` first cross the polyline ``points`` ``(k+1, 2)``.
+
+    Args:
+        points: The polyline.
+        a: Start points ``(n, 2)`` (or ``(n, 3)``, the third coordinate is ignored).
+        b: End points, same shape.
+
+    Returns:
+        ``s (n,)``: the smallest :math:`s \in (0, 1)` with :math:`a + s(b - a)` on the
+        polyline (touching at :math:`a` or :math:`b`, or running along it, does not count),
+        NaN where the segment does not cross it.
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, np.shape(a)[-1])[:, :2]
+    b = np.asarray(b, dtype=np.float64).reshape(-1, np.shape(b)[-1])[:, :2]
+    d = (b - a)[:, None, :]  # (n, 1, 2)
+    e = np.diff(points, axis=0)[None]  # (1, k, 2)
+    w = points[:-1][None] - a[:, None, :]  # a + s d = p_j + r e_j
+    den = _cross(d, e)
+    par = np.abs(den) <= 1e-14 * np.linalg.norm(d, axis=-1) * np.linalg.norm(e, axis=-1)
+    den = np.where(par, 1.0, den)
+    s, r = _cross(w, e) / den, _cross(w, d) / den
+    eps = 1e-12
+    hit = ~par & (s > eps) & (s < 1.0 - eps) & (r >= -eps) & (r <= 1.0 + eps)
+    s = np.where(hit, s, np.inf).min(axis=1)
+    return np.where(np.isfinite(s), s, np.nan)
 
 
 def _clip(
