@@ -14,6 +14,7 @@ Numbers asserted and where they come from:
 """
 
 import gc
+import warnings
 
 from mpi4py import MPI
 
@@ -465,3 +466,18 @@ def test_through_crack_with_robin_data_and_a_void(cell, void):
 
     e = dmf.error_norms(uh, u_exact, grad_exact)
     assert e["L2"] < 1e-12 and e["H1_semi"] < 1e-12
+
+
+def test_tip_cell_cut_by_a_void_warns():
+    # a crack growing toward a hole (x > 0.48, a Void) whose tip cell the hole's boundary
+    # crosses: the tip's almost-polar rule does not see that boundary, and the user is told
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    crack = dmf.Crack([[-0.1, 0.53], [0.44, 0.53]])
+    void = dmf.Void(lambda X: 0.48 - X[0])
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        W = dmf.EnrichedSpace(V, [void, dmf.Heaviside(crack), dmf.CrackTip(crack)])
+        W.quadrature_batches(np.arange(msh.topology.index_map(2).size_local, dtype=np.int32))
+    said = any("contain a crack tip and a void" in str(w.message) for w in seen)
+    assert msh.comm.allreduce(int(said)) >= 1  # on the rank(s) owning the tip cell

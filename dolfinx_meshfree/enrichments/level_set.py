@@ -10,6 +10,7 @@ the same cut cells), its geometry is the zero line of the P1 interpolant
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable
 
 from mpi4py import MPI
@@ -160,6 +161,13 @@ def multi_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tup
     for _c, cut, tips in crack_of.values():
         cracked |= np.isin(cells, cut)
         tip |= np.isin(cells, tips)
+    clash = int(((count >= 1) & tip).sum())
+    if clash:
+        warnings.warn(
+            f"{clash} cell(s) contain a crack tip and a void or interface boundary: they keep "
+            "the tip's almost-polar rule, which does not see that boundary (a void part is "
+            "integrated as material). Keep the tip a cell away from it (a finer mesh there), "
+            "or stop the growth before the tip reaches it.", RuntimeWarning, stacklevel=3)
     multi = cells[(count >= 1) & ((count >= 2) | cracked) & ~tip]
     if len(multi) == 0:
         return []
