@@ -481,3 +481,18 @@ def test_tip_cell_cut_by_a_void_warns():
         W.quadrature_batches(np.arange(msh.topology.index_map(2).size_local, dtype=np.int32))
     said = any("contain a crack tip and a void" in str(w.message) for w in seen)
     assert msh.comm.allreduce(int(said)) >= 1  # on the rank(s) owning the tip cell
+
+
+def test_tip_cell_cut_by_another_crack_warns():
+    # a crack whose tip cell another crack crosses (a crack running into another): the tip's
+    # rule does not see the other crack, and the user is told
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    a = dmf.Crack([[-0.1, 0.53], [0.44, 0.53]])
+    b = dmf.Crack([[0.48, -0.1], [0.48, 1.1]])  # through the tip cell of a
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        W = dmf.EnrichedSpace(V, [dmf.Heaviside(a), dmf.CrackTip(a), dmf.Heaviside(b)])
+        W.quadrature_batches(np.arange(msh.topology.index_map(2).size_local, dtype=np.int32))
+    said = any("contain the tip of one crack" in str(w.message) for w in seen)
+    assert msh.comm.allreduce(int(said)) >= 1  # on the rank(s) owning the tip cell

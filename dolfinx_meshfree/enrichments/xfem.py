@@ -7,6 +7,8 @@ the four branch functions of seed eq. (34).
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import numpy.typing as npt
 
@@ -293,6 +295,13 @@ def multi_crack_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[t
         count += np.isin(cells, np.concatenate([e.cells for e in es]))
         cut |= np.isin(cells, es[0]._cc.cut)
         tip |= np.isin(cells, es[0]._cc.all_tip_cells())
+    clash = int(((count >= 2) & cut & tip).sum())
+    if clash:
+        warnings.warn(
+            f"{clash} cell(s) contain the tip of one crack and are cut by another: they keep "
+            "the tip's almost-polar rule, which integrates the other crack's jump across it. "
+            "Keep the tip a cell away from the other crack (a finer mesh there), or stop the "
+            "growth before the tip reaches it.", RuntimeWarning, stacklevel=3)
     joint = cells[(count >= 2) & cut & ~tip]
     if len(joint) == 0:
         return []
