@@ -101,7 +101,7 @@ def body_fitted(n, degree):
     if len(hits):  # the gradient at the point itself, on the rank that holds it
         cell = np.array(hits[:1], dtype=np.int32)
         X = msh.geometry.cmaps[0].pull_back(TOP_OF_HOLE[:, :2],
-                                        msh.geometry.x[msh.geometry.dofmap[cell[0]], :2])
+                                        msh.geometry.x[msh.geometry.dofmaps[0][cell[0]], :2])
         grad = fem.Expression(ufl.grad(uh), X).eval(msh, cell).reshape(-1)
     grad = comm.allreduce(grad, op=MPI.MAX)
     err = abs(sigma_xx(grad.reshape(2, 2)) - 3.0) / 3.0
