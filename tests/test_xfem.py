@@ -27,6 +27,8 @@ import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
 from dolfinx_meshfree.fracture import williams
+from dolfinx_meshfree.geometry import cell_geometry
+from dolfinx_meshfree.quadrature.cut import cell_polygons, side_areas
 
 E, NU = 1.0, 0.3
 
@@ -468,31 +470,57 @@ def test_through_crack_with_robin_data_and_a_void(cell, void):
     assert e["L2"] < 1e-12 and e["H1_semi"] < 1e-12
 
 
-def test_tip_cell_cut_by_a_void_warns():
-    # a crack growing toward a hole (x > 0.48, a Void) whose tip cell the hole's boundary
-    # crosses: the tip's almost-polar rule does not see that boundary, and the user is told
-    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
-    V = fem.functionspace(msh, ("Lagrange", 1))
-    crack = dmf.Crack([[-0.1, 0.53], [0.44, 0.53]])
-    void = dmf.Void(lambda X: 0.48 - X[0])
-    with warnings.catch_warnings(record=True) as seen:
-        warnings.simplefilter("always")
-        W = dmf.EnrichedSpace(V, [void, dmf.Heaviside(crack), dmf.CrackTip(crack)])
-        W.quadrature_batches(np.arange(msh.topology.index_map(2).size_local, dtype=np.int32))
-    said = any("contain a crack tip and a void" in str(w.message) for w in seen)
-    assert msh.comm.allreduce(int(said)) >= 1  # on the rank(s) owning the tip cell
+def _tip_cell_integrals(msh, enrichments, crack, f):
+    """Integral of f(x) over each tip cell of ``crack``, with the space's rule there."""
+    W = dmf.EnrichedSpace(fem.functionspace(msh, ("Lagrange", 1)), enrichments)
+    out = []
+    for c, X, w in W.quadrature_batches(crack.classify(msh).tip_cells[0]):
+        x, _, detJ, _ = cell_geometry(msh, c, X)
+        out.append((c, (w * np.abs(detJ) * f(x[..., :2])).sum(axis=1)))
+    return out
 
 
-def test_tip_cell_cut_by_another_crack_warns():
-    # a crack whose tip cell another crack crosses (a crack running into another): the tip's
-    # rule does not see the other crack, and the user is told
-    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
-    V = fem.functionspace(msh, ("Lagrange", 1))
+@pytest.mark.parametrize("cell", [mesh.CellType.triangle, mesh.CellType.quadrilateral])
+def test_tip_cell_cut_by_another_crack(cell):
+    # A crack runs into a through crack: the tip cell of the first is cut by the second. The
+    # tip rule's fans are clipped by the other crack's lines too, so a function that jumps
+    # across it (its side H_b) is integrated exactly: the signed area of the two sides.
+    # The plain tip rule (before): error 1.3e-4 (1.7 % of the cell's area).
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8, cell)
     a = dmf.Crack([[-0.1, 0.53], [0.44, 0.53]])
-    b = dmf.Crack([[0.48, -0.1], [0.48, 1.1]])  # through the tip cell of a
+    b = dmf.Crack([[0.47, -0.1], [0.49, 1.1]])
+
+    def side_b(x):
+        return np.where(b.signed_distance(x.reshape(-1, 2)) >= 0, 1.0, -1.0).reshape(x.shape[:2])
+
+    got = _tip_cell_integrals(msh, [dmf.Heaviside(a), dmf.CrackTip(a), dmf.Heaviside(b)],
+                              a, side_b)
+    for c, val in got:
+        ar = side_areas(cell_polygons(msh, c), b)
+        assert np.abs(val - (ar[:, 0] - ar[:, 1])).max() < 1e-15
+    assert msh.comm.allreduce(sum(len(c) for c, _ in got)) >= 1
+
+
+@pytest.mark.parametrize("cell", [mesh.CellType.triangle, mesh.CellType.quadrilateral])
+def test_tip_cell_cut_by_a_void(cell):
+    # A crack growing toward a hole (a Void right of a line through x ~ 0.48) whose boundary
+    # crosses the tip cell. Triangles: the fans are clipped by the void's zero line and its
+    # side gets weight 0, so the tip cell's material area is exact (the plain tip rule:
+    # the whole cell, 7.8e-3 for 5.6e-3). Quadrilaterals (no straight zero line): the plain
+    # rule and a RuntimeWarning.
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8, cell)
+    a = dmf.Crack([[-0.1, 0.53], [0.44, 0.53]])
+    edge = dmf.Crack([[0.47, -0.1], [0.49, 1.1]])  # the hole's boundary, as a line
+    t = np.array([0.02, 1.2]) / np.hypot(0.02, 1.2)
+    void = dmf.Void(lambda X: -t[1] * (X[0] - 0.47) + t[0] * (X[1] + 0.1))  # > 0 left of it
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
-        W = dmf.EnrichedSpace(V, [dmf.Heaviside(a), dmf.CrackTip(a), dmf.Heaviside(b)])
-        W.quadrature_batches(np.arange(msh.topology.index_map(2).size_local, dtype=np.int32))
-    said = any("contain the tip of one crack" in str(w.message) for w in seen)
-    assert msh.comm.allreduce(int(said)) >= 1  # on the rank(s) owning the tip cell
+        got = _tip_cell_integrals(msh, [void, dmf.Heaviside(a), dmf.CrackTip(a)], a,
+                                  lambda x: np.ones(x.shape[:2]))
+    said = any("contain a crack tip and a void" in str(w.message) for w in seen)
+    if cell == mesh.CellType.triangle:
+        for c, val in got:
+            assert np.abs(val - side_areas(cell_polygons(msh, c), edge)[:, 0]).max() < 1e-15
+        assert not said
+    else:
+        assert msh.comm.allreduce(int(said)) >= 1  # on the rank(s) owning the tip cell

@@ -161,13 +161,6 @@ def multi_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tup
     for _c, cut, tips in crack_of.values():
         cracked |= np.isin(cells, cut)
         tip |= np.isin(cells, tips)
-    clash = int(((count >= 1) & tip).sum())
-    if clash:
-        warnings.warn(
-            f"{clash} cell(s) contain a crack tip and a void or interface boundary: they keep "
-            "the tip's almost-polar rule, which does not see that boundary (a void part is "
-            "integrated as material). Keep the tip a cell away from it (a finer mesh there), "
-            "or stop the growth before the tip reaches it.", RuntimeWarning, stacklevel=3)
     multi = cells[(count >= 1) & ((count >= 2) | cracked) & ~tip]
     if len(multi) == 0:
         return []
@@ -184,3 +177,56 @@ def multi_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tup
         if e.void_side:
             w[side < 0] = 0.0
     return [(rule.cells, rule.X, w)]
+
+
+def tip_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tuple]:
+    """The rules of crack-tip cells a void's or an interface's zero line crosses.
+
+    The tip's almost-polar rule (:func:`~.quadrature.tip.tip_rule`) on fans clipped by the
+    zero line of each P1 level set too (every piece on one side), the points on a void's side
+    weighted 0. Triangles; on quadrilaterals (a bilinear level set has no straight zero line)
+    the tip keeps its plain rule and a ``RuntimeWarning`` says so. ``[(cells, X, w)]`` or
+    ``[]``.
+    """
+    from ..quadrature.tip import tip_rule
+
+    level = [e for e in enrichments if e.cuts_facets and getattr(e, "_phi", None) is not None]
+    tips = [e for e in enrichments
+            if getattr(e, "_tip", None) is not None and getattr(e, "_cc", None) is not None]
+    if not level or not tips or len(cells) == 0:
+        return []
+    V = level[0].V
+    msh = V.mesh
+    out = []
+    for e in tips:
+        tc = np.intersect1d(cells, e._cc.tip_cells[e.tip]).astype(np.int32)
+        crossed = [lv for lv in level if np.isin(tc, lv.cells).any()]
+        if not crossed:
+            continue
+        tc = tc[np.any([np.isin(tc, lv.cells) for lv in crossed], axis=0)]
+        if msh.topology.cell_type != dolfinx.mesh.CellType.triangle:
+            warnings.warn(
+                f"{len(tc)} quadrilateral cell(s) contain a crack tip and a void or interface "
+                "boundary: they keep the tip's almost-polar rule, which does not see that "
+                "boundary (a void part is integrated as material). Keep the tip a cell away "
+                "from it (a finer mesh there), or use triangles.", RuntimeWarning, stacklevel=3)
+            continue
+        xv = msh.geometry.x[msh.geometry.dofmaps[0][tc][:, :3], :2]
+        M = np.concatenate([xv, np.ones((len(tc), 3, 1))], axis=2)
+        dm = V.dofmap.list[tc][:, :3]  # the vertices: phi_h = g . x + c on each triangle
+        lines, coefs = [], []
+        for lv in crossed:
+            coef = np.linalg.solve(M, lv._phi[dm][..., None])[..., 0]
+            g, c = coef[:, :2], coef[:, 2]
+            gn = np.linalg.norm(g, axis=1)
+            on = np.isin(tc, lv.cells) & (gn > 0.0)
+            n = np.where(on[:, None], g / np.maximum(gn, 1e-300)[:, None], 0.0)
+            lines.append((-(c / np.maximum(gn, 1e-300))[:, None] * n, n))
+            coefs.append((g, c, lv.void_side))
+        r = tip_rule(msh, tc, e._tip, e.n_radial, e.n_angular, crack=e.crack, lines=lines)
+        w = r.w.copy()
+        for g, c, void in coefs:
+            if void:
+                w[np.einsum("cqi,ci->cq", r.x[..., :2], g) + c[:, None] < 0.0] = 0.0
+        out.append((r.cells, r.X, w))
+    return out

@@ -7,8 +7,6 @@ the four branch functions of seed eq. (34).
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import numpy.typing as npt
 
@@ -276,8 +274,9 @@ def multi_crack_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[t
     pieces on one side of every crack, or the other crack's jump is integrated by a Gauss rule
     across it. Such cells are split by the lines of all those cracks
     (:func:`~dolfinx_meshfree.quadrature.cut.split_cells`), with the highest degree of the
-    enrichments. Tip cells keep the almost-polar rule of their tip. ``[(cells, X, w)]`` or
-    ``[]``.
+    enrichments. A tip cell another crack cuts gets its tip's almost-polar rule on fans clipped
+    by the other crack's segment lines too (:func:`~.quadrature.tip.tip_rule`, ``others``).
+    ``[(cells, X, w)]`` or ``[]``.
     """
     from ..quadrature.cut import split_cells
 
@@ -295,16 +294,32 @@ def multi_crack_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[t
         count += np.isin(cells, np.concatenate([e.cells for e in es]))
         cut |= np.isin(cells, es[0]._cc.cut)
         tip |= np.isin(cells, es[0]._cc.all_tip_cells())
-    clash = int(((count >= 2) & cut & tip).sum())
-    if clash:
-        warnings.warn(
-            f"{clash} cell(s) contain the tip of one crack and are cut by another: they keep "
-            "the tip's almost-polar rule, which integrates the other crack's jump across it. "
-            "Keep the tip a cell away from the other crack (a finer mesh there), or stop the "
-            "growth before the tip reaches it.", RuntimeWarning, stacklevel=3)
     joint = cells[(count >= 2) & cut & ~tip]
-    if len(joint) == 0:
-        return []
-    r = split_cells(mine[0].V.mesh, joint, [c for c, _ in cracks.values()],
-                    degree=max(e.degree for e in mine))
-    return [(r.cells, r.X, r.w)]
+    out = _tip_cells_other_cracks(mine, cracks, cells)
+    if len(joint):
+        r = split_cells(mine[0].V.mesh, joint, [c for c, _ in cracks.values()],
+                        degree=max(e.degree for e in mine))
+        out.append((r.cells, r.X, r.w))
+    return out
+
+
+def _tip_cells_other_cracks(mine: list, cracks: dict, cells) -> list[tuple]:
+    """The tip rules of tip cells another crack cuts, its segment lines clipping the fans."""
+    from ..quadrature.tip import tip_rule
+
+    out = []
+    for e in mine:
+        if not isinstance(e, CrackTip):
+            continue
+        tc = np.intersect1d(cells, e._cc.tip_cells[e.tip]).astype(np.int32)
+        others = [c for c, es in cracks.values()
+                  if c is not e.crack and np.isin(tc, es[0]._cc.cut).any()]
+        if not others:
+            continue
+        crossed = np.zeros(len(tc), dtype=bool)
+        for c in others:
+            crossed |= np.isin(tc, cracks[id(c)][1][0]._cc.cut)
+        r = tip_rule(e.V.mesh, tc[crossed], e._tip, e.n_radial, e.n_angular, crack=e.crack,
+                     others=others)
+        out.append((r.cells, r.X, r.w))
+    return out

@@ -7,6 +7,7 @@ triangle, which integrates the :math:`r^{-1/2}` tip fields accurately.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -21,6 +22,7 @@ from .cut import (
     _active_lines,
     _assemble,
     _cell_tol,
+    _clip,
     _cross,
     _fan,
     _poly_area,
@@ -97,6 +99,8 @@ def tip_rule(
     n_angular: int = 8,
     crack: Crack | None = None,
     snap: float | None = None,
+    others: Sequence[Crack] = (),
+    lines: Sequence[tuple[npt.NDArray, npt.NDArray]] = (),
 ) -> CutRule:
     r"""Singular (collapsed, almost-polar) quadrature on cells containing a crack tip.
 
@@ -131,6 +135,10 @@ def tip_rule(
         n_angular: Gauss-Legendre points across each fan triangle.
         crack: The crack (default ``tip.crack``).
         snap: Relative snapping tolerance (default ``crack.snap``).
+        others: Other cracks crossing the cells: their segment lines clip the fan too.
+        lines: Further lines ``(a, n)`` per cell, ``(nc, 2)`` each (a point and a unit
+            normal; ``n = 0``: none in that cell), e.g. the zero line of a void's P1 level
+            set: every piece then lies on one side of each.
 
     Returns:
         The padded :class:`CutRule` (``side`` = sign of the signed distance; ahead of the tip
@@ -163,6 +171,12 @@ def tip_rule(
     # 2. clip by the segment lines touching the cell (the tip segment's line passes the tip)
     act = _active_lines(P, crack, tol, rays=True)
     Q, nv, owner = _split_by_lines(F, np.full(len(F), 3, np.int64), fown, act, crack, tol)
+    for other in others:  # another crack through the tip's cells
+        otol = _cell_tol(P, other.snap)
+        Q, nv, owner = _split_by_lines(Q, nv, owner, _active_lines(P, other, otol, rays=True),
+                                       other, otol)
+    for a, n in lines:
+        Q, nv, owner = _split_by_cell_lines(Q, nv, owner, np.asarray(a), np.asarray(n), tol)
     # 3. rotate the vertex at the tip (if any) to position 0
     mask = np.arange(Q.shape[1])[None, :] < nv[:, None]
     dist = np.where(mask, np.linalg.norm(Q - p0, axis=-1), np.inf)
@@ -186,6 +200,20 @@ def tip_rule(
     x = T[:, None, 0] + (s**2)[None, :, None] * e
     wdet = A[:, None] * wq[None, :]
     return _assemble(msh, cells, x, wdet, town, crack)
+
+
+def _split_by_cell_lines(Q, nv, owner, a, n, tol):
+    """Clip the pieces by the line ``(a[c], n[c])`` of their cell ``c = owner`` (none: n = 0)."""
+    on = np.linalg.norm(n[owner], axis=1) > 0.0
+    if not on.any():
+        return Q, nv, owner
+    o = owner[on]
+    Pp, nvp, Pm, nvm = _clip(Q[on], nv[on], a[o], n[o], tol[o])
+    keep = np.zeros((int((~on).sum()), Pp.shape[1], 2))
+    keep[:, : Q.shape[1]] = Q[~on]
+    return (np.concatenate([keep, Pp[nvp >= 3], Pm[nvm >= 3]]),
+            np.concatenate([nv[~on], nvp[nvp >= 3], nvm[nvm >= 3]]),
+            np.concatenate([owner[~on], o[nvp >= 3], o[nvm >= 3]]))
 
 
 @dataclass(frozen=True, eq=False)

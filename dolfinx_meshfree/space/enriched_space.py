@@ -10,7 +10,7 @@ import numpy.typing as npt
 from dolfinx import fem
 
 from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_exponents
-from ..enrichments.level_set import multi_cut_rules
+from ..enrichments.level_set import multi_cut_rules, tip_cut_rules
 from ..enrichments.void import void_enrichment_dofs
 from ..enrichments.xfem import multi_crack_rules
 from ..quadrature.rules import QuadratureRule, resolved_batches
@@ -334,7 +334,8 @@ def _ranked_rules(enrichments: list, cells: npt.NDArray[np.int32],
     taken = np.zeros(len(cells), dtype=bool)
     batches: list[tuple] = []
     ranked = sorted(enrichments, key=lambda e: -e.rule_priority)
-    joint = [(2, multi_crack_rules(enrichments, cells)), (1, multi_cut_rules(enrichments, cells))]
+    joint = [(2, multi_crack_rules(enrichments, cells) + tip_cut_rules(enrichments, cells)),
+             (1, multi_cut_rules(enrichments, cells))]
     for e in ranked:
         for level, rules in [j for j in joint if j[1] and e.rule_priority <= j[0]]:
             for rule in rules:
