@@ -643,3 +643,19 @@ def test_mpi_node_sets_equal_serial(tmp_path):
 
 if __name__ == "__main__":
     _mpi_case(sys.argv[1])
+
+
+def test_tips_and_cells_kept_per_mesh():
+    """Crack.tips/classify are kept per mesh (tips as copies, the cells shared); the cache
+    stays behind in copies and pickles, which compute the same again."""
+    import copy
+    import pickle
+
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    c = Crack([[-0.1, 0.53], [0.44, 0.53]])
+    first = c.tips(msh)[0]
+    assert np.allclose(first.position, [0.44, 0.53]) and c.tips(msh)[0] is not first
+    assert c.classify(msh) is c.classify(msh)
+    for d in (copy.deepcopy(c), pickle.loads(pickle.dumps(c))):
+        assert np.allclose(d.tips(msh)[0].position, [0.44, 0.53])
+        assert np.array_equal(d.classify(msh).cut, c.classify(msh).cut)

@@ -146,6 +146,13 @@ class Crack:
     def __repr__(self) -> str:
         return f"Crack({self.points.tolist()}, snap={self.snap})"
 
+    def __getstate__(self) -> dict:  # copies and pickles leave the per-mesh cache behind
+        return {k: v for k, v in self.__dict__.items() if k != "_tip_cache"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._tip_cache = weakref.WeakKeyDictionary()
+
     # ----------------------------------------------------------------------------------------
     # level sets
     # ----------------------------------------------------------------------------------------
