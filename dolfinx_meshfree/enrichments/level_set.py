@@ -188,6 +188,7 @@ def tip_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tuple
     the tip keeps its plain rule and a ``RuntimeWarning`` says so. ``[(cells, X, w)]`` or
     ``[]``.
     """
+    from ..quadrature.level_set_cut import p1_zero_lines
     from ..quadrature.tip import tip_rule
 
     level = [e for e in enrichments if e.cuts_facets and getattr(e, "_phi", None) is not None]
@@ -212,16 +213,12 @@ def tip_cut_rules(enrichments: list, cells: npt.NDArray[np.int32]) -> list[tuple
                 "from it (a finer mesh there), or use triangles.", RuntimeWarning, stacklevel=3)
             continue
         xv = msh.geometry.x[msh.geometry.dofmaps[0][tc][:, :3], :2]
-        M = np.concatenate([xv, np.ones((len(tc), 3, 1))], axis=2)
-        dm = V.dofmap.list[tc][:, :3]  # the vertices: phi_h = g . x + c on each triangle
+        dm = V.dofmap.list[tc][:, :3]  # the vertices
         lines, coefs = [], []
         for lv in crossed:
-            coef = np.linalg.solve(M, lv._phi[dm][..., None])[..., 0]
-            g, c = coef[:, :2], coef[:, 2]
-            gn = np.linalg.norm(g, axis=1)
-            on = np.isin(tc, lv.cells) & (gn > 0.0)
-            n = np.where(on[:, None], g / np.maximum(gn, 1e-300)[:, None], 0.0)
-            lines.append((-(c / np.maximum(gn, 1e-300))[:, None] * n, n))
+            g, c, a, n = p1_zero_lines(xv, lv._phi[dm])
+            n = np.where(np.isin(tc, lv.cells)[:, None], n, 0.0)
+            lines.append((a, n))
             coefs.append((g, c, lv.void_side))
         r = tip_rule(msh, tc, e._tip, e.n_radial, e.n_angular, crack=e.crack, lines=lines)
         w = r.w.copy()

@@ -312,13 +312,11 @@ def _tip_cells_other_cracks(mine: list, cracks: dict, cells) -> list[tuple]:
         if not isinstance(e, CrackTip):
             continue
         tc = np.intersect1d(cells, e._cc.tip_cells[e.tip]).astype(np.int32)
-        others = [c for c, es in cracks.values()
-                  if c is not e.crack and np.isin(tc, es[0]._cc.cut).any()]
+        hits = {id(c): np.isin(tc, es[0]._cc.cut) for c, es in cracks.values() if c is not e.crack}
+        others = [cracks[k][0] for k, h in hits.items() if h.any()]
         if not others:
             continue
-        crossed = np.zeros(len(tc), dtype=bool)
-        for c in others:
-            crossed |= np.isin(tc, cracks[id(c)][1][0]._cc.cut)
+        crossed = np.any([hits[id(c)] for c in others], axis=0)
         r = tip_rule(e.V.mesh, tc[crossed], e._tip, e.n_radial, e.n_angular, crack=e.crack,
                      others=others)
         out.append((r.cells, r.X, r.w))

@@ -287,18 +287,27 @@ def _split_by_lines(
     A, N = _line_frames(crack)
     for j in range(A.shape[0]):
         on = act[owner, j]
-        if not on.any():
-            continue
-        Pj, nvj, oj = P[on], nv[on], owner[on]
-        Pp, nvp, Pm, nvm = _clip(Pj, nvj, np.broadcast_to(A[j], (len(oj), 2)),
-                                 np.broadcast_to(N[j], (len(oj), 2)), tol[oj])
-        Vn = Pp.shape[1]
-        keep = np.zeros((P[~on].shape[0], Vn, 2))
-        keep[:, : P.shape[1]] = P[~on]
-        P = np.concatenate([keep, Pp[nvp >= 3], Pm[nvm >= 3]])
-        nv = np.concatenate([nv[~on], nvp[nvp >= 3], nvm[nvm >= 3]])
-        owner = np.concatenate([owner[~on], oj[nvp >= 3], oj[nvm >= 3]])
+        m = int(on.sum())
+        P, nv, owner = _clip_some(P, nv, owner, on, np.broadcast_to(A[j], (m, 2)),
+                                  np.broadcast_to(N[j], (m, 2)), tol)
     return P, nv, owner
+
+
+def _clip_some(P, nv, owner, on, a, n, tol):
+    """Clip the polygons where ``on`` by their lines ``(a, n)``, keep the others.
+
+    ``a``, ``n``: one line per clipped polygon; ``tol`` per cell row (``owner``). Returns the
+    non-empty pieces ``(P, nv, owner)``.
+    """
+    if not on.any():
+        return P, nv, owner
+    oj = owner[on]
+    Pp, nvp, Pm, nvm = _clip(P[on], nv[on], a, n, tol[oj])
+    keep = np.zeros((int((~on).sum()), Pp.shape[1], 2))
+    keep[:, : P.shape[1]] = P[~on]
+    return (np.concatenate([keep, Pp[nvp >= 3], Pm[nvm >= 3]]),
+            np.concatenate([nv[~on], nvp[nvp >= 3], nvm[nvm >= 3]]),
+            np.concatenate([owner[~on], oj[nvp >= 3], oj[nvm >= 3]]))
 
 
 def _fan(P: npt.NDArray, nv: npt.NDArray, owner: npt.NDArray) -> tuple[npt.NDArray, npt.NDArray]:

@@ -29,7 +29,7 @@ from .cut import (
     cell_polygons,
 )
 
-__all__ = ["split_by_level_set", "split_by_level_sets"]
+__all__ = ["p1_zero_lines", "split_by_level_set", "split_by_level_sets"]
 
 
 def split_by_level_set(
@@ -112,7 +112,6 @@ def split_by_level_sets(
     P = cell_polygons(msh, cells)
     cell_area = np.abs(_poly_area(P))
     tol = _cell_tol(P, snap)[cell_of]
-    M = np.concatenate([v, np.ones((len(v), 3, 1))], axis=2)
     Q, nv = v.copy(), np.full(len(v), 3, np.int64)
     src = np.arange(len(v))  # the triangle each convex piece lies in
     for crack in cracks:  # every piece on one side of each crack (the lines of cut.py)
@@ -124,13 +123,8 @@ def split_by_level_sets(
         phi = np.asarray(phi, dtype=np.float64)
         ph = np.concatenate([phi[:, h] for h in halves])
         ph[flip] = ph[flip, ::-1]
-        # phi_h = g . x + c on each triangle: solve [x y 1] [g; c] = phi at its vertices
-        coef = np.linalg.solve(M, ph[..., None])[..., 0][src] if len(v) else np.zeros((0, 3))
-        g = coef[:, :2]
-        gn = np.maximum(np.linalg.norm(g, axis=1), 1e-300)
-        n = g / gn[:, None]
-        a = -(coef[:, 2] / gn)[:, None] * n  # a point of the line: n . a = -c / |g|
-        Pp, nvp, Pm, nvm = _clip(Q, nv, a, n, tol[src])
+        _, _, a, n = p1_zero_lines(v, ph)
+        Pp, nvp, Pm, nvm = _clip(Q, nv, a[src], n[src], tol[src])
         hp, hm = nvp >= 3, nvm >= 3
         width = max(Pp.shape[1], Pm.shape[1])
         Q = np.concatenate([_pad(Pp[hp], width), _pad(Pm[hm], width)])
@@ -154,6 +148,24 @@ def split_by_level_sets(
     for k in range(1, len(phis)):
         out[k] = _assemble(msh, cells, x, wdet, owner[town], None, tri_side=sides[k, town]).side
     return rule, out
+
+
+def p1_zero_lines(v: npt.NDArray[np.float64], phi: npt.NDArray[np.float64]) -> tuple:
+    r"""The zero lines of the linear interpolants of ``phi (m, 3)`` on triangles ``v (m, 3, 2)``.
+
+    Returns:
+        ``(g, c, a, n)``: :math:`\phi_h = g\cdot x + c` on each triangle, a point ``a`` of its
+        zero line and the unit normal ``n`` (``a = n = 0`` where :math:`\phi_h` is constant).
+    """
+    if len(v) == 0:
+        z = np.zeros((0, 2))
+        return z, np.zeros(0), z, z
+    M = np.concatenate([v, np.ones((len(v), 3, 1))], axis=2)  # [x y 1] [g; c] = phi
+    coef = np.linalg.solve(M, np.asarray(phi, dtype=np.float64)[..., None])[..., 0]
+    g, c = coef[:, :2], coef[:, 2]
+    gn = np.maximum(np.linalg.norm(g, axis=1), 1e-300)
+    n = g / gn[:, None]
+    return g, c, -(c / gn)[:, None] * n, n  # n . a = -c / |g|
 
 
 def _pad(P: npt.NDArray, width: int) -> npt.NDArray:

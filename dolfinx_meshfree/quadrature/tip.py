@@ -22,7 +22,7 @@ from .cut import (
     _active_lines,
     _assemble,
     _cell_tol,
-    _clip,
+    _clip_some,
     _cross,
     _fan,
     _poly_area,
@@ -175,8 +175,10 @@ def tip_rule(
         otol = _cell_tol(P, other.snap)
         Q, nv, owner = _split_by_lines(Q, nv, owner, _active_lines(P, other, otol, rays=True),
                                        other, otol)
-    for a, n in lines:
-        Q, nv, owner = _split_by_cell_lines(Q, nv, owner, np.asarray(a), np.asarray(n), tol)
+    for a, n in lines:  # one line per cell (n = 0: none there)
+        on = np.linalg.norm(np.asarray(n)[owner], axis=1) > 0.0
+        Q, nv, owner = _clip_some(Q, nv, owner, on, np.asarray(a)[owner[on]],
+                                  np.asarray(n)[owner[on]], tol)
     # 3. rotate the vertex at the tip (if any) to position 0
     mask = np.arange(Q.shape[1])[None, :] < nv[:, None]
     dist = np.where(mask, np.linalg.norm(Q - p0, axis=-1), np.inf)
@@ -200,20 +202,6 @@ def tip_rule(
     x = T[:, None, 0] + (s**2)[None, :, None] * e
     wdet = A[:, None] * wq[None, :]
     return _assemble(msh, cells, x, wdet, town, crack)
-
-
-def _split_by_cell_lines(Q, nv, owner, a, n, tol):
-    """Clip the pieces by the line ``(a[c], n[c])`` of their cell ``c = owner`` (none: n = 0)."""
-    on = np.linalg.norm(n[owner], axis=1) > 0.0
-    if not on.any():
-        return Q, nv, owner
-    o = owner[on]
-    Pp, nvp, Pm, nvm = _clip(Q[on], nv[on], a[o], n[o], tol[o])
-    keep = np.zeros((int((~on).sum()), Pp.shape[1], 2))
-    keep[:, : Q.shape[1]] = Q[~on]
-    return (np.concatenate([keep, Pp[nvp >= 3], Pm[nvm >= 3]]),
-            np.concatenate([nv[~on], nvp[nvp >= 3], nvm[nvm >= 3]]),
-            np.concatenate([owner[~on], o[nvp >= 3], o[nvm >= 3]]))
 
 
 @dataclass(frozen=True, eq=False)
