@@ -62,12 +62,14 @@ def poisson(
     comm=MPI.COMM_WORLD,
     opts=None,
     graded=False,
+    rk_options=None,
 ):
     """-Δu = f on the unit square, u = g on x=0, y=0, y=1 and ∇u·n + robin u = g_N on x=1.
 
     The x=1 condition is a ds(1) term with MeshTags (Neumann, or Robin when ``robin`` > 0).
     ``graded``: the particle spacing grows linearly from 0.7 h at x = 0 to 1.3 h at x = 1
-    (``pattern="cells"``), instead of the lattice of spacing h = 1/n.
+    (``pattern="cells"``), instead of the lattice of spacing h = 1/n. ``rk_options``: more
+    keyword arguments of ``RKEnrichment`` (e.g. ``integration``).
     """
     msh = mesh.create_unit_square(comm, n, n, cell)
     V = fem.functionspace(msh, ("Lagrange", degree))
@@ -107,7 +109,8 @@ def poisson(
     else:
         particles = dmf.sprinkle(msh, spacing=1.0 / n, jitter=jitter, seed=3)
     W = dmf.EnrichedSpace(
-        V, [dmf.RKEnrichment(particles, order=order, support=support, kernel=kernel)]
+        V, [dmf.RKEnrichment(particles, order=order, support=support, kernel=kernel,
+                             **(rk_options or {}))]
     )
     problem = dmf.LinearProblem(
         a,

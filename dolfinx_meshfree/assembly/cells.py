@@ -284,10 +284,12 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
     # FE-FE blocks and FE loads of the cells the plugin integrates instead of dolfinx
     replaced = np.zeros(ncells, dtype=bool)
     replaced[asm.W.replaced_cells] = True
-    # a 4-tuple batch carries SCNI smoothing domains (smoothing.py, seed eq. 91): the
-    # gradient rows of the tables are replaced by the smoothed gradients
+    # a 4-tuple batch carries SCNI smoothing domains (smoothing.py, seed eq. 91) or projected
+    # gradients (projection.py): the gradient rows of the tables are replaced by them
     for cb, X, w, *sm in asm.W.quadrature_batches(cells, smoothing=True):
-        nq = X.shape[-2] * (1 + (sm[0][0].shape[2] if sm else 0))
+        # points tabulated per cell: SCNI contours per point, projected contours per cell
+        nq = X.shape[-2] + (0 if not sm else sm[0][0].shape[-2] * (
+            X.shape[-2] if len(sm[0]) == 2 else 1))
         nfun = asm._fe_dofs(cb[:1]).shape[1] + 40 * asm.W.bs
         for s in chunks(len(cb), nq * nfun * 8):
             c = cb[s]
@@ -296,7 +298,7 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
             wq = wc * cell_geometry(msh, c, Xc)[2]
             SF, SE, edofs = asm._scalar_tables(c, Xc)
             if sm:
-                SF, SE = smoothed_tables(asm.W, c, SF, SE, sm[0][0][s], sm[0][1][s])
+                SF, SE = smoothed_tables(asm.W, c, SF, SE, *(a[s] for a in sm[0]))
             ST = (asm._vci_test_tables(SE, edofs, cell_geometry(msh, c, Xc)[0]
                                        [..., : msh.geometry.dim])
                   if asm.W.vci else SE)

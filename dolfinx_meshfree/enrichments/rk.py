@@ -9,6 +9,7 @@ import numpy.typing as npt
 
 from dolfinx import fem
 
+from ..quadrature.projection import check_projection, projected_rules
 from ..quadrature.rules import QuadratureRule, enriched_rule
 from ..quadrature.smoothing import SMOOTHINGS, scni_rules
 from ..rk.particles import Particles
@@ -20,6 +21,9 @@ from .rk_ramp import apply_ramp, regular_cells, zero_on_facets
 from .rk_rules import crack_geometry, cut_cell_rules, cut_cells, nodal_rules
 
 __all__ = ["RKEnrichment"]
+
+
+INTEGRATIONS = ("gauss", "projected", "nodal", "scni")
 
 
 class RKEnrichment(Enrichment):
@@ -51,7 +55,12 @@ class RKEnrichment(Enrichment):
             these nodes). None: all FE nodes (hierarchical enrichment). A boundary layer B with
             the other FE dofs fixed to zero gives a meshfree interior with an FE necklace
             (eq. 76, :class:`dolfinx_meshfree.MeshfreeSpace`).
-        integration: ``"gauss"`` (sub-cell Gauss rule on the cells, default) or ``"nodal"``
+        integration: ``"gauss"`` (sub-cell Gauss rule on the cells, default),
+            ``"projected"`` (projected gradients, :mod:`dolfinx_meshfree.quadrature.projection`:
+            the gradients of all functions on a cell projected onto linear ones (quadratic for
+            order 3) by the divergence theorem; 3 points per triangle and 2 per interior facet,
+            values only, the consistency of order ``max(2, order)``; straight simplices) or
+            ``"nodal"``
             (direct nodal integration, seed section 3.3.6: the particles are the quadrature
             points with their volumes as weights; cheap but rank deficient — it has spurious
             zero-energy modes, kept to show that instability) or ``"scni"`` (stabilized
@@ -110,10 +119,8 @@ class RKEnrichment(Enrichment):
         self.shape = shape
         self.cond_max = cond_max
         self.fe_nodes = None if fe_nodes is None else np.asarray(fe_nodes, dtype=np.int32)
-        if integration not in ("gauss", "nodal", "scni"):
-            raise ValueError(
-                f"integration must be 'gauss', 'nodal' or 'scni', got {integration!r}"
-            )
+        if integration not in INTEGRATIONS:
+            raise ValueError(f"integration must be one of {INTEGRATIONS}, got {integration!r}")
         if smoothing not in SMOOTHINGS:
             raise ValueError(f"smoothing must be one of {SMOOTHINGS}, got {smoothing!r}")
         self.integration = integration
@@ -162,6 +169,8 @@ class RKEnrichment(Enrichment):
             self.order, kernel=self.kernel, shape=self.shape, cond_max=self.cond_max,
             singular=self._singular, singular_power=self.singular_power, **diff,
         ) if len(self._x) else None
+        if self.integration == "projected":
+            check_projection(msh)
         owned, centres, cand = cell_candidates(msh, self._rk, self._x, self.shape)
         ncells = len(owned)
 
@@ -256,6 +265,15 @@ class RKEnrichment(Enrichment):
         With ``integration="scni"``: 4-tuples ``(cells, X, w, (Xe, Wn))`` of smoothing
         domains (:mod:`dolfinx_meshfree.quadrature.smoothing`, seed eq. 91).
         """
+        if self.integration == "projected":  # the cells this enrichment is active on
+            cells = np.asarray(cells, dtype=np.int32)
+            cells = cells[np.isin(cells, self.cells)]
+            key = ("projected", hash(cells.tobytes()))
+            cache = self.__dict__.setdefault("_rule_cache", {})
+            if key not in cache:
+                cache.clear()
+                cache[key] = projected_rules(self.V.mesh, cells, self.order)
+            return cache[key]
         if self.integration == "scni":  # the geometry of the domains: built once per cell set
             key = hash(np.asarray(cells, dtype=np.int32).tobytes())
             cache = self.__dict__.setdefault("_scni_cache", {})

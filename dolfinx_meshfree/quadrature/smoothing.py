@@ -64,6 +64,7 @@ def smoothed_tables(
     SE: npt.NDArray[np.float64],
     Xe: npt.NDArray[np.float64],
     Wn: npt.NDArray[np.float64],
+    Wi: npt.NDArray[np.float64] | None = None,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     r"""Replace the gradient rows of the scalar tables by the smoothed gradients (eq. 91).
 
@@ -78,12 +79,23 @@ def smoothed_tables(
         SE: Enrichment table ``(nc, nq, 1 + gdim, nE)`` at the points.
         Xe: Contour points ``(nc, nq, ne, tdim)``.
         Wn: Contour weights times normal over area ``(nc, nq, ne, gdim)``.
+        Wi: With the projected gradients of :mod:`.projection`: the map of the values at the
+            points ``(nc, nq, nq, gdim)``, :math:`\Pi\nabla\psi(x_q) = \sum_e Wn_{cqe}
+            \psi(Xe_{ce}) + \sum_p Wi_{cqp}\,\psi(x_p)`, and ``Xe`` is ``(nc, ne, tdim)``.
 
     Returns:
         ``(SF, SE)`` with rows ``1:`` smoothed.
     """
     from ..geometry import tabulate_basis
 
+    if Wi is not None:  # projected gradients (projection.py): contour points shared per cell
+        N, _ = tabulate_basis(W.V, cells, Xe)
+        NE = W.tabulate(cells, Xe).psi
+        SF, SE = SF.copy(), SE.copy()
+        for S, Ne in ((SF, np.broadcast_to(N, (len(cells), *N.shape[-2:]))), (SE, NE)):
+            S[:, :, 1:, :] = np.einsum("cqed,cek->cqdk", Wn, Ne) + np.einsum(
+                "cqpd,cpk->cqdk", Wi, S[:, :, 0, :])
+        return SF, SE
     nc, nq, ne, tdim = Xe.shape
     Xf = Xe.reshape(nc, nq * ne, tdim)
     N, _ = tabulate_basis(W.V, cells, Xf)
