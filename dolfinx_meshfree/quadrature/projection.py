@@ -81,14 +81,14 @@ def _monomials(y: npt.NDArray[np.float64], k: int):
     exps = [e for e in np.ndindex(*([k + 1] * d)) if sum(e) <= k]
     exps.sort(key=lambda e: (sum(e), tuple(-i for i in e)))
     E = np.array(exps)  # (nb, d)
-    pw = np.ones(y.shape[:-1] + (len(E), d))
+    pw = np.ones((*y.shape[:-1], len(E), d))
     dpw = np.zeros_like(pw)
     for i in range(d):
         for a, e in enumerate(E[:, i]):
             pw[..., a, i] = y[..., i] ** e
             dpw[..., a, i] = e * y[..., i] ** max(e - 1, 0)
     L = pw.prod(axis=-1)
-    dL = np.empty(y.shape[:-1] + (len(E), d))
+    dL = np.empty((*y.shape[:-1], len(E), d))
     for i in range(d):
         others = np.prod(np.delete(pw, i, axis=-1), axis=-1)
         dL[..., i] = dpw[..., i] * others
