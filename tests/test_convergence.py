@@ -131,41 +131,38 @@ def test_elasticity_vector_p1_plus_quadratic_rk_rates():
     assert np.allclose(f_h1[1:], 1.0, atol=0.1)
 
 
-def _jittered_elasticity(n, quadrature=None):
+def _jittered_elasticity(n, quadrature=None, integration="auto"):
     msh, V, a, L, _, bc = dirichlet_square(n, elasticity=True)
-    rk = dmf.RKEnrichment(dmf.sprinkle(msh, 1.0 / n, jitter=0.3, seed=3), order=2, support=2.5)
+    rk = dmf.RKEnrichment(dmf.sprinkle(msh, 1.0 / n, jitter=0.3, seed=3), order=2, support=2.5,
+                          integration=integration)
     W = dmf.EnrichedSpace(V, [rk], quadrature=quadrature)
     uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="elj_", petsc_options=DIRECT,
                            dirichlet_values=[u_el]).solve()
     return dmf.error_norms(uh, u_el, grad_el)
 
 
-def test_jittered_cloud_elasticity_rates_need_a_finer_rule():
+def test_jittered_cloud_elasticity_default_projected_gradients_are_optimal():
     """Vector P1 + quadratic RK, Nitsche on Γ_D, cloud jittered by 0.3 spacings (seed 3).
 
-    Measured, n = 8, 16, 32: with 36 sub-triangles x 6 points (6 x 6 subdivisions, degree 4)
-    H1 2.05, 1.95 / L2 3.04, 2.94 (slopes 2.00, 2.99): optimal. With the default rule (16
-    sub-triangles x 6 points) H1 2.05, 1.87 / L2 3.03, 2.81, and falling: 1.56, 0.43 / 2.40,
-    1.54 on n = 48, 64, while 64 sub-triangles give 1.98 / 2.98 from n = 32 to 64 (not run
-    here: 2 min). On the lattice the default rule is optimal to n = 48 (2.03 / 2.97); Poisson
-    on the same jittered cloud is too (1.90 / 2.95 from 32 to 64). So it is the quadrature
-    consistency error (kinks of the jittered supports inside the sub-triangles, no lattice
-    symmetry to cancel it), which dominates once the error is small. Asserted: the finer rule
-    is optimal on every pair of meshes; the default rule's n = 32 errors are larger by more
-    than 5 % (H1) / 8 % (L2) (measured 6.5 % / 10 %) and its last rates are below the finer
-    rule's by more than 0.05 / 0.08 (measured 0.08 / 0.13).
+    The default integration on triangles is the projected-gradient rule (6 points per cell, 2
+    per interior facet; quadrature/projection.py), variationally consistent of order 2, so the
+    rates are the optimal 2 / 3. Measured, n = 8, 16, 32, 48, 64: H1 2.08, 1.90, 2.13, 1.97 /
+    L2 3.08, 2.93, 3.07, 2.95. The 96-point Gauss rule (``integration="gauss"``) is
+    quadrature-limited on this cloud: H1 2.05, 1.87, 1.56, 0.43 / L2 3.03, 2.81, 2.40, 1.54 on
+    the same meshes (kinks of the jittered supports inside the sub-triangles, no lattice
+    symmetry to cancel them). Asserted on n = 16, 32, 48: least-squares slopes of the default
+    >= 1.9 (H1) / 2.9 (L2), and at n = 48 the Gauss rule's errors are larger by more than 15 %.
     """
-    ns = (8, 16, 32)
-    fine = [_jittered_elasticity(n, dmf.subcell_rule("triangle", 4, 6)) for n in ns]
-    dflt = [_jittered_elasticity(n) for n in ns[1:]]
-    f_h1, f_l2 = rates(fine, "H1_semi"), rates(fine, "L2")
-    d_h1, d_l2 = rates(dflt, "H1_semi"), rates(dflt, "L2")
-    ratio = {k: dflt[-1][k] / fine[-1][k] for k in ("H1_semi", "L2")}
-    print("jittered elasticity, 6x6 rule: H1", f_h1, "L2", f_l2, "slopes", slopes(fine, ns),
-          "; default rule: H1", d_h1, "L2", d_l2, "error ratio at n = 32", ratio)
-    assert f_h1.min() >= 1.9 and f_l2.min() >= 2.9
-    assert ratio["H1_semi"] > 1.05 and ratio["L2"] > 1.08
-    assert d_h1[-1] < f_h1[-1] - 0.05 and d_l2[-1] < f_l2[-1] - 0.08
+    ns = (16, 32, 48)
+    proj = [_jittered_elasticity(n) for n in ns]
+    gauss = _jittered_elasticity(48, integration="gauss")
+    ratio = {k: gauss[k] / proj[-1][k] for k in ("H1_semi", "L2")}
+    sl = slopes(proj, ns)
+    print("jittered elasticity, projected: H1", rates(proj, "H1_semi", ns), "L2",
+          rates(proj, "L2", ns),
+          "slopes", sl, "; Gauss / projected errors at n = 48", ratio)
+    assert sl["H1_semi"] >= 1.9 and sl["L2"] >= 2.9
+    assert ratio["H1_semi"] > 1.15 and ratio["L2"] > 1.15
 
 
 def test_graded_cloud_default_rule_loses_the_rates():

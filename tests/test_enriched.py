@@ -346,7 +346,7 @@ def test_per_cell_rules_match_shared_rule():
 
     mats = []
     for cls in (dmf.RKEnrichment, PerCell):
-        W = dmf.EnrichedSpace(V, [cls(parts, order=2)])
+        W = dmf.EnrichedSpace(V, [cls(parts, order=2, integration="gauss")])
         prob = dmf.LinearProblem(a, L, W, petsc_options_prefix="pc_")
         prob.assemble()
         mats.append((_dense(prob.A), prob.b.array.copy()))

@@ -9,7 +9,8 @@ import numpy.typing as npt
 
 from dolfinx import fem
 
-from ..quadrature.projection import check_projection, projected_rules
+from ..geometry import cell_diameters
+from ..quadrature.projection import PROJECTED_RATIO, check_projection, projected_rules
 from ..quadrature.rules import QuadratureRule, enriched_rule
 from ..quadrature.smoothing import SMOOTHINGS, scni_rules
 from ..rk.particles import Particles
@@ -23,7 +24,7 @@ from .rk_rules import crack_geometry, cut_cell_rules, cut_cells, nodal_rules
 __all__ = ["RKEnrichment"]
 
 
-INTEGRATIONS = ("gauss", "projected", "nodal", "scni")
+INTEGRATIONS = ("auto", "gauss", "projected", "nodal", "scni")
 
 
 class RKEnrichment(Enrichment):
@@ -55,7 +56,10 @@ class RKEnrichment(Enrichment):
             these nodes). None: all FE nodes (hierarchical enrichment). A boundary layer B with
             the other FE dofs fixed to zero gives a meshfree interior with an FE necklace
             (eq. 76, :class:`dolfinx_meshfree.MeshfreeSpace`).
-        integration: ``"gauss"`` (sub-cell Gauss rule on the cells, default),
+        integration: ``"auto"`` (default: ``"projected"`` on straight simplices without
+            ``cracks``, when the :class:`~dolfinx_meshfree.EnrichedSpace` has neither its own
+            ``quadrature`` nor ``vci``; else ``"gauss"``), ``"gauss"`` (sub-cell Gauss rule on
+            the cells),
             ``"projected"`` (projected gradients, :mod:`dolfinx_meshfree.quadrature.projection`:
             the gradients of all functions on a cell projected onto linear ones (quadratic for
             order 3) by the divergence theorem; 3 points per triangle and 2 per interior facet,
@@ -101,7 +105,7 @@ class RKEnrichment(Enrichment):
         shape: str = "circular",
         cond_max: float = 1e12,
         fe_nodes: npt.NDArray[np.int32] | None = None,
-        integration: str = "gauss",
+        integration: str = "auto",
         smoothing: str = "cell",
         singular_facets: npt.NDArray[np.int32] | None = None,
         singular_power: float = 2.0,
@@ -126,7 +130,7 @@ class RKEnrichment(Enrichment):
         self.integration = integration
         self.smoothing = smoothing
         self.cracks = None if cracks is None else list(cracks)
-        if self.cracks is not None and integration != "gauss":
+        if self.cracks is not None and integration not in ("gauss", "auto"):
             raise ValueError("cracks (diffraction) need integration='gauss' (cut-cell rules)")
         self.diffraction_power, self.cut_degree = float(diffraction_power), int(cut_degree)
         # with cracks: the cut-cell rule outranks the Heaviside (1) and tip (2) cut rules
@@ -268,6 +272,11 @@ class RKEnrichment(Enrichment):
         if self.integration == "projected":  # the cells this enrichment is active on
             cells = np.asarray(cells, dtype=np.int32)
             cells = cells[np.isin(cells, self.cells)]
+            # cells larger than their particles keep the Gauss rule: the projected gradients
+            # resolve the cell, not the particles (quadrature.projection.PROJECTED_RATIO)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = cell_diameters(self.V.mesh, cells) / self.length_scale(cells)
+            cells = cells[~(ratio > PROJECTED_RATIO)]
             key = ("projected", hash(cells.tobytes()))
             cache = self.__dict__.setdefault("_rule_cache", {})
             if key not in cache:

@@ -48,9 +48,22 @@ import dolfinx
 from ..geometry import cell_geometry, facet_geometry
 from .rules import boundary_facet_rule, facet_rule
 
-__all__ = ["check_projection", "projected_degree", "projected_rules"]
+__all__ = [
+    "PROJECTED_RATIO",
+    "check_projection",
+    "projected_degree",
+    "projected_rules",
+    "projection_available",
+]
 
 _CELLS = ("triangle", "tetrahedron")
+
+# Cells with diameter / particle spacing above this keep the Gauss rule. The projected
+# gradients are polynomials on the cell, so their accuracy is that of the cell size: with
+# particles at the mesh spacing (ratio 1.41 on the lattice's triangles) they match or beat the
+# 96-point rule; with particles at half of it (2.8) the error at n = 8 was 1.9x the Gauss
+# rule's, and a point stress at a hole (demo_plate_hole.py, 3.5) 4.25 against 2.94 (exact 3).
+PROJECTED_RATIO = 2.0
 
 
 def projected_degree(order: int) -> int:
@@ -63,10 +76,25 @@ def projected_degree(order: int) -> int:
     return max(1, int(order) - 1)
 
 
+def projection_available(msh: dolfinx.mesh.Mesh) -> bool:
+    """Whether ``msh`` has straight simplices (the cells projected gradients support)."""
+    return msh.topology.cell_name() in _CELLS and msh.geometry.cmaps[0].degree == 1
+
+
+def cell_degree(k: int) -> int:
+    """Degree of the cell rule: ``2k`` (exact for the projected stiffness), at least 4.
+
+    Degree 2 (3 points on a triangle) integrates the stiffness as well, but the values
+    (mass, reaction, Robin, loads) then rest on 3 points per cell: an L2 projection of P1 +
+    RK on them is singular (measured: 2 null pivots). Degree 4 (6 points) keeps it exact.
+    """
+    return max(2 * k, 4)
+
+
 def check_projection(msh: dolfinx.mesh.Mesh) -> None:
     """Raise a clear error when projected-gradient integration is not available on ``msh``."""
     ct = msh.topology.cell_name()
-    if ct not in _CELLS or msh.geometry.cmaps[0].degree != 1:
+    if not projection_available(msh):
         raise NotImplementedError(
             f"integration='projected' needs straight simplices (triangles, tetrahedra), got "
             f"{ct} of geometry degree {msh.geometry.cmaps[0].degree}: the FE gradients of "
@@ -119,8 +147,9 @@ def _facet_rules(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], k: int):
     Xf = np.broadcast_to(inner.points[0], (len(cells), nf, nqf, tdim - 1)).copy()
     wf = np.zeros((len(cells), nf, nqf))
     Xf[:, :, :ni], wf[:, :, :ni] = inner.points, inner.weights
-    wf[on_bnd] = 0.0
-    Xf[on_bnd, :no], wf[on_bnd, :no] = outer.points, outer.weights
+    if on_bnd.any():
+        wf[on_bnd] = 0.0
+        Xf[on_bnd, :no], wf[on_bnd, :no] = outer.points, outer.weights
     return Xf, wf, on_bnd.any(axis=1), ni
 
 
@@ -147,7 +176,7 @@ def projected_rules(
         return []
     k = projected_degree(order)
     Xf, wf, bnd, ni = _facet_rules(msh, cells, k)
-    X, w = basix.make_quadrature(msh.basix_cell(), 2 * k)
+    X, w = basix.make_quadrature(msh.basix_cell(), cell_degree(k))
     out = []
     for rows, nqf in ((np.flatnonzero(~bnd), ni), (np.flatnonzero(bnd), Xf.shape[2])):
         if len(rows):

@@ -13,6 +13,7 @@ from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_expone
 from ..enrichments.level_set import multi_cut_rules, tip_cut_rules
 from ..enrichments.void import void_enrichment_dofs
 from ..enrichments.xfem import multi_crack_rules
+from ..quadrature.projection import projection_available
 from ..quadrature.rules import QuadratureRule, resolved_batches
 from .layout import SystemLayout, combine_index_maps
 from .nullspace import NullSpace, select_pivots
@@ -66,7 +67,11 @@ class EnrichedSpace:
         for e in enrichments:  # e.g. one crack-tip enrichment per tip
             self.enrichments += e.expand(V)
         self.bs = V.dofmap.index_map_bs
-        for e in self.enrichments:
+        for e in self.enrichments:  # "auto" integration: projected gradients where they apply
+            if getattr(e, "integration", None) == "auto":
+                e.integration = "projected" if (
+                    quadrature is None and not vci and e.cracks is None
+                    and projection_available(V.mesh)) else "gauss"
             e.setup(V)
         comm = self.mesh.comm
         self.im_enr, self._enr_maps = combine_index_maps(

@@ -1,0 +1,108 @@
+"""Projected-gradient integration (quadrature/projection.py), the default on straight simplices.
+
+The gradients of all functions on a cell are projected onto P_k (k = max(1, order - 1)) by the
+divergence theorem. The discrete equations then hold exactly for every polynomial of degree
+k + 1 (integration constraint of that order), so the patch test of degree 2 passes to
+round-off on jittered clouds, where the 96-point Gauss rule misses it by its quadrature error.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+from manufactured import DIRECT
+
+import dolfinx_meshfree as dmf
+import ufl
+from dolfinx import fem, mesh
+
+
+def _patch(cell, integration, jitter=0.3):
+    """P1 + quadratic RK for -Δu = f with u quadratic: Dirichlet (Nitsche on the enrichment)
+    on every side but x = 1, where ∇u·n is given (a ds term)."""
+    comm = MPI.COMM_WORLD
+    tet = cell == mesh.CellType.tetrahedron
+    n = 4 if tet else 8
+    msh = (mesh.create_unit_cube(comm, n, n, n, cell) if tet
+           else mesh.create_unit_square(comm, n, n, cell))
+    d = msh.geometry.dim
+    V = fem.functionspace(msh, ("Lagrange", 1))
+
+    def uq(x):
+        u = 1 + x[0] + 2 * x[1] + x[0] ** 2 - x[0] * x[1] + 0.5 * x[1] ** 2
+        return u + 0.3 * x[2] ** 2 - 0.4 * x[0] * x[2] if d == 3 else u
+
+    def gq(x):
+        g = [1 + 2 * x[0] - x[1], 2 - x[0] + x[1]]
+        if d == 3:
+            g = [g[0] - 0.4 * x[2], g[1], 0.6 * x[2] - 0.4 * x[0]]
+        return np.stack(g)
+
+    x = ufl.SpatialCoordinate(msh)
+    ue = uq(x)
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    right = mesh.locate_entities_boundary(msh, d - 1, lambda x: np.isclose(x[0], 1.0))
+    tags = mesh.meshtags(msh, d - 1, right, np.full(len(right), 1, dtype=np.int32))
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=tags)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    nrm = ufl.FacetNormal(msh)
+    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx + ufl.dot(ufl.grad(ue), nrm) * v * ds(1)
+    g = fem.Function(V)
+    g.interpolate(uq)
+    msh.topology.create_connectivity(d - 1, d)
+    bf = mesh.exterior_facet_indices(msh.topology)
+    bf = bf[~np.isclose(mesh.compute_midpoints(msh, d - 1, bf)[:, 0], 1.0)]
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, d - 1, bf))
+    parts = dmf.sprinkle(msh, spacing=1.0 / n, jitter=jitter, seed=3)
+    rk = dmf.RKEnrichment(parts, order=2, support=2.5, integration=integration)
+    W = dmf.EnrichedSpace(V, [rk])
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="ppt_", petsc_options=DIRECT,
+                           dirichlet_values=[uq]).solve()
+    return rk, dmf.error_norms(uh, uq, gq)
+
+
+@pytest.mark.parametrize("cell", [mesh.CellType.triangle])
+def test_quadratic_patch_test_is_exact_on_a_jittered_cloud(cell):
+    # Measured (triangles, n = 8, jitter 0.3): default (projected) H1 1.6e-13, L2 3.2e-15
+    # (1.6e-13 under mpiexec -n 2); Gauss (96 points) H1 6.6e-5, L2 2.0e-6.
+    rk, e = _patch(cell, "auto")
+    assert rk.integration == "projected"
+    print(cell, "projected: H1", e["H1_semi"], "L2", e["L2"])
+    assert e["H1_semi"] < 1e-11 * e["H1_semi_exact"] and e["L2"] < 1e-11 * e["L2_exact"]
+    if cell == mesh.CellType.triangle:  # the Gauss rule misses it by its quadrature error
+        _, eg = _patch(cell, "gauss")
+        print("gauss: H1", eg["H1_semi"])
+        assert eg["H1_semi"] > 1e-7 * eg["H1_semi_exact"]
+
+
+def test_auto_integration_picks_projected_only_where_it_applies():
+    comm = MPI.COMM_WORLD
+    for cell, expect in ((mesh.CellType.triangle, "projected"),
+                         (mesh.CellType.quadrilateral, "gauss")):
+        msh = mesh.create_unit_square(comm, 6, 6, cell)
+        V = fem.functionspace(msh, ("Lagrange", 1))
+        rk = dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=2)
+        W = dmf.EnrichedSpace(V, [rk])
+        assert rk.integration == expect
+        batches = W.quadrature_batches(W.cells, smoothing=True)
+        proj = [b for b in batches if len(b) == 4 and len(b[3]) == 3]
+        assert bool(proj) == (expect == "projected")
+        if proj:  # every enriched cell: interior cells 6 points and 3 x 2 facet points
+            assert sum(len(b[0]) for b in proj) == len(W.cells)
+            assert min(b[3][0].shape[1] for b in proj) == 6 and proj[0][1].shape[1] == 6
+    # a rule of the user's own, or particles finer than the cells: Gauss
+    msh = mesh.create_unit_square(comm, 6, 6)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    rk = dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 6), order=2)
+    dmf.EnrichedSpace(V, [rk], quadrature=dmf.subcell_rule("triangle", 4, 4))
+    assert rk.integration == "gauss"
+    rk = dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 18), order=2)
+    W = dmf.EnrichedSpace(V, [rk])
+    assert not any(len(b) == 4 for b in W.quadrature_batches(W.cells, smoothing=True))
+
+
+def test_projected_needs_straight_simplices():
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 4, 4, mesh.CellType.quadrilateral)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    with pytest.raises(NotImplementedError, match="straight simplices"):
+        dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 4), integration="projected")])
