@@ -106,3 +106,36 @@ def test_projected_needs_straight_simplices():
     V = fem.functionspace(msh, ("Lagrange", 1))
     with pytest.raises(NotImplementedError, match="straight simplices"):
         dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1 / 4), integration="projected")])
+
+
+def test_quadratic_patch_test_is_exact_on_tetrahedra():
+    # P1 tets + quadratic RK, lattice of spacing 1/4, u quadratic, Dirichlet on the whole
+    # boundary (Nitsche on the enrichment). Measured: default (projected) H1 4.3e-13, L2 1.2e-14;
+    # Gauss (8 sub-tets x 14 points) H1 2.8e-4, L2 2.2e-5.
+    msh = mesh.create_unit_cube(MPI.COMM_WORLD, 4, 4, 4, mesh.CellType.tetrahedron)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+
+    def uq(x):
+        return (1 + x[0] + 2 * x[1] + x[0] ** 2 - x[0] * x[1] + 0.5 * x[1] ** 2
+                + 0.3 * x[2] ** 2 - 0.4 * x[0] * x[2])
+
+    def gq(x):
+        return np.stack([1 + 2 * x[0] - x[1] - 0.4 * x[2], 2 - x[0] + x[1],
+                         0.6 * x[2] - 0.4 * x[0]])
+
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = -ufl.div(ufl.grad(uq(ufl.SpatialCoordinate(msh)))) * v * ufl.dx
+    g = fem.Function(V)
+    g.interpolate(uq)
+    msh.topology.create_connectivity(2, 3)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(
+        V, 2, mesh.exterior_facet_indices(msh.topology)))
+    rk = dmf.RKEnrichment(dmf.sprinkle(msh, 0.25), order=2)
+    W = dmf.EnrichedSpace(V, [rk])
+    assert rk.integration == "projected"
+    uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="pt3_",
+                           petsc_options=DIRECT, dirichlet_values=[uq]).solve()
+    e = dmf.error_norms(uh, uq, gq)
+    print("tets, projected: H1", e["H1_semi"], "L2", e["L2"])
+    assert e["H1_semi"] < 1e-11 * e["H1_semi_exact"] and e["L2"] < 1e-11 * e["L2_exact"]
