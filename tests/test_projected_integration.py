@@ -139,3 +139,17 @@ def test_quadratic_patch_test_is_exact_on_tetrahedra():
     e = dmf.error_norms(uh, uq, gq)
     print("tets, projected: H1", e["H1_semi"], "L2", e["L2"])
     assert e["H1_semi"] < 1e-11 * e["H1_semi_exact"] and e["L2"] < 1e-11 * e["L2_exact"]
+
+
+def test_cubic_rk_rates_with_quadratic_projected_gradients():
+    # P1 + cubic RK (support 3.5, jitter 0.3): gradients projected onto P2, 6 cell points,
+    # 3 per interior facet. Measured, n = 8, 16, 32: H1 2.90, 2.82 / L2 4.07, 3.71 (optimal 3 /
+    # 4); the default Gauss rule (16 sub-triangles) is quadrature-limited there: H1 2.85,
+    # 1.83 / L2 4.02, 2.80, its n = 32 H1 error 2.1x the projected one.
+    from manufactured import grad_exact, poisson, rates, u_exact
+
+    errs = [dmf.error_norms(poisson(n, order=3, support=3.5, jitter=0.3)[1], u_exact, grad_exact)
+            for n in (8, 16, 32)]
+    r_h1, r_l2 = rates(errs, "H1_semi"), rates(errs, "L2")
+    print("P1 + RK3, projected: H1", r_h1, "L2", r_l2)
+    assert r_h1.min() >= 2.7 and r_l2.min() >= 3.6
