@@ -3,7 +3,7 @@ README quotes from them are asserted where a run takes a few seconds.
 
 * ``demo_poisson_layer.py``: H1 error 0.495 with 1 037 dofs (P1 + RK on 16 x 16) against 2.57
   for P1 at equal dofs (31 x 31): the demo's own solve functions at the demo's settings.
-* ``demo_plate_hole.py``: σ_xx at the top of the hole 2.94 (P1 + RK) and 2.01 (P1) against
+* ``demo_plate_hole.py``: σ_xx at the top of the hole 2.955 (P1 + RK) and 2.01 (P1) against
   Kirsch's 3, at the demo's settings.
 * ``demo_edge_crack.py``: K_I -> 3.5412 (the full run's Richardson limit, order 1.97, from
   21 ... 161 cells; the 161-cell solve alone takes ~50 s, so the limit itself is not
@@ -79,12 +79,13 @@ def test_poisson_layer_readme_numbers(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the demo's P1 stress is a serial evaluation")
 def test_plate_hole_readme_numbers(tmp_path, monkeypatch):
-    # README (Demos): "σ_xx at the hole 2.94 vs exact 3 (P1: 2.01)"; measured 2.9404, 2.0124
+    # README (Demos): "σ_xx at the hole 2.955 vs exact 3 (P1: 2.01)"; measured 2.9548, 2.0124
+    # (2.9404 with the 96-point Gauss rule, before the projected-gradient default)
     demo = _import_demo("demo_plate_hole", tmp_path, monkeypatch)
     row, _ = demo.solve_enriched(demo.H, demo.H_HOLE)
     p1 = demo.solve_p1(demo.H, demo.H_HOLE, "P1, coarse")
     print("sxx(0, a): P1 + RK", row["sxx"], "P1", p1["sxx"])
-    assert abs(row["sxx"] - 2.94) < 0.005 and abs(p1["sxx"] - 2.01) < 0.005
+    assert abs(row["sxx"] - 2.955) < 0.005 and abs(p1["sxx"] - 2.01) < 0.005
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")

@@ -113,7 +113,7 @@ def test_enrichment_blocks_equal_brute_force_loop():
     V = fem.functionspace(msh, ("Lagrange", 1))
     a, L = _poisson_forms(V, mass=1.0)
     parts = dmf.sprinkle(msh, 0.25, jitter=0.3, seed=1)
-    rk = dmf.RKEnrichment(parts, order=1, support=2.2)
+    rk = dmf.RKEnrichment(parts, order=1, support=2.2, integration="gauss")
     W = dmf.EnrichedSpace(V, [rk], remove_null_space=False)
     prob = dmf.LinearProblem(a, L, W, petsc_options_prefix="t2_", enrichment_dirichlet="none")
     prob.assemble()
@@ -237,7 +237,11 @@ def test_l2_projection_of_polynomial_is_exact(dim, cell, order, degree):
     L = poly(x) * v * ufl.dx
     spacing = h / 2
     parts = dmf.sprinkle(msh, spacing, jitter=0.3, seed=5)
-    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.2)])
+    # Gauss: the projection is exact only if all blocks share one accurate rule; dolfinx
+    # integrates the FE-FE block exactly, while the projected-gradient default takes values at
+    # 6 points per (sub-)triangle (measured: P2 + RK3 L2 error 1.1e-2 with it)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.2,
+                                               integration="gauss")])
     uh = dmf.LinearProblem(a, L, W, petsc_options_prefix="proj_", petsc_options=DIRECT).solve()
     err = dmf.error_norms(uh, lambda x: poly(x))
     assert err["L2"] < 1e-10 * err["L2_exact"]

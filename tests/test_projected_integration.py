@@ -17,7 +17,7 @@ import ufl
 from dolfinx import fem, mesh
 
 
-def _patch(cell, integration, jitter=0.3):
+def _patch(cell, integration, jitter=0.3, per_cell=1):
     """P1 + quadratic RK for -Δu = f with u quadratic: Dirichlet (Nitsche on the enrichment)
     on every side but x = 1, where ∇u·n is given (a ds term)."""
     comm = MPI.COMM_WORLD
@@ -53,7 +53,7 @@ def _patch(cell, integration, jitter=0.3):
     bf = mesh.exterior_facet_indices(msh.topology)
     bf = bf[~np.isclose(mesh.compute_midpoints(msh, d - 1, bf)[:, 0], 1.0)]
     bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, d - 1, bf))
-    parts = dmf.sprinkle(msh, spacing=1.0 / n, jitter=jitter, seed=3)
+    parts = dmf.sprinkle(msh, spacing=1.0 / (per_cell * n), jitter=jitter, seed=3)
     rk = dmf.RKEnrichment(parts, order=2, support=2.5, integration=integration)
     W = dmf.EnrichedSpace(V, [rk])
     uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="ppt_", petsc_options=DIRECT,
@@ -153,3 +153,33 @@ def test_cubic_rk_rates_with_quadratic_projected_gradients():
     r_h1, r_l2 = rates(errs, "H1_semi"), rates(errs, "L2")
     print("P1 + RK3, projected: H1", r_h1, "L2", r_l2)
     assert r_h1.min() >= 2.7 and r_l2.min() >= 3.6
+
+
+def test_particles_finer_than_the_cells_take_projected_sub_triangles():
+    """Particles at half the mesh size (diameter / spacing 2.8 > PROJECTED_RATIO): 2 x 2
+    sub-triangles per cell, one projection each. Measured (Poisson, jitter 0.3, n = 8, 16, 32):
+    H1 4.20e-3, 1.08e-3, 2.66e-4 (rates 1.96, 2.02); the Gauss rule stalls there (4.35e-3,
+    1.87e-3, 1.05e-3: 1.22, 0.84). The quadratic patch test stays exact (1e-13)."""
+    from manufactured import dirichlet_square, grad_exact, rates, u_exact
+
+    rk, e = _patch(mesh.CellType.triangle, "auto", per_cell=2)
+    batches = [b for b in rk.cell_rules(rk.cells) if len(b) == 4]
+    assert {b[3][1].shape[1] for b in batches} == {4}  # 4 sub-triangles everywhere
+    assert e["H1_semi"] < 1e-11 * e["H1_semi_exact"] and e["L2"] < 1e-11 * e["L2_exact"]
+
+    def run(n, integration):
+        msh, V, a, L, _, bc = dirichlet_square(n)
+        rk = dmf.RKEnrichment(dmf.sprinkle(msh, 1.0 / (2 * n), jitter=0.3, seed=3), order=2,
+                              integration=integration)
+        uh = dmf.LinearProblem(a, L, dmf.EnrichedSpace(V, [rk]), bcs=[bc],
+                               petsc_options_prefix="psub_", petsc_options=DIRECT,
+                               dirichlet_values=[u_exact]).solve()
+        return dmf.error_norms(uh, u_exact, grad_exact)
+
+    proj = [run(n, "auto") for n in (8, 16, 32)]
+    gauss = run(32, "gauss")
+    r = rates(proj, "H1_semi")
+    print("particles h/2, projected sub-triangles: H1 rates", r, "Gauss / projected at n = 32",
+          gauss["H1_semi"] / proj[-1]["H1_semi"])
+    assert r.min() >= 1.9
+    assert gauss["H1_semi"] > 3.0 * proj[-1]["H1_semi"]

@@ -272,16 +272,20 @@ class RKEnrichment(Enrichment):
         if self.integration == "projected":  # the cells this enrichment is active on
             cells = np.asarray(cells, dtype=np.int32)
             cells = cells[np.isin(cells, self.cells)]
-            # cells larger than their particles keep the Gauss rule: the projected gradients
-            # resolve the cell, not the particles (quadrature.projection.PROJECTED_RATIO)
+            # the projected gradients resolve the cell, not the particles: cells up to 2x
+            # coarser than their particles take 2 x 2 sub-triangles (triangles), coarser ones
+            # the Gauss rule (quadrature.projection.PROJECTED_RATIO)
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio = cell_diameters(self.V.mesh, cells) / self.length_scale(cells)
-            cells = cells[~(ratio > PROJECTED_RATIO)]
-            key = ("projected", hash(cells.tobytes()))
+            tri = self.V.mesh.topology.cell_name() == "triangle"
+            sub = np.where(ratio > PROJECTED_RATIO, 2, 1)
+            keep = ~(ratio > (2 if tri else 1) * PROJECTED_RATIO)
+            cells, sub = cells[keep], sub[keep]
+            key = ("projected", hash(cells.tobytes()), hash(sub.tobytes()))
             cache = self.__dict__.setdefault("_rule_cache", {})
             if key not in cache:
                 cache.clear()
-                cache[key] = projected_rules(self.V.mesh, cells, self.order)
+                cache[key] = projected_rules(self.V.mesh, cells, self.order, sub)
             return cache[key]
         if self.integration == "scni":  # the geometry of the domains: built once per cell set
             key = hash(np.asarray(cells, dtype=np.int32).tobytes())

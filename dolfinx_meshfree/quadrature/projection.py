@@ -31,10 +31,11 @@ this is a Bubnov–Galerkin scheme: :math:`a_h(v, v) = \sum_T \|\Pi\nabla v\|^2_
 (P1 + RK order 2, jittered clouds, ``tests/test_projected_integration.py``): the rates and
 errors of the 96-point default rule with 3 cell points and 2 points per interior facet.
 
-Rules are the 4-tuple batches ``(cells, X (nc, nq, tdim), w (nc, nq), (Xe (nc, ne, tdim),
-Wn (nc, nq, ne, gdim), Wi (nc, nq, nq, gdim)))`` read by
-:func:`~.smoothing.smoothed_tables` (the contour points ``Xe`` are shared by the points of a
-cell, unlike the per-point SCNI domains).
+Rules are the 4-tuple batches ``(cells, X (nc, ns nq, tdim), w (nc, ns nq), (Xe (nc, ns ne,
+tdim), Wn (nc, ns, nq gdim, ne), Wi (nc, ns, nq gdim, nq)))`` read by
+:func:`~.smoothing.smoothed_tables`: ns sub-cells (1, or 4 on triangles up to twice
+``PROJECTED_RATIO`` coarser than their particles), each with nq points and ne facet points,
+the contour points shared by the points of a sub-cell (unlike the per-point SCNI domains).
 """
 
 from __future__ import annotations
@@ -45,8 +46,14 @@ import numpy.typing as npt
 import basix
 import dolfinx
 
-from ..geometry import cell_geometry, facet_geometry
-from .rules import boundary_facet_rule, facet_rule
+from ..geometry import cell_geometry, facet_geometry, push_forward
+from .rules import (
+    FACET_DEGREE,
+    FACET_SUBDIVISIONS,
+    boundary_facet_rule,
+    facet_rule,
+    reference_subcells,
+)
 
 __all__ = [
     "PROJECTED_RATIO",
@@ -58,11 +65,14 @@ __all__ = [
 
 _CELLS = ("triangle", "tetrahedron")
 
-# Cells with diameter / particle spacing above this keep the Gauss rule. The projected
-# gradients are polynomials on the cell, so their accuracy is that of the cell size: with
-# particles at the mesh spacing (ratio 1.41 on the lattice's triangles) they match or beat the
-# 96-point rule; with particles at half of it (2.8) the error at n = 8 was 1.9x the Gauss
-# rule's, and a point stress at a hole (demo_plate_hole.py, 3.5) 4.25 against 2.94 (exact 3).
+# Cells with diameter / particle spacing above this are split into 2 x 2 sub-triangles (each
+# with its own projection); above twice this they keep the Gauss rule. The projected gradients
+# are polynomials on the (sub-)cell, so their accuracy is that of its size: with particles at
+# the mesh spacing (ratio 1.41 on the lattice's triangles) one projection per cell matches or
+# beats the 96-point rule; with particles at half of it (2.8) it gave 1.9x the Gauss rule's H1
+# error at n = 8 and a point stress at a hole (demo_plate_hole.py, ratio 3.5) of 4.25 against
+# 2.94 (exact 3); with the sub-triangles, 2.955 and H1 errors 4.2e-3, 1.1e-3, 2.7e-4 at
+# n = 8, 16, 32, where the Gauss rule stalls (4.4e-3, 1.9e-3, 1.0e-3).
 PROJECTED_RATIO = 2.0
 
 
@@ -123,6 +133,19 @@ def _monomials(y: npt.NDArray[np.float64], k: int):
     return L, dL
 
 
+def exterior_flags(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32]) -> npt.NDArray:
+    """Whether each local facet of ``cells`` lies on the mesh boundary ``(nc, nf)``."""
+    tdim = msh.topology.dim
+    msh.topology.create_connectivity(tdim, tdim - 1)
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    nf = len(basix.topology(msh.basix_cell())[tdim - 1])
+    facets = msh.topology.connectivity(tdim, tdim - 1).array.reshape(-1, nf)[cells]
+    fmap = msh.topology.index_map(tdim - 1)
+    ext = np.zeros(fmap.size_local + fmap.num_ghosts, dtype=bool)
+    ext[dolfinx.mesh.exterior_facet_indices(msh.topology)] = True
+    return ext[facets]
+
+
 def _facet_rules(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], k: int):
     """Per (cell, local facet): reference facet points and weights, padded to one length.
 
@@ -133,14 +156,8 @@ def _facet_rules(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], k: int):
     number of points of the interior rule.
     """
     tdim = msh.topology.dim
-    msh.topology.create_connectivity(tdim, tdim - 1)
-    msh.topology.create_connectivity(tdim - 1, tdim)
     nf = len(basix.topology(msh.basix_cell())[tdim - 1])
-    facets = msh.topology.connectivity(tdim, tdim - 1).array.reshape(-1, nf)[cells]
-    fmap = msh.topology.index_map(tdim - 1)
-    ext = np.zeros(fmap.size_local + fmap.num_ghosts, dtype=bool)
-    ext[dolfinx.mesh.exterior_facet_indices(msh.topology)] = True
-    on_bnd = ext[facets]  # (nc, nf)
+    on_bnd = exterior_flags(msh, cells)  # (nc, nf)
     inner, outer = facet_rule(msh.basix_cell(), 2 * k + 1), boundary_facet_rule(msh.basix_cell())
     ni, no = len(inner.weights), len(outer.weights)
     nqf = max(ni, no) if on_bnd.any() else ni
@@ -154,7 +171,10 @@ def _facet_rules(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], k: int):
 
 
 def projected_rules(
-    msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], order: int
+    msh: dolfinx.mesh.Mesh,
+    cells: npt.NDArray[np.int32],
+    order: int,
+    subdivisions: npt.NDArray[np.int64] | None = None,
 ) -> list[tuple]:
     r"""Projected-gradient rules on ``cells`` (module docstring): 4-tuple batches.
 
@@ -165,16 +185,30 @@ def projected_rules(
         msh: The mesh (straight simplices, :func:`check_projection`).
         cells: Owned cells.
         order: RK order n; the gradients are projected onto degree :func:`projected_degree`.
+        subdivisions: Per cell, 1 or (triangles) 2: the cell split into 2 x 2 sub-triangles,
+            each with its own projection (cells up to ``2 * PROJECTED_RATIO`` coarser than
+            their particles). None: 1.
 
     Returns:
-        ``[(cells, X (nc, nq, tdim), w (nc, nq), (Xe (nc, ne, tdim), Wn (nc, nq, ne, gdim),
-        Wi (nc, nq, nq, gdim)))]``, ``w`` on the reference cell.
+        ``[(cells, X, w, (Xe, Wn, Wi))]`` in the layout of the module docstring, ``w`` on
+        the reference cell.
     """
     check_projection(msh)
     cells = np.asarray(cells, dtype=np.int32)
     if len(cells) == 0:
         return []
     k = projected_degree(order)
+    if msh.topology.cell_name() == "triangle":
+        sub = np.ones(len(cells), np.int64) if subdivisions is None else np.asarray(subdivisions)
+        ext = exterior_flags(msh, cells)
+        bnd = ext.any(axis=1)
+        out = []
+        for sv in np.unique(sub):
+            for flag in (False, True):
+                rows = np.flatnonzero((sub == sv) & (bnd == flag))
+                if len(rows):
+                    out.append(_triangle_batch(msh, cells[rows], int(sv), k, ext[rows]))
+        return out
     Xf, wf, bnd, ni = _facet_rules(msh, cells, k)
     X, w = basix.make_quadrature(msh.basix_cell(), cell_degree(k))
     out = []
@@ -210,4 +244,92 @@ def _batch(msh, cells, Xf, wf, X, w, k):
     Wi = -np.einsum("cqa,cp,cpai->cqpi", A, wq, dLq)
     Xb = np.broadcast_to(X, (nc, *X.shape)).copy()
     wb = np.broadcast_to(w, (nc, len(w))).copy()
-    return cells, Xb, wb, (Xe, Wn, Wi)
+    return cells, Xb, wb, (Xe, *_blocks(Wn[:, None], Wi[:, None]))
+
+
+def _triangle_batch(msh, cells, s, k, ext):
+    """Triangles split into ``s x s`` sub-triangles, one projection per sub-triangle.
+
+    The maps Wn, Wi are block diagonal over the sub-triangles. A sub-edge on an exterior facet
+    takes the part of the boundary rule on it (degree 6 on ``4 // s`` sub-intervals: the same
+    points), every other sub-edge the Gauss rule of degree 2k + 1.
+
+    Args:
+        msh: The mesh.
+        cells: Cells of the batch ``(nc,)``.
+        s: Subdivisions per edge (1, 2 or 4).
+        k: Degree of the projected gradients.
+        ext: Exterior flags of the cells' local facets ``(nc, 3)``.
+    """
+    nc = len(cells)
+    b, A = reference_subcells("triangle", s)
+    ns = len(b)
+    ref = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    Vs = b[:, None, :] + np.einsum("jab,vb->jva", A, ref)  # (ns, 3, 2) sub-cell vertices
+    Xq, wq_ref = basix.make_quadrature(basix.CellType.triangle, cell_degree(k))
+    nq = len(wq_ref)
+    X = (b[:, None, :] + np.einsum("jab,qb->jqa", A, Xq)).reshape(ns * nq, 2)
+    w = (wq_ref[None, :] * np.abs(np.linalg.det(A))[:, None]).reshape(ns * nq)
+    # sub-edge e of sub-cell j: the vertices other than e; on parent facet f (basix: f0
+    # X0 + X1 = 1, f1 X0 = 0, f2 X1 = 0) when both ends lie on it
+    P0 = Vs[:, [1, 2, 0]]
+    P1 = Vs[:, [2, 0, 1]]
+    eqs = [lambda p: p[..., 0] + p[..., 1] - 1.0, lambda p: p[..., 0], lambda p: p[..., 1]]
+    on = np.full((ns, 3), -1)
+    for f, g in enumerate(eqs):
+        on[(np.abs(g(P0)) < 1e-12) & (np.abs(g(P1)) < 1e-12)] = f
+    sub_ext = np.zeros((nc, ns, 3), dtype=bool)
+    m = on >= 0
+    sub_ext[:, m] = ext[:, on[m]]
+    inner = facet_rule("triangle", 2 * k + 1)
+    ti, wi = inner.points[:, 0], inner.weights
+    outer = facet_rule("triangle", FACET_DEGREE, subdivisions=FACET_SUBDIVISIONS // s)
+    to, wo = outer.points[:, 0], outer.weights
+    nqf = max(len(ti), len(to)) if sub_ext.any() else len(ti)
+    t = np.zeros((nc, ns, 3, nqf))
+    wt = np.zeros((nc, ns, 3, nqf))
+    t[..., : len(ti)], wt[..., : len(ti)] = ti, wi
+    if sub_ext.any():
+        t[sub_ext], wt[sub_ext] = 0.5, 0.0
+        t[sub_ext, : len(to)], wt[sub_ext, : len(to)] = to, wo
+    Xe = P0[None, :, :, None, :] + t[..., None] * (P1 - P0)[None, :, :, None, :]
+    Xe = Xe.reshape(nc, ns * 3 * nqf, 2)
+    x = push_forward(msh, cells, X)  # (nc, ns nq, 2)
+    xe = push_forward(msh, cells, Xe)
+    pv = push_forward(msh, cells, Vs.reshape(ns * 3, 2)).reshape(nc, ns, 3, 2)
+    p0, p1, po = pv[:, :, [1, 2, 0]], pv[:, :, [2, 0, 1]], pv
+    d = p1 - p0
+    length = np.linalg.norm(d, axis=-1)
+    nrm = np.stack([d[..., 1], -d[..., 0]], axis=-1) / length[..., None]
+    nrm *= np.sign(np.einsum("cjei,cjei->cje", nrm, p0 - po))[..., None]
+    we = (wt * length[..., None]).reshape(nc, ns, 3 * nqf)
+    n = np.broadcast_to(nrm[:, :, :, None, :], (nc, ns, 3, nqf, 2)).reshape(nc, ns, 3 * nqf, 2)
+    detJ = cell_geometry(msh, cells, Xq[:1])[2][:, 0]  # affine cells
+    wq = (w[None, :] * detJ[:, None]).reshape(nc, ns, nq)
+    x = x.reshape(nc, ns, nq, 2)
+    xe = xe.reshape(nc, ns, 3 * nqf, 2)
+    vol = wq.sum(axis=2)
+    xT = np.einsum("cjq,cjqi->cji", wq, x) / vol[..., None]
+    hT = np.sqrt(vol)
+    Lq, dLq = _monomials((x - xT[:, :, None]) / hT[..., None, None], k)
+    Le, _ = _monomials((xe - xT[:, :, None]) / hT[..., None, None], k)
+    dLq = dLq / hT[..., None, None, None]
+    Mm = np.einsum("cjq,cjqa,cjqb->cjab", wq, Lq, Lq)
+    Aq = np.einsum("cjqa,cjab->cjqb", Lq, np.linalg.inv(Mm))
+    Wn_b = np.einsum("cjqa,cjea,cje,cjei->cjqei", Aq, Le, we, n)
+    Wi_b = -np.einsum("cjqa,cjp,cjpai->cjqpi", Aq, wq, dLq)
+    Xb = np.broadcast_to(X, (nc, ns * nq, 2)).copy()
+    wb = np.broadcast_to(w, (nc, ns * nq)).copy()
+    return cells, Xb, wb, (Xe, *_blocks(Wn_b, Wi_b))
+
+
+def _blocks(Wn, Wi):
+    """The maps in the layout :func:`~.smoothing.smoothed_tables` multiplies with.
+
+    ``Wn (nc, ns, nq, ne, gdim)`` and ``Wi (nc, ns, nq, nq, gdim)`` per sub-cell become
+    ``(nc, ns, nq * gdim, ne)`` and ``(nc, ns, nq * gdim, nq)``: one matrix product per
+    sub-cell, no zero blocks.
+    """
+    nc, ns, nq, ne, gdim = Wn.shape
+    return (np.ascontiguousarray(Wn.transpose(0, 1, 2, 4, 3)).reshape(nc, ns, nq * gdim, ne),
+            np.ascontiguousarray(Wi.transpose(0, 1, 2, 4, 3)).reshape(nc, ns, nq * gdim, nq))

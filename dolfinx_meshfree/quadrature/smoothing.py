@@ -80,21 +80,27 @@ def smoothed_tables(
         Xe: Contour points ``(nc, nq, ne, tdim)``.
         Wn: Contour weights times normal over area ``(nc, nq, ne, gdim)``.
         Wi: With the projected gradients of :mod:`.projection`: the map of the values at the
-            points ``(nc, nq, nq, gdim)``, :math:`\Pi\nabla\psi(x_q) = \sum_e Wn_{cqe}
-            \psi(Xe_{ce}) + \sum_p Wi_{cqp}\,\psi(x_p)`, and ``Xe`` is ``(nc, ne, tdim)``.
+            points, :math:`\Pi\nabla\psi(x_q) = \sum_e Wn_{cqe}\psi(Xe_{ce}) + \sum_p
+            Wi_{cqp}\,\psi(x_p)` per sub-cell, in that module's layout (``Wn (nc, ns, nq gdim,
+            ne)``, ``Wi (nc, ns, nq gdim, nq)``, ``Xe (nc, ns ne, tdim)``).
 
     Returns:
         ``(SF, SE)`` with rows ``1:`` smoothed.
     """
     from ..geometry import tabulate_basis
 
-    if Wi is not None:  # projected gradients (projection.py): contour points shared per cell
+    if Wi is not None:  # projected gradients (projection.py): per sub-cell matrix products
+        nc, ns, nqd, ne = Wn.shape
+        nq = Wi.shape[3]
+        gdim = nqd // nq
         N, _ = tabulate_basis(W.V, cells, Xe)
         NE = W.tabulate(cells, Xe).psi
         SF, SE = SF.copy(), SE.copy()
-        for S, Ne in ((SF, np.broadcast_to(N, (len(cells), *N.shape[-2:]))), (SE, NE)):
-            S[:, :, 1:, :] = np.einsum("cqed,cek->cqdk", Wn, Ne) + np.einsum(
-                "cqpd,cpk->cqdk", Wi, S[:, :, 0, :])
+        for S, Ne in ((SF, np.broadcast_to(N, (nc, *N.shape[-2:]))), (SE, NE)):
+            K = S.shape[3]
+            G = np.matmul(Wn, Ne.reshape(nc, ns, ne, K)) + np.matmul(
+                Wi, np.ascontiguousarray(S[:, :, 0, :]).reshape(nc, ns, nq, K))
+            S[:, :, 1:, :] = G.reshape(nc, ns * nq, gdim, K)
         return SF, SE
     nc, nq, ne, tdim = Xe.shape
     Xf = Xe.reshape(nc, nq * ne, tdim)
