@@ -287,3 +287,28 @@ def test_dof_coordinates_exact_at_vertices(degree, cell):
         (d,) = V.dofmap.dof_layout.entity_dofs(0, i)
         vx = msh.geometry.x[msh.geometry.dofmaps[0][:, i]]
         assert np.array_equal(x[V.dofmap.list[:, d]], vx)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_candidate_filter_equals_the_exact_distance_test(dim):
+    # rk_dofs.filter_by_distance decides most pairs from the centroid distance (inside the
+    # ball, or farther than the ball plus the cell's radius) and the rest exactly: the kept
+    # candidates must be those of the exact point-simplex distance (jittered cloud, lattice)
+    from dolfinx_meshfree.enrichments.rk_dofs import filter_by_distance, support_distances
+    from dolfinx_meshfree.rk.shape_functions import RKShapeFunctions
+
+    msh = (mesh.create_unit_cube(MPI.COMM_SELF, 3, 3, 3) if dim == 3
+           else mesh.create_unit_square(MPI.COMM_SELF, 6, 6))
+    h = 1 / 3 if dim == 3 else 1 / 6
+    for jitter in (0.0, 0.3):
+        g = np.arange(-1, int(round(1 / h)) + 2) * h
+        x = np.stack(np.meshgrid(*[g] * dim, indexing="ij"), -1).reshape(-1, dim)
+        x = x + jitter * h * (2 * np.random.default_rng(2).random(x.shape) - 1)
+        rk = RKShapeFunctions(x, np.full(len(x), 2.5 * h), 2)
+        nc = msh.topology.index_map(dim).size_local
+        cells = np.arange(nc, dtype=np.int32)
+        cand = np.broadcast_to(np.arange(len(x)), (nc, len(x))).copy()
+        got = filter_by_distance(msh, rk, x, "circular", cells, cand)
+        d2 = support_distances(msh, x, cells, cand)
+        want = np.where(d2 < rk.radii[cand] ** 2, cand, -1)
+        assert np.array_equal(got, want)

@@ -12,7 +12,7 @@ import numpy.typing as npt
 import dolfinx
 from dolfinx import fem
 
-from ..geometry import _is_affine, simplex_squared_distance
+from ..geometry import _is_affine, cell_node_coordinates, simplex_squared_distance
 from ..rk.particles import Halo
 from ..rk.shape_functions import RKShapeFunctions, SingularMomentMatrixError
 
@@ -108,10 +108,14 @@ def support_distances(
     x: npt.NDArray[np.float64],
     cells: npt.NDArray[np.int32],
     cand: npt.NDArray[np.int64],
+    exact: npt.NDArray[np.bool_] | None = None,
 ) -> npt.NDArray[np.float64]:
-    """Squared distances (nc, k) from each candidate particle to the cell (inf if padded)."""
+    """Squared distances (nc, k) from each candidate particle to the cell (inf if padded).
+
+    ``exact`` (nc, k), optional: only these pairs get the exact distance; the others keep inf.
+    """
     d2 = np.full(cand.shape, np.inf)
-    rows, cols = np.nonzero(cand >= 0)
+    rows, cols = np.nonzero((cand >= 0) if exact is None else (cand >= 0) & exact)
     if len(rows) == 0:
         return d2
     p = np.zeros((len(rows), 3))
@@ -136,11 +140,20 @@ def filter_by_distance(
     """Drop candidates whose support ball does not meet the cell (exact point-cell distance)."""
     if cand.size == 0 or rk is None:
         return cand
-    d2 = support_distances(msh, x, cells, cand)
     radii = rk.radii[np.maximum(cand, 0)]
     if shape == "tensor":
         radii = radii * np.sqrt(x.shape[1])
-    return np.where(d2 < radii**2, cand, -1)
+    # a sure answer from the distance d_c to the centroid c and the cell's radius R about it
+    # (d_c < r: the ball holds c; d_c - R >= r: it misses the cell); the rest exactly
+    v = cell_node_coordinates(msh, cells)[:, :, : x.shape[1]]
+    c = v.mean(axis=1)
+    R = np.sqrt(((v - c[:, None]) ** 2).sum(axis=2).max(axis=1))
+    dc = np.sqrt(((x[np.maximum(cand, 0)] - c[:, None]) ** 2).sum(axis=2))
+    sure_in = dc < radii
+    sure_out = dc - R[:, None] >= radii * (1.0 + 1e-12)
+    d2 = support_distances(msh, x, cells, cand, exact=~(sure_in | sure_out))
+    keep = sure_in | (~sure_out & (d2 < radii**2))
+    return np.where((cand >= 0) & keep, cand, -1)
 
 
 def cell_candidates(
