@@ -169,7 +169,11 @@ def test_graded_cloud_default_rule_loses_the_rates():
     """Known failure the README states: a graded cloud (``pattern="cells"``, spacing 0.7 h at
     x = 0 to 1.3 h at x = 1, support 3.5) with the default 16-sub-triangle rule.
 
-    Measured (n = 8, 16, 32): H1 2.56, 1.07 / L2 3.70, 2.34; 64 sub-triangles x 6 points
+    Measured (n = 8, 16, 32), the 96-point Gauss rule: H1 2.56, 1.07 / L2 3.70, 2.34; the
+    projected-gradient default (one projection on most cells, 2 x 2 sub-triangles where the
+    particles are finer than half the cell, matched points on the shared edges): H1 2.66, 0.94
+    / L2 3.75, 2.18, errors within 5 % of the Gauss rule's (one projection everywhere: H1 0.067
+    at n = 8, 12x larger, rate-inflated); 64 sub-triangles x 6 points
     restore 2.66, 2.37 / 3.75, 3.52 (not run here: the cause, the quadrature, is asserted on
     the jittered elasticity cloud above). Asserted: the last rates stay more than 0.5 below
     the optimal 2 / 3, and the first are optimal (the degradation sets in as h shrinks).

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from mpi4py import MPI
+
 import numpy as np
 import numpy.typing as npt
 
 from dolfinx import fem
 
-from ..geometry import cell_diameters
-from ..quadrature.projection import PROJECTED_RATIO, check_projection, projected_rules
+from ..quadrature.projection import check_projection, spaced_projected_rules, splits_cells
 from ..quadrature.rules import QuadratureRule, enriched_rule
 from ..quadrature.smoothing import SMOOTHINGS, scni_rules
 from ..rk.particles import Particles
@@ -199,9 +200,13 @@ class RKEnrichment(Enrichment):
             comm, halo, n_own, used, act_cand, self.order, self.support, gdim
         )
         self._cut = cut_cells(msh, self.cracks, self.cells)
+
         self._cell_row = -np.ones(ncells, dtype=np.int64)
         self._cell_row[self.cells] = np.arange(len(self.cells))
         self._cand_halo, self._cand_dofs = candidate_tables(act_cand, old_to_new)
+        # collective: is any cell of the enrichment split into sub-triangles (cell_rules)?
+        self._projected_sub = self.integration == "projected" and bool(comm.allreduce(
+            splits_cells(msh, self.cells, self.length_scale(self.cells)), op=MPI.LOR))
         self._dof_x = dof_x
         self._node_mask = fe_node_mask(V, self.fe_nodes)
         # diagnostics
@@ -272,20 +277,12 @@ class RKEnrichment(Enrichment):
         if self.integration == "projected":  # the cells this enrichment is active on
             cells = np.asarray(cells, dtype=np.int32)
             cells = cells[np.isin(cells, self.cells)]
-            # the projected gradients resolve the cell, not the particles: cells up to 2x
-            # coarser than their particles take 2 x 2 sub-triangles (triangles), coarser ones
-            # the Gauss rule (quadrature.projection.PROJECTED_RATIO)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = cell_diameters(self.V.mesh, cells) / self.length_scale(cells)
-            tri = self.V.mesh.topology.cell_name() == "triangle"
-            sub = np.where(ratio > PROJECTED_RATIO, 2, 1)
-            keep = ~(ratio > (2 if tri else 1) * PROJECTED_RATIO)
-            cells, sub = cells[keep], sub[keep]
-            key = ("projected", hash(cells.tobytes()), hash(sub.tobytes()))
+            key = ("projected", hash(cells.tobytes()))
             cache = self.__dict__.setdefault("_rule_cache", {})
             if key not in cache:
                 cache.clear()
-                cache[key] = projected_rules(self.V.mesh, cells, self.order, sub)
+                cache[key] = spaced_projected_rules(self.V.mesh, cells, self.length_scale(cells),
+                                                    self.order, self._projected_sub)
             return cache[key]
         if self.integration == "scni":  # the geometry of the domains: built once per cell set
             key = hash(np.asarray(cells, dtype=np.int32).tobytes())

@@ -46,7 +46,7 @@ import numpy.typing as npt
 import basix
 import dolfinx
 
-from ..geometry import cell_geometry, facet_geometry, push_forward
+from ..geometry import cell_diameters, cell_geometry, facet_geometry, push_forward
 from .rules import (
     FACET_DEGREE,
     FACET_SUBDIVISIONS,
@@ -61,6 +61,8 @@ __all__ = [
     "projected_degree",
     "projected_rules",
     "projection_available",
+    "spaced_projected_rules",
+    "splits_cells",
 ]
 
 _CELLS = ("triangle", "tetrahedron")
@@ -146,6 +148,43 @@ def exterior_flags(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32]) -> npt.
     return ext[facets]
 
 
+def _subdivisions(msh: dolfinx.mesh.Mesh, cells, spacing):
+    """Per cell: kept (projected) and its subdivisions (1, or 2 on triangles).
+
+    From the ratio of the cell diameter to ``spacing``, the smallest particle spacing on it.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = cell_diameters(msh, cells) / spacing
+    tri = msh.topology.cell_name() == "triangle"
+    keep = ~(ratio > (2 if tri else 1) * PROJECTED_RATIO)
+    return keep, np.where(ratio > PROJECTED_RATIO, 2, 1)
+
+
+def splits_cells(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32],
+                 spacing: npt.NDArray[np.float64]) -> bool:
+    """Whether any of the (local) ``cells`` is split into sub-triangles (not collective)."""
+    keep, sub = _subdivisions(msh, cells, spacing)
+    return bool(np.any(keep & (sub == 2)))
+
+
+def spaced_projected_rules(
+    msh: dolfinx.mesh.Mesh,
+    cells: npt.NDArray[np.int32],
+    spacing: npt.NDArray[np.float64],
+    order: int,
+    split_anywhere: bool,
+) -> list[tuple]:
+    """:func:`projected_rules` on the ``cells`` fine enough for them (``PROJECTED_RATIO``).
+
+    Cells up to ``PROJECTED_RATIO`` times their particle ``spacing`` across get one
+    projection, triangles up to twice that 2 x 2 sub-triangles; coarser cells are left out
+    (they keep the Gauss rule). ``split_anywhere``: some cell of the enrichment, on any rank,
+    is split (:func:`splits_cells`, reduced by the caller), so every edge takes 2 x 2 points.
+    """
+    keep, sub = _subdivisions(msh, cells, spacing)
+    return projected_rules(msh, cells[keep], order, sub[keep], 2 if split_anywhere else 1)
+
+
 def _facet_rules(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], k: int):
     """Per (cell, local facet): reference facet points and weights, padded to one length.
 
@@ -175,6 +214,7 @@ def projected_rules(
     cells: npt.NDArray[np.int32],
     order: int,
     subdivisions: npt.NDArray[np.int64] | None = None,
+    edge_parts: int = 1,
 ) -> list[tuple]:
     r"""Projected-gradient rules on ``cells`` (module docstring): 4-tuple batches.
 
@@ -188,6 +228,8 @@ def projected_rules(
         subdivisions: Per cell, 1 or (triangles) 2: the cell split into 2 x 2 sub-triangles,
             each with its own projection (cells up to ``2 * PROJECTED_RATIO`` coarser than
             their particles). None: 1.
+        edge_parts: 2 if any cell of the enrichment (on any rank) is subdivided: every cell
+            edge then carries 2 x 2 points, so that cells of either kind match (triangles).
 
     Returns:
         ``[(cells, X, w, (Xe, Wn, Wi))]`` in the layout of the module docstring, ``w`` on
@@ -207,7 +249,8 @@ def projected_rules(
             for flag in (False, True):
                 rows = np.flatnonzero((sub == sv) & (bnd == flag))
                 if len(rows):
-                    out.append(_triangle_batch(msh, cells[rows], int(sv), k, ext[rows]))
+                    out.append(_triangle_batch(msh, cells[rows], int(sv), k, ext[rows],
+                                               edge_parts))
         return out
     Xf, wf, bnd, ni = _facet_rules(msh, cells, k)
     X, w = basix.make_quadrature(msh.basix_cell(), cell_degree(k))
@@ -247,7 +290,7 @@ def _batch(msh, cells, Xf, wf, X, w, k):
     return cells, Xb, wb, (Xe, *_blocks(Wn[:, None], Wi[:, None]))
 
 
-def _triangle_batch(msh, cells, s, k, ext):
+def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
     """Triangles split into ``s x s`` sub-triangles, one projection per sub-triangle.
 
     The maps Wn, Wi are block diagonal over the sub-triangles. A sub-edge on an exterior facet
@@ -260,6 +303,10 @@ def _triangle_batch(msh, cells, s, k, ext):
         s: Subdivisions per edge (1, 2 or 4).
         k: Degree of the projected gradients.
         ext: Exterior flags of the cells' local facets ``(nc, 3)``.
+        edge_parts: Sub-intervals of the rule on the cells' (interior) edges: 2 when any cell
+            of the enrichment is subdivided, so that neighbours of different ``s`` sample a
+            shared edge at the same points (else the integration constraint breaks there:
+            measured H1 rate -1.9 on a graded cloud).
     """
     nc = len(cells)
     b, A = reference_subcells("triangle", s)
@@ -281,14 +328,20 @@ def _triangle_batch(msh, cells, s, k, ext):
     sub_ext = np.zeros((nc, ns, 3), dtype=bool)
     m = on >= 0
     sub_ext[:, m] = ext[:, on[m]]
+    # a parent edge carries the same points whatever the subdivision of its two cells: its
+    # part of the Gauss rule on ``edge_parts`` sub-intervals (sub-edges inside a cell: 1)
     inner = facet_rule("triangle", 2 * k + 1)
     ti, wi = inner.points[:, 0], inner.weights
+    edge = facet_rule("triangle", 2 * k + 1, subdivisions=edge_parts // s)
+    tp, wp = edge.points[:, 0], edge.weights
     outer = facet_rule("triangle", FACET_DEGREE, subdivisions=FACET_SUBDIVISIONS // s)
     to, wo = outer.points[:, 0], outer.weights
-    nqf = max(len(ti), len(to)) if sub_ext.any() else len(ti)
-    t = np.zeros((nc, ns, 3, nqf))
+    nqf = max(len(ti), len(tp), len(to) if sub_ext.any() else 0)
+    t = np.full((nc, ns, 3, nqf), 0.5)
     wt = np.zeros((nc, ns, 3, nqf))
-    t[..., : len(ti)], wt[..., : len(ti)] = ti, wi
+    inside = on < 0  # (ns, 3) sub-edges inside the cell
+    t[:, inside, : len(ti)], wt[:, inside, : len(ti)] = ti, wi
+    t[:, ~inside, : len(tp)], wt[:, ~inside, : len(tp)] = tp, wp
     if sub_ext.any():
         t[sub_ext], wt[sub_ext] = 0.5, 0.0
         t[sub_ext, : len(to)], wt[sub_ext, : len(to)] = to, wo
