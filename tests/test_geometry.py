@@ -301,7 +301,7 @@ def test_candidate_filter_equals_the_exact_distance_test(dim):
            else mesh.create_unit_square(MPI.COMM_SELF, 6, 6))
     h = 1 / 3 if dim == 3 else 1 / 6
     for jitter in (0.0, 0.3):
-        g = np.arange(-1, int(round(1 / h)) + 2) * h
+        g = np.arange(-1, round(1 / h) + 2) * h
         x = np.stack(np.meshgrid(*[g] * dim, indexing="ij"), -1).reshape(-1, dim)
         x = x + jitter * h * (2 * np.random.default_rng(2).random(x.shape) - 1)
         rk = RKShapeFunctions(x, np.full(len(x), 2.5 * h), 2)
