@@ -2,7 +2,8 @@
 
 Cases: 2D scalar Poisson (the manufactured problem of ``tests/manufactured.py``) and 2D vector
 elasticity (vector P1), RK order 1 and 2, uniform particles at the mesh spacing (``sprinkle``
-lattice, no jitter), support 2.5 h, the space's default enriched-cell quadrature. Everything is
+lattice, no jitter), support 2.5 h, the space's default enriched-cell quadrature (projected
+gradients: 6 points per triangle, ``quadrature/projection.py``). Everything is
 measured in one run on one machine, single-threaded, as CPU time of the process
 (``time.process_time``, see ``_problems.py``: equals wall time on an idle core). dolfinx forms
 and the plugin's Expressions are JIT-compiled (and cached) by a warm-up on a 4 x 4 mesh first,
