@@ -87,13 +87,23 @@ def enrichment_entries(W) -> tuple[int, float, float]:
     bs = W.bs
     cells = W.cells
     nfe = W.V.dofmap.list.shape[1]
-    nq = W.quadrature.num_points
+    nq = cell_points(W)
     if hasattr(W, "cell_dofs"):
         kact = (W.cell_dofs(cells) >= 0).sum(axis=1)
     else:
         kact = (W.tabulate(cells, W.quadrature.points[:1]).dofs >= 0).sum(axis=1)
     nf = (nfe + kact) * bs
-    return int(np.sum(nf**2) * nq), float(nf.mean()), float(kact.mean())
+    return int(np.sum(nf**2 * nq)), float(nf.mean()), float(kact.mean())
+
+
+def cell_points(W) -> np.ndarray:
+    """Integration points per enriched cell, as the assembler uses them (the projected rule's
+    6 per triangle, or the Gauss rule's), in the order of ``W.cells``."""
+    nq = np.full(len(W.cells), W.quadrature.num_points)
+    pos = {int(c): i for i, c in enumerate(W.cells)}
+    for cb, X, *_ in W.quadrature_batches(W.cells, smoothing=True):
+        nq[[pos[int(c)] for c in cb]] = X.shape[-2]
+    return nq
 
 
 # internal steps of EnrichedAssembler timed by the breakdown: category -> method names (the
@@ -262,7 +272,7 @@ def run_case(kind: str, n: int, order: int, profile: bool = False) -> dict:
     t_enr_mat = t_mat - t_fe_mat
     dofs_enr = A.getSize()[0]
     row.update({
-        "enriched_cells": len(W.cells), "cells": ncells, "nq_enr": W.quadrature.num_points,
+        "enriched_cells": len(W.cells), "cells": ncells, "nq_enr": float(cell_points(W).mean()),
         "k_mean": k_mean, "nf_mean": nf_mean, "dofs_enr": dofs_enr,
         "nnz_enr": int(A.getInfo()["nz_used"]),
         "entries_enr": entries,
