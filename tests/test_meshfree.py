@@ -235,6 +235,26 @@ def test_elasticity_fe_layer_and_pure_rk_optimal_rates(layers, order):
     assert r_h1.min() >= order - 0.1
 
 
+def test_jittered_cloud_pure_rk_elasticity_projected_is_optimal():
+    """The same meshfree elasticity with ``integration="projected"`` (symmetric). Measured,
+    n = 8, 16, 32, 48: H1 2.09, 1.96, 1.95 / L2 3.16, 2.96, 2.95, the errors of Gauss + VCI
+    (below) within 0.5 % at 2.6x less time (4.3 vs 11.1 s over the four meshes). Not
+    MeshfreeSpace's default: it ties the field to the cells (demo_mesh_alignment.py).
+    Asserted on n = 8, 16, 32: every rate optimal."""
+    ns = (8, 16, 32)
+    e = []
+    for n in ns:
+        msh, V, a, L, _, bc = dirichlet_square(n, elasticity=True)
+        W = dmf.MeshfreeSpace(dmf.sprinkle(msh, 1 / n, jitter=0.3), V, order=2, support=2.5,
+                              integration="projected")
+        uh = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="mfd_",
+                               petsc_options=DIRECT, dirichlet_values=[u_el]).solve()
+        e.append(dmf.error_norms(uh, u_el, grad_el))
+    r_h1, r_l2 = rates(e, "H1_semi"), rates(e, "L2")
+    print("jittered pure RK elasticity, projected: H1", r_h1, "L2", r_l2)
+    assert r_h1.min() >= 1.9 and r_l2.min() >= 2.9
+
+
 def test_jittered_cloud_pure_rk_elasticity_with_vci_is_optimal():
     """Pure quadratic RK, vector elasticity, Nitsche on Γ_D, cloud jittered by 0.3 spacings.
 

@@ -51,7 +51,8 @@ def quadratic_grad(x):
 
 
 SCHEMES = {  # name: MeshfreeSpace options
-    "gauss": {},
+    "projected": {"integration": "projected"},  # quadrature/projection.py
+    "gauss": {"integration": "gauss"},
     "gauss3": {"quadrature": dmf.gauss("triangle", 2)},
     "scni-cell": {"integration": "scni", "smoothing": "cell"},
     "scni-voronoi": {"integration": "scni", "smoothing": "voronoi"},
@@ -109,7 +110,7 @@ METHODS = [  # (method, FE layers)
 ]
 EXACT = {(m, la, s) for m, la in [("nitsche", 0), ("nitsche", 1), ("flux", 1), ("lagrange", 0),
                                   ("ramp", 1)]
-         for s in ("scni-cell", "scni-voronoi", "gauss-vci", "gauss3-vci")}
+         for s in ("projected", "scni-cell", "scni-voronoi", "gauss-vci", "gauss3-vci")}
 # Measured relative H1 errors of the failing pairs (n = 6, jitter 0.2; the nodal methods use the
 # unjittered lattice), smallest per class; each floor below is that minimum / ~10:
 #   direct nodal integration          0.175 (transformation)  .. 7.1      -> 1e-2
@@ -168,8 +169,8 @@ def test_penalty_patch_error_falls_as_alpha_to_the_minus_085():
     assert e[-1] > 1e-7  # never round-off
 
 
-@pytest.mark.parametrize("scheme", ["gauss", "gauss3", "scni-cell", "scni-voronoi", "gauss-vci",
-                                    "gauss3-vci"])
+@pytest.mark.parametrize("scheme", ["projected", "gauss", "gauss3", "scni-cell", "scni-voronoi",
+                                    "gauss-vci", "gauss3-vci"])
 def test_quadratic_patch(scheme):
     # quadratic RK reproduces the quadratic; SCNI is exact for linears only (measured H1 1.2e-2
     # cell, 3.7e-3 Voronoi), Gauss leaves its integration error (1.6e-5 default, 1.0e-2 with 3
@@ -178,7 +179,7 @@ def test_quadratic_patch(scheme):
     # points)
     l2, h1 = patch("nitsche", 0, scheme, order=2, exact="quadratic")
     print(f"quadratic patch {scheme}: L2 {l2:.2e} H1 {h1:.2e}")
-    if scheme.endswith("vci"):
+    if scheme.endswith("vci") or scheme == "projected":  # projected: consistent of order 2
         assert l2 < 1e-10 and h1 < 1e-10
     elif scheme.startswith("scni") or scheme == "gauss3":
         assert h1 > 1e-3

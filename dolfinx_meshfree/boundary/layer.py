@@ -86,8 +86,13 @@ class MeshfreeSpace(EnrichedSpace):
         kernel: RK window.
         support: Support in particle spacings.
         quadrature: Rule on the cells (default: the RK default).
-        integration: ``"gauss"``, ``"nodal"`` (direct nodal integration, unstable: shown in
-            the tests) or ``"scni"`` (stabilized conforming nodal integration, seed eq. 91).
+        integration: ``"gauss"`` (default), ``"projected"`` (projected gradients, see
+            :class:`RKEnrichment`: optimal and 2.6x faster than Gauss + VCI for jittered
+            elasticity, but the gradients become piecewise polynomials on the cells, so the
+            meshfree field is no longer independent of the mesh: on the aligned slivers of
+            ``demo_mesh_alignment.py`` the contour ellipticity is 2.6e-2 against 3.8e-5 with
+            Gauss), ``"auto"``, ``"nodal"`` (direct nodal integration, unstable: shown in the
+            tests) or ``"scni"`` (stabilized conforming nodal integration, seed eq. 91).
         smoothing: SCNI smoothing domains, ``"cell"`` or ``"voronoi"`` (see
             :class:`RKEnrichment`).
         singular_facets: Local facet indices of the Dirichlet boundary for the boundary
