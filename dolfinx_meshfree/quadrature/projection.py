@@ -281,13 +281,10 @@ def _batch(msh, cells, Xf, wf, X, w, k):
     Lq, dLq = _monomials((x - xT[:, None]) / hT[:, None, None], k)
     Le, _ = _monomials((xe - xT[:, None]) / hT[:, None, None], k)
     dLq = dLq / hT[:, None, None, None]
-    Mm = np.einsum("cq,cqa,cqb->cab", wq, Lq, Lq)
-    A = np.einsum("cqa,cab->cqb", Lq, np.linalg.inv(Mm))  # L(x_q)^T M^{-1}
-    Wn = np.einsum("cqa,cea,ce,cei->cqei", A, Le, we, n)
-    Wi = -np.einsum("cqa,cp,cpai->cqpi", A, wq, dLq)
     Xb = np.broadcast_to(X, (nc, *X.shape)).copy()
     wb = np.broadcast_to(w, (nc, len(w))).copy()
-    return cells, Xb, wb, (Xe, *_blocks(Wn[:, None], Wi[:, None]))
+    return cells, Xb, wb, (Xe, *_maps(wq[:, None], Lq[:, None], dLq[:, None], Le[:, None],
+                                      we[:, None], n[:, None]))
 
 
 def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
@@ -367,22 +364,27 @@ def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
     Lq, dLq = _monomials((x - xT[:, :, None]) / hT[..., None, None], k)
     Le, _ = _monomials((xe - xT[:, :, None]) / hT[..., None, None], k)
     dLq = dLq / hT[..., None, None, None]
-    Mm = np.einsum("cjq,cjqa,cjqb->cjab", wq, Lq, Lq)
-    Aq = np.einsum("cjqa,cjab->cjqb", Lq, np.linalg.inv(Mm))
-    Wn_b = np.einsum("cjqa,cjea,cje,cjei->cjqei", Aq, Le, we, n)
-    Wi_b = -np.einsum("cjqa,cjp,cjpai->cjqpi", Aq, wq, dLq)
     Xb = np.broadcast_to(X, (nc, ns * nq, 2)).copy()
     wb = np.broadcast_to(w, (nc, ns * nq)).copy()
-    return cells, Xb, wb, (Xe, *_blocks(Wn_b, Wi_b))
+    return cells, Xb, wb, (Xe, *_maps(wq, Lq, dLq, Le, we, n))
 
 
-def _blocks(Wn, Wi):
-    """The maps in the layout :func:`~.smoothing.smoothed_tables` multiplies with.
+def _maps(wq, Lq, dLq, Le, we, n):
+    r"""The maps ``Wn (nc, ns, nq gdim, ne)`` and ``Wi (nc, ns, nq gdim, nq)`` per sub-cell.
 
-    ``Wn (nc, ns, nq, ne, gdim)`` and ``Wi (nc, ns, nq, nq, gdim)`` per sub-cell become
-    ``(nc, ns, nq * gdim, ne)`` and ``(nc, ns, nq * gdim, nq)``: one matrix product per
-    sub-cell, no zero blocks.
+    With :math:`A = L(x_q)^T M^{-1}`, :math:`M = \sum_q w_q L L^T`:
+    :math:`Wn_{qie} = (A L(x_e))_{qe}\, w_e n_{ei}` and
+    :math:`Wi_{qip} = -(A\, w_p \partial_i L(x_p))_{qp}`, as batched matrix products, in the
+    layout :func:`~.smoothing.smoothed_tables` multiplies with (one product per sub-cell, no
+    zero blocks).
     """
-    nc, ns, nq, ne, gdim = Wn.shape
-    return (np.ascontiguousarray(Wn.transpose(0, 1, 2, 4, 3)).reshape(nc, ns, nq * gdim, ne),
-            np.ascontiguousarray(Wi.transpose(0, 1, 2, 4, 3)).reshape(nc, ns, nq * gdim, nq))
+    nc, ns, nq, _ = Lq.shape
+    gdim = n.shape[-1]
+    M = np.matmul((Lq * wq[..., None]).swapaxes(2, 3), Lq)
+    A = np.matmul(Lq, np.linalg.inv(M))  # (nc, ns, nq, nb)
+    G = np.matmul(A, Le.swapaxes(2, 3))  # (nc, ns, nq, ne)
+    Wn = G[:, :, :, None, :] * (we[..., None] * n).swapaxes(2, 3)[:, :, None]
+    B = (dLq * wq[..., None, None]).transpose(0, 1, 4, 3, 2)  # (nc, ns, gdim, nb, nq)
+    Wi = -np.matmul(A[:, :, None], B).swapaxes(2, 3)  # (nc, ns, nq, gdim, nq)
+    return (Wn.reshape(nc, ns, nq * gdim, -1),
+            np.ascontiguousarray(Wi).reshape(nc, ns, nq * gdim, nq))
