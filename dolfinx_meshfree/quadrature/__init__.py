@@ -3,7 +3,8 @@
 ``rules`` holds the reference-cell rules (Gauss; the composite rules of the enriched cells, by
 default 16 sub-cells of a triangle or quad; facet rules); ``cut`` and ``tip`` the rules on cells
 cut by a crack or holding its tip; ``smoothing`` and ``smoothing_domains`` stabilized conforming
-nodal integration (SCNI, seed eqs. 89–91).
+nodal integration (SCNI, seed eqs. 89–91); ``projection`` the projected-gradient rules, the
+default on RK-enriched simplices (SCNI's cell smoothing raised to linear gradients).
 """
 
 from .cut import CutRule, cell_polygons, side_areas, split_cells
