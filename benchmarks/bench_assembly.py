@@ -100,9 +100,8 @@ def cell_points(W) -> np.ndarray:
     """Integration points per enriched cell, as the assembler uses them (the projected rule's
     6 per triangle, or the Gauss rule's), in the order of ``W.cells``."""
     nq = np.full(len(W.cells), W.quadrature.num_points)
-    pos = {int(c): i for i, c in enumerate(W.cells)}
     for cb, X, *_ in W.quadrature_batches(W.cells, smoothing=True):
-        nq[[pos[int(c)] for c in cb]] = X.shape[-2]
+        nq[np.searchsorted(W.cells, cb)] = X.shape[-2]  # W.cells is sorted
     return nq
 
 

@@ -274,17 +274,10 @@ def _batch(msh, cells, Xf, wf, X, w, k):
     Xe = Xe.reshape(nc, nf * nqf, tdim)
     xe = xe.reshape(nc, nf * nqf, -1)
     n = n.reshape(nc, nf * nqf, -1)
-    # a well-scaled basis of P_k(T): monomials of (x - x_T) / h_T
-    vol = wq.sum(axis=1)
-    xT = (wq[:, :, None] * x).sum(axis=1) / vol[:, None]
-    hT = vol ** (1.0 / tdim)
-    Lq, dLq = _monomials((x - xT[:, None]) / hT[:, None, None], k)
-    Le, _ = _monomials((xe - xT[:, None]) / hT[:, None, None], k)
-    dLq = dLq / hT[:, None, None, None]
     Xb = np.broadcast_to(X, (nc, *X.shape)).copy()
     wb = np.broadcast_to(w, (nc, len(w))).copy()
-    return cells, Xb, wb, (Xe, *_maps(wq[:, None], Lq[:, None], dLq[:, None], Le[:, None],
-                                      we[:, None], n[:, None]))
+    return cells, Xb, wb, (Xe, *_maps(wq[:, None], x[:, None], xe[:, None], we[:, None],
+                                      n[:, None], k))
 
 
 def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
@@ -358,28 +351,31 @@ def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
     wq = (w[None, :] * detJ[:, None]).reshape(nc, ns, nq)
     x = x.reshape(nc, ns, nq, 2)
     xe = xe.reshape(nc, ns, 3 * nqf, 2)
-    vol = wq.sum(axis=2)
-    xT = np.einsum("cjq,cjqi->cji", wq, x) / vol[..., None]
-    hT = np.sqrt(vol)
-    Lq, dLq = _monomials((x - xT[:, :, None]) / hT[..., None, None], k)
-    Le, _ = _monomials((xe - xT[:, :, None]) / hT[..., None, None], k)
-    dLq = dLq / hT[..., None, None, None]
     Xb = np.broadcast_to(X, (nc, ns * nq, 2)).copy()
     wb = np.broadcast_to(w, (nc, ns * nq)).copy()
-    return cells, Xb, wb, (Xe, *_maps(wq, Lq, dLq, Le, we, n))
+    return cells, Xb, wb, (Xe, *_maps(wq, x, xe, we, n, k))
 
 
-def _maps(wq, Lq, dLq, Le, we, n):
+def _maps(wq, x, xe, we, n, k):
     r"""The maps ``Wn (nc, ns, nq gdim, ne)`` and ``Wi (nc, ns, nq gdim, nq)`` per sub-cell.
 
-    With :math:`A = L(x_q)^T M^{-1}`, :math:`M = \sum_q w_q L L^T`:
+    Inputs per (cell, sub-cell): physical points ``x`` with weights ``wq`` (nc, ns, nq), facet
+    points ``xe`` with weights ``we`` and outward normals ``n``. The basis L of P_k(T) are the
+    monomials of :math:`(x - x_T)/h_T` (centroid, :math:`h_T = |T|^{1/d}`: well scaled). With
+    :math:`A = L(x_q)^T M^{-1}`, :math:`M = \sum_q w_q L L^T`:
     :math:`Wn_{qie} = (A L(x_e))_{qe}\, w_e n_{ei}` and
     :math:`Wi_{qip} = -(A\, w_p \partial_i L(x_p))_{qp}`, as batched matrix products, in the
     layout :func:`~.smoothing.smoothed_tables` multiplies with (one product per sub-cell, no
     zero blocks).
     """
-    nc, ns, nq, _ = Lq.shape
     gdim = n.shape[-1]
+    vol = wq.sum(axis=2)
+    xT = np.einsum("cjq,cjqi->cji", wq, x) / vol[..., None]
+    hT = vol ** (1.0 / gdim)
+    Lq, dLq = _monomials((x - xT[:, :, None]) / hT[..., None, None], k)
+    Le, _ = _monomials((xe - xT[:, :, None]) / hT[..., None, None], k)
+    dLq = dLq / hT[..., None, None, None]
+    nc, ns, nq, _ = Lq.shape
     M = np.matmul((Lq * wq[..., None]).swapaxes(2, 3), Lq)
     A = np.matmul(Lq, np.linalg.inv(M))  # (nc, ns, nq, nb)
     G = np.matmul(A, Le.swapaxes(2, 3))  # (nc, ns, nq, ne)
