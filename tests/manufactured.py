@@ -243,11 +243,13 @@ def save_results(out, values, counts, comm=MPI.COMM_WORLD, norms=None):
 # The tolerances of "2 ranks give the serial results", measured over every serial-vs-2-rank
 # comparison of the suite (test_mpi, test_constraints, test_integration, test_sif), each array
 # relative to its own largest magnitude: solution values, gradients and K differ by at most
-# 1.6e-13 with the compiled RK kernel (7.8e-14 with the numpy one; the partially enriched
-# vector problem of mpi_enriched.py: the kernel sums over the particles in another order on 2
-# ranks, vectorised); error norms by up to 2.4e-12 (H1 error of the transformation method in
+# 4.4e-13 (the partially enriched, jittered, quadratic-RK vector problem of mpi_enriched.py,
+# whose particles at half the mesh size take 2 x 2 projected sub-triangles: the kernel sums
+# over the particles in another order on 2 ranks; 2.2e-13 when the contour points were
+# evaluated in a call of their own, 1.6e-13 with the Gauss rule); all other values by at most
+# 2e-14; error norms by up to 2.4e-12 (H1 error of the transformation method in
 # mpi_constraints.py: a norm of u_h - u amplifies the rounding of u_h by |u| / |u_h - u| ~ 100).
-VALUE_RTOL = 3e-13
+VALUE_RTOL = 6e-13
 NORM_RTOL = 1e-11
 
 

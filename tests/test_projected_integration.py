@@ -183,3 +183,39 @@ def test_particles_finer_than_the_cells_take_projected_sub_triangles():
           gauss["H1_semi"] / proj[-1]["H1_semi"])
     assert r.min() >= 1.9
     assert gauss["H1_semi"] > 3.0 * proj[-1]["H1_semi"]
+
+
+def test_values_only_tables_equal_the_values_of_the_full_tables():
+    """``W.tabulate(..., derivatives=0)`` (the projected rule's only tabulation: no RK gradient)
+    gives the values of the full tabulation, on a partial jittered cloud (blend ramp) combined
+    with a PU enrichment that has no values-only path; and the projected tables built from one
+    values-only call equal the projection applied to the full tables at the same points."""
+    from dolfinx_meshfree.quadrature.smoothing import projected_tables
+
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    parts = dmf.sprinkle(msh, 1.0 / 8, where=lambda x: x[0] < 0.6, jitter=0.3, seed=5)
+    rk = dmf.RKEnrichment(parts, order=2, support=2.5)
+    pu = dmf.PUEnrichment([ufl.sin(3 * x[0]) * x[1]], where=lambda x: x[1] > 0.5)
+    W = dmf.EnrichedSpace(V, [rk, pu])
+    checked = 0
+    for c, X, _, *sm in W.quadrature_batches(W.cells, smoothing=True):
+        full = W.tabulate(c, X)
+        vals = W.tabulate(c, X, derivatives=0)
+        assert vals.dpsi is None and vals.stacked().shape[2] == 1
+        np.testing.assert_array_equal(vals.dofs, full.dofs)
+        assert np.abs(vals.psi - full.psi).max() <= 1e-14 * max(1.0, np.abs(full.psi).max())
+        if sm and len(sm[0]) == 3:  # projected: one values-only call at points and contours
+            Xe, Wn, Wi = sm[0]
+            _, SE, dofs = projected_tables(V, W, c, X, Xe, Wn, Wi)
+            Xc = np.broadcast_to(X, (len(c), *X.shape[-2:])) if X.ndim == 2 else X
+            ne, nq = Wn.shape[3], Wi.shape[3]
+            Ec = W.tabulate(c, Xe).psi.reshape(len(c), Wn.shape[1], ne, -1)
+            G = np.matmul(Wn, Ec) + np.matmul(Wi, W.tabulate(c, Xc).psi.reshape(
+                len(c), Wn.shape[1], nq, -1))
+            ref = G.reshape(len(c), -1, 2, G.shape[-1])
+            np.testing.assert_array_equal(dofs, full.dofs)
+            assert np.abs(SE[:, :, 1:] - ref).max() <= 1e-11 * np.abs(ref).max()
+            checked += len(c)
+    assert MPI.COMM_WORLD.allreduce(checked) > 0

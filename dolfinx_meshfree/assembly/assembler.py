@@ -201,9 +201,9 @@ class EnrichedAssembler:
         SF, SE, edofs = self._scalar_tables(cells, X)
         return _cells.xi_tables(self.W.bs, SF), _cells.xi_tables(self.W.bs, SE), edofs
 
-    def _scalar_tables(self, cells, X):
+    def _scalar_tables(self, cells, X, projection=None):
         """Scalar tables S = [N; ∇N] (nc, nq, 1+gdim, n) of FE and enrichment functions."""
-        return _cells.scalar_tables(self.V, self.W, cells, X)
+        return _cells.scalar_tables(self.V, self.W, cells, X, projection)
 
     def _blocked_matrix(self, S_test, D, S_trial, w=None):
         return _cells.blocked_matrix(self.W.bs, S_test, D, S_trial, w)

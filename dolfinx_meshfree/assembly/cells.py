@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..geometry import cell_geometry, facet_geometry, tabulate_basis
-from ..quadrature.smoothing import smoothed_tables
+from ..quadrature.smoothing import projected_tables, smoothed_tables
 from .forms import eta_basis
 from .petsc import chunks
 
@@ -36,8 +36,14 @@ __all__ = [
 
 
 # -- tables -------------------------------------------------------------------------------------
-def scalar_tables(V, W, cells, X):
-    """Scalar tables S = [N; ∇N] (nc, nq, 1+gdim, n) of FE and enrichment functions."""
+def scalar_tables(V, W, cells, X, projection=None):
+    """Scalar tables S = [N; ∇N] (nc, nq, 1+gdim, n) of FE and enrichment functions.
+
+    ``projection``: ``(Xe, Wn, Wi)`` of a projected-gradient batch: the gradient rows are the
+    projected gradients, from values only (:func:`~.quadrature.smoothing.projected_tables`).
+    """
+    if projection is not None:
+        return projected_tables(V, W, cells, X, *projection)
     N, dN = tabulate_basis(V, cells, X)
     N = np.broadcast_to(N, dN.shape[:3])
     t = W.tabulate(cells, X, fe=(V, N, dN))
@@ -296,9 +302,12 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
             Xc = X if X.ndim == 2 else X[s]
             wc = w[None, :] if w.ndim == 1 else w[s]
             wq = wc * cell_geometry(msh, c, Xc)[2]
-            SF, SE, edofs = asm._scalar_tables(c, Xc)
-            if sm:
-                SF, SE = smoothed_tables(asm.W, c, SF, SE, *(a[s] for a in sm[0]))
+            if sm and len(sm[0]) == 3:  # projected gradients, from values only
+                SF, SE, edofs = asm._scalar_tables(c, Xc, tuple(a[s] for a in sm[0]))
+            else:
+                SF, SE, edofs = asm._scalar_tables(c, Xc)
+                if sm:  # SCNI
+                    SF, SE = smoothed_tables(asm.W, c, SF, SE, *(a[s] for a in sm[0]))
             ST = (asm._vci_test_tables(SE, edofs, cell_geometry(msh, c, Xc)[0]
                                        [..., : msh.geometry.dim])
                   if asm.W.vci else SE)

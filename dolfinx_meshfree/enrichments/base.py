@@ -34,21 +34,27 @@ class EnrichmentTable:
     Attributes:
         dofs: (nc, k) local enrichment indices (owned then ghost), -1 where padded.
         psi: (nc, nq, k) values.
-        dpsi: (nc, nq, k, gdim) physical gradients.
+        dpsi: (nc, nq, k, gdim) physical gradients; None in a values-only table.
         stack: None, or the array ``[psi; dpsi]`` (nc, nq, 1+gdim, k) of which ``psi`` and
-            ``dpsi`` are views (see :meth:`stacked`).
+            ``dpsi`` are views (see :meth:`stacked`); ``psi[:, :, None]`` (nc, nq, 1, k) in a
+            values-only table.
     """
 
     dofs: npt.NDArray[np.int32]
     psi: npt.NDArray[np.float64]
-    dpsi: npt.NDArray[np.float64]
+    dpsi: npt.NDArray[np.float64] | None
     stack: npt.NDArray[np.float64] | None = None
 
     @classmethod
     def from_stack(
         cls, dofs: npt.NDArray[np.int32], stack: npt.NDArray[np.float64]
     ) -> EnrichmentTable:
-        """The table whose ``psi`` and ``dpsi`` are views of ``stack`` (nc, nq, 1+gdim, k)."""
+        """The table whose ``psi`` and ``dpsi`` are views of ``stack`` (nc, nq, 1+gdim, k).
+
+        A stack (nc, nq, 1, k) gives a values-only table (``dpsi`` None).
+        """
+        if stack.shape[2] == 1:
+            return cls(dofs, stack[:, :, 0], None, stack)
         return cls(dofs, stack[:, :, 0], stack[:, :, 1:].swapaxes(2, 3), stack)
 
     def stacked(self) -> npt.NDArray[np.float64]:
@@ -59,6 +65,8 @@ class EnrichmentTable:
         """
         if self.stack is not None:
             return self.stack
+        if self.dpsi is None:
+            return self.psi[:, :, None]
         return np.concatenate([self.psi[:, :, None, :], np.swapaxes(self.dpsi, 2, 3)], axis=2)
 
 
@@ -102,6 +110,9 @@ class Enrichment:
         uses_fe_basis: Whether :meth:`tabulate` takes ``fe=(V, N, dN)``, the FE basis the
             assembler has tabulated at the same points (so it is not tabulated twice);
             False (default): ``tabulate(cells, X)`` only.
+        values_only: Whether :meth:`tabulate` takes ``derivatives=0`` and then evaluates
+            values only (``dpsi`` None; the projected gradients need no pointwise gradient);
+            False (default): the space tabulates gradients and drops them.
         cuts_facets: Whether the enrichment's level set (:meth:`facet_level_set`) splits
             exterior facets: a void or an interface that reaches the boundary, where the
             user's ``ds`` integrands end or jump inside a facet; False (default).
@@ -124,6 +135,7 @@ class Enrichment:
     cuts_facets: bool = False
     void_side: bool = False
     uses_fe_basis: bool = False
+    values_only: bool = False
 
     def expand(self, V: fem.FunctionSpace) -> list[Enrichment]:
         """The enrichments this one stands for on ``V`` (default: itself; one per crack tip)."""

@@ -40,8 +40,9 @@ def hierarchical_values(
     cand: npt.NDArray[np.int64],
     dof_x: npt.NDArray[np.float64],
     node_mask: npt.NDArray[np.float64] | None,
-    basis: tuple[npt.NDArray, npt.NDArray] | None = None,
-) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    basis: tuple[npt.NDArray, npt.NDArray | None] | None = None,
+    derivatives: int = 1,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64] | None, npt.NDArray[np.float64]]:
     r"""Values (nc, nq, k), gradients (nc, nq, k, gdim) of :math:`\bar\Phi_I` (seed eq. 77).
 
     .. math::
@@ -58,12 +59,17 @@ def hierarchical_values(
         dof_x: Coordinates of the FE dofs of ``V``.
         node_mask: The nodes B, from :func:`fe_node_mask`.
         basis: ``(N, dN)`` of :func:`~dolfinx_meshfree.geometry.tabulate_basis` on ``cells``
-            at ``X``, if the caller has them (else tabulated here).
+            at ``X``, if the caller has them (else tabulated here; ``dN`` may be None with
+            ``derivatives=0``).
+        derivatives: 1 (values and gradients) or 0 (values only: the RK gradients are not
+            evaluated, e.g. for the projected gradients of
+            :mod:`~dolfinx_meshfree.quadrature.projection`).
 
     Returns:
         ``psi``, ``dpsi`` and ``stack``: values and gradients are views of one array
         ``stack = [psi; grad psi]`` (nc, nq, 1+gdim, k) (see
-        :meth:`~.base.EnrichmentTable.stacked`).
+        :meth:`~.base.EnrichmentTable.stacked`). With ``derivatives=0``: ``dpsi`` is None and
+        ``stack`` the view ``psi[:, :, None]`` (nc, nq, 1, k).
     """
     msh = V.mesh
     x = push_forward(msh, cells, X)
@@ -71,11 +77,19 @@ def hierarchical_values(
     nc, nq = x.shape[:2]
     # one evaluation at the quadrature points and the FE nodes (shared per-cell set-up), in
     # the (nc, nq + ndofs, 1 + gdim, k) layout [Phi; grad Phi] the assembler contracts
-    val = rk.evaluate(np.concatenate([x, xn], axis=1), cand, derivatives=1, stacked=True)
-    phin = val.stack[:, nq:, 0]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
+    if derivatives not in (0, 1):
+        raise ValueError(f"derivatives must be 0 or 1, got {derivatives!r}")
+    val = rk.evaluate(np.concatenate([x, xn], axis=1), cand, derivatives=derivatives,
+                      stacked=derivatives == 1)
+    vals = val.phi if derivatives == 0 else val.stack[:, :, 0]
+    phin = vals[:, nq:]  # Phi_I(x_J) at the cell's FE nodes, (nc, ndofs, k)
     if node_mask is not None:  # eq. 77 over the nodes B only
         phin = phin * node_mask[V.dofmap.list[cells]][:, :, None]
     N, dN = tabulate_basis(V, cells, X) if basis is None else basis
+    if derivatives == 0:
+        psi = val.phi[:, :nq]  # a view, in place
+        psi -= np.matmul(N, phin)
+        return psi, None, psi[:, :, None]
     gdim, nn = dN.shape[3], dN.shape[2]
     # [N; grad N] (nc, nq (1 + gdim), nn): one product gives the interpolant and its gradient
     B = np.empty((nc, nq, 1 + gdim, nn))

@@ -96,6 +96,7 @@ class RKEnrichment(Enrichment):
     """
 
     uses_fe_basis = True
+    values_only = True
 
     def __init__(
         self,
@@ -232,7 +233,8 @@ class RKEnrichment(Enrichment):
         return enriched_rule(self.V.mesh.topology.cell_name(), self.order)
 
     def tabulate(
-        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating], fe: tuple | None = None
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating], fe: tuple | None = None,
+        derivatives: int = 1,
     ) -> EnrichmentTable:
         r"""Values and gradients of :math:`R\,\bar\Phi_I` (seed eqs. 75, 77) on active cells.
 
@@ -240,6 +242,7 @@ class RKEnrichment(Enrichment):
             cells: Owned cells, all active (subset of ``self.cells``).
             X: Reference points, (nq, tdim) shared or (nc, nq, tdim) per cell.
             fe: ``(V, N, dN)``: the FE basis at these points, if already tabulated.
+            derivatives: 1 (values and gradients) or 0 (values only, ``dpsi`` None).
         """
         assert self.V is not None and self._rk is not None
         rows = self._cell_row[cells]
@@ -249,7 +252,7 @@ class RKEnrichment(Enrichment):
         cand = self._cand_halo[rows].astype(np.int64)
         psi, dpsi, stack = hierarchical_values(
             self._rk, self.V, cells, X, cand, self._dof_x, self._node_mask,
-            fe[1:] if fe is not None and fe[0] is self.V else None,
+            fe[1:] if fe is not None and fe[0] is self.V else None, derivatives,
         )
         apply_ramp(self._V1, self._r, self._full, cells, X, psi, dpsi)  # in place: views
         return EnrichmentTable(dofs, psi, dpsi, stack)

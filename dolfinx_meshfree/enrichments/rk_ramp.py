@@ -156,12 +156,13 @@ def apply_ramp(
     cells: npt.NDArray[np.int32],
     X: npt.NDArray[np.floating],
     psi: npt.NDArray[np.float64],
-    dpsi: npt.NDArray[np.float64],
+    dpsi: npt.NDArray[np.float64] | None,
 ) -> None:
     r"""Multiply by the ramp in place: :math:`R\psi`, :math:`R\nabla\psi + \psi\nabla R` (eq. 75).
 
     Only the blend cells (not ``full``) change; ``psi`` (nc, nq, k) and ``dpsi`` (nc, nq, k, gdim)
-    are tabulated on ``cells`` at the reference points ``X`` ((nq, tdim) or (nc, nq, tdim)).
+    are tabulated on ``cells`` at the reference points ``X`` ((nq, tdim) or (nc, nq, tdim));
+    ``dpsi`` None: values only.
     """
     ramp = ~full[cells]
     if np.any(ramp):
@@ -171,5 +172,6 @@ def apply_ramp(
         R = np.einsum("cqj,cj->cq", N1, rv)
         dR = np.einsum("cqjd,cj->cqd", dN1, rv)
         p = psi[ramp]
-        dpsi[ramp] = R[..., None, None] * dpsi[ramp] + p[..., None] * dR[:, :, None, :]
+        if dpsi is not None:
+            dpsi[ramp] = R[..., None, None] * dpsi[ramp] + p[..., None] * dR[:, :, None, :]
         psi[ramp] = R[..., None] * p

@@ -211,7 +211,8 @@ def tabulate_basis(
     cells: npt.ArrayLike,
     X: npt.ArrayLike,
     K: npt.NDArray[np.float64] | None = None,
-) -> tuple[npt.NDArray, npt.NDArray]:
+    derivatives: int = 1,
+) -> tuple[npt.NDArray, npt.NDArray | None]:
     r"""Scalar FE basis values and physical gradients at reference points of many cells.
 
     For a blocked (vector) space the scalar sub-element is tabulated; the basis of unrolled dof
@@ -223,6 +224,7 @@ def tabulate_basis(
         X: Reference points ``(nq, tdim)`` or ``(nc, nq, tdim)``.
         K: Optional pseudo-inverse Jacobians ``(nc, nq, tdim, gdim)`` from
             :func:`cell_geometry` (computed if not given).
+        derivatives: 1 (values and gradients) or 0 (values only: ``dN`` is None).
 
     Returns:
         ``N (nc, nq, ndofs)`` (a broadcast read-only view for shared ``X``) and
@@ -239,6 +241,10 @@ def tabulate_basis(
     cells = np.asarray(cells, dtype=np.int32)
     msh = V.mesh
     tdim = msh.topology.dim
+    if derivatives == 0:
+        tab, per_cell = _tabulate_points(el, np.asarray(X), len(cells), 0)
+        return (tab[0] if per_cell else np.broadcast_to(tab[0][None], (len(cells),
+                                                                       *tab[0].shape))), None
     if K is None:
         K = cell_geometry(msh, cells, X)[3]
     tab, per_cell = _tabulate_points(el, np.asarray(X), len(cells), 1)

@@ -18,7 +18,13 @@ from .rules import (
     reference_subcells,
     subcell_rule,
 )
-from .smoothing import SMOOTHINGS, check_smoothing, scni_rules, smoothed_tables
+from .smoothing import (
+    SMOOTHINGS,
+    check_smoothing,
+    projected_tables,
+    scni_rules,
+    smoothed_tables,
+)
 from .smoothing_domains import cell_smoothing, voronoi_smoothing
 from .tip import tip_rule
 
@@ -33,6 +39,7 @@ __all__ = [
     "enriched_rule",
     "facet_rule",
     "gauss",
+    "projected_tables",
     "reference_subcells",
     "scni_rules",
     "side_areas",

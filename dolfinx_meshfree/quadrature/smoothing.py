@@ -26,6 +26,7 @@ __all__ = [
     "SMOOTHINGS",
     "cell_smoothing",
     "check_smoothing",
+    "projected_tables",
     "scni_rules",
     "smoothed_tables",
     "voronoi_smoothing",
@@ -64,7 +65,6 @@ def smoothed_tables(
     SE: npt.NDArray[np.float64],
     Xe: npt.NDArray[np.float64],
     Wn: npt.NDArray[np.float64],
-    Wi: npt.NDArray[np.float64] | None = None,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     r"""Replace the gradient rows of the scalar tables by the smoothed gradients (eq. 91).
 
@@ -79,33 +79,16 @@ def smoothed_tables(
         SE: Enrichment table ``(nc, nq, 1 + gdim, nE)`` at the points.
         Xe: Contour points ``(nc, nq, ne, tdim)``.
         Wn: Contour weights times normal over area ``(nc, nq, ne, gdim)``.
-        Wi: With the projected gradients of :mod:`.projection`: the map of the values at the
-            points, :math:`\Pi\nabla\psi(x_q) = \sum_e Wn_{cqe}\psi(Xe_{ce}) + \sum_p
-            Wi_{cqp}\,\psi(x_p)` per sub-cell, in that module's layout (``Wn (nc, ns, nq gdim,
-            ne)``, ``Wi (nc, ns, nq gdim, nq)``, ``Xe (nc, ns ne, tdim)``).
 
     Returns:
         ``(SF, SE)`` with rows ``1:`` smoothed.
     """
     from ..geometry import tabulate_basis
 
-    if Wi is not None:  # projected gradients (projection.py): per sub-cell matrix products
-        nc, ns, nqd, ne = Wn.shape
-        nq = Wi.shape[3]
-        gdim = nqd // nq
-        N, _ = tabulate_basis(W.V, cells, Xe)
-        NE = W.tabulate(cells, Xe).psi
-        SF, SE = SF.copy(), SE.copy()
-        for S, Ne in ((SF, np.broadcast_to(N, (nc, *N.shape[-2:]))), (SE, NE)):
-            K = S.shape[3]
-            G = np.matmul(Wn, Ne.reshape(nc, ns, ne, K)) + np.matmul(
-                Wi, np.ascontiguousarray(S[:, :, 0, :]).reshape(nc, ns, nq, K))
-            S[:, :, 1:, :] = G.reshape(nc, ns * nq, gdim, K)
-        return SF, SE
     nc, nq, ne, tdim = Xe.shape
     Xf = Xe.reshape(nc, nq * ne, tdim)
-    N, _ = tabulate_basis(W.V, cells, Xf)
-    t = W.tabulate(cells, Xf)
+    N, _ = tabulate_basis(W.V, cells, Xf, derivatives=0)
+    t = W.tabulate(cells, Xf, derivatives=0)
     NF = np.broadcast_to(N, (nc, nq * ne, N.shape[-1])).reshape(nc, nq, ne, -1)
     NE = t.psi.reshape(nc, nq, ne, -1)
     SF = SF.copy()
@@ -113,6 +96,59 @@ def smoothed_tables(
     SF[:, :, 1:, :] = np.einsum("cqed,cqek->cqdk", Wn, NF)
     SE[:, :, 1:, :] = np.einsum("cqed,cqek->cqdk", Wn, NE)
     return SF, SE
+
+
+def projected_tables(
+    V: dolfinx.fem.FunctionSpace,
+    W,
+    cells: npt.NDArray[np.int32],
+    X: npt.NDArray[np.float64],
+    Xe: npt.NDArray[np.float64],
+    Wn: npt.NDArray[np.float64],
+    Wi: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.int32]]:
+    r"""Scalar tables [ψ; Π∇ψ] of FE and enrichment functions with projected gradients.
+
+    The projection of :mod:`.projection` needs values only:
+    :math:`\Pi\nabla\psi(x_q) = \sum_e Wn_{cqe}\psi(Xe_{ce}) + \sum_p Wi_{cqp}\,\psi(x_p)`
+    per sub-cell. All functions are evaluated once, at the points and the contour points
+    together (the RK enrichment then evaluates its FE interpolant once, and no RK gradient).
+
+    Args:
+        V: The FE space.
+        W: The :class:`~dolfinx_meshfree.EnrichedSpace`.
+        cells: Cells ``(nc,)``.
+        X: Points ``(ns nq, tdim)`` or ``(nc, ns nq, tdim)`` (ns sub-cells of nq points).
+        Xe: Contour points ``(nc, ns ne, tdim)``.
+        Wn: Contour maps ``(nc, ns, nq gdim, ne)``.
+        Wi: Interior maps ``(nc, ns, nq gdim, nq)``.
+
+    Returns:
+        ``(SF, SE, dofs)``: the FE and enrichment tables ``(nc, ns nq, 1 + gdim, n)`` as
+        :func:`~dolfinx_meshfree.assembly.cells.scalar_tables` returns them, with the
+        projected gradients in rows ``1:``.
+    """
+    from ..geometry import tabulate_basis
+
+    nc, ns, nqd, ne = Wn.shape
+    nq = Wi.shape[3]
+    gdim, nx = nqd // nq, ns * nq
+    Xc = np.broadcast_to(X, (nc, *X.shape[-2:])) if X.ndim == 2 else X
+    Xall = np.concatenate([Xc, Xe], axis=1)
+    N, _ = tabulate_basis(V, cells, Xall, derivatives=0)
+    t = W.tabulate(cells, Xall, fe=(V, N, None), derivatives=0)
+
+    def project(vals: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        K = vals.shape[-1]
+        v = vals[:, :nx]
+        G = np.matmul(Wn, vals[:, nx:].reshape(nc, ns, ne, K))
+        G += np.matmul(Wi, v.reshape(nc, ns, nq, K))
+        S = np.empty((nc, nx, 1 + gdim, K))
+        S[:, :, 0] = v
+        S[:, :, 1:] = G.reshape(nc, nx, gdim, K)
+        return S
+
+    return project(N), project(t.psi), t.dofs
 
 
 def scni_rules(

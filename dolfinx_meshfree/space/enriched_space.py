@@ -140,12 +140,15 @@ class EnrichedSpace:
         return self.im_enr.size_global * self.bs
 
     def tabulate(
-        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating], fe: tuple | None = None
+        self, cells: npt.NDArray[np.int32], X: npt.NDArray[np.floating], fe: tuple | None = None,
+        derivatives: int = 1,
     ) -> EnrichmentTable:
         """Tabulate all enrichment functions on ``cells`` at reference points ``X``.
 
         ``fe``: ``(V, N, dN)``, the FE basis already tabulated there (passed on to the
-        enrichments with ``uses_fe_basis``).
+        enrichments with ``uses_fe_basis``). ``derivatives=0``: values only (a table with
+        ``dpsi`` None and ``stack`` (nc, nq, 1, k)); enrichments without ``values_only``
+        tabulate gradients, which are dropped.
 
         Returns:
             Table with ``dofs`` in the combined enrichment local numbering (scalar functions).
@@ -153,31 +156,35 @@ class EnrichedSpace:
         cells = np.asarray(cells, dtype=np.int32)
         nc = len(cells)
         nq, gdim = X.shape[-2], self.mesh.geometry.dim
+        nrow = 1 + gdim if derivatives else 1
         tables = []
         for e, lmap in zip(self.enrichments, self._enr_maps):
             act = np.isin(cells, e.cells)
             if not act.any():
                 continue
             Xa = X if X.ndim == 2 else X[act]
-            if fe is not None and e.uses_fe_basis:  # the caller's FE basis at the points
+            kw = {"derivatives": 0} if derivatives == 0 and e.values_only else {}
+            if fe is not None and e.uses_fe_basis and (kw or fe[2] is not None):
+                # the caller's FE basis at the points
                 t = e.tabulate(cells[act], Xa, fe=fe if act.all() else (fe[0], *(
-                    b[act] for b in fe[1:])))
+                    None if b is None else b[act] for b in fe[1:])), **kw)
             else:
-                t = e.tabulate(cells[act], Xa)
+                t = e.tabulate(cells[act], Xa, **kw)
             dofs = np.where(t.dofs >= 0, lmap[np.maximum(t.dofs, 0)], -1).astype(np.int32)
             if act.all():  # no padding: the enrichment's own arrays
-                tables.append(EnrichmentTable(dofs, t.psi, t.dpsi, t.stack))
+                tables.append(EnrichmentTable(dofs, t.psi, t.dpsi, t.stack) if derivatives
+                              else EnrichmentTable.from_stack(dofs, t.stacked()[:, :, :1]))
                 continue
             full = -np.ones((nc, dofs.shape[1]), dtype=np.int32)
-            stack = np.zeros((nc, nq, 1 + gdim, dofs.shape[1]))
+            stack = np.zeros((nc, nq, nrow, dofs.shape[1]))
             full[act] = dofs
-            stack[act] = t.stacked()
+            stack[act] = t.stacked()[:, :, :nrow]
             tables.append(EnrichmentTable.from_stack(full, stack))
         if len(tables) == 1:
             return tables[0]
         if not tables:
             return EnrichmentTable.from_stack(
-                -np.ones((nc, 0), np.int32), np.zeros((nc, nq, 1 + gdim, 0)))
+                -np.ones((nc, 0), np.int32), np.zeros((nc, nq, nrow, 0)))
         return EnrichmentTable.from_stack(
             np.concatenate([t.dofs for t in tables], axis=1),
             np.concatenate([t.stacked() for t in tables], axis=3),
