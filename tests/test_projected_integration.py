@@ -61,10 +61,13 @@ def _patch(cell, integration, jitter=0.3, per_cell=1):
     return rk, dmf.error_norms(uh, uq, gq)
 
 
-@pytest.mark.parametrize("cell", [mesh.CellType.triangle])
+@pytest.mark.parametrize("cell", [mesh.CellType.triangle, mesh.CellType.tetrahedron])
 def test_quadratic_patch_test_is_exact_on_a_jittered_cloud(cell):
     # Measured (triangles, n = 8, jitter 0.3): default (projected) H1 1.6e-13, L2 3.2e-15
-    # (1.6e-13 under mpiexec -n 2); Gauss (96 points) H1 6.6e-5, L2 2.0e-6.
+    # (1.6e-13 under mpiexec -n 2); Gauss (96 points) H1 6.6e-5, L2 2.0e-6. Tetrahedra (n = 4,
+    # Neumann face x = 1): H1 3.2e-14 relative; 8.7e-3 before the user's ds term was dropped
+    # on the two facets at the corners of the Neumann face whose vertices all lie on the
+    # Dirichlet faces (there the Nitsche term carries the flux: nitsche.neumann_components).
     rk, e = _patch(cell, "auto")
     assert rk.integration == "projected"
     print(cell, "projected: H1", e["H1_semi"], "L2", e["L2"])
@@ -219,3 +222,76 @@ def test_values_only_tables_equal_the_values_of_the_full_tables():
             assert np.abs(SE[:, :, 1:] - ref).max() <= 1e-11 * np.abs(ref).max()
             checked += len(c)
     assert MPI.COMM_WORLD.allreduce(checked) > 0
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_ds_over_the_whole_boundary_is_dropped_on_dirichlet_facets(vector):
+    """A ``ds`` term written over the whole boundary (as dolfinx users may: FE test functions
+    vanish on Γ_D) acts on the enrichment only where it is not Dirichlet, per component: the
+    Nitsche term already carries the flux there. Quadratic patch test, P1 + quadratic RK,
+    jitter 0.3: exact to round-off (measured 2.6e-14 scalar, 1.1e-13 vector, relative H1;
+    before, counted twice on Γ_D: 3.3e-2 and 5.5e-2).
+    Vector case: u_x given on x = 0 only (a roller: u_y is free there), u given on y = 0 and
+    y = 1, the traction σ n on the whole boundary."""
+    comm = MPI.COMM_WORLD
+    msh = mesh.create_unit_square(comm, 8, 8)
+    x = ufl.SpatialCoordinate(msh)
+    msh.topology.create_connectivity(1, 2)
+    bf = mesh.exterior_facet_indices(msh.topology)
+    mid = mesh.compute_midpoints(msh, 1, bf)
+    nrm = ufl.FacetNormal(msh)
+    parts = dmf.sprinkle(msh, spacing=1.0 / 8, jitter=0.3, seed=4)
+    if not vector:
+        def uq(x):
+            return 1 + x[0] + 2 * x[1] + x[0] ** 2 - x[0] * x[1] + 0.5 * x[1] ** 2
+
+        def gq(x):
+            return np.stack([1 + 2 * x[0] - x[1], 2 - x[0] + x[1]])
+
+        V = fem.functionspace(msh, ("Lagrange", 1))
+        u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+        a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+        ue = uq(x)
+        L = -ufl.div(ufl.grad(ue)) * v * ufl.dx + ufl.dot(ufl.grad(ue), nrm) * v * ufl.ds
+        g = fem.Function(V)
+        g.interpolate(uq)
+        bcs = [fem.dirichletbc(g, fem.locate_dofs_topological(
+            V, 1, bf[~np.isclose(mid[:, 0], 1.0)]))]
+    else:
+        def uq(x):
+            return np.stack([0.1 + x[0] ** 2 - 0.5 * x[0] * x[1], 0.2 * x[1] + x[0] * x[1]
+                             + 0.3 * x[1] ** 2])
+
+        def gq(x):
+            z = np.zeros_like(x[0])
+            return np.stack([2 * x[0] - 0.5 * x[1], -0.5 * x[0] + z, x[1] + z,
+                             0.2 + x[0] + 0.6 * x[1]]).reshape(2, 2, -1)
+
+        V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+        u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+
+        def sigma(w):
+            e = ufl.sym(ufl.grad(w))
+            return 2.0 * e + 1.5 * ufl.tr(e) * ufl.Identity(2)
+
+        ue = ufl.as_vector([0.1 + x[0] ** 2 - 0.5 * x[0] * x[1],
+                            0.2 * x[1] + x[0] * x[1] + 0.3 * x[1] ** 2])
+        a = ufl.inner(sigma(u), ufl.grad(v)) * ufl.dx
+        L = (ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx
+             + ufl.inner(sigma(ue) * nrm, v) * ufl.ds)
+        g = fem.Function(V)
+        g.interpolate(uq)
+        tb = bf[np.isclose(mid[:, 1], 0.0) | np.isclose(mid[:, 1], 1.0)]
+        left = bf[np.isclose(mid[:, 0], 0.0)]
+        Vx, _ = V.sub(0).collapse()
+        gx = fem.Function(Vx)
+        gx.interpolate(lambda x: uq(x)[0])
+        dx_ = fem.locate_dofs_topological((V.sub(0), Vx), 1, left)
+        bcs = [fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, tb)),
+               fem.dirichletbc(gx, dx_, V.sub(0))]
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2, support=2.5)])
+    uh = dmf.LinearProblem(a, L, W, bcs=bcs, petsc_options_prefix="dsw_",
+                           petsc_options=DIRECT).solve()
+    e = dmf.error_norms(uh, uq, gq)
+    print("vector" if vector else "scalar", "H1", e["H1_semi"] / e["H1_semi_exact"])
+    assert e["H1_semi"] < 1e-11 * e["H1_semi_exact"] and e["L2"] < 1e-11 * e["L2_exact"]

@@ -53,6 +53,7 @@ from .nitsche import (
     dirichlet_facets,
     dirichlet_values,
     facet_reference_points,
+    neumann_components,
     nitsche_blocks,
 )
 from .restrict import restricted_form
@@ -336,7 +337,9 @@ class EnrichedAssembler:
                     c, lf = P.facets(grp)
                     whole, pieces = split_facets(self.W, c, lf)
                     keep = enriched[c] & whole
-                    yield from _cells.facet_group(self, kind, P, grp, c[keep], lf[keep])
+                    c_, l_ = c[keep], lf[keep]  # Γ_D components: the Nitsche term's flux
+                    free = neumann_components(self._nitsche_facets, msh, c_, l_, self.W.bs)
+                    yield from _cells.facet_group(self, kind, P, grp, c_, l_, free)
                     yield from cut_facet_group(self, kind, P, grp, c, lf, pieces)
         if self._nitsche_facets is not None:
             yield from nitsche_blocks(self, matrix, vector)

@@ -357,8 +357,12 @@ def _matrix_blocks(asm: EnrichedAssembler, blk: dict, sf, se, st, D, w, rep) -> 
     blk["FE"], blk["EF"], blk["EE"] = K[:, :nf, nf:], K[:, nf:, :nf], K[:, nf:, nf:]
 
 
-def facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf):
-    """Element blocks of one ``ds`` group of ``a`` (``kind="a"``) or ``L`` on enriched cells."""
+def facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf, free=None):
+    """Element blocks of one ``ds`` group of ``a`` (``kind="a"``) or ``L`` on enriched cells.
+
+    ``free`` (nc, bs): 0.0 for the components whose enrichment test rows drop the term (Γ_D
+    facets, :func:`~.nitsche.neumann_components`); None: all kept.
+    """
     if len(cells) == 0:
         return
     for s in chunks(len(cells), 4000):
@@ -366,10 +370,17 @@ def facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf):
         fr, X, _x, wq, _n = asm._facet_points(c, f)
         XiF, XiE, edofs = asm._tables(c, X)
         blk = {"fe": asm._fe_dofs(c), "en": asm._enr_dofs(edofs)}
+        # the enrichment test rows j * bs + comp that keep the term
+        rows = None if free is None else np.tile(free[s], edofs.shape[1])
         if kind == "a":
             D = P.evaluate_facets(grp, c, f, fr.points) * wq[:, :, None, None]
             asm._bilinear_blocks(blk, XiF, XiE, D)
+            if rows is not None:
+                blk["EF"] *= rows[:, :, None]
+                blk["EE"] *= rows[:, :, None]
         else:
             lv = P.evaluate_facets(grp, c, f, fr.points) * wq[:, :, None]
             blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
+            if rows is not None:
+                blk["bE"] *= rows
         yield blk

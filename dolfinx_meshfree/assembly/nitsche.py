@@ -33,6 +33,7 @@ __all__ = [
     "dirichlet_facets",
     "dirichlet_values",
     "facet_reference_points",
+    "neumann_components",
     "nitsche_blocks",
     "nitsche_length",
 ]
@@ -126,6 +127,46 @@ def dirichlet_facets(V: fem.FunctionSpace, W, user_bcs: Sequence[fem.DirichletBC
     which = np.stack([bc_index[d[:, 0] * bs + c] for c in range(bs)], axis=1)
     keep = comp.any(axis=1)
     return (cells[keep], lf[keep], comp[keep].astype(np.float64)), np.where(comp, which, -1)[keep]
+
+
+def neumann_components(gamma_d, msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32],
+                       lf: npt.NDArray[np.int32], bs: int) -> npt.NDArray[np.float64] | None:
+    r"""Components of the enrichment test functions that keep the user's ``ds`` terms.
+
+    On a Γ_D facet (the facets of :func:`dirichlet_facets`) the enrichment's boundary flux
+    :math:`-\int v\cdot P t(u)` is already in the Nitsche term, so a ``ds`` integral of the
+    user's forms over the same facet would count the boundary term twice for the constrained
+    components and break consistency (the patch test). dolfinx's FE test functions vanish
+    there, so for them "Dirichlet wins" holds by construction; the same rule is applied to
+    the enrichment. It matters where a facet has all its dofs on Γ_D without being on it: a
+    P1 tetrahedron's facet at the corner of a Neumann face, whose three vertices lie on the
+    Dirichlet faces around it (the quadratic patch test missed by 1e-2 before).
+
+    Args:
+        gamma_d: ``(cells, local_facets, comp)`` of the Γ_D facets, or None.
+        msh: The mesh.
+        cells: Cells of the ``ds`` pairs ``(n,)``.
+        lf: Their local facets ``(n,)``.
+        bs: Block size.
+
+    Returns:
+        None when no pair is on Γ_D, else ``(n, bs)``: 0.0 for the constrained components of a
+        Γ_D facet, 1.0 elsewhere.
+    """
+    if gamma_d is None or len(cells) == 0:
+        return None
+    gc, gl, comp = gamma_d
+    nf = _num_facets(msh)
+    keys = gc.astype(np.int64) * nf + gl
+    order = np.argsort(keys)
+    want = cells.astype(np.int64) * nf + lf
+    pos = np.minimum(np.searchsorted(keys[order], want), max(len(keys) - 1, 0))
+    hit = (keys[order][pos] == want) if len(keys) else np.zeros(len(want), dtype=bool)
+    if not hit.any():
+        return None
+    free = np.ones((len(cells), bs))
+    free[hit] = 1.0 - comp[order][pos[hit]]
+    return free
 
 
 # -- the boundary terms ---------------------------------------------------------------------------
