@@ -235,16 +235,21 @@ def test_l2_projection_of_polynomial_is_exact(dim, cell, order, degree):
     u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
     a = u * v * ufl.dx
     L = poly(x) * v * ufl.dx
-    spacing = h / 2
-    parts = dmf.sprinkle(msh, spacing, jitter=0.3, seed=5)
-    # Gauss: the projection is exact only if all blocks share one accurate rule; dolfinx
-    # integrates the FE-FE block exactly, while the projected-gradient default takes values at
-    # 6 points per (sub-)triangle (measured: P2 + RK3 L2 error 1.1e-2 with it)
-    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.2,
-                                               integration="gauss")])
-    uh = dmf.LinearProblem(a, L, W, petsc_options_prefix="proj_", petsc_options=DIRECT).solve()
-    err = dmf.error_norms(uh, lambda x: poly(x))
-    assert err["L2"] < 1e-10 * err["L2_exact"]
+    # dolfinx integrates the FE-FE block exactly, so the enrichment's rule must integrate
+    # (u - I_h u) N exactly (degree order + FE degree) and keep the discrete mass positive: the
+    # Gauss rule does, and so does the default (projected gradients on triangles/tetrahedra)
+    # since its cell rule takes degree max(4, 2 order, order + FE degree) and evaluates the
+    # load exactly at its points (P2 + RK3, measured: 1.1e-2 with 6 points and the load
+    # interpolated; particles at h, 1.3e-2 with 7 points: one spurious zero-mass mode)
+    for integration, spacing in (("gauss", h / 2), ("auto", h / 2), ("auto", h)):
+        parts = dmf.sprinkle(msh, spacing, jitter=0.3, seed=5)
+        W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=order, support=order + 1.2,
+                                                   integration=integration)])
+        uh = dmf.LinearProblem(a, L, W, petsc_options_prefix="proj_",
+                               petsc_options=DIRECT).solve()
+        err = dmf.error_norms(uh, lambda x: poly(x))
+        print(integration, W.enrichments[0].integration, "L2", err["L2"] / err["L2_exact"])
+        assert err["L2"] < 1e-10 * err["L2_exact"]
     # plain FE cannot do this (the polynomial is not in V): the enrichment does the work
     pts = np.random.default_rng(1).random((20, dim))
     assert np.abs(uh.eval(pts)[:, 0] - poly(pts.T)).max() < 1e-9

@@ -92,7 +92,7 @@ def test_auto_integration_picks_projected_only_where_it_applies():
         assert bool(proj) == (expect == "projected")
         if proj:  # every enriched cell: interior cells 6 points and 3 x 2 facet points
             assert sum(len(b[0]) for b in proj) == len(W.cells)
-            assert min(b[3][0].shape[1] for b in proj) == 6 and proj[0][1].shape[1] == 6
+            assert min(b[3][0].shape[1] for b in proj) == 6 and proj[0][1].shape == (6, 2)
     # a rule of the user's own, or particles finer than the cells: Gauss
     msh = mesh.create_unit_square(comm, 6, 6)
     V = fem.functionspace(msh, ("Lagrange", 1))

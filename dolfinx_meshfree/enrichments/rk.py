@@ -284,8 +284,9 @@ class RKEnrichment(Enrichment):
             cache = self.__dict__.setdefault("_rule_cache", {})
             if key not in cache:
                 cache.clear()
-                cache[key] = spaced_projected_rules(self.V.mesh, cells, self.length_scale(cells),
-                                                    self.order, self._projected_sub)
+                cache[key] = spaced_projected_rules(
+                    self.V.mesh, cells, self.length_scale(cells), self.order, self._projected_sub,
+                    self.V.element.basix_element.embedded_superdegree)
             return cache[key]
         if self.integration == "scni":  # the geometry of the domains: built once per cell set
             key = hash(np.asarray(cells, dtype=np.int32).tobytes())

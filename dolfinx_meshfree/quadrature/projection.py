@@ -31,11 +31,14 @@ this is a Bubnov–Galerkin scheme: :math:`a_h(v, v) = \sum_T \|\Pi\nabla v\|^2_
 (P1 + RK order 2, jittered clouds, ``tests/test_projected_integration.py``): the rates and
 errors of the 96-point default rule with 3 cell points and 2 points per interior facet.
 
-Rules are the 4-tuple batches ``(cells, X (nc, ns nq, tdim), w (nc, ns nq), (Xe (nc, ns ne,
-tdim), Wn (nc, ns, nq gdim, ne), Wi (nc, ns, nq gdim, nq)))`` read by
-:func:`~.smoothing.smoothed_tables`: ns sub-cells (1, or 4 on triangles up to twice
+Rules are the 4-tuple batches ``(cells, X (ns nq, tdim), w (ns nq), (Xe (nc, ns ne, tdim),
+Wn (nc, ns, nq gdim, ne), Wi (nc, ns, nq gdim, nq)))`` read by
+:func:`~.smoothing.projected_tables`: ns sub-cells (1, or 4 on triangles up to twice
 ``PROJECTED_RATIO`` coarser than their particles), each with nq points and ne facet points,
 the contour points shared by the points of a sub-cell (unlike the per-point SCNI domains).
+The points X and weights w are the same on every cell of a batch, so the user's coefficients
+and loads are evaluated there exactly (a ``fem.Expression`` compiled at X), not interpolated
+from a lattice as on per-cell rules (which capped cubic RK's L2 rate).
 """
 
 from __future__ import annotations
@@ -78,14 +81,16 @@ _CELLS = ("triangle", "tetrahedron")
 PROJECTED_RATIO = 2.0
 
 
-def projected_degree(order: int) -> int:
-    """Degree k of the projected gradients for RK order ``order``: ``max(1, order - 1)``.
+def projected_degree(order: int, fe_degree: int = 1) -> int:
+    """Degree k of the projected gradients: ``max(1, order - 1, fe_degree - 1)``.
 
     k = 0 (one constant gradient per cell, SCNI's cell smoothing) is unstable with the
     hierarchical enrichment (measured: P1 + RK order 1, jitter 0.3, H1 error 5.7 at n = 8, 100x
-    the Gauss rule's), so linear gradients are the least.
+    the Gauss rule's), so linear gradients are the least. The FE gradients (degree
+    ``fe_degree - 1``) must be projected onto themselves, so that the FE-enrichment blocks
+    agree with dolfinx's FE-FE block.
     """
-    return max(1, int(order) - 1)
+    return max(1, int(order) - 1, int(fe_degree) - 1)
 
 
 def projection_available(msh: dolfinx.mesh.Mesh) -> bool:
@@ -93,14 +98,23 @@ def projection_available(msh: dolfinx.mesh.Mesh) -> bool:
     return msh.topology.cell_name() in _CELLS and msh.geometry.cmaps[0].degree == 1
 
 
-def cell_degree(k: int) -> int:
-    """Degree of the cell rule: ``2k`` (exact for the projected stiffness), at least 4.
+def cell_degree(k: int, order: int = 0, fe_degree: int = 0) -> int:
+    """Degree of the cell rule: ``max(2k, 4, 2 order, order + fe_degree)``.
 
-    Degree 2 (3 points on a triangle) integrates the stiffness as well, but the values
-    (mass, reaction, Robin, loads) then rest on 3 points per cell: an L2 projection of P1 +
-    RK on them is singular (measured: 2 null pivots). Degree 4 (6 points) keeps it exact.
+    * ``2k``: exact for the projected stiffness.
+    * At least 4: degree 2 (3 points on a triangle) integrates the stiffness as well, but the
+      values (mass, reaction, Robin, loads) then rest on 3 points per cell. An L2 projection
+      of P1 + RK on them is singular (measured: 2 null pivots).
+    * ``2 order``: the discrete mass of the cell is then exact, so positive, on the
+      polynomials of the RK order. P2 + cubic RK at the particle spacing h had one spurious
+      zero-mass mode with the 7-point rule of degree 5; the 12 points of degree 6 remove it.
+    * ``order + fe_degree``: for a polynomial u of the RK order, u - I_h u is a polynomial of
+      that order on each cell. Its product with an FE basis function must be integrated
+      exactly, since dolfinx integrates the FE-FE mass block exactly.
+
+    P1 and P2 with quadratic RK keep degree 4 (6 points).
     """
-    return max(2 * k, 4)
+    return max(2 * k, 4, 2 * int(order), int(order) + int(fe_degree))
 
 
 def check_projection(msh: dolfinx.mesh.Mesh) -> None:
@@ -173,6 +187,7 @@ def spaced_projected_rules(
     spacing: npt.NDArray[np.float64],
     order: int,
     split_anywhere: bool,
+    fe_degree: int = 1,
 ) -> list[tuple]:
     """:func:`projected_rules` on the ``cells`` fine enough for them (``PROJECTED_RATIO``).
 
@@ -182,7 +197,8 @@ def spaced_projected_rules(
     is split (:func:`splits_cells`, reduced by the caller), so every edge takes 2 x 2 points.
     """
     keep, sub = _subdivisions(msh, cells, spacing)
-    return projected_rules(msh, cells[keep], order, sub[keep], 2 if split_anywhere else 1)
+    return projected_rules(msh, cells[keep], order, sub[keep], 2 if split_anywhere else 1,
+                           fe_degree)
 
 
 def _facet_rules(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], k: int):
@@ -215,6 +231,7 @@ def projected_rules(
     order: int,
     subdivisions: npt.NDArray[np.int64] | None = None,
     edge_parts: int = 1,
+    fe_degree: int = 1,
 ) -> list[tuple]:
     r"""Projected-gradient rules on ``cells`` (module docstring): 4-tuple batches.
 
@@ -230,6 +247,7 @@ def projected_rules(
             their particles). None: 1.
         edge_parts: 2 if any cell of the enrichment (on any rank) is subdivided: every cell
             edge then carries 2 x 2 points, so that cells of either kind match (triangles).
+        fe_degree: Degree of the FE space (:func:`projected_degree`, :func:`cell_degree`).
 
     Returns:
         ``[(cells, X, w, (Xe, Wn, Wi))]`` in the layout of the module docstring, ``w`` on
@@ -239,7 +257,8 @@ def projected_rules(
     cells = np.asarray(cells, dtype=np.int32)
     if len(cells) == 0:
         return []
-    k = projected_degree(order)
+    k = projected_degree(order, fe_degree)
+    qdeg = cell_degree(k, order, fe_degree)
     if msh.topology.cell_name() == "triangle":
         sub = np.ones(len(cells), np.int64) if subdivisions is None else np.asarray(subdivisions)
         ext = exterior_flags(msh, cells)
@@ -250,10 +269,10 @@ def projected_rules(
                 rows = np.flatnonzero((sub == sv) & (bnd == flag))
                 if len(rows):
                     out.append(_triangle_batch(msh, cells[rows], int(sv), k, ext[rows],
-                                               edge_parts))
+                                               edge_parts, qdeg))
         return out
     Xf, wf, bnd, ni = _facet_rules(msh, cells, k)
-    X, w = basix.make_quadrature(msh.basix_cell(), cell_degree(k))
+    X, w = basix.make_quadrature(msh.basix_cell(), qdeg)
     out = []
     for rows, nqf in ((np.flatnonzero(~bnd), ni), (np.flatnonzero(bnd), Xf.shape[2])):
         if len(rows):
@@ -274,13 +293,11 @@ def _batch(msh, cells, Xf, wf, X, w, k):
     Xe = Xe.reshape(nc, nf * nqf, tdim)
     xe = xe.reshape(nc, nf * nqf, -1)
     n = n.reshape(nc, nf * nqf, -1)
-    Xb = np.broadcast_to(X, (nc, *X.shape)).copy()
-    wb = np.broadcast_to(w, (nc, len(w))).copy()
-    return cells, Xb, wb, (Xe, *_maps(wq[:, None], x[:, None], xe[:, None], we[:, None],
-                                      n[:, None], k))
+    return cells, X, w, (Xe, *_maps(wq[:, None], x[:, None], xe[:, None], we[:, None],
+                                    n[:, None], k))
 
 
-def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
+def _triangle_batch(msh, cells, s, k, ext, edge_parts=1, qdeg=None):
     """Triangles split into ``s x s`` sub-triangles, one projection per sub-triangle.
 
     The maps Wn, Wi are block diagonal over the sub-triangles. A sub-edge on an exterior facet
@@ -297,13 +314,15 @@ def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
             of the enrichment is subdivided, so that neighbours of different ``s`` sample a
             shared edge at the same points (else the integration constraint breaks there:
             measured H1 rate -1.9 on a graded cloud).
+        qdeg: Degree of the (sub-)cell rule (default :func:`cell_degree` of k).
     """
     nc = len(cells)
     b, A = reference_subcells("triangle", s)
     ns = len(b)
     ref = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     Vs = b[:, None, :] + np.einsum("jab,vb->jva", A, ref)  # (ns, 3, 2) sub-cell vertices
-    Xq, wq_ref = basix.make_quadrature(basix.CellType.triangle, cell_degree(k))
+    Xq, wq_ref = basix.make_quadrature(basix.CellType.triangle,
+                                       cell_degree(k) if qdeg is None else qdeg)
     nq = len(wq_ref)
     X = (b[:, None, :] + np.einsum("jab,qb->jqa", A, Xq)).reshape(ns * nq, 2)
     w = (wq_ref[None, :] * np.abs(np.linalg.det(A))[:, None]).reshape(ns * nq)
@@ -351,9 +370,7 @@ def _triangle_batch(msh, cells, s, k, ext, edge_parts=1):
     wq = (w[None, :] * detJ[:, None]).reshape(nc, ns, nq)
     x = x.reshape(nc, ns, nq, 2)
     xe = xe.reshape(nc, ns, 3 * nqf, 2)
-    Xb = np.broadcast_to(X, (nc, ns * nq, 2)).copy()
-    wb = np.broadcast_to(w, (nc, ns * nq)).copy()
-    return cells, Xb, wb, (Xe, *_maps(wq, x, xe, we, n, k))
+    return cells, X, w, (Xe, *_maps(wq, x, xe, we, n, k))
 
 
 def _maps(wq, x, xe, we, n, k):
