@@ -83,6 +83,9 @@ def contract(Xi_test, DXi):
     return np.matmul(A.transpose(0, 2, 1), B)
 
 
+_SEPARABLE_MIN_POINTS = 16
+
+
 def blocked_matrix(bs: int, S_test, D, S_trial, w=None):
     """K[c, k*bs+a, l*bs+b] = Σ_q w_q S_test[:, k]ᵀ D[rows_a, rows_b] S_trial[:, l].
 
@@ -112,7 +115,11 @@ def blocked_matrix(bs: int, S_test, D, S_trial, w=None):
     nz = np.any(D != 0, axis=(0, 1))
     rows = [i for i in range(len(xi)) if nz[xi[i]].any()]
     cols = [j for j in range(len(xi)) if nz[:, xi[j]].any()]
-    if w is not None and bool((D == D[:, :1]).all()):  # D = w(x) C on each cell
+    # D = w(x) C on each cell: separable, unless the rule is short (the separable form's
+    # reordering of K then costs more than the flops it saves; measured, vector P1 + RK2,
+    # 600 cells: 6 points 54 -> 19 ms, 12: 55 -> 32 ms, 24: 45 vs 52 ms, 96: 62 vs 212 ms)
+    if (w is not None and S_test.shape[1] >= _SEPARABLE_MIN_POINTS
+            and bool((D == D[:, :1]).all())):
         return _separable_matrix(S_test, D[:, 0], S_trial, w, xi, rows, cols)
     Dw = D if w is None else D * w[:, :, None, None]
     return _pointwise_matrix(S_test, Dw, S_trial, xi, rows, cols)
@@ -149,10 +156,10 @@ def _pointwise_matrix(S_test, D, S_trial, xi, rows, cols):
     nt, ns, bs = S_test.shape[-1], S_trial.shape[-1], xi.shape[1]
     ri, cj = xi[rows], xi[cols]
     Dp = D[:, :, ri[:, :, None, None], cj[None, None, :, :]]  # (nc, nq, ni, bs, nj, bs)
-    T = np.einsum("cqiajb,cqjl->cqiabl", Dp, _sub_rows(S_trial, cols), optimize=True)
+    T = np.einsum("cqiajb,cqjl->cqialb", Dp, _sub_rows(S_trial, cols), optimize=True)
     A = _sub_rows(S_test, rows).reshape(nc, nq * len(rows), nt)
-    Kp = np.matmul(A.transpose(0, 2, 1), T.reshape(nc, nq * len(rows), bs * bs * ns))
-    K = np.ascontiguousarray(Kp.reshape(nc, nt, bs, bs, ns).transpose(0, 1, 2, 4, 3))
+    # (k, (a, l, b)) is the unrolled layout (k bs + a, l bs + b): no transpose of K
+    K = np.matmul(A.transpose(0, 2, 1), T.reshape(nc, nq * len(rows), bs * ns * bs))
     return K.reshape(nc, nt * bs, ns * bs)
 
 
