@@ -12,9 +12,9 @@ the :math:`L^2` projection of :math:`\nabla\psi` when both integrals are exact. 
 by quadrature, with :math:`\psi` sampled on the facets and at the cell's points :math:`x_q`, so
 the projected gradient is a fixed linear map of those samples,
 :math:`\Pi\nabla\psi(x_q) = \sum_e Wn_{qe}\,\psi(x_e) + \sum_{p} Wi_{qp}\,\psi(x_p)`, and the weak
-form is integrated at the points :math:`x_q` of a Gauss rule of degree 2k (3 points on a
-triangle for k = 1) with :math:`\psi(x_q)` and :math:`\Pi\nabla\psi(x_q)`. No RK gradient is
-evaluated.
+form is integrated at the points :math:`x_q` of a Gauss rule of degree :func:`cell_degree`
+(6 points on a triangle for P1 or P2 with quadratic RK, 12 for cubic RK) with
+:math:`\psi(x_q)` and :math:`\Pi\nabla\psi(x_q)`. No RK gradient is evaluated.
 
 **Consistency.** For :math:`q = \nabla u`, u a polynomial of degree k + 1, the definition gives
 :math:`\sum_T \int_T \nabla u\cdot\Pi\nabla\psi = \sum_T [E_T(\psi\,\partial_n u) -
@@ -29,7 +29,7 @@ order) whatever the interior facet rule: the patch test of degree k + 1 passes t
 this is a Bubnov–Galerkin scheme: :math:`a_h(v, v) = \sum_T \|\Pi\nabla v\|^2_T \ge 0`, with
 :math:`d\dim P_k` gradient constraints per cell against about one function per cell. Measured
 (P1 + RK order 2, jittered clouds, ``tests/test_projected_integration.py``): the rates and
-errors of the 96-point default rule with 3 cell points and 2 points per interior facet.
+errors of the 96-point default rule with 6 cell points and 2 points per interior facet.
 
 Rules are the 4-tuple batches ``(cells, X (ns nq, tdim), w (ns nq), (Xe (nc, ns ne, tdim),
 Wn (nc, ns, nq gdim, ne), Wi (nc, ns, nq gdim, nq)))`` read by
