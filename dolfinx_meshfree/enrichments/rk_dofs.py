@@ -129,6 +129,14 @@ def support_distances(
     return d2
 
 
+def _squared_norm(d: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """Squared Euclidean norm over the last (short: 1-3 components) axis."""
+    out = d[..., 0] * d[..., 0]
+    for i in range(1, d.shape[-1]):
+        out += d[..., i] * d[..., i]
+    return out
+
+
 def filter_by_distance(
     msh: dolfinx.mesh.Mesh,
     rk: RKShapeFunctions | None,
@@ -144,13 +152,18 @@ def filter_by_distance(
     if shape == "tensor":
         radii = radii * np.sqrt(x.shape[1])
     # a sure answer from the distance d_c to the centroid c and the cell's radius R about it
-    # (d_c < r: the ball holds c; d_c - R >= r: it misses the cell); the rest exactly
+    # (d_c < r: the ball holds c; d_c - R >= r: it misses the cell) or from the nodes (one
+    # inside the ball: it meets the cell); the rest exactly
     v = cell_node_coordinates(msh, cells)[:, :, : x.shape[1]]
     c = v.mean(axis=1)
-    R = np.sqrt(((v - c[:, None]) ** 2).sum(axis=2).max(axis=1))
-    dc = np.sqrt(((x[np.maximum(cand, 0)] - c[:, None]) ** 2).sum(axis=2))
-    sure_in = dc < radii
+    R = np.sqrt(_squared_norm(v - c[:, None]).max(axis=1))
+    xc = x[np.maximum(cand, 0)]
+    dc = np.sqrt(_squared_norm(xc - c[:, None]))
     sure_out = dc - R[:, None] >= radii * (1.0 + 1e-12)
+    sure_in = dc < radii
+    r2 = radii**2
+    for j in range(v.shape[1]):  # the cell's nodes (3 or 4): a short loop over arrays
+        sure_in |= _squared_norm(xc - v[:, None, j]) < r2
     d2 = support_distances(msh, x, cells, cand, exact=~(sure_in | sure_out))
     keep = sure_in | (~sure_out & (d2 < radii**2))
     return np.where((cand >= 0) & keep, cand, -1)
@@ -206,13 +219,14 @@ def used_particles(
     used = np.zeros(len(x), dtype=np.float64)
     used[cand[(cand >= 0) & full[:, None]]] = 1.0
     # ... and, for thin clouds without fully enriched cells, the particles whose support
-    # holds a vertex where the ramp is 1.
-    ac = np.flatnonzero(active)
+    # holds a vertex where the ramp is 1 (in the blend cells: a full cell's candidates are
+    # all in already)
+    ac = np.flatnonzero(active & ~full)
     if len(ac):
         xv = V1.tabulate_dof_coordinates()[d1[ac], :gdim]
         ca = cand[ac]
         xp = x[np.maximum(ca, 0)]
-        d2v = ((xp[:, :, None, :] - xv[:, None, :, :]) ** 2).sum(axis=-1)
+        d2v = _squared_norm(xp[:, :, None, :] - xv[:, None, :, :])
         hit = (d2v < rk.radii[np.maximum(ca, 0)][..., None] ** 2) & (r[d1[ac]] > 0)[
             :, None, :
         ]
