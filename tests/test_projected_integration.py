@@ -222,6 +222,8 @@ def test_values_only_tables_equal_the_values_of_the_full_tables():
             assert np.abs(SE[:, :, 1:] - ref).max() <= 1e-11 * np.abs(ref).max()
             checked += len(c)
     assert MPI.COMM_WORLD.allreduce(checked) > 0
+    with pytest.raises(ValueError, match="derivatives must be 0"):
+        W.tabulate(W.cells[:1], np.array([[0.2, 0.2]]), derivatives=2)
 
 
 @pytest.mark.parametrize("vector", [False, True])

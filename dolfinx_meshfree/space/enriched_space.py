@@ -153,6 +153,9 @@ class EnrichedSpace:
         Returns:
             Table with ``dofs`` in the combined enrichment local numbering (scalar functions).
         """
+        if isinstance(derivatives, bool) or derivatives not in (0, 1):
+            raise ValueError(f"derivatives must be 0 (values) or 1 (and gradients), got "
+                             f"{derivatives!r}")
         cells = np.asarray(cells, dtype=np.int32)
         nc = len(cells)
         nq, gdim = X.shape[-2], self.mesh.geometry.dim
