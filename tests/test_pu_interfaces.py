@@ -361,13 +361,17 @@ def test_void_nodes_are_fixed_and_the_hole_is_traction_free():
     assert abs(one["L2_exact"] ** 2 - 2 * 0.7137) < 1e-12
 
 
-def test_void_dirichlet_side_with_enrichment_counts_only_the_material():
+@pytest.mark.parametrize("flux_on_bottom", [False, True])
+def test_void_dirichlet_side_with_enrichment_counts_only_the_material(flux_on_bottom):
     """Nitsche's Dirichlet term of the enrichment on a side a Void crosses: material part only.
 
     The problem of the test above (tilt 0.2, P1 + the PU function u on every node), with u
     given on the bottom instead of its flux (``fem.dirichletbc`` on the FE dofs, the exact u
     for the enrichment's Nitsche term): exact to rounding (measured 3e-16). With the Nitsche
     term over the whole facets, the void part added the flux term there: L2 error 0.18.
+    ``flux_on_bottom``: the flux is also given on the Dirichlet bottom (a ``ds`` there, as over
+    the whole boundary): the Nitsche term carries the flux on Γ_D, so the enrichment drops it
+    on the cut facets too (measured 2e-16; counted twice on the cut facets: L2 error 1.7e-4).
     """
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
     V = fem.functionspace(msh, ("Lagrange", 1))
@@ -382,7 +386,8 @@ def test_void_dirichlet_side_with_enrichment_counts_only_the_material():
 
     fdim = msh.topology.dim - 1
     sides = [mesh.locate_entities_boundary(msh, fdim, m) for m in (
-        lambda x: np.isclose(x[1], 1.0), lambda x: np.isclose(x[0], 1.0))]
+        lambda x: np.isclose(x[1], 1.0), lambda x: np.isclose(x[0], 1.0),
+        lambda x: np.isclose(x[1], 0.0))]
     facets = np.concatenate(sides)
     order = np.argsort(facets)
     ids = np.concatenate([np.full(len(f), k + 1, dtype=np.int32) for k, f in enumerate(sides)])
@@ -393,6 +398,8 @@ def test_void_dirichlet_side_with_enrichment_counts_only_the_material():
     flux = ufl.dot(ufl.grad(u_ex), n)
     a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + 3.0 * u * v * ds(1)
     L = -4.0 * v * ufl.dx + (flux + 3.0 * u_ex) * v * ds(1) + flux * v * ds(2)
+    if flux_on_bottom:
+        L = L + flux * v * ds(3)
     g = fem.Function(V)
     g.interpolate(exact)
     bottom = mesh.locate_entities_boundary(msh, fdim, lambda x: np.isclose(x[1], 0.0))
@@ -401,7 +408,9 @@ def test_void_dirichlet_side_with_enrichment_counts_only_the_material():
                               dmf.PUEnrichment([u_ex])])
     uh = dmf.LinearProblem(a, L, W, bcs=[bc], dirichlet_values=[exact],
                            petsc_options_prefix="voidnitsche_", petsc_options=DIRECT).solve()
-    assert dmf.error_norms(uh, exact)["L2"] < 1e-11
+    err = dmf.error_norms(uh, exact)["L2"]
+    print("flux on the bottom" if flux_on_bottom else "no flux on the bottom", "L2", err)
+    assert err < 1e-11
 
 
 def test_cells_two_voids_cut_are_split_by_both():

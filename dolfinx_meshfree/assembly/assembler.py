@@ -340,6 +340,8 @@ class EnrichedAssembler:
                     c_, l_ = c[keep], lf[keep]  # Γ_D components: the Nitsche term's flux
                     free = neumann_components(self._nitsche_facets, msh, c_, l_, self.W.bs)
                     yield from _cells.facet_group(self, kind, P, grp, c_, l_, free)
-                    yield from cut_facet_group(self, kind, P, grp, c, lf, pieces)
+                    free = None if pieces is None else neumann_components(
+                        self._nitsche_facets, msh, c[pieces[0]], lf[pieces[0]], self.W.bs)
+                    yield from cut_facet_group(self, kind, P, grp, c, lf, pieces, free)
         if self._nitsche_facets is not None:
             yield from nitsche_blocks(self, matrix, vector)

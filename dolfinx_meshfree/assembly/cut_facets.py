@@ -121,11 +121,14 @@ def _operator(P, grp, cells, lf, S, x, n, lattice):
     return np.einsum("cqn,cn...->cq...", tab, Dn)
 
 
-def cut_facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf, pieces):
+def cut_facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf, pieces,
+                    free=None):
     """Element blocks of one ``ds`` group on the material pieces of split facets.
 
     FE-FE blocks and FE loads included (dolfinx skips these facets); ``pieces`` as returned
     by :func:`split_facets` (pair indices into ``cells`` / ``lf``). 2D: facets are intervals.
+    ``free`` (npieces, bs): 0.0 for the components whose enrichment test rows drop the term
+    on a piece of a Γ_D facet (:func:`~.nitsche.neumann_components`); None: all kept.
     """
     if pieces is None or len(pieces[0]) == 0:
         return
@@ -143,11 +146,17 @@ def cut_facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf, pieces
         XiF, XiE, edofs = asm._tables(c, X)
         blk = {"fe": asm._fe_dofs(c), "en": asm._enr_dofs(edofs)}
         op = _operator(P, grp, c, f, S, x[..., :gdim], n[..., :gdim], asm._facet_lattice)
+        rows = None if free is None else np.tile(free[s], edofs.shape[1])
         if kind == "a":
             asm._bilinear_blocks(blk, XiF, XiE, op * wq[:, :, None, None], ff=True)
             blk["replace"] = True
+            if rows is not None:
+                blk["EF"] *= rows[:, :, None]
+                blk["EE"] *= rows[:, :, None]
         else:
             lv = op * wq[:, :, None]
             blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
             blk["bF"] = np.einsum("cqa,cqaj->cj", lv, XiF)
+            if rows is not None:
+                blk["bE"] *= rows
         yield blk
