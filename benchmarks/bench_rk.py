@@ -5,7 +5,8 @@ spline, circular support. Two patterns:
 
 * ``per-point``: ``rk(x)`` — candidates per point + evaluation (q = 1);
 * ``per-cell``: one candidate list per cell of a structured grid of cells of size h, q Gauss-like
-  points per cell (2D: 3x3, 3D: 3x3x3), i.e. the assembler's call pattern.
+  points per cell (2D: 3x3, 3D: 3x3x3), i.e. the assembler's call pattern; also values only
+  (``derivatives=0``), the call of the projected-gradient default rule.
 
 Each pattern is timed with the numpy reference code (backend ``"numpy"``) and the compiled C
 kernel (``"compiled"``, :mod:`dolfinx_meshfree.rk.compiled`) in the same run, with the ratio
@@ -93,7 +94,11 @@ def run_case(d: int, order: int, support: float, n_side: int, n_eval: int, ncell
             row[f"us_per_point_cell_evaluate_{name}"] = round(
                 best_time(lambda: rk.evaluate(xc, cand)) / npts * 1e6, 3
             )
-    for what in ("call", "evaluate", "cell_evaluate"):
+            # values only: the call of the projected-gradient default (quadrature/projection)
+            row[f"us_per_point_cell_values_{name}"] = round(
+                best_time(lambda: rk.evaluate(xc, cand, derivatives=0)) / npts * 1e6, 3
+            )
+    for what in ("call", "evaluate", "cell_evaluate", "cell_values"):
         row[f"speedup_{what}"] = round(
             row[f"us_per_point_{what}_numpy"] / row[f"us_per_point_{what}_compiled"], 1
         )
@@ -115,7 +120,9 @@ def main() -> None:
             f"{r['d']}D order {r['order']} (a = {r['support_h']} h, {r['neighbours_per_point']} "
             f"neighbours, k/cell {r['k_per_cell']}), µs per point, numpy -> compiled (ratio): "
             f"per cell {r['us_per_point_cell_evaluate_numpy']} -> "
-            f"{r['us_per_point_cell_evaluate_compiled']} ({r['speedup_cell_evaluate']}x); "
+            f"{r['us_per_point_cell_evaluate_compiled']} ({r['speedup_cell_evaluate']}x), "
+            f"values only {r['us_per_point_cell_values_numpy']} -> "
+            f"{r['us_per_point_cell_values_compiled']} ({r['speedup_cell_values']}x); "
             f"per point evaluate {r['us_per_point_evaluate_numpy']} -> "
             f"{r['us_per_point_evaluate_compiled']} ({r['speedup_evaluate']}x), "
             f"rk(x) {r['us_per_point_call_numpy']} -> {r['us_per_point_call_compiled']} "
