@@ -27,6 +27,7 @@ __all__ = [
     "cell_blocks",
     "compile_expressions",
     "contract",
+    "drop_test_rows",
     "facet_group",
     "facet_points",
     "operator_at",
@@ -377,17 +378,27 @@ def facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf, free=None)
         fr, X, _x, wq, _n = asm._facet_points(c, f)
         XiF, XiE, edofs = asm._tables(c, X)
         blk = {"fe": asm._fe_dofs(c), "en": asm._enr_dofs(edofs)}
-        # the enrichment test rows j * bs + comp that keep the term
-        rows = None if free is None else np.tile(free[s], edofs.shape[1])
         if kind == "a":
             D = P.evaluate_facets(grp, c, f, fr.points) * wq[:, :, None, None]
             asm._bilinear_blocks(blk, XiF, XiE, D)
-            if rows is not None:
-                blk["EF"] *= rows[:, :, None]
-                blk["EE"] *= rows[:, :, None]
         else:
             lv = P.evaluate_facets(grp, c, f, fr.points) * wq[:, :, None]
             blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
-            if rows is not None:
-                blk["bE"] *= rows
+        drop_test_rows(blk, None if free is None else free[s], edofs.shape[1])
         yield blk
+
+
+def drop_test_rows(blk: dict, free, nfun: int) -> None:
+    """Zero the enrichment test rows ``j * bs + comp`` of a block where ``free`` (nc, bs) is 0.
+
+    The Γ_D components of a ``ds`` block (:func:`~.nitsche.neumann_components`), in place;
+    ``nfun`` enrichment functions per cell; ``free`` None: nothing dropped.
+    """
+    if free is None:
+        return
+    rows = np.tile(free, nfun)
+    for key in ("EF", "EE"):
+        if key in blk:
+            blk[key] *= rows[:, :, None]
+    if "bE" in blk:
+        blk["bE"] *= rows

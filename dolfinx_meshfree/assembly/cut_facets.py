@@ -38,7 +38,7 @@ import dolfinx
 from dolfinx import fem
 
 from ..geometry import facet_geometry
-from .cells import _physical
+from .cells import _physical, drop_test_rows
 from .petsc import chunks
 
 if typing.TYPE_CHECKING:
@@ -146,17 +146,12 @@ def cut_facet_group(asm: EnrichedAssembler, kind: str, P, grp, cells, lf, pieces
         XiF, XiE, edofs = asm._tables(c, X)
         blk = {"fe": asm._fe_dofs(c), "en": asm._enr_dofs(edofs)}
         op = _operator(P, grp, c, f, S, x[..., :gdim], n[..., :gdim], asm._facet_lattice)
-        rows = None if free is None else np.tile(free[s], edofs.shape[1])
         if kind == "a":
             asm._bilinear_blocks(blk, XiF, XiE, op * wq[:, :, None, None], ff=True)
             blk["replace"] = True
-            if rows is not None:
-                blk["EF"] *= rows[:, :, None]
-                blk["EE"] *= rows[:, :, None]
         else:
             lv = op * wq[:, :, None]
             blk["bE"] = np.einsum("cqa,cqaj->cj", lv, XiE)
             blk["bF"] = np.einsum("cqa,cqaj->cj", lv, XiF)
-            if rows is not None:
-                blk["bE"] *= rows
+        drop_test_rows(blk, None if free is None else free[s], edofs.shape[1])
         yield blk

@@ -241,14 +241,12 @@ def tabulate_basis(
     cells = np.asarray(cells, dtype=np.int32)
     msh = V.mesh
     tdim = msh.topology.dim
-    if derivatives == 0:
-        tab, per_cell = _tabulate_points(el, np.asarray(X), len(cells), 0)
-        return (tab[0] if per_cell else np.broadcast_to(tab[0][None], (len(cells),
-                                                                       *tab[0].shape))), None
+    tab, per_cell = _tabulate_points(el, np.asarray(X), len(cells), 1 if derivatives else 0)
+    N = tab[0] if per_cell else np.broadcast_to(tab[0][None], (len(cells), *tab[0].shape))
+    if not derivatives:
+        return N, None
     if K is None:
         K = cell_geometry(msh, cells, X)[3]
-    tab, per_cell = _tabulate_points(el, np.asarray(X), len(cells), 1)
-    N = tab[0] if per_cell else np.broadcast_to(tab[0][None], (len(cells), *tab[0].shape))
     return N, _grad_ref_to_phys(K, tab[1 : tdim + 1], per_cell)
 
 
