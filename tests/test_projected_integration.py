@@ -92,7 +92,7 @@ def test_auto_integration_picks_projected_only_where_it_applies():
         assert bool(proj) == (expect == "projected")
         if proj:  # every enriched cell: interior cells 6 points and 3 x 2 facet points
             assert sum(len(b[0]) for b in proj) == len(W.cells)
-            assert min(b[3][0].shape[1] for b in proj) == 6 and proj[0][1].shape == (6, 2)
+            assert min(b[3][0].shape[0] for b in proj) == 6 and proj[0][1].shape == (6, 2)
     # a rule of the user's own, or particles finer than the cells: Gauss
     msh = mesh.create_unit_square(comm, 6, 6)
     V = fem.functionspace(msh, ("Lagrange", 1))
@@ -167,7 +167,7 @@ def test_particles_finer_than_the_cells_take_projected_sub_triangles():
 
     rk, e = _patch(mesh.CellType.triangle, "auto", per_cell=2)
     batches = [b for b in rk.cell_rules(rk.cells) if len(b) == 4]
-    assert {b[3][1].shape[1] for b in batches} == {4}  # 4 sub-triangles everywhere
+    assert {len(b[1]) for b in batches} == {4 * 6}  # 4 sub-triangles of 6 points everywhere
     assert e["H1_semi"] < 1e-11 * e["H1_semi_exact"] and e["L2"] < 1e-11 * e["L2_exact"]
 
     def run(n, integration):
@@ -193,6 +193,7 @@ def test_values_only_tables_equal_the_values_of_the_full_tables():
     gives the values of the full tabulation, on a partial jittered cloud (blend ramp) combined
     with a PU enrichment that has no values-only path; and the projected tables built from one
     values-only call equal the projection applied to the full tables at the same points."""
+    from dolfinx_meshfree.geometry import cell_geometry
     from dolfinx_meshfree.quadrature.smoothing import projected_tables
 
     msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
@@ -212,18 +213,70 @@ def test_values_only_tables_equal_the_values_of_the_full_tables():
         if sm and len(sm[0]) == 3:  # projected: one values-only call at points and contours
             Xe, Wn, Wi = sm[0]
             _, SE, dofs = projected_tables(V, W, c, X, Xe, Wn, Wi)
-            Xc = np.broadcast_to(X, (len(c), *X.shape[-2:])) if X.ndim == 2 else X
-            ne, nq = Wn.shape[3], Wi.shape[3]
-            Ec = W.tabulate(c, Xe).psi.reshape(len(c), Wn.shape[1], ne, -1)
-            G = np.matmul(Wn, Ec) + np.matmul(Wi, W.tabulate(c, Xc).psi.reshape(
-                len(c), Wn.shape[1], nq, -1))
-            ref = G.reshape(len(c), -1, 2, G.shape[-1])
+            K = cell_geometry(msh, c, X[:1])[3][:, 0]
+            G = (np.matmul(Wn, W.tabulate(c, Xe).psi) + np.matmul(Wi, full.psi)).reshape(
+                len(c), len(X), 2, -1)
+            ref = np.einsum("cji,cqjk->cqik", K, G)
             np.testing.assert_array_equal(dofs, full.dofs)
             assert np.abs(SE[:, :, 1:] - ref).max() <= 1e-11 * np.abs(ref).max()
             checked += len(c)
     assert MPI.COMM_WORLD.allreduce(checked) > 0
     with pytest.raises(ValueError, match="derivatives must be 0"):
         W.tabulate(W.cells[:1], np.array([[0.2, 0.2]]), derivatives=2)
+
+
+@pytest.mark.parametrize("case", ["triangles", "sub-triangles", "tetrahedra"])
+def test_reference_maps_project_polynomial_gradients_exactly(case):
+    """The projection is made once on the reference cell per kind of batch and mapped by K^T
+    (module docstring of quadrature/projection.py: affine cells commute with it). For u of
+    degree k + 1, grad u lies in P_k^d, so its projection is grad u itself: checked at every
+    point of every cell of a jittered mesh, interior and boundary patterns (each batch kind)."""
+    from dolfinx_meshfree.geometry import cell_geometry, push_forward
+    from dolfinx_meshfree.quadrature.projection import projected_degree, projected_rules
+
+    comm = MPI.COMM_WORLD
+    if case == "tetrahedra":
+        msh = mesh.create_unit_cube(comm, 3, 3, 3, mesh.CellType.tetrahedron)
+    else:
+        msh = mesh.create_unit_square(comm, 6, 6, diagonal=mesh.DiagonalType.crossed)
+    x = msh.geometry.x
+    rng = np.random.default_rng(2)
+    inner = np.all((x > 1e-12) & (x < 1 - 1e-12), axis=1)  # keep the boundary straight
+    shift = rng.uniform(-0.04, 0.04, x[inner].shape)
+    shift[:, msh.geometry.dim:] = 0.0
+    x[inner] += shift
+    cells = np.arange(msh.topology.index_map(msh.topology.dim).size_local, dtype=np.int32)
+    order = 3
+    k = projected_degree(order)
+    sub = np.full(len(cells), 2 if case == "sub-triangles" else 1)
+    batches = projected_rules(msh, cells, order, sub, 2 if case == "sub-triangles" else 1)
+    assert sum(len(b[0]) for b in batches) == len(cells)
+    assert len(batches) >= 2  # interior cells and the boundary patterns
+    d = msh.geometry.dim
+    c0 = rng.uniform(-1.0, 1.0, (d, d, d))
+
+    def u(p):  # a polynomial of degree k + 1 = 3 (k = 2 for cubic RK)
+        q = p - 0.5
+        return np.einsum("...i,...j,...k,ijk->...", q, q, q, c0) + np.sin(1.0) * q[..., 0]
+
+    def grad_u(p):
+        q = p - 0.5
+        g = (np.einsum("...j,...k,ijk->...i", q, q, c0) + np.einsum("...i,...k,ijk->...j", q, q, c0)
+             + np.einsum("...i,...j,ijk->...k", q, q, c0))
+        g[..., 0] += np.sin(1.0)
+        return g
+
+    err = 0.0
+    for bc, X, _, (Xe, Wn, Wi) in batches:
+        assert k == 2
+        vals = u(push_forward(msh, bc, np.concatenate([X, Xe])))
+        G = np.concatenate([Wi, Wn], axis=1) @ vals[..., None]
+        K = cell_geometry(msh, bc, X[:1])[3][:, 0]
+        proj = np.einsum("cji,cqj->cqi", K, G.reshape(len(bc), len(X), d))
+        exact = grad_u(push_forward(msh, bc, X))
+        err = max(err, np.abs(proj - exact).max())
+    print(case, "max |Pi grad u - grad u| =", err)
+    assert err < 1e-11
 
 
 @pytest.mark.parametrize("vector", [False, True])

@@ -311,7 +311,7 @@ def cell_blocks(asm: EnrichedAssembler, matrix: bool, vector: bool, cells):
             wc = w[None, :] if w.ndim == 1 else w[s]
             wq = wc * cell_geometry(msh, c, Xc)[2]
             if sm and len(sm[0]) == 3:  # projected gradients, from values only
-                SF, SE, edofs = asm._scalar_tables(c, Xc, tuple(a[s] for a in sm[0]))
+                SF, SE, edofs = asm._scalar_tables(c, Xc, sm[0])  # shared maps
             else:
                 SF, SE, edofs = asm._scalar_tables(c, Xc)
                 if sm:  # SCNI

@@ -289,10 +289,13 @@ def _operator(integrand, arguments, itgs, msh, rank, bs, gdim,
     n = xi_size(bs, gdim)
     mapping: dict = {}
     variables = []
-    for arg in arguments:
+    for number, arg in enumerate(arguments):
         c = fem.Constant(msh, np.zeros(n, dtype=dolfinx.default_scalar_type))
         placeholders.append(c)
-        Y = ufl.variable(c)
+        # fixed labels (UFL's own count from 0 up, so no clash with a user's ufl.variable):
+        # the signature of the (derivative-carrying) operator, hence FFCx's cache key, is then
+        # the same for every instance of the same form
+        Y = ufl.classes.Variable(c, ufl.classes.Label(-1 - number))
         mapping.update(_substitution(arg, Y, gdim))
         variables.append(Y)
     replaced = ufl.replace(integrand, mapping)
@@ -304,16 +307,13 @@ def _operator(integrand, arguments, itgs, msh, rank, bs, gdim,
             f"Argument {_snippet(left[0], 40)} appears in a form other than u or grad(u) "
             f"in {_snippet(itgs[0])}. Only u and grad(u) (and v, grad(v)) are supported."
         )
+    if isinstance(replaced, ufl.classes.Zero):
+        return None
+    # The derivatives are left to FFCx (applied when it compiles the fem.Expression, on a cache
+    # miss only): applying them here re-traversed the whole lowered integrand, loads included
+    # (half of the form analysis). The integrand is linear in each argument (checked above by
+    # UFL's arity check), so no placeholder survives the differentiation.
     expr = ufl.diff(replaced, variables[0])  # test: eta
     if rank == 2:
         expr = ufl.diff(expr, variables[1])  # trial: xi -> (n_eta, n_xi)
-    expr = ufl.algorithms.apply_derivatives.apply_derivatives(expr)
-    own = {id(c) for c in placeholders}
-    if any(id(t) in own for t in traverse_unique_terminals(expr)):
-        raise UnsupportedFormError(
-            f"Integrand of {_snippet(itgs[0])} is nonlinear in the arguments: the "
-            "pointwise operator still depends on u or v. Linearise first."
-        )
-    if isinstance(expr, ufl.classes.Zero):
-        return None
     return fem.Constant(msh, dolfinx.default_scalar_type(1.0)) * expr

@@ -31,17 +31,29 @@ this is a Bubnov–Galerkin scheme: :math:`a_h(v, v) = \sum_T \|\Pi\nabla v\|^2_
 (P1 + RK order 2, jittered clouds, ``tests/test_projected_integration.py``): the rates and
 errors of the 96-point default rule with 6 cell points and 2 points per interior facet.
 
-Rules are the 4-tuple batches ``(cells, X (ns nq, tdim), w (ns nq), (Xe (nc, ns ne, tdim),
-Wn (nc, ns, nq gdim, ne), Wi (nc, ns, nq gdim, nq)))`` read by
+**Reference maps.** On an affine cell :math:`x = JX + b` the projection commutes with the
+map: with :math:`q = J\hat q` (so :math:`\nabla\cdot q = \hat\nabla\cdot\hat q`), Nanson's
+formula :math:`n\,ds = |\det J|\,J^{-T}\hat n\,d\hat s` and :math:`dx = |\det J|\,dX`, both
+sides of the definition are :math:`|\det J|` times those of the reference cell, so
+:math:`\Pi\nabla\psi = K^T\,\hat\Pi\hat\nabla\hat\psi` (:math:`K = J^{-1}`). The maps are
+therefore made once, on the reference cell, per kind of batch (subdivision, pattern of
+exterior facets), and a cell only applies its :math:`K^T` to the reference gradients.
+
+Rules are the 4-tuple batches ``(cells, X (ns nq, tdim), w (ns nq), (Xe (ns ne, tdim),
+Wn (ns nq tdim, ns ne), Wi (ns nq tdim, ns nq)))`` read by
 :func:`~.smoothing.projected_tables`: ns sub-cells (1, or 4 on triangles up to twice
 ``PROJECTED_RATIO`` coarser than their particles), each with nq points and ne facet points,
-the contour points shared by the points of a sub-cell (unlike the per-point SCNI domains).
-The points X and weights w are the same on every cell of a batch, so the user's coefficients
-and loads are evaluated there exactly (a ``fem.Expression`` compiled at X), not interpolated
-from a lattice as on per-cell rules (which capped cubic RK's L2 rate).
+the contour points shared by the points of a sub-cell (unlike the per-point SCNI domains);
+the reference gradient at point q of sub-cell j is
+:math:`\sum_e Wn_{(jqi), e}\,\psi(Xe_e) + \sum_p Wi_{(jqi), p}\,\psi(X_p)` (block diagonal
+over the sub-cells). All arrays are the same on every cell of a batch, so the user's
+coefficients and loads are evaluated at X exactly (a ``fem.Expression`` compiled at X), not
+interpolated from a lattice as on per-cell rules (which capped cubic RK's L2 rate).
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import numpy.typing as npt
@@ -49,7 +61,7 @@ import numpy.typing as npt
 import basix
 import dolfinx
 
-from ..geometry import cell_diameters, cell_geometry, facet_geometry, push_forward
+from ..geometry import cell_diameters
 from .rules import (
     FACET_DEGREE,
     FACET_SUBDIVISIONS,
@@ -201,30 +213,6 @@ def spaced_projected_rules(
                            fe_degree)
 
 
-def _facet_rules(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32], k: int):
-    """Per (cell, local facet): reference facet points and weights, padded to one length.
-
-    Exterior facets take :func:`~.rules.boundary_facet_rule` (the rule of the assembler's
-    boundary terms, for the consistency above), interior ones the Gauss rule of degree
-    2k + 1 (exact for the projection of a P_{k+1} function). Returns ``Xf (nc, nf, nqf,
-    tdim - 1)``, ``wf (nc, nf, nqf)`` (0 on padding), the cells with an exterior facet and the
-    number of points of the interior rule.
-    """
-    tdim = msh.topology.dim
-    nf = len(basix.topology(msh.basix_cell())[tdim - 1])
-    on_bnd = exterior_flags(msh, cells)  # (nc, nf)
-    inner, outer = facet_rule(msh.basix_cell(), 2 * k + 1), boundary_facet_rule(msh.basix_cell())
-    ni, no = len(inner.weights), len(outer.weights)
-    nqf = max(ni, no) if on_bnd.any() else ni
-    Xf = np.broadcast_to(inner.points[0], (len(cells), nf, nqf, tdim - 1)).copy()
-    wf = np.zeros((len(cells), nf, nqf))
-    Xf[:, :, :ni], wf[:, :, :ni] = inner.points, inner.weights
-    if on_bnd.any():
-        wf[on_bnd] = 0.0
-        Xf[on_bnd, :no], wf[on_bnd, :no] = outer.points, outer.weights
-    return Xf, wf, on_bnd.any(axis=1), ni
-
-
 def projected_rules(
     msh: dolfinx.mesh.Mesh,
     cells: npt.NDArray[np.int32],
@@ -235,8 +223,10 @@ def projected_rules(
 ) -> list[tuple]:
     r"""Projected-gradient rules on ``cells`` (module docstring): 4-tuple batches.
 
-    Cells with an exterior facet and the others form separate batches (the exterior facets
-    take the 16-point boundary rule, the interior ones 2 points on triangles for k = 1).
+    One batch per subdivision and pattern of exterior facets (those take the 16-point boundary
+    rule, interior ones 2 points on triangles for k = 1), carrying the maps of the reference
+    cell: on an affine cell :math:`\Pi\nabla\psi = K^T\,\hat\Pi\hat\nabla\hat\psi` (module
+    docstring), so the maps are made once per kind of batch (and cached).
 
     Args:
         msh: The mesh (straight simplices, :func:`check_projection`).
@@ -251,7 +241,7 @@ def projected_rules(
 
     Returns:
         ``[(cells, X, w, (Xe, Wn, Wi))]`` in the layout of the module docstring, ``w`` on
-        the reference cell.
+        the reference cell (read-only arrays, shared between batches).
     """
     check_projection(msh)
     cells = np.asarray(cells, dtype=np.int32)
@@ -259,70 +249,86 @@ def projected_rules(
         return []
     k = projected_degree(order, fe_degree)
     qdeg = cell_degree(k, order, fe_degree)
-    if msh.topology.cell_name() == "triangle":
-        sub = np.ones(len(cells), np.int64) if subdivisions is None else np.asarray(subdivisions)
-        ext = exterior_flags(msh, cells)
-        bnd = ext.any(axis=1)
-        out = []
-        for sv in np.unique(sub):
-            for flag in (False, True):
-                rows = np.flatnonzero((sub == sv) & (bnd == flag))
-                if len(rows):
-                    out.append(_triangle_batch(msh, cells[rows], int(sv), k, ext[rows],
-                                               edge_parts, qdeg))
-        return out
-    Xf, wf, bnd, ni = _facet_rules(msh, cells, k)
-    X, w = basix.make_quadrature(msh.basix_cell(), qdeg)
+    tri = msh.topology.cell_name() == "triangle"
+    sub = (np.ones(len(cells), np.int64) if subdivisions is None or not tri
+           else np.asarray(subdivisions))
+    ext = exterior_flags(msh, cells)
+    code = _pattern_codes(ext)
     out = []
-    for rows, nqf in ((np.flatnonzero(~bnd), ni), (np.flatnonzero(bnd), Xf.shape[2])):
-        if len(rows):
-            out.append(_batch(msh, cells[rows], Xf[rows, :, :nqf], wf[rows, :, :nqf], X, w, k))
+    for sv in np.unique(sub):
+        for cv in np.unique(code[sub == sv]):
+            rows = np.flatnonzero((sub == sv) & (code == cv))
+            flags = tuple(bool(f) for f in ext[rows[0]])
+            if tri:
+                X, w, maps = _triangle_maps(int(sv), k, flags, edge_parts, qdeg)
+            else:
+                X, w, maps = _simplex_maps(msh.basix_cell(), k, flags, qdeg)
+            out.append((cells[rows], X, w, maps))
     return out
 
 
-def _batch(msh, cells, Xf, wf, X, w, k):
-    """One batch: the linear maps Wn, Wi from the samples to Pi grad psi at the points."""
-    nc, tdim = len(cells), msh.topology.dim
-    nf, nqf = Xf.shape[1], Xf.shape[2]
-    x, _J, detJ, _K = cell_geometry(msh, cells, X)
-    wq = w[None, :] * detJ  # physical weights (nc, nq)
-    cc = np.repeat(cells, nf)
-    lf = np.tile(np.arange(nf), nc)
-    Xe, xe, ds, n = facet_geometry(msh, cc, lf, Xf.reshape(nc * nf, nqf, tdim - 1))
-    we = (wf.reshape(nc * nf, nqf) * ds).reshape(nc, nf * nqf)
-    Xe = Xe.reshape(nc, nf * nqf, tdim)
-    xe = xe.reshape(nc, nf * nqf, -1)
-    n = n.reshape(nc, nf * nqf, -1)
-    return cells, X, w, (Xe, *_maps(wq[:, None], x[:, None], xe[:, None], we[:, None],
-                                    n[:, None], k))
+def _pattern_codes(ext: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
+    """One integer per cell for its pattern of exterior local facets ``ext (nc, nf)``."""
+    return ext.astype(np.int64) @ (1 << np.arange(ext.shape[1], dtype=np.int64))
 
 
-def _triangle_batch(msh, cells, s, k, ext, edge_parts=1, qdeg=None):
-    """Triangles split into ``s x s`` sub-triangles, one projection per sub-triangle.
+def _reference_facet_rules(cell: basix.CellType, k: int, ext: tuple[bool, ...]):
+    r"""Contour samples of the reference cell: the rule of each local facet mapped onto it.
 
-    The maps Wn, Wi are block diagonal over the sub-triangles. A sub-edge on an exterior facet
-    takes the part of the boundary rule on it (degree 6 on ``4 // s`` sub-intervals: the same
-    points), every other sub-edge the Gauss rule of degree 2k + 1.
-
-    Args:
-        msh: The mesh.
-        cells: Cells of the batch ``(nc,)``.
-        s: Subdivisions per edge (1, 2 or 4).
-        k: Degree of the projected gradients.
-        ext: Exterior flags of the cells' local facets ``(nc, 3)``.
-        edge_parts: Sub-intervals of the rule on the cells' (interior) edges: 2 when any cell
-            of the enrichment is subdivided, so that neighbours of different ``s`` sample a
-            shared edge at the same points (else the integration constraint breaks there:
-            measured H1 rate -1.9 on a graded cloud).
-        qdeg: Degree of the (sub-)cell rule (default :func:`cell_degree` of k).
+    Exterior facets (``ext``) take :func:`~.rules.boundary_facet_rule` (the rule of the
+    assembler's boundary terms, for the consistency above), interior ones the Gauss rule of
+    degree 2k + 1 (exact for the projection of a P_{k+1} function); padding has weight 0.
+    Facet f is :math:`X = v_f + J^{ref}_f \hat X`, as in
+    :func:`~dolfinx_meshfree.geometry.facet_geometry`. Returns the points ``(nf nqf, tdim)``,
+    the weights times the facet measure scale ``(nf nqf,)`` and the outward unit normals
+    ``(nf nqf, tdim)``.
     """
-    nc = len(cells)
+    geo = basix.geometry(cell)
+    tdim = geo.shape[1]
+    fverts = basix.topology(cell)[tdim - 1]
+    nf = len(fverts)
+    inner, outer = facet_rule(cell, 2 * k + 1), boundary_facet_rule(cell)
+    nqf = max(len(inner.weights), len(outer.weights) if any(ext) else 0)
+    v0 = geo[[v[0] for v in fverts]]
+    Jref = np.asarray(basix.cell.facet_jacobians(cell)).reshape(nf, tdim, tdim - 1)
+    nref = np.asarray(basix.cell.facet_outward_normals(cell)).reshape(nf, tdim)
+    Xe = np.broadcast_to(v0[:, None, :], (nf, nqf, tdim)).copy()  # padding: weight 0
+    we = np.zeros((nf, nqf))
+    for f in range(nf):
+        r = outer if ext[f] else inner
+        Xe[f, : len(r.weights)] += r.points @ Jref[f].T
+        we[f, : len(r.weights)] = r.weights * np.sqrt(np.linalg.det(Jref[f].T @ Jref[f]))
+    n = np.broadcast_to((nref / np.linalg.norm(nref, axis=1, keepdims=True))[:, None],
+                        (nf, nqf, tdim))
+    return Xe.reshape(-1, tdim), we.reshape(-1), n.reshape(-1, tdim)
+
+
+@functools.lru_cache(maxsize=64)
+def _simplex_maps(cell: basix.CellType, k: int, ext: tuple[bool, ...], qdeg: int):
+    """``(X, w, (Xe, Wn, Wi))`` of the reference cell in one projection (tetrahedra)."""
+    X, w = basix.make_quadrature(cell, qdeg)
+    Xe, we, n = _reference_facet_rules(cell, k, ext)
+    Wn, Wi = _maps(w[None, None], X[None, None], Xe[None, None], we[None, None],
+                   n[None, None], k)
+    return _frozen(X, w, Xe, Wn[0], Wi[0])
+
+
+@functools.lru_cache(maxsize=64)
+def _triangle_maps(s: int, k: int, ext: tuple[bool, bool, bool], edge_parts: int, qdeg: int):
+    """``(X, w, (Xe, Wn, Wi))`` of the reference triangle split into ``s x s`` sub-triangles.
+
+    One projection per sub-triangle (the maps are block diagonal over them). A sub-edge on an
+    exterior facet (``ext``) takes the part of the boundary rule on it (degree 6 on
+    ``4 // s`` sub-intervals: the same points), every other sub-edge the Gauss rule of degree
+    2k + 1; a parent edge carries its part of that rule on ``edge_parts`` sub-intervals, so
+    that neighbours of different ``s`` sample a shared edge at the same points (else the
+    integration constraint breaks there: measured H1 rate -1.9 on a graded cloud).
+    """
     b, A = reference_subcells("triangle", s)
     ns = len(b)
     ref = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     Vs = b[:, None, :] + np.einsum("jab,vb->jva", A, ref)  # (ns, 3, 2) sub-cell vertices
-    Xq, wq_ref = basix.make_quadrature(basix.CellType.triangle,
-                                       cell_degree(k) if qdeg is None else qdeg)
+    Xq, wq_ref = basix.make_quadrature(basix.CellType.triangle, qdeg)
     nq = len(wq_ref)
     X = (b[:, None, :] + np.einsum("jab,qb->jqa", A, Xq)).reshape(ns * nq, 2)
     w = (wq_ref[None, :] * np.abs(np.linalg.det(A))[:, None]).reshape(ns * nq)
@@ -334,43 +340,45 @@ def _triangle_batch(msh, cells, s, k, ext, edge_parts=1, qdeg=None):
     on = np.full((ns, 3), -1)
     for f, g in enumerate(eqs):
         on[(np.abs(g(P0)) < 1e-12) & (np.abs(g(P1)) < 1e-12)] = f
-    sub_ext = np.zeros((nc, ns, 3), dtype=bool)
-    m = on >= 0
-    sub_ext[:, m] = ext[:, on[m]]
-    # a parent edge carries the same points whatever the subdivision of its two cells: its
-    # part of the Gauss rule on ``edge_parts`` sub-intervals (sub-edges inside a cell: 1)
+    sub_ext = np.zeros((ns, 3), dtype=bool)
+    sub_ext[on >= 0] = np.asarray(ext)[on[on >= 0]]
     inner = facet_rule("triangle", 2 * k + 1)
-    ti, wi = inner.points[:, 0], inner.weights
     edge = facet_rule("triangle", 2 * k + 1, subdivisions=edge_parts // s)
-    tp, wp = edge.points[:, 0], edge.weights
     outer = facet_rule("triangle", FACET_DEGREE, subdivisions=FACET_SUBDIVISIONS // s)
-    to, wo = outer.points[:, 0], outer.weights
-    nqf = max(len(ti), len(tp), len(to) if sub_ext.any() else 0)
-    t = np.full((nc, ns, 3, nqf), 0.5)
-    wt = np.zeros((nc, ns, 3, nqf))
-    inside = on < 0  # (ns, 3) sub-edges inside the cell
-    t[:, inside, : len(ti)], wt[:, inside, : len(ti)] = ti, wi
-    t[:, ~inside, : len(tp)], wt[:, ~inside, : len(tp)] = tp, wp
-    if sub_ext.any():
-        t[sub_ext], wt[sub_ext] = 0.5, 0.0
-        t[sub_ext, : len(to)], wt[sub_ext, : len(to)] = to, wo
-    Xe = P0[None, :, :, None, :] + t[..., None] * (P1 - P0)[None, :, :, None, :]
-    Xe = Xe.reshape(nc, ns * 3 * nqf, 2)
-    x = push_forward(msh, cells, X)  # (nc, ns nq, 2)
-    xe = push_forward(msh, cells, Xe)
-    pv = push_forward(msh, cells, Vs.reshape(ns * 3, 2)).reshape(nc, ns, 3, 2)
-    p0, p1, po = pv[:, :, [1, 2, 0]], pv[:, :, [2, 0, 1]], pv
-    d = p1 - p0
+    nqf = max(len(inner.weights), len(edge.weights),
+              len(outer.weights) if sub_ext.any() else 0)
+    t = np.full((ns, 3, nqf), 0.5)
+    wt = np.zeros((ns, 3, nqf))
+    for mask, r in ((on < 0, inner), (on >= 0, edge), (sub_ext, outer)):
+        if not mask.any():
+            continue
+        t[mask], wt[mask] = 0.5, 0.0
+        t[mask, : len(r.weights)], wt[mask, : len(r.weights)] = r.points[:, 0], r.weights
+    Xe = P0[:, :, None, :] + t[..., None] * (P1 - P0)[:, :, None, :]  # (ns, 3, nqf, 2)
+    d = P1 - P0
     length = np.linalg.norm(d, axis=-1)
     nrm = np.stack([d[..., 1], -d[..., 0]], axis=-1) / length[..., None]
-    nrm *= np.sign(np.einsum("cjei,cjei->cje", nrm, p0 - po))[..., None]
-    we = (wt * length[..., None]).reshape(nc, ns, 3 * nqf)
-    n = np.broadcast_to(nrm[:, :, :, None, :], (nc, ns, 3, nqf, 2)).reshape(nc, ns, 3 * nqf, 2)
-    detJ = cell_geometry(msh, cells, Xq[:1])[2][:, 0]  # affine cells
-    wq = (w[None, :] * detJ[:, None]).reshape(nc, ns, nq)
-    x = x.reshape(nc, ns, nq, 2)
-    xe = xe.reshape(nc, ns, 3 * nqf, 2)
-    return cells, X, w, (Xe, *_maps(wq, x, xe, we, n, k))
+    nrm *= np.sign(np.einsum("jei,jei->je", nrm, P0 - Vs))[..., None]
+    we = (wt * length[..., None]).reshape(1, ns, 3 * nqf)
+    n = np.broadcast_to(nrm[:, :, None, :], (ns, 3, nqf, 2)).reshape(1, ns, 3 * nqf, 2)
+    Wn, Wi = _maps(w.reshape(1, ns, nq), X.reshape(1, ns, nq, 2),
+                   Xe.reshape(1, ns, 3 * nqf, 2), we, n, k)
+    return _frozen(X, w, Xe.reshape(ns * 3 * nqf, 2), Wn[0], Wi[0])
+
+
+def _frozen(X, w, Xe, Wn, Wi):
+    """The reference rule in the batch layout, read-only (cached): Wn, Wi block diagonal."""
+    ns, nqd, ne = Wn.shape
+    nq = Wi.shape[2]
+    Wnb = np.zeros((ns, nqd, ns, ne))
+    Wib = np.zeros((ns, nqd, ns, nq))
+    for j in range(ns):
+        Wnb[j, :, j], Wib[j, :, j] = Wn[j], Wi[j]
+    arrays = (np.ascontiguousarray(X), np.ascontiguousarray(w), np.ascontiguousarray(Xe),
+              Wnb.reshape(ns * nqd, ns * ne), Wib.reshape(ns * nqd, ns * nq))
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays[0], arrays[1], arrays[2:]
 
 
 def _maps(wq, x, xe, we, n, k):

@@ -110,42 +110,46 @@ def projected_tables(
     r"""Scalar tables [ψ; Π∇ψ] of FE and enrichment functions with projected gradients.
 
     The projection of :mod:`.projection` needs values only:
-    :math:`\Pi\nabla\psi(x_q) = \sum_e Wn_{cqe}\psi(Xe_{ce}) + \sum_p Wi_{cqp}\,\psi(x_p)`
-    per sub-cell. All functions are evaluated once, at the points and the contour points
-    together (the RK enrichment then evaluates its FE interpolant once, and no RK gradient).
+    :math:`\Pi\nabla\psi(x_q) = K^T\bigl(\sum_e Wn_{qe}\psi(Xe_e) + \sum_p Wi_{qp}\,\psi(X_p)
+    \bigr)` with the reference maps of the batch and the cell's inverse Jacobian K. All
+    functions are evaluated once, at the points and the contour points together (the RK
+    enrichment then evaluates its FE interpolant once, and no RK gradient), and the maps of
+    all cells are one product.
 
     Args:
         V: The FE space.
         W: The :class:`~dolfinx_meshfree.EnrichedSpace`.
-        cells: Cells ``(nc,)``.
-        X: Points ``(ns nq, tdim)`` or ``(nc, ns nq, tdim)`` (ns sub-cells of nq points).
-        Xe: Contour points ``(nc, ns ne, tdim)``.
-        Wn: Contour maps ``(nc, ns, nq gdim, ne)``.
-        Wi: Interior maps ``(nc, ns, nq gdim, nq)``.
+        cells: Affine cells ``(nc,)``.
+        X: Reference points ``(ns nq, tdim)`` (ns sub-cells of nq points).
+        Xe: Reference contour points ``(ns ne, tdim)``.
+        Wn: Contour map ``(ns nq tdim, ns ne)`` to the reference gradients.
+        Wi: Interior map ``(ns nq tdim, ns nq)``.
 
     Returns:
         ``(SF, SE, dofs)``: the FE and enrichment tables ``(nc, ns nq, 1 + gdim, n)`` as
         :func:`~dolfinx_meshfree.assembly.cells.scalar_tables` returns them, with the
         projected gradients in rows ``1:``.
     """
-    from ..geometry import tabulate_basis
+    from ..geometry import cell_geometry, tabulate_basis
 
-    nc, ns, nqd, ne = Wn.shape
-    nq = Wi.shape[3]
-    gdim, nx = nqd // nq, ns * nq
-    Xc = np.broadcast_to(X, (nc, *X.shape[-2:])) if X.ndim == 2 else X
-    Xall = np.concatenate([Xc, Xe], axis=1)
+    nc, (nx, tdim) = len(cells), X.shape
+    Xall = np.concatenate([X, Xe])
+    Wall = np.concatenate([Wi, Wn], axis=1)  # samples [X; Xe] -> reference gradients
+    K = cell_geometry(V.mesh, cells, X[:1])[3][:, 0]  # (nc, tdim, gdim), affine cells
+    gdim = K.shape[2]
     N, _ = tabulate_basis(V, cells, Xall, derivatives=0)
     t = W.tabulate(cells, Xall, fe=(V, N, None), derivatives=0)
 
     def project(vals: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        K = vals.shape[-1]
-        v = vals[:, :nx]
-        G = np.matmul(Wn, vals[:, nx:].reshape(nc, ns, ne, K))
-        G += np.matmul(Wi, v.reshape(nc, ns, nq, K))
-        S = np.empty((nc, nx, 1 + gdim, K))
-        S[:, :, 0] = v
-        S[:, :, 1:] = G.reshape(nc, nx, gdim, K)
+        n = vals.shape[-1]
+        S = np.empty((nc, nx, 1 + gdim, n))
+        S[:, :, 0] = vals[:, :nx]
+        if vals.strides[0] == 0:  # shared values (the FE basis, a broadcast view): mapped once
+            G = np.matmul(Wall, vals[0]).reshape(nx, tdim, n)
+            np.einsum("cji,qjk->cqik", K, G, out=S[:, :, 1:])
+        else:
+            G = np.matmul(Wall, vals).reshape(nc, nx, tdim, n)
+            np.einsum("cji,cqjk->cqik", K, G, out=S[:, :, 1:])
         return S
 
     return project(N), project(t.psi), t.dofs
