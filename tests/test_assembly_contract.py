@@ -80,3 +80,33 @@ def test_blocked_matrix_degenerate(bs):
     D = rng.standard_normal((nc, nq, nxi, nxi))
     assert blocked_matrix(bs, S, D, E, w).shape == (nc, 5 * bs, 0)
     assert blocked_matrix(bs, E, D, E, w).shape == (nc, 0, 0)
+
+
+@pytest.mark.parametrize("elasticity", [False, True])
+def test_coo_insertion_equals_petsc_insertion(elasticity):
+    """The element matrices summed into the COO value array (compiled merge along the block
+    pattern, one ``MatSetValuesCOO``: assembly/coo.py) give the matrix of PETSc's own
+    per-element ``MatSetValuesLocal`` path, to round-off (the order of the sums differs), on
+    a partial jittered cloud with Dirichlet rows, null-space pivots, Nitsche and ``ds``
+    blocks; in serial and under ``mpiexec -n 2`` (ghost rows go to their owners)."""
+    from manufactured import dirichlet_square, u_el, u_exact
+
+    import dolfinx_meshfree as dmf
+    from dolfinx_meshfree.assembly import coo
+
+    msh, V, a, L, _, bc = dirichlet_square(6, elasticity=elasticity)
+    parts = dmf.sprinkle(msh, 1.0 / 6, where=lambda x: x[0] < 0.7, jitter=0.3, seed=2)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
+    lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="coo_",
+                           dirichlet_values=[u_el if elasticity else u_exact])
+    asm = lp.assembler
+    A1 = asm.assemble_matrix()
+    assert coo.coo_values(A1) is not None  # the compiled path
+    A2 = asm.create_matrix()
+    A2.setAttr("dmf_block_pattern", None)  # no pattern: PETSc's per-element path
+    assert coo.coo_values(A2) is None
+    asm.assemble_matrix(A2)
+    A2.axpy(-1.0, A1)
+    assert A2.norm() <= 1e-14 * A1.norm()
+    for A in (A1, A2):
+        A.destroy()

@@ -37,6 +37,7 @@ from ..collective import raised_together
 from ..quadrature.rules import boundary_facet_rule
 from ..space.enriched_space import EnrichedSpace
 from . import cells as _cells
+from . import coo as _coo
 from . import petsc as _petsc
 from .cut_facets import (
     cut_facet_group,
@@ -256,12 +257,14 @@ class EnrichedAssembler:
         if b is None:
             b = self.layout.create_vector()
         loc = np.zeros(len(self.layout.local_to_global))
+        sink = _coo.coo_values(A)
         with self._local_phase("assembling the enriched system"):
-            self._fe_matrix_begin(A)
+            if sink is None:
+                self._fe_matrix_begin(A)
             for blk in self._element_blocks(matrix=True, vector=True):
-                self._insert(A, blk)
+                self._insert(A if sink is None else sink, blk)
                 self._accumulate(loc, blk)
-        self._fe_matrix_end(A)
+        self._fe_matrix_finish(A, sink)
         self._finish_vector(b, loc)
         return A, b
 
@@ -269,11 +272,13 @@ class EnrichedAssembler:
         """Assemble the enriched matrix (FE block by dolfinx, enrichment blocks here)."""
         if A is None:
             A = self.create_matrix()
+        sink = _coo.coo_values(A)
         with self._local_phase("assembling the enriched matrix"):
-            self._fe_matrix_begin(A)
+            if sink is None:
+                self._fe_matrix_begin(A)
             for blk in self._element_blocks(matrix=True, vector=False):
-                self._insert(A, blk)
-        self._fe_matrix_end(A)
+                self._insert(A if sink is None else sink, blk)
+        self._fe_matrix_finish(A, sink)
         return A
 
     def assemble_vector(self, b: PETSc.Vec | None = None) -> PETSc.Vec:
@@ -300,8 +305,19 @@ class EnrichedAssembler:
             self._vci_xi()
         return raised_together(self.V.mesh.comm, what)
 
-    def _fe_matrix_begin(self, A: PETSc.Mat) -> None:
-        self._isfe = _petsc.fe_matrix_begin(A, self.layout, self.a, self.bcs)
+    def _fe_matrix_begin(self, A: PETSc.Mat, zero: bool = True) -> None:
+        self._isfe = _petsc.fe_matrix_begin(A, self.layout, self.a, self.bcs, zero)
+
+    def _fe_matrix_finish(self, A: PETSc.Mat, sink: _coo.COOValues | None) -> None:
+        """The plugin's summed values (collective) then dolfinx's FE block, diagonals, assembly.
+
+        With ``sink`` (:mod:`.coo`), the values replace A's in one call and dolfinx adds the
+        FE block on top; without, the FE block went in before the element loop.
+        """
+        if sink is not None:
+            sink.set_into(A)
+            self._fe_matrix_begin(A, zero=False)
+        self._fe_matrix_end(A)
 
     def _fe_matrix_end(self, A: PETSc.Mat) -> None:
         _petsc.fe_matrix_end(A, self._isfe, self.V, self.bcs, self.layout, self._pivot_local())

@@ -19,6 +19,7 @@ import dolfinx
 from dolfinx import fem
 
 from ..arrays import unique
+from .coo import BlockPattern, COOValues
 
 __all__ = [
     "accumulate",
@@ -95,9 +96,6 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     lay = layout
     bs = W.bs
     n_blk = len(lay.local_to_global) // bs
-    is_enr = np.ones(n_blk, dtype=bool)
-    fe_blk = lay.fe_to_local[np.arange(0, len(lay.fe_to_local), bs)] // bs
-    is_enr[fe_blk] = False
     cells = W.cells
     edofs = W.cell_dofs(cells).astype(np.int64)
     blocks = np.concatenate([
@@ -108,18 +106,20 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     C = csr_array((np.ones(int(valid.sum())),
                    (np.broadcast_to(np.arange(len(cells))[:, None], blocks.shape)[valid],
                     blocks[valid])), shape=(len(cells), n_blk))
-    G = (C.T @ C).tocoo()
-    r, c = G.row.astype(np.int64), G.col.astype(np.int64)
-    keep = is_enr[r] | is_enr[c]  # FE-FE pairs and keys involving an enrichment block are disjoint
     fr, fc = fe_node_pairs(V)  # the FE-FE pattern (FE node pairs) is the mesh's
     if fe_pairs is not None:
         fr, fc = np.concatenate([fr, fe_pairs[0]]), np.concatenate([fc, fe_pairs[1]])
     piv = (pivots // bs).astype(np.int64)
-    rows = np.concatenate([lay.fe_to_local[fr * bs] // bs, r[keep], piv])
-    cols = np.concatenate([lay.fe_to_local[fc * bs] // bs, c[keep], piv])
-    if len(piv) or fe_pairs is not None:  # a pivot's diagonal, a facet pair may repeat
-        key = unique(rows * n_blk + cols)
-        rows, cols = key // n_blk, key % n_blk
+    other = csr_array((np.ones(len(fr) + len(piv)), (
+        np.concatenate([lay.fe_to_local[fr * bs] // bs, piv]),
+        np.concatenate([lay.fe_to_local[fc * bs] // bs, piv]))), shape=(n_blk, n_blk))
+    # the union, sorted by row and column: PETSc's COO set-up is fastest on sorted keys, and
+    # the value array of :mod:`.coo` follows this order
+    G = C.T @ C + other
+    G.sum_duplicates()
+    pattern = BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
+    rows = np.repeat(np.arange(n_blk, dtype=np.int64), np.diff(G.indptr))
+    cols = G.indices.astype(np.int64)
     comp = np.arange(bs)
     I = (rows[:, None, None] * bs + comp[:, None]).repeat(bs, axis=2)
     J = (cols[:, None, None] * bs + comp[None, :]).repeat(bs, axis=1)
@@ -133,6 +133,7 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     lg.destroy()  # A holds its own reference
     A.setPreallocationCOOLocal(I, J)
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+    pattern.attach(A)
     return A
 
 
@@ -174,10 +175,14 @@ def fe_node_pairs(V: fem.FunctionSpace) -> tuple[npt.NDArray[np.int64], npt.NDAr
 
 
 def fe_matrix_begin(
-    A: PETSc.Mat, layout, a: fem.Form, bcs: Sequence[fem.DirichletBC]
+    A: PETSc.Mat, layout, a: fem.Form, bcs: Sequence[fem.DirichletBC], zero: bool = True
 ) -> PETSc.IS:
-    """Zero ``A`` and let dolfinx assemble the FE-FE block into it; returns the FE index set."""
-    A.zeroEntries()
+    """Zero ``A`` and let dolfinx add the FE-FE block into it; returns the FE index set.
+
+    ``zero=False``: the values were just set (:meth:`~.coo.COOValues.set_into`), only add.
+    """
+    if zero:
+        A.zeroEntries()
     isfe = PETSc.IS().createGeneral(layout.fe_to_local.astype(PETSc.IntType), comm=PETSc.COMM_SELF)
     A00 = A.getLocalSubMatrix(isfe, isfe)
     dolfinx.cpp.fem.petsc.assemble_matrix(
@@ -208,13 +213,14 @@ def fe_matrix_end(
     A.assemble()
 
 
-def insert(A: PETSc.Mat, blk: dict, layout, bc_mask: npt.NDArray[np.bool_],
+def insert(A: PETSc.Mat | COOValues, blk: dict, layout, bc_mask: npt.NDArray[np.bool_],
            pivot_mask: npt.NDArray[np.bool_]) -> None:
     """Add a block's FE-enrichment and enrichment-enrichment parts (bc and pivot rows dropped).
 
     A block with the whole element matrix ``K`` over [FE | enrichment] (its FE-FE part zero
-    where dolfinx integrates it) is added by one call with the joint local indices; PETSc
-    skips the negative ones (bc rows and columns, pivots, padding).
+    where dolfinx integrates it) is added by one call with the joint local indices; negative
+    ones (bc rows and columns, pivots, padding) are skipped. ``A`` is the matrix, or the
+    value array of :mod:`.coo` that :meth:`COOValues.set_into` hands to it later.
     """
     bcm, pm = bc_mask, pivot_mask
     fe, en = blk["fe"], blk["en"]
@@ -222,22 +228,28 @@ def insert(A: PETSc.Mat, blk: dict, layout, bc_mask: npt.NDArray[np.bool_],
     en_keep = np.where(en >= 0, en, -1)
     en_keep = np.where((en_keep >= 0) & pm[np.maximum(en_keep, 0)], -1, en_keep)
     nc = len(fe)
-    add = PETSc.InsertMode.ADD_VALUES
     if "K" in blk:
         if nc:
             idx = to_local(layout, fe_rows, en_keep)
-            A.setValuesLocalRCV(idx, idx, np.ascontiguousarray(blk["K"]).reshape(nc, -1),
-                                addv=add)
+            _add(A, idx, idx, blk["K"])
         return
     fl = to_local(layout, fe_rows, None)
     el = to_local(layout, None, en_keep)
     if nc and blk.get("replace"):  # FE-FE of cells dolfinx does not integrate (cut cells)
-        A.setValuesLocalRCV(fl, fl, np.ascontiguousarray(blk["FF"]).reshape(nc, -1), addv=add)
+        _add(A, fl, fl, blk["FF"])
     if nc == 0 or "EE" not in blk or el.shape[1] == 0:
         return
-    A.setValuesLocalRCV(fl, el, np.ascontiguousarray(blk["FE"]).reshape(nc, -1), addv=add)
-    A.setValuesLocalRCV(el, fl, np.ascontiguousarray(blk["EF"]).reshape(nc, -1), addv=add)
-    A.setValuesLocalRCV(el, el, np.ascontiguousarray(blk["EE"]).reshape(nc, -1), addv=add)
+    _add(A, fl, el, blk["FE"])
+    _add(A, el, fl, blk["EF"])
+    _add(A, el, el, blk["EE"])
+
+
+def _add(A: PETSc.Mat | COOValues, rows, cols, vals) -> None:
+    if isinstance(A, COOValues):
+        A.add(rows, cols, vals)
+    else:
+        A.setValuesLocalRCV(rows, cols, np.ascontiguousarray(vals).reshape(len(rows), -1),
+                            addv=PETSc.InsertMode.ADD_VALUES)
 
 
 # -- vector -------------------------------------------------------------------------------------

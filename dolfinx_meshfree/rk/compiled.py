@@ -62,6 +62,7 @@ __all__ = [
     "cache_dir",
     "get_backend",
     "kernel",
+    "load_module",
     "set_backend",
 ]
 
@@ -151,13 +152,13 @@ def _flags() -> list[str]:
     return [*_CFLAGS, *shlex.split(os.environ.get("DOLFINX_MESHFREE_CFLAGS", ""))]
 
 
-def _module_name(src: str, flags: list[str]) -> str:
+def _module_name(prefix: str, src: str, cdef: str, flags: list[str]) -> str:
     import cffi
 
     key = "\0".join(
-        [src, _CDEF, " ".join(flags), cffi.__version__, str(sysconfig.get_config_var("SOABI"))]
+        [src, cdef, " ".join(flags), cffi.__version__, str(sysconfig.get_config_var("SOABI"))]
     )
-    return "_rk_kernels_" + hashlib.sha256(key.encode()).hexdigest()[:24]
+    return prefix + hashlib.sha256(key.encode()).hexdigest()[:24]
 
 
 def _check_compiler() -> None:
@@ -173,13 +174,13 @@ def _check_compiler() -> None:
         )
 
 
-def _build(name: str, src: str, flags: list[str], target: pathlib.Path) -> None:
+def _build(name: str, src: str, cdef: str, flags: list[str], target: pathlib.Path) -> None:
     """Compile ``src`` into ``target`` (a private temporary directory, then an atomic rename)."""
     import cffi
 
     _check_compiler()
     ffi = cffi.FFI()
-    ffi.cdef(_CDEF)
+    ffi.cdef(cdef)
     ffi.set_source(name, src, extra_compile_args=flags)
     tmp = tempfile.mkdtemp(prefix=f"{name}-", dir=target.parent)
     try:
@@ -187,36 +188,51 @@ def _build(name: str, src: str, flags: list[str], target: pathlib.Path) -> None:
             built = ffi.compile(tmpdir=tmp, verbose=False)
         os.replace(built, target)
     except Exception as e:
-        raise CompiledKernelError(f"building the compiled RK kernel failed: {e}") from e
+        raise CompiledKernelError(f"building the compiled kernel {name} failed: {e}") from e
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _build_locked(name: str, src: str, flags: list[str], target: pathlib.Path) -> None:
+def _build_locked(name: str, src: str, cdef: str, flags: list[str],
+                  target: pathlib.Path) -> None:
     """Build ``target`` under an exclusive lock unless another process has built it meanwhile."""
     with open(target.parent / f"{name}.lock", "w") as lock:
         if fcntl is not None:
             fcntl.flock(lock, fcntl.LOCK_EX)
         try:
             if not target.exists():
-                _build(name, src, flags, target)
+                _build(name, src, cdef, flags, target)
         finally:
             if fcntl is not None:
                 fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def _load_library() -> Any:
-    """Build (once per cache) and import the compiled module; return its ``lib``."""
+    """Build (once per cache) and import the compiled RK module; return the module."""
+    return load_module("_rk_kernels_", _source(), _CDEF)
+
+
+def load_module(prefix: str, src: str, cdef: str) -> Any:
+    """Build ``src`` once per cache (module docstring) and import it; return the module.
+
+    Args:
+        prefix: Start of the module name (the rest is a hash of source, declarations, flags,
+            cffi version and Python ABI).
+        src: The C source.
+        cdef: Its cffi declarations.
+
+    Raises:
+        CompiledKernelError: No cffi, no C compiler, or the build or import failed.
+    """
     try:
         import cffi  # noqa: F401
     except ImportError as e:
         raise CompiledKernelError(
             "cffi is not installed (dolfinx depends on it; `pip install cffi`), so the "
-            "compiled RK kernel cannot be built"
+            f"compiled kernel {prefix} cannot be built"
         ) from e
-    src = _source()
     flags = _flags()
-    name = _module_name(src, flags)
+    name = _module_name(prefix, src, cdef, flags)
     folder = cache_dir()
     try:
         folder.mkdir(parents=True, exist_ok=True)
@@ -225,19 +241,19 @@ def _load_library() -> Any:
     target = folder / (name + (sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
     if not target.exists():
         try:
-            _build_locked(name, src, flags, target)
+            _build_locked(name, src, cdef, flags, target)
         except OSError as e:
             raise CompiledKernelError(
-                f"cannot build the compiled RK kernel in {folder}: {e}"
+                f"cannot build the compiled kernel {name} in {folder}: {e}"
             ) from e
     spec = importlib.util.spec_from_file_location(name, target)
     if spec is None or spec.loader is None:
-        raise CompiledKernelError(f"cannot load the compiled RK kernel {target}")
+        raise CompiledKernelError(f"cannot load the compiled kernel {target}")
     mod = importlib.util.module_from_spec(spec)
     try:
         spec.loader.exec_module(mod)
     except ImportError as e:
-        raise CompiledKernelError(f"cannot load the compiled RK kernel {target}: {e}") from e
+        raise CompiledKernelError(f"cannot load the compiled kernel {target}: {e}") from e
     sys.modules[name] = mod
     return mod
 

@@ -1,0 +1,105 @@
+r"""Element matrices summed into the matrix's own value array, then one ``MatSetValuesCOO``.
+
+The enriched matrix is preallocated from a block pattern (:func:`block_pattern`: one block per
+FE node / enrichment function, all components together) in sorted COO order. Instead of one
+``MatSetValuesLocal`` per element (an index translation and a binary search per row and
+entry inside PETSc, about 10 ns per entry: 0.19 s of 19M entries for vector P1 + quadratic
+RK at n = 48), the element matrices are added into an array laid out like the COO values by
+a compiled merge along the pattern rows (``coo_kernels.c``, built and cached like the RK
+kernel, :func:`~dolfinx_meshfree.rk.compiled.load_module`), and PETSc receives the array in
+one collective ``MatSetValuesCOO`` call (entries of ghost rows go to their owners there).
+Without a C compiler the per-element PETSc path is used.
+"""
+
+from __future__ import annotations
+
+import pathlib
+from dataclasses import dataclass
+from typing import Any
+
+from petsc4py import PETSc
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["BlockPattern", "COOValues", "coo_values"]
+
+_SOURCE = pathlib.Path(__file__).with_name("coo_kernels.c")
+_CDEF = """
+int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const int32_t *cols,
+                const double *vals, int32_t bs, const int64_t *indptr, const int32_t *indices,
+                double *coo, int32_t *work, int64_t *pos);
+"""
+_ATTR = "dmf_block_pattern"
+_state: dict[str, Any] = {"lib": None, "error": None}
+
+
+@dataclass(frozen=True)
+class BlockPattern:
+    """The block CSR pattern of a matrix: block row ``i`` couples ``indices[indptr[i]:...]``.
+
+    Attributes:
+        indptr: ``(n_blocks + 1,)`` int64.
+        indices: Sorted block columns per row, int32.
+        bs: Block size.
+    """
+
+    indptr: npt.NDArray[np.int64]
+    indices: npt.NDArray[np.int32]
+    bs: int
+
+    def attach(self, A: PETSc.Mat) -> None:
+        """Keep the pattern on the matrix it preallocated."""
+        A.setAttr(_ATTR, self)
+
+
+class COOValues:
+    """The value array of one assembly in the COO order of a :class:`BlockPattern`."""
+
+    def __init__(self, pattern: BlockPattern, lib: Any):
+        self.pattern = pattern
+        self.values = np.zeros(len(pattern.indices) * pattern.bs**2)
+        self._lib = lib
+
+    def add(self, rows: npt.NDArray, cols: npt.NDArray, vals: npt.NDArray) -> None:
+        """Add element matrices ``vals (ne, nr, nk)`` at local ``rows (ne, nr)``, ``cols``.
+
+        Raises:
+            RuntimeError: An entry outside the pattern (a bug: the pattern is the assembler's).
+        """
+        ne, nr, nk = vals.shape
+        if ne == 0 or nr == 0 or nk == 0:
+            return
+        r = np.ascontiguousarray(rows, dtype=np.int32)
+        c = np.ascontiguousarray(cols, dtype=np.int32)
+        v = np.ascontiguousarray(vals, dtype=np.float64)
+        p = self.pattern
+        work = np.empty(3 * nk, dtype=np.int32)
+        pos = np.empty(nk, dtype=np.int64)
+        ffi = self._lib.ffi
+        missing = self._lib.lib.coo_add(
+            ne, nr, nk, ffi.from_buffer("int32_t[]", r), ffi.from_buffer("int32_t[]", c),
+            ffi.from_buffer("double[]", v), p.bs, ffi.from_buffer("int64_t[]", p.indptr),
+            ffi.from_buffer("int32_t[]", p.indices), ffi.from_buffer("double[]", self.values),
+            ffi.from_buffer("int32_t[]", work), ffi.from_buffer("int64_t[]", pos))
+        if missing:
+            raise RuntimeError(f"{missing} element entries lie outside the matrix pattern")
+
+    def set_into(self, A: PETSc.Mat) -> None:
+        """``MatSetValuesCOO`` (collective): the summed values replace A's."""
+        A.setValuesCOO(self.values, addv=PETSc.InsertMode.INSERT_VALUES)
+
+
+def coo_values(A: PETSc.Mat) -> COOValues | None:
+    """An empty value array for ``A`` (None: A has no block pattern, or no C compiler)."""
+    pattern = A.getAttr(_ATTR)
+    if pattern is None:
+        return None
+    if _state["lib"] is None and _state["error"] is None:
+        from ..rk.compiled import CompiledKernelError, load_module
+
+        try:
+            _state["lib"] = load_module("_dmf_coo_", _SOURCE.read_text(), _CDEF)
+        except CompiledKernelError as e:
+            _state["error"] = e
+    return None if _state["lib"] is None else COOValues(pattern, _state["lib"])

@@ -1,0 +1,69 @@
+/* Element matrices added into the values of the system's block pattern (assembly/coo.py).
+ *
+ * The pattern is a block CSR matrix (indptr, indices sorted per block row); its values are in
+ * the order of the COO preallocation of the PETSc matrix: entry (a, b) of block j at
+ * (j * bs + a) * bs + b. Local row r = br * bs + a, column c = bc * bs + b; negative indices
+ * (Dirichlet rows, pivots, padding) are skipped. Per element the valid columns are sorted by
+ * block once (insertion sort, a few dozen), then each block row is one merge along its pattern
+ * row, shared by its bs component rows.
+ * Returns the number of entries not in the pattern (0 unless the pattern is wrong).
+ */
+#include <stdint.h>
+
+int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const int32_t *cols,
+                const double *vals, int32_t bs, const int64_t *indptr, const int32_t *indices,
+                double *coo, int32_t *work, int64_t *pos)
+{
+  int64_t missing = 0;
+  int32_t *order = work, *bcol = work + nk, *cmod = work + 2 * nk;
+  for (int64_t e = 0; e < ne; ++e) {
+    const int32_t *re = rows + e * nr, *ce = cols + e * nk;
+    const double *ve = vals + e * (int64_t)nr * nk;
+    int32_t m = 0;
+    for (int32_t k = 0; k < nk; ++k) {
+      const int32_t c = ce[k];
+      if (c < 0)
+        continue;
+      const int32_t b = c / bs;
+      int32_t i = m++;
+      while (i > 0 && bcol[i - 1] > b) {
+        bcol[i] = bcol[i - 1];
+        order[i] = order[i - 1];
+        --i;
+      }
+      bcol[i] = b;
+      order[i] = k;
+    }
+    for (int32_t t = 0; t < m; ++t) /* the column's component, once per element */
+      cmod[t] = ce[order[t]] - bcol[t] * bs;
+    int32_t last = -1; /* the block row whose positions pos[] holds */
+    for (int32_t r = 0; r < nr; ++r) {
+      const int32_t row = re[r];
+      if (row < 0)
+        continue;
+      const int32_t br = row / bs, a = row % bs;
+      if (br != last) { /* the components of one block row share the merge */
+        last = br;
+        int64_t j = indptr[br];
+        const int64_t end = indptr[br + 1];
+        for (int32_t t = 0; t < m; ++t) {
+          const int32_t b = bcol[t];
+          while (j < end && indices[j] < b)
+            ++j;
+          /* offset of (component 0, column t) in the value array */
+          pos[t] = (j < end && indices[j] == b) ? j * bs * bs + cmod[t] : -1;
+        }
+      }
+      const double *vr = ve + (int64_t)r * nk;
+      double *ca = coo + (int64_t)a * bs;
+      for (int32_t t = 0; t < m; ++t) {
+        if (pos[t] < 0) {
+          ++missing;
+          continue;
+        }
+        ca[pos[t]] += vr[order[t]];
+      }
+    }
+  }
+  return missing;
+}
