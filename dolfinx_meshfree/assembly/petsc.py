@@ -1,8 +1,10 @@
 """Dof maps, sparsity pattern and insertion of element blocks into the monolithic PETSc system.
 
 The FE-FE block is dolfinx's (assembled in place into the leading block, Dirichlet rows and
-columns included); the enrichment blocks are inserted here (COO pattern, local indices), without
-the rows of FE Dirichlet dofs and of the null-space pivots (:mod:`~.space.nullspace`).
+columns included); the enrichment blocks are added here (sorted block pattern, COO
+preallocation, local indices), without the rows of FE Dirichlet dofs and of the null-space
+pivots (:mod:`~.space.nullspace`): into the COO value array of :mod:`.coo` (handed to PETSc in
+one call before dolfinx adds its block), or element by element with ``MatSetValuesLocal``.
 """
 
 from __future__ import annotations
