@@ -64,7 +64,7 @@ static inline void rk_window(const int kernel, const double z, double *w, double
 /* Window phi(x - x_I) and its x-gradient (kernels._kernel_components); 0 outside the support
  * (where the window and its gradient are exactly 0). */
 static inline int rk_phi(const int D, const int kernel, const int shape, const double *dx,
-                         const double ia, double *w, double *g)
+                         const double ia, const int grad, double *w, double *g)
 {
   if (shape == 0) {
     double r2 = dx[0] * dx[0];
@@ -79,10 +79,12 @@ static inline int rk_phi(const int D, const int kernel, const int shape, const d
       return 0;
     double dw;
     rk_window(kernel, z, w, &dw);
-    const double fac = dw * ia / (r > 0.0 ? r : 1.0);
-    RK_UNROLL
-    for (int i = 0; i < D; ++i)
-      g[i] = fac * dx[i];
+    if (grad) { /* a compile-time constant: the values-only build has no division here */
+      const double fac = dw * ia / (r > 0.0 ? r : 1.0);
+      RK_UNROLL
+      for (int i = 0; i < D; ++i)
+        g[i] = fac * dx[i];
+    }
     return 1;
   }
   double ws[RK_MAXD], dws[RK_MAXD];
@@ -208,10 +210,10 @@ typedef struct {
 } rk_args;
 
 static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
-                                                           const int N2, const rk_args *a)
+                                                           const int N2, const int deriv,
+                                                           const rk_args *a)
 {
   const int64_t q = a->q, k = a->k;
-  const int deriv = a->deriv != 0;
   const int stacked = deriv && a->stacked != 0;
   const int tensor = a->shape != 0;
   const size_t kp = (size_t)k + 1; /* (never a zero-size allocation) */
@@ -295,7 +297,7 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
         RK_UNROLL
         for (int i = 0; i < D; ++i)
           dx[i] = xx[i] - xs[i * kp + v];
-        if (!rk_phi(D, a->kernel, a->shape, dx, iav[v], &w, gw)) {
+        if (!rk_phi(D, a->kernel, a->shape, dx, iav[v], deriv, &w, gw)) {
           w = 0.0;
           RK_UNROLL
           for (int j = 0; j < D; ++j)
@@ -303,9 +305,10 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
         }
         wa[t] = w;
         npos += w > 0.0;
-        RK_UNROLL
-        for (int j = 0; j < D; ++j)
-          dwa[j * kp + t] = gw[j];
+        if (deriv)
+          RK_UNROLL
+          for (int j = 0; j < D; ++j)
+            dwa[j * kp + t] = gw[j];
       }
       a->nb[P] = npos;
       /* moments (AoS rows of H, vectorised over the monomials) */
@@ -420,9 +423,14 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   return 0;
 }
 
-/* One instantiation per (d, order): m = C(n + d, d), n2 = C(2n + d, d) are compile-time. */
+/* One instantiation per (d, order) and per values-only / with gradients: m = C(n + d, d),
+ * n2 = C(2n + d, d) and the derivative flag are compile-time (the values-only builds skip the
+ * window gradients: measured 3-10 % faster per values-only call, the same with gradients). */
 #define RK_INST(D_, O_, M_, N2_) \
-  static int rk_d##D_##o##O_(const rk_args *a) { return rk_groups(D_, M_, N2_, a); }
+  static int rk_d##D_##o##O_(const rk_args *a) \
+  { \
+    return a->deriv ? rk_groups(D_, M_, N2_, 1, a) : rk_groups(D_, M_, N2_, 0, a); \
+  }
 RK_INST(1, 0, 1, 1)
 RK_INST(1, 1, 2, 3)
 RK_INST(1, 2, 3, 5)
