@@ -93,7 +93,9 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     share an enriched cell: the pairs are the non-zeros of :math:`C^T C` for the cell-block
     incidence matrix C (one sparse product instead of sorting the n_f² keys of every cell:
     measured 4x faster for P1 + quadratic RK, 4.8k dofs); FE-FE pairs are the mesh's, plus
-    ``fe_pairs`` (local FE nodes coupled across facets, e.g. by a ghost penalty).
+    ``fe_pairs`` (local FE nodes coupled across facets, e.g. by a ghost penalty). The union is
+    one sorted block CSR (:class:`~.coo.BlockPattern`, kept on the matrix): the COO keys are
+    handed to PETSc in that order, which the value array of :mod:`.coo` follows.
     """
     lay = layout
     bs = W.bs
@@ -115,8 +117,7 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     other = csr_array((np.ones(len(fr) + len(piv)), (
         np.concatenate([lay.fe_to_local[fr * bs] // bs, piv]),
         np.concatenate([lay.fe_to_local[fc * bs] // bs, piv]))), shape=(n_blk, n_blk))
-    # the union, sorted by row and column: PETSc's COO set-up is fastest on sorted keys, and
-    # the value array of :mod:`.coo` follows this order
+    # the union, sorted by row and column (PETSc's COO set-up is fastest on sorted keys)
     G = C.T @ C + other
     G.sum_duplicates()
     pattern = BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
