@@ -625,23 +625,29 @@ def test_tensor_valued_space():
 
 def test_operator_jit_key_does_not_depend_on_earlier_forms():
     """The operators keep their ``ufl.diff`` nodes (FFCx applies the derivatives when it
-    compiles), so their variables must not carry UFL's running label count: the compiled
-    ``fem.Expression`` of the same form built again (and after a user's own ``ufl.variable``)
-    has the same FFCx signature, i.e. hits the JIT cache. With counted labels every new form
-    was a cache miss (the test suite took 5 min instead of 2.5)."""
+    compiles), so no variable may carry UFL's running label count into them: the compiled
+    ``fem.Expression`` of the same form built again has the same FFCx signature, i.e. hits the
+    JIT cache. Checked for plain forms and for the hyperelastic pattern with the user's own
+    ``F = ufl.variable(...)``, ``P = ufl.diff(psi, F)`` (the linearised residual). With
+    counted labels every new form was a cache miss (the test suite took 5 min instead of 2.5;
+    a Newton or growth loop that rebuilds its forms recompiles at every step)."""
     from ffcx.naming import compute_signature
 
     msh = mesh.create_unit_square(MPI.COMM_SELF, 2, 2)
     V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    w = fem.Function(V)
     X = np.array([[0.25, 0.25]])
     sigs = []
     for _ in range(2):
         u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-        F = ufl.variable(ufl.Identity(2) + ufl.grad(u))  # a user's variable in between
         c = fem.Constant(msh, 2.0)
         a = (c * ufl.inner(ufl.grad(u), ufl.grad(v)) + ufl.inner(u, v)) * ufl.dx
         L = ufl.inner(ufl.as_vector([1.0, 2.0]), v) * ufl.dx
-        assert F is not None
-        ops = [pointwise_bilinear(a).groups[0].operator, pointwise_linear(L).groups[0].operator]
-        sigs.append([compute_signature([(op, X)], "") for op in ops])
+        F = ufl.variable(ufl.Identity(2) + ufl.grad(w))
+        psi = ufl.tr(F.T * F) + ufl.det(F) ** 2
+        residual = ufl.inner(ufl.diff(psi, F), ufl.grad(v)) * ufl.dx
+        jacobian = ufl.derivative(residual, w, u)
+        ops = [pointwise_bilinear(a), pointwise_linear(L), pointwise_bilinear(jacobian),
+               pointwise_linear(residual)]
+        sigs.append([compute_signature([(op.groups[0].operator, X)], "") for op in ops])
     assert sigs[0] == sigs[1]

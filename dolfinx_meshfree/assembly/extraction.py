@@ -15,6 +15,7 @@ import numpy as np
 import dolfinx
 import ufl
 from dolfinx import fem
+from ufl.algorithms import strip_variables
 from ufl.algorithms.check_arities import ArityMismatch, check_integrand_arity
 from ufl.algorithms.compute_form_data import preprocess_form
 from ufl.algorithms.estimate_degrees import estimate_total_polynomial_degree
@@ -252,6 +253,10 @@ def build_groups(form: ufl.Form, msh: dolfinx.mesh.Mesh, rank: int, bs: int, gdi
     groups = []
     for (t, sid), itgs in merged.items():
         integrand = sum((i.integrand() for i in itgs[1:]), itgs[0].integrand())
+        # a user's ufl.variable (e.g. F in a hyperelastic P = diff(psi, F)) survives the
+        # lowering; its label carries UFL's running count into the FFCx signature of the
+        # operator, so every new instance of the form would be a JIT cache miss
+        integrand = strip_variables(integrand)
         sd = next((i.subdomain_data() for i in itgs if i.subdomain_data() is not None), None)
         degree = max(estimate_total_polynomial_degree(i.integrand()) for i in itgs)
         g = IntegralGroup(t, sid, integrand, sd, int(degree))
