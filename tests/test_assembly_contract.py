@@ -88,7 +88,10 @@ def test_coo_insertion_equals_petsc_insertion(elasticity):
     pattern, one ``MatSetValuesCOO``: assembly/coo.py) give the matrix of PETSc's own
     per-element ``MatSetValuesLocal`` path, to round-off (the order of the sums differs), on
     a partial jittered cloud with Dirichlet rows, null-space pivots, Nitsche and ``ds``
-    blocks; in serial and under ``mpiexec -n 2`` (ghost rows go to their owners)."""
+    blocks; in serial and under ``mpiexec -n 2`` (ghost rows go to their owners); and with one
+    rank unable to build the kernel, all ranks take the PETSc path (no hang)."""
+    from mpi4py import MPI
+
     from manufactured import dirichlet_square, u_el, u_exact
 
     import dolfinx_meshfree as dmf
@@ -108,5 +111,18 @@ def test_coo_insertion_equals_petsc_insertion(elasticity):
     asm.assemble_matrix(A2)
     A2.axpy(-1.0, A1)
     assert A2.norm() <= 1e-14 * A1.norm()
-    for A in (A1, A2):
+    # rank 0 without the compiled kernel (a failed build): every rank takes PETSc's path,
+    # since MatSetValuesCOO is collective (no hang), with the same matrix
+    saved = dict(coo._state)
+    try:
+        if MPI.COMM_WORLD.rank == 0:
+            coo._state.update(lib=None, error=RuntimeError("no compiler"))
+        A3 = asm.create_matrix()
+        assert coo.coo_values(A3) is None
+        asm.assemble_matrix(A3)
+    finally:
+        coo._state.update(saved)
+    A3.axpy(-1.0, A1)
+    assert A3.norm() <= 1e-14 * A1.norm()
+    for A in (A1, A2, A3):
         A.destroy()

@@ -17,6 +17,7 @@ import pathlib
 from dataclasses import dataclass
 from typing import Any
 
+from mpi4py import MPI
 from petsc4py import PETSc
 
 import numpy as np
@@ -91,15 +92,21 @@ class COOValues:
 
 
 def coo_values(A: PETSc.Mat) -> COOValues | None:
-    """An empty value array for ``A`` (None: A has no block pattern, or no C compiler)."""
+    """An empty value array for ``A`` (None: A has no block pattern, or no C compiler).
+
+    Collective on A's communicator: ``MatSetValuesCOO`` is, so all ranks take the same path
+    (a rank whose build failed sends every rank to the per-element path, not into a hang).
+    """
     pattern = A.getAttr(_ATTR)
-    if pattern is None:
-        return None
-    if _state["lib"] is None and _state["error"] is None:
+    if pattern is not None and _state["lib"] is None and _state["error"] is None:
         from ..rk.compiled import CompiledKernelError, load_module
 
         try:
             _state["lib"] = load_module("_dmf_coo_", _SOURCE.read_text(), _CDEF)
         except CompiledKernelError as e:
             _state["error"] = e
-    return None if _state["lib"] is None else COOValues(pattern, _state["lib"])
+    usable = pattern is not None and _state["lib"] is not None
+    comm = A.getComm()
+    if comm.getSize() > 1:
+        usable = bool(comm.tompi4py().allreduce(usable, op=MPI.LAND))
+    return COOValues(pattern, _state["lib"]) if usable else None
