@@ -1,7 +1,8 @@
 r"""Element matrices summed into the matrix's own value array, then one ``MatSetValuesCOO``.
 
-The enriched matrix is preallocated from a block pattern (:func:`block_pattern`: one block per
-FE node / enrichment function, all components together) in sorted COO order. Instead of one
+The enriched matrix is preallocated from a :class:`BlockPattern` (made by
+:func:`~.petsc.create_matrix`: one block per FE node / enrichment function, all components
+together) in sorted COO order. Instead of one
 ``MatSetValuesLocal`` per element (an index translation and a binary search per row and
 entry inside PETSc, about 10 ns per entry: 0.19 s of 19M entries for vector P1 + quadratic
 RK at n = 48), the element matrices are added into an array laid out like the COO values by
