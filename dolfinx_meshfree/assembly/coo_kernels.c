@@ -1,8 +1,11 @@
 /* Element matrices added into the values of the system's block pattern (assembly/coo.py).
  *
  * The pattern is a block CSR matrix (indptr, indices sorted per block row); its values are in
- * the order of the COO preallocation of the PETSc matrix: entry (a, b) of block j at
- * (j * bs + a) * bs + b. Local row r = br * bs + a, column c = bc * bs + b; negative indices
+ * the order of the COO preallocation of the PETSc matrix, sorted by scalar row and column:
+ * component row a of block row br holds its n = indptr[br + 1] - indptr[br] blocks one after
+ * the other, so entry (a, b) of block j sits at
+ * indptr[br] * bs * bs + a * n * bs + (j - indptr[br]) * bs + b.
+ * Local row r = br * bs + a, column c = bc * bs + b; negative indices
  * (Dirichlet rows, pivots, padding) are skipped. Per element the valid columns are sorted by
  * block once (insertion sort, a few dozen), then each block row is one merge along its pattern
  * row, shared by its bs component rows.
@@ -37,6 +40,7 @@ int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const i
     for (int32_t t = 0; t < m; ++t) /* the column's component, once per element */
       cmod[t] = ce[order[t]] - bcol[t] * bs;
     int32_t last = -1; /* the block row whose positions pos[] holds */
+    int64_t stride = 0; /* n * bs: from one component row of the block row to the next */
     for (int32_t r = 0; r < nr; ++r) {
       const int32_t row = re[r];
       if (row < 0)
@@ -44,18 +48,20 @@ int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const i
       const int32_t br = row / bs, a = row % bs;
       if (br != last) { /* the components of one block row share the merge */
         last = br;
-        int64_t j = indptr[br];
-        const int64_t end = indptr[br + 1];
+        const int64_t start = indptr[br], end = indptr[br + 1];
+        const int64_t base = start * bs * bs;
+        stride = (end - start) * bs;
+        int64_t j = start;
         for (int32_t t = 0; t < m; ++t) {
           const int32_t b = bcol[t];
           while (j < end && indices[j] < b)
             ++j;
           /* offset of (component 0, column t) in the value array */
-          pos[t] = (j < end && indices[j] == b) ? j * bs * bs + cmod[t] : -1;
+          pos[t] = (j < end && indices[j] == b) ? base + (j - start) * bs + cmod[t] : -1;
         }
       }
       const double *vr = ve + (int64_t)r * nk;
-      double *ca = coo + (int64_t)a * bs;
+      double *ca = coo + (int64_t)a * stride;
       for (int32_t t = 0; t < m; ++t) {
         if (pos[t] < 0) {
           ++missing;
