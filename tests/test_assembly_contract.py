@@ -126,3 +126,35 @@ def test_coo_insertion_equals_petsc_insertion(elasticity):
     assert A3.norm() <= 1e-14 * A1.norm()
     for A in (A1, A2, A3):
         A.destroy()
+
+
+@pytest.mark.parametrize("bs", [1, 2, 3])
+def test_coo_keys_are_sorted_and_follow_the_value_layout(bs):
+    """The COO keys of a block pattern (assembly/coo.py) are sorted by scalar row, then
+    column (PETSc's COO set-up then skips its sort), the compiled and the numpy construction
+    agree, and entry (a, b) of block entry j of block row i is at
+    indptr[i] bs² + a n_i bs + (j - indptr[i]) bs + b, where COOValues.add puts it."""
+    from scipy.sparse import random as sprandom
+
+    from dolfinx_meshfree.assembly import coo
+
+    G = sprandom(40, 40, density=0.2, random_state=bs, format="csr")
+    G.sum_duplicates()
+    pattern = coo.BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
+    I, J = pattern.keys()
+    key = I.astype(np.int64) * (40 * bs) + J
+    assert len(I) == G.nnz * bs * bs and np.all(np.diff(key) > 0)
+    saved = dict(coo._state)
+    try:
+        coo._state.update(lib=None, error=RuntimeError("no compiler"))
+        I2, J2 = pattern.keys()
+    finally:
+        coo._state.update(saved)
+    assert np.array_equal(I, I2) and np.array_equal(J, J2)
+    i = 7  # a row with blocks
+    n = G.indptr[i + 1] - G.indptr[i]
+    for j in range(G.indptr[i], G.indptr[i + 1]):
+        for a in range(bs):
+            for b in range(bs):
+                p = G.indptr[i] * bs * bs + a * n * bs + (j - G.indptr[i]) * bs + b
+                assert (I[p], J[p]) == (i * bs + a, G.indices[j] * bs + b)

@@ -31,6 +31,8 @@ _CDEF = """
 int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const int32_t *cols,
                 const double *vals, int32_t bs, const int64_t *indptr, const int32_t *indices,
                 double *coo, int32_t *work, int64_t *pos);
+void coo_keys(int64_t nb, int32_t bs, const int64_t *indptr, const int32_t *indices, int32_t *I,
+              int32_t *J);
 """
 _ATTR = "dmf_block_pattern"
 _state: dict[str, Any] = {"lib": None, "error": None}
@@ -49,6 +51,46 @@ class BlockPattern:
     indptr: npt.NDArray[np.int64]
     indices: npt.NDArray[np.int32]
     bs: int
+
+    def keys(self) -> tuple[npt.NDArray, npt.NDArray]:
+        """The COO keys (rows, columns), local, sorted by scalar row and column.
+
+        Component row a of block row i lists the n_i blocks of the row one after the other,
+        so entry (a, b) of block entry j lies at
+        ``indptr[i] bs² + a n_i bs + (j - indptr[i]) bs + b``, the layout
+        :meth:`COOValues.add` adds into. Sorted keys let PETSc skip its sort in the COO
+        set-up (measured, vector P1 + quadratic RK at n = 64, 3M keys, one rank: 115-136 ms
+        with the components interleaved, 17-29 ms sorted; on two ranks PETSc sorts the
+        global keys anyway).
+        """
+        nb, bs = len(self.indptr) - 1, self.bs
+        counts = np.diff(self.indptr)
+        if bs == 1:
+            rows = np.repeat(np.arange(nb, dtype=PETSc.IntType), counts)
+            return rows, self.indices.astype(PETSc.IntType)
+        n = len(self.indices) * bs * bs
+        lib = _library()
+        if lib is not None and np.dtype(PETSc.IntType) == np.int32:
+            I, J = np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int32)
+            ffi = lib.ffi
+            lib.lib.coo_keys(nb, bs, ffi.from_buffer("int64_t[]", self.indptr),
+                             ffi.from_buffer("int32_t[]", self.indices),
+                             ffi.from_buffer("int32_t[]", I), ffi.from_buffer("int32_t[]", J))
+            return I, J
+        # the same order without the compiled module (the no-compiler fallback)
+        comp = np.arange(bs, dtype=np.int64)
+        start = np.repeat(self.indptr[:-1], counts)
+        rows = np.repeat(np.arange(nb, dtype=np.int64), counts)
+        cols = self.indices.astype(np.int64)
+        pos = (start[:, None, None] * bs * bs
+               + comp[None, :, None] * (np.repeat(counts, counts) * bs)[:, None, None]
+               + ((np.arange(len(cols)) - start) * bs)[:, None, None] + comp[None, None, :])
+        I, J = np.empty(n, dtype=PETSc.IntType), np.empty(n, dtype=PETSc.IntType)
+        I[pos.ravel()] = np.broadcast_to((rows[:, None] * bs + comp)[:, :, None],
+                                         pos.shape).ravel()
+        J[pos.ravel()] = np.broadcast_to((cols[:, None] * bs + comp)[:, None, :],
+                                         pos.shape).ravel()
+        return I, J
 
     def attach(self, A: PETSc.Mat) -> None:
         """Keep the pattern on the matrix it preallocated."""
@@ -92,6 +134,18 @@ class COOValues:
         A.setValuesCOO(self.values, addv=PETSc.InsertMode.INSERT_VALUES)
 
 
+def _library() -> Any:
+    """The compiled module (built and cached once; None if it cannot be built)."""
+    if _state["lib"] is None and _state["error"] is None:
+        from ..rk.compiled import CompiledKernelError, load_module
+
+        try:
+            _state["lib"] = load_module("_dmf_coo_", _SOURCE.read_text(), _CDEF)
+        except CompiledKernelError as e:
+            _state["error"] = e
+    return _state["lib"]
+
+
 def coo_values(A: PETSc.Mat) -> COOValues | None:
     """An empty value array for ``A`` (None: A has no block pattern, or no C compiler).
 
@@ -99,14 +153,7 @@ def coo_values(A: PETSc.Mat) -> COOValues | None:
     (a rank whose build failed sends every rank to the per-element path, not into a hang).
     """
     pattern = A.getAttr(_ATTR)
-    if pattern is not None and _state["lib"] is None and _state["error"] is None:
-        from ..rk.compiled import CompiledKernelError, load_module
-
-        try:
-            _state["lib"] = load_module("_dmf_coo_", _SOURCE.read_text(), _CDEF)
-        except CompiledKernelError as e:
-            _state["error"] = e
-    usable = pattern is not None and _state["lib"] is not None
+    usable = pattern is not None and _library() is not None
     comm = A.getComm()
     if comm.getSize() > 1:
         usable = bool(comm.tompi4py().allreduce(usable, op=MPI.LAND))

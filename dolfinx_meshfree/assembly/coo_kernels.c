@@ -73,3 +73,20 @@ int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const i
   }
   return missing;
 }
+
+/* The COO keys (I, J) of the pattern in the value order above: block row br, component row a,
+ * then its blocks j and their components b. */
+void coo_keys(int64_t nb, int32_t bs, const int64_t *indptr, const int32_t *indices, int32_t *I,
+              int32_t *J)
+{
+  int64_t p = 0;
+  for (int64_t br = 0; br < nb; ++br)
+    for (int32_t a = 0; a < bs; ++a) {
+      const int32_t row = (int32_t)(br * bs + a);
+      for (int64_t j = indptr[br]; j < indptr[br + 1]; ++j)
+        for (int32_t b = 0; b < bs; ++b, ++p) {
+          I[p] = row;
+          J[p] = indices[j] * bs + b;
+        }
+    }
+}

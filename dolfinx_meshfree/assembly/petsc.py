@@ -121,7 +121,7 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     G = C.T @ C + other
     G.sum_duplicates()
     pattern = BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
-    I, J = _scalar_keys(G.indptr, G.indices, bs)
+    I, J = pattern.keys()
     A = PETSc.Mat().create(comm=lay.comm)
     A.setSizes(((lay.n_owned, lay.n_global), (lay.n_owned, lay.n_global)))
     A.setType("aij")
@@ -132,34 +132,6 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
     pattern.attach(A)
     return A
-
-
-def _scalar_keys(indptr: npt.NDArray, indices: npt.NDArray, bs: int):
-    """The COO keys (rows, columns) of a block CSR pattern, sorted by scalar row and column.
-
-    Component row a of block row i lists the n_i blocks of the row one after the other, so
-    entry (a, b) of block entry j lies at ``indptr[i] bs² + a n_i bs + (j - indptr[i]) bs + b``
-    (the layout :mod:`.coo` adds into). Sorted keys let PETSc skip its sort in the COO set-up
-    (measured, vector P1 + quadratic RK at n = 64, 3M keys, one rank: 115-136 ms with the
-    components interleaved, 17-29 ms sorted; on two ranks PETSc sorts the global keys anyway).
-    """
-    nb = len(indptr) - 1
-    counts = np.diff(indptr).astype(np.int64)
-    rows = np.repeat(np.arange(nb, dtype=np.int64), counts)
-    cols = np.asarray(indices, dtype=np.int64)
-    if bs == 1:
-        return rows.astype(PETSc.IntType), cols.astype(PETSc.IntType)
-    comp = np.arange(bs, dtype=np.int64)
-    off = np.arange(len(cols), dtype=np.int64) - np.repeat(indptr[:-1].astype(np.int64), counts)
-    # (entry, a, b) -> position in the sorted order
-    pos = (np.repeat(indptr[:-1].astype(np.int64) * bs * bs, counts)[:, None, None]
-           + comp[None, :, None] * (np.repeat(counts, counts) * bs)[:, None, None]
-           + (off * bs)[:, None, None] + comp[None, None, :])
-    I = np.empty(len(cols) * bs * bs, dtype=PETSc.IntType)
-    J = np.empty_like(I)
-    I[pos.ravel()] = np.broadcast_to((rows[:, None] * bs + comp)[:, :, None], pos.shape).ravel()
-    J[pos.ravel()] = np.broadcast_to((cols[:, None] * bs + comp)[:, None, :], pos.shape).ravel()
-    return I, J
 
 
 def destroy(*objs: PETSc.Object | None) -> None:
