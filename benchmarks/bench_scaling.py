@@ -36,7 +36,7 @@ from mpi4py import MPI
 
 import dolfinx_meshfree as dmf
 
-CASES = (("poisson", 48), ("elasticity", 32))
+CASES = (("poisson", 48), ("elasticity", 32), ("poisson", 96), ("elasticity", 64))
 PHASES = ("sprinkle", "space", "problem", "assembly", "solve")
 HERE = Path(__file__).resolve()
 

@@ -24,7 +24,7 @@ from .boundary.multipliers import (
     saddle_point_system,
 )
 from .function import EnrichedFunction
-from .solve_checks import checked_solve, mumps_null_pivot_detection
+from .solve_checks import checked_solve, mumps_null_pivot_detection, set_options
 from .space.enriched_space import EnrichedSpace
 
 __all__ = ["LinearProblem"]
@@ -157,12 +157,7 @@ class LinearProblem:
         self._ksp.setOptionsPrefix(petsc_options_prefix)
         self._A.setOptionsPrefix(petsc_options_prefix)
         self._b.setOptionsPrefix(petsc_options_prefix)
-        opts = PETSc.Options()
-        opts.prefixPush(petsc_options_prefix)
-        for k, v in (petsc_options or {}).items():
-            opts[k] = v
-        opts.prefixPop()
-        self._option_keys = [petsc_options_prefix + k for k in (petsc_options or {})]
+        self._option_keys = set_options(petsc_options_prefix, petsc_options, W.mesh.topology.dim)
         self._ksp.setFromOptions()
         self._A.setFromOptions()
         self._b.setFromOptions()

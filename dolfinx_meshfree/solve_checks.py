@@ -1,4 +1,4 @@
-"""Checks of a direct solve: MUMPS null-pivot detection and the residual of the solution."""
+"""The direct solve: PETSc options with MUMPS defaults, null-pivot detection, residual check."""
 
 from __future__ import annotations
 
@@ -8,7 +8,45 @@ from petsc4py import PETSc
 
 import numpy as np
 
-__all__ = ["check_direct_solve", "checked_solve", "mumps_null_pivot_detection"]
+__all__ = [
+    "MUMPS_ORDERING_2D",
+    "check_direct_solve",
+    "checked_solve",
+    "mumps_null_pivot_detection",
+    "set_options",
+]
+
+#: MUMPS ordering (ICNTL(7)) set on 2D meshes unless the options choose one: 0, approximate
+#: minimum degree. MUMPS's own choice there is METIS, whose ordering time dominates the
+#: factorisation on these matrices (measured in this PETSc 3.25 wheel, ``benchmarks/
+#: bench_ordering.py``: P1 + quadratic RK, 19k dofs, 0.60 -> 0.38 s on one rank, 0.60 ->
+#: 0.31 s on two; plain dolfinx P2, 40k-160k dofs, 2.5-3x faster). On 3D meshes METIS
+#: stays (AMD measured 1.4-2.2x slower there).
+MUMPS_ORDERING_2D = 0
+
+
+def set_options(prefix: str, options: dict | None, tdim: int) -> list[str]:
+    """Put ``options`` under ``prefix`` into PETSc's database, with the plugin's MUMPS default.
+
+    On a 2D mesh (``tdim`` 2) MUMPS's ordering ICNTL(7) is set to :data:`MUMPS_ORDERING_2D`
+    unless ``options`` or the database (with or without the prefix) set
+    ``mat_mumps_icntl_7``; it acts only when MUMPS factors the system.
+
+    Returns:
+        The full keys set (removed again when the problem is destroyed, as dolfinx does).
+    """
+    opts = PETSc.Options()
+    options = dict(options or {})
+    key = "mat_mumps_icntl_7"
+    if tdim == 2 and key not in options and not (
+        opts.hasName(prefix + key) or opts.hasName(key)
+    ):
+        options[key] = MUMPS_ORDERING_2D
+    opts.prefixPush(prefix)
+    for k, v in options.items():
+        opts[k] = v
+    opts.prefixPop()
+    return [prefix + k for k in options]
 
 
 def mumps_null_pivot_detection(ksp: PETSc.KSP) -> PETSc.Mat | None:

@@ -484,3 +484,47 @@ def test_default_rule_resolves_particles_finer_than_the_cells():
     explicit = dmf.EnrichedSpace(V, [dmf.RKEnrichment(particles, order=1, support=3.0)],
                                  quadrature=default)
     assert len(explicit.quadrature_batches(explicit.cells)) == 1  # a given rule is kept
+
+
+def test_mumps_ordering_default_on_2d_meshes_and_the_users_choice():
+    """On a 2D mesh LinearProblem asks MUMPS for the AMD ordering (ICNTL(7) = 0,
+    solve_checks.MUMPS_ORDERING_2D: METIS's ordering time dominates there, measured in
+    benchmarks/bench_ordering.py) unless the options choose one; the solution is the same to
+    round-off (a direct solve of the same system, 1e-9); a 3D mesh keeps MUMPS's own choice
+    (ICNTL(7) = 7, automatic); the option is removed with the problem."""
+    from manufactured import dirichlet_square, u_exact
+
+    from dolfinx_meshfree.solve_checks import MUMPS_ORDERING_2D
+
+    msh, V, a, L, _, bc = dirichlet_square(6)
+    parts = dmf.sprinkle(msh, 1.0 / 6, jitter=0.2, seed=1)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
+    sols, used = [], []
+    cases = (("ord_default_", DIRECT), ("ord_metis_", dict(DIRECT, mat_mumps_icntl_7=5)))
+    for prefix, opts in cases:
+        lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=prefix,
+                               petsc_options=opts, dirichlet_values=[u_exact])
+        lp.solve()
+        F = lp.solver.getPC().getFactorMatrix()
+        used.append((F.getMumpsIcntl(7), F.getMumpsInfog(7)))
+        F.destroy()
+        sols.append(lp.x.copy())
+        del lp
+        assert not PETSc.Options().hasName(prefix + "mat_mumps_icntl_7")
+    assert used[0][0] == MUMPS_ORDERING_2D == 0 and used[1] == (5, 5)
+    sols[0].axpy(-1.0, sols[1])
+    assert sols[0].norm() <= 1e-9 * sols[1].norm()
+    # 3D: MUMPS's automatic choice is kept
+    cube = mesh.create_unit_cube(MPI.COMM_WORLD, 3, 3, 3)
+    V3 = fem.functionspace(cube, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V3), ufl.TestFunction(V3)
+    cube.topology.create_connectivity(2, 3)
+    dofs = fem.locate_dofs_topological(V3, 2, mesh.exterior_facet_indices(cube.topology))
+    W3 = dmf.EnrichedSpace(V3, [dmf.RKEnrichment(dmf.sprinkle(cube, 1.0 / 3), order=1)])
+    lp = dmf.LinearProblem(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx, v * ufl.dx, W3,
+                           bcs=[fem.dirichletbc(0.0, dofs, V3)], petsc_options_prefix="ord_3d_",
+                           petsc_options=DIRECT)
+    lp.solve()
+    F = lp.solver.getPC().getFactorMatrix()
+    assert F.getMumpsIcntl(7) == 7
+    F.destroy()
