@@ -49,7 +49,9 @@ RESULTS = ROOT / "results"
 sys.path.insert(0, str(ROOT / "tests"))
 import manufactured  # tests/manufactured.py
 
-DIRECT = dict(manufactured.DIRECT)
+# MUMPS with the AMD ordering for the plugin and for dolfinx alike (the plugin's default on
+# 2D meshes, solve_checks.MUMPS_ORDERING_2D; benchmarks/bench_ordering.py)
+DIRECT = dict(manufactured.DIRECT, mat_mumps_icntl_7=0)
 _counter = [0]
 
 

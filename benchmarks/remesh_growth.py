@@ -60,7 +60,9 @@ from dolfinx_meshfree.growth.criteria import kink_angle
 
 E, NU, PLANE = 1.0, 0.3, "strain"
 WIDTH = 1.0
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 _prefix = [0]
 
 

@@ -67,7 +67,9 @@ WIDTH, A_CRACK, SIGMA = 1.0, 0.5, 1.0
 E, NU, PLANE = 1.0, 0.3, "strain"
 R_TIP = 0.2  # geometric tip-enrichment radius
 TOP, BOTTOM = 1, 2
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 MESHES = (21, 41) if QUICK else (21, 41, 81, 161)  # cells across the width (odd: tip mid-cell)
 
 

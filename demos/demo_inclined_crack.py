@@ -65,7 +65,9 @@ R_TIP = 0.1
 # Heaviside nodes whose support the crack cuts with a side below this area fraction are not
 # enriched (library default 1e-8; a dropped node leaves an error of about |jump| sqrt(fraction)).
 MIN_FRACTION = 1e-8
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 MESHES = (32, 64) if QUICK else (32, 64, 128, 256)
 KI_EX = SIGMA * np.sqrt(np.pi * A_HALF) * np.cos(BETA) ** 2
 KII_EX = SIGMA * np.sqrt(np.pi * A_HALF) * np.sin(BETA) * np.cos(BETA)

@@ -99,7 +99,9 @@ ORDERS = (1, 2)  # RK orders (order 2 with support 2.5 is the main one; 1 compar
 N_EQ = 16 if QUICK else 32
 H = 1.0 / N_EQ  # equivalent isotropic spacing sqrt(h_perp h_par) = particle spacing
 H_PERP, H_PAR = H / np.sqrt(ASPECT), H * np.sqrt(ASPECT)
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 
 
 # --- exact solution (numpy, for Dirichlet data and error norms) ---------------------------------

@@ -69,7 +69,9 @@ LMBDA = 2 * MU * NU / (1 - NU)  # plane stress: lambda* = 2 mu lambda / (lambda 
 KAPPA = (3 - NU) / (1 + NU)  # Kolosov constant, plane stress
 H, H_HOLE = (0.8, 0.4) if QUICK else (0.5, 0.25)  # coarse FE mesh sizes (far, at the hole)
 RING = 2.4 * A  # particles where r < RING
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 
 
 # --- Kirsch solution (numpy: Dirichlet data, errors, plots) ---------------------------------------

@@ -66,7 +66,9 @@ comm = MPI.COMM_WORLD
 ALPHA, R0, XC = 40.0, 0.7, (-0.05, -0.05)
 N_COARSE = 8 if QUICK else 16  # coarse mesh: N x N squares, 2 triangles each
 BAND = 0.2  # particles where |r - r0| < BAND (wider than the layer: the ramp eats ~ 2.5 h_p)
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 
 
 # --- exact solution (numpy, for Dirichlet data and error norms) ---------------------------------

@@ -42,7 +42,9 @@ from plate_hole import BOTTOM, LEFT, RIGHT, TOP, plate_with_hole
 QUICK = os.environ.get("DMF_DEMO_QUICK", "0") not in ("", "0")
 OUT = Path(os.environ.get("DMF_DEMO_OUT", ROOT / "results"))
 OUT.mkdir(parents=True, exist_ok=True)
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 HALF = 3.0  # the quarter plate [0, HALF]^2, hole radius 1
 MU, NU = 1.0 / (2 * 1.3), 0.3  # E = 1
 LAM, KAPPA = NU / (1.3 * 0.4), 3 - 4 * NU  # plane strain

@@ -37,7 +37,9 @@ QUICK = os.environ.get("DMF_DEMO_QUICK", "0") not in ("", "0")
 OUT = Path(os.environ.get("DMF_DEMO_OUT", Path(__file__).resolve().parents[1] / "results"))
 OUT.mkdir(parents=True, exist_ok=True)
 comm = MPI.COMM_WORLD
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 A, B = 0.4123, 2.0  # interface radius (no node on it), radius of the loaded cylinder
 E_IN, E_OUT, NU = 10.0, 1.0, 0.3
 

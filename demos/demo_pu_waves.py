@@ -41,7 +41,9 @@ from dolfinx.fem.petsc import LinearProblem
 QUICK = os.environ.get("DMF_DEMO_QUICK", "0") not in ("", "0")
 OUT = Path(os.environ.get("DMF_DEMO_OUT", Path(__file__).resolve().parents[1] / "results"))
 OUT.mkdir(parents=True, exist_ok=True)
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 D0 = np.array([np.cos(np.pi / 7), np.sin(np.pi / 7)])
 
 

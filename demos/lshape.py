@@ -20,7 +20,9 @@ from dolfinx import fem, mesh
 from dolfinx.fem.petsc import LinearProblem
 
 comm = MPI.COMM_WORLD
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+# MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
+DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+          "mat_mumps_icntl_7": 0}
 ALPHA = 2.0 / 3.0
 
 

@@ -18,10 +18,9 @@ __all__ = [
 
 #: MUMPS ordering (ICNTL(7)) set on 2D meshes unless the options choose one: 0, approximate
 #: minimum degree. MUMPS's own choice there is METIS, whose ordering time dominates the
-#: factorisation on these matrices (measured in this PETSc 3.25 wheel, ``benchmarks/
-#: bench_ordering.py``: P1 + quadratic RK, 19k dofs, 0.60 -> 0.38 s on one rank, 0.60 ->
-#: 0.31 s on two; plain dolfinx P2, 40k-160k dofs, 2.5-3x faster). On 3D meshes METIS
-#: stays (AMD measured 1.4-2.2x slower there).
+#: factorisation (measured in this PETSc 3.25 wheel, ``benchmarks/bench_ordering.py``, METIS /
+#: AMD solve time: P1 + quadratic RK 4.8k-19k dofs 1.75-2.2x, dolfinx P2 40k dofs 3.0-3.8x,
+#: on one and two ranks). On 3D meshes MUMPS's choice stays (plain P1: AMD 2x slower there).
 MUMPS_ORDERING_2D = 0
 
 
