@@ -157,7 +157,9 @@ class LinearProblem:
         self._ksp.setOptionsPrefix(petsc_options_prefix)
         self._A.setOptionsPrefix(petsc_options_prefix)
         self._b.setOptionsPrefix(petsc_options_prefix)
-        self._option_keys = set_options(petsc_options_prefix, petsc_options, W.mesh.topology.dim)
+        # saddle-point systems keep MUMPS's ordering (solve_checks.set_options)
+        tdim = None if constrained else W.mesh.topology.dim
+        self._option_keys = set_options(petsc_options_prefix, petsc_options, tdim)
         self._ksp.setFromOptions()
         self._A.setFromOptions()
         self._b.setFromOptions()

@@ -24,12 +24,14 @@ __all__ = [
 MUMPS_ORDERING_2D = 0
 
 
-def set_options(prefix: str, options: dict | None, tdim: int) -> list[str]:
+def set_options(prefix: str, options: dict | None, tdim: int | None) -> list[str]:
     """Put ``options`` under ``prefix`` into PETSc's database, with the plugin's MUMPS default.
 
     On a 2D mesh (``tdim`` 2) MUMPS's ordering ICNTL(7) is set to :data:`MUMPS_ORDERING_2D`
     unless ``options`` or the database (with or without the prefix) set
-    ``mat_mumps_icntl_7``; it acts only when MUMPS factors the system.
+    ``mat_mumps_icntl_7``; it acts only when MUMPS factors the system. ``tdim`` None: no
+    default (the saddle-point systems of the constrained Dirichlet methods: with AMD their
+    serial and 2-rank solutions agreed to 3.2e-12 instead of 6e-13, measured).
 
     Returns:
         The full keys set (removed again when the problem is destroyed, as dolfinx does).
