@@ -312,3 +312,53 @@ def test_candidate_filter_equals_the_exact_distance_test(dim):
         d2 = support_distances(msh, x, cells, cand)
         want = np.where(d2 < rk.radii[cand] ** 2, cand, -1)
         assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("case", ["intervals", "triangles", "tensor", "graded", "tetrahedra"])
+def test_compiled_cell_candidates_equal_tree_search_and_exact_filter(case):
+    """The compiled bucket search (rk/neighbours.simplex_candidates) gives every cell the
+    particles of the tree search + exact filter (rk_dofs.filter_by_distance, numpy), as sets
+    (ascending per cell), and both are the definition dist(x_I, T)^2 < rho_I^2 checked by brute
+    force (geometry.simplex_squared_distance to every particle): jittered meshes, random
+    clouds with varying radii (graded: 10x denser at one side), circular and tensor supports."""
+    from dolfinx_meshfree.enrichments.rk_dofs import cell_candidates
+    from dolfinx_meshfree.rk import compiled
+    from dolfinx_meshfree.rk.shape_functions import RKShapeFunctions
+
+    rng = np.random.default_rng(7)
+    comm = MPI.COMM_SELF
+    if case == "intervals":
+        msh, d, n = mesh.create_unit_interval(comm, 40), 1, 120
+    elif case == "tetrahedra":
+        msh, d, n = mesh.create_unit_cube(comm, 5, 5, 5), 3, 400
+    else:
+        msh, d, n = mesh.create_unit_square(comm, 12, 12), 2, 500
+    x = msh.geometry.x
+    inner = np.all((x[:, :d] > 1e-9) & (x[:, :d] < 1 - 1e-9), axis=1)
+    x[inner, :d] += rng.uniform(-0.2, 0.2, (inner.sum(), d)) / (40 if d == 1 else 12 if d == 2
+                                                               else 5)
+    pts = rng.uniform(-0.05, 1.05, (n, d))
+    if case == "graded":
+        pts[:, 0] = pts[:, 0] ** 3
+    h = n ** (-1.0 / d)
+    radii = rng.uniform(1.5, 3.0, n) * h * (0.3 + pts[:, 0] if case == "graded" else 1.0)
+    shape = "tensor" if case == "tensor" else "circular"
+    rk = RKShapeFunctions(pts, radii, 1, shape=shape)
+    sets = []
+    for name in ("compiled", "numpy"):
+        with compiled.backend(name):
+            _, _, cand = cell_candidates(msh, rk, pts, shape)
+        sets.append([set(r[r >= 0].tolist()) for r in cand])
+        if name == "compiled":
+            assert all(np.all(np.diff(r[r >= 0]) > 0) for r in cand)
+    assert sets[0] == sets[1]
+    rho = radii * (np.sqrt(d) if shape == "tensor" else 1.0)
+    ncells = msh.topology.index_map(d).size_local
+    for c in rng.choice(ncells, 8, replace=False):
+        if d == 1:
+            v = G.cell_node_coordinates(msh, [c])[0, :, 0]
+            d2 = np.maximum(np.maximum(v.min() - pts[:, 0], pts[:, 0] - v.max()), 0.0) ** 2
+        else:
+            d2 = G.simplex_squared_distance(msh, np.full(n, c, dtype=np.int32), pts)
+        assert sets[0][c] == set(np.flatnonzero(d2 < rho**2).tolist())
+        assert len(sets[0][c]) > 0

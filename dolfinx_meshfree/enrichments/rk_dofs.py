@@ -13,6 +13,8 @@ import dolfinx
 from dolfinx import fem
 
 from ..geometry import _is_affine, cell_node_coordinates, simplex_squared_distance
+from ..rk.compiled import get_backend
+from ..rk.neighbours import simplex_candidates
 from ..rk.particles import Halo
 from ..rk.shape_functions import RKShapeFunctions, SingularMomentMatrixError
 
@@ -188,6 +190,11 @@ def cell_candidates(
     cell_nodes = msh.geometry.dofmaps[0][:ncells]
     centres = gx[cell_nodes].mean(axis=1)[:, :gdim]
     reach = np.linalg.norm(gx[cell_nodes][..., :gdim] - centres[:, None], axis=2).max(axis=1)
+    if rk is not None and ncells and _is_affine(msh) and get_backend() != "numpy":
+        rho = rk.radii * (np.sqrt(x.shape[1]) if shape == "tensor" else 1.0)
+        cand = simplex_candidates(gx[cell_nodes][..., :gdim], x, rho)
+        if cand is not None:
+            return owned, centres, cand
     if rk is not None and ncells:
         cand = rk.candidates(centres, reach)
     else:
