@@ -84,11 +84,18 @@ def regular_cells(
     capable = np.zeros(ncells, dtype=bool)
     test_cells = owned[has]
     if len(test_cells):
-        pts = np.concatenate(
-            [dof_x[V.dofmap.list[test_cells]], centres[test_cells, None]], axis=1
-        )
-        ok = rk.evaluate(pts, cand[test_cells], derivatives=0, on_singular="mask").ok
-        capable[test_cells] = ok.all(axis=1)
+        # each FE node once, with the candidates of one of its cells (a particle whose support
+        # covers the node meets every cell of the node, so each of them lists it): 2.6x
+        # fewer points than per cell on a P1 triangle mesh; then the centroids
+        dofs = V.dofmap.list[test_cells]
+        nodes, first = np.unique(dofs.ravel(), return_index=True)
+        host = test_cells[first // dofs.shape[1]]
+        node_ok = np.zeros(len(dof_x), dtype=bool)
+        node_ok[nodes] = rk.evaluate(dof_x[nodes][:, None], cand[host], derivatives=0,
+                                     on_singular="mask").ok[:, 0]
+        ok = rk.evaluate(centres[test_cells, None], cand[test_cells], derivatives=0,
+                         on_singular="mask").ok[:, 0]
+        capable[test_cells] = ok & node_ok[dofs].all(axis=1)
     # Where the particles were meant to cover the whole mesh, every cell must be regular:
     # a failure there is a wrong support or order, not the edge of a cloud.
     bad = np.flatnonzero(~capable) if covers else np.zeros(0, np.int64)
