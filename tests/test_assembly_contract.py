@@ -158,3 +158,32 @@ def test_coo_keys_are_sorted_and_follow_the_value_layout(bs):
             for b in range(bs):
                 p = G.indptr[i] * bs * bs + a * n * bs + (j - G.indptr[i]) * bs + b
                 assert (I[p], J[p]) == (i * bs + a, G.indices[j] * bs + b)
+
+
+@pytest.mark.parametrize("elasticity", [False, True])
+def test_compiled_block_pattern_equals_scipy(elasticity):
+    """The compiled block pattern (assembly/coo.block_pattern: union per block row over its
+    cells, marker array, sort) is the scipy one (C^T C + FE pairs + pivots, sum_duplicates)
+    entry for entry, on a partial jittered cloud with pivots and a ghost-penalty-free mesh."""
+    from manufactured import dirichlet_square, u_el, u_exact
+
+    import dolfinx_meshfree as dmf
+    from dolfinx_meshfree.assembly import coo
+
+    msh, V, a, L, _, bc = dirichlet_square(7, elasticity=elasticity)
+    parts = dmf.sprinkle(msh, 1.0 / 7, where=lambda x: x[1] < 0.6, jitter=0.3, seed=4)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
+    lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="pat_",
+                           dirichlet_values=[u_el if elasticity else u_exact])
+    A1 = lp.assembler.create_matrix()
+    saved = dict(coo._state)
+    try:
+        coo._state.update(lib=None, error=RuntimeError("no compiler"))
+        A2 = lp.assembler.create_matrix()
+    finally:
+        coo._state.update(saved)
+    p1, p2 = A1.getAttr("dmf_block_pattern"), A2.getAttr("dmf_block_pattern")
+    assert np.array_equal(p1.indptr, p2.indptr) and np.array_equal(p1.indices, p2.indices)
+    assert len(p1.indices) > 0
+    A1.destroy()
+    A2.destroy()

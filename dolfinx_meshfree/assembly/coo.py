@@ -24,7 +24,7 @@ from petsc4py import PETSc
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["BlockPattern", "COOValues", "coo_values"]
+__all__ = ["BlockPattern", "COOValues", "block_pattern", "coo_values"]
 
 _SOURCE = pathlib.Path(__file__).with_name("coo_kernels.c")
 _CDEF = """
@@ -33,6 +33,9 @@ int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const i
                 double *coo, int32_t *work, int64_t *pos);
 void coo_keys(int64_t nb, int32_t bs, const int64_t *indptr, const int32_t *indices, int32_t *I,
               int32_t *J);
+int64_t coo_pattern(int64_t ncell, int32_t nper, const int32_t *blocks, int64_t nblk,
+                    int64_t npair, const int64_t *pr, const int64_t *pc, int64_t cap,
+                    int64_t *indptr, int32_t *indices);
 """
 _ATTR = "dmf_block_pattern"
 _state: dict[str, Any] = {"lib": None, "error": None}
@@ -132,6 +135,49 @@ class COOValues:
     def set_into(self, A: PETSc.Mat) -> None:
         """``MatSetValuesCOO`` (collective): the summed values replace A's."""
         A.setValuesCOO(self.values, addv=PETSc.InsertMode.INSERT_VALUES)
+
+
+def block_pattern(blocks: npt.NDArray, n_blk: int, rows: npt.NDArray, cols: npt.NDArray,
+                  bs: int) -> BlockPattern:
+    """The sorted block pattern of cells and extra pairs.
+
+    Block rows i and j couple when a cell lists both (``blocks (ncell, nper)``, -1 padded) or
+    ``(i, j)`` is an extra pair (``rows``, ``cols``: FE node pairs, pivots). Compiled: per
+    block row the union over its cells with a marker array, then a sort (measured at n = 48,
+    P1 + quadratic RK: ``create_matrix`` 25.5 -> 10.5 ms, of which scipy's C^T C + extra +
+    sum_duplicates took 19 ms; scipy is the fallback without a C compiler, with the same
+    pattern).
+    """
+    lib = _library()
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    if lib is not None:
+        b = np.ascontiguousarray(blocks, dtype=np.int32)
+        ncell, nper = b.shape
+        indptr = np.empty(n_blk + 1, dtype=np.int64)
+        cap = max(int((b >= 0).sum()) * 4 + len(rows), 1)
+        ffi = lib.ffi
+        while True:
+            indices = np.empty(cap, dtype=np.int32)
+            total = lib.lib.coo_pattern(
+                ncell, nper, ffi.from_buffer("int32_t[]", b), n_blk, len(rows),
+                ffi.from_buffer("int64_t[]", rows), ffi.from_buffer("int64_t[]", cols), cap,
+                ffi.from_buffer("int64_t[]", indptr), ffi.from_buffer("int32_t[]", indices))
+            if total < 0:
+                raise MemoryError("the compiled block pattern ran out of memory")
+            if total <= cap:
+                return BlockPattern(indptr, indices[:total].copy(), bs)
+            cap = int(total)
+    from scipy.sparse import csr_array
+
+    valid = blocks >= 0
+    C = csr_array((np.ones(int(valid.sum())),
+                   (np.broadcast_to(np.arange(len(blocks))[:, None], blocks.shape)[valid],
+                    blocks[valid])), shape=(len(blocks), n_blk))
+    other = csr_array((np.ones(len(rows)), (rows, cols)), shape=(n_blk, n_blk))
+    G = C.T @ C + other  # the union, sorted by row and column
+    G.sum_duplicates()
+    return BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
 
 
 def _library() -> Any:

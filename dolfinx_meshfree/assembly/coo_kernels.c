@@ -90,3 +90,96 @@ void coo_keys(int64_t nb, int32_t bs, const int64_t *indptr, const int32_t *indi
         }
     }
 }
+
+/* ascending order of a short row (Shell sort with Ciura's gaps: no call per comparison) */
+static void coo_sort_row(int32_t *a, const int64_t n)
+{
+  static const int64_t gaps[] = {701, 301, 132, 57, 23, 10, 4, 1};
+  for (int g = 0; g < 8; ++g) {
+    const int64_t h = gaps[g];
+    for (int64_t i = h; i < n; ++i) {
+      const int32_t v = a[i];
+      int64_t j = i;
+      for (; j >= h && a[j - h] > v; j -= h)
+        a[j] = a[j - h];
+      a[j] = v;
+    }
+  }
+}
+
+/* The block pattern of assembly/petsc.create_matrix: block rows i and j couple when a cell
+ * lists both (blocks (ncell, nper), -1 padded) or (i, j) is one of the npair extra pairs.
+ * indptr (nblk + 1) and the sorted indices (up to cap) are written; returns the number of
+ * entries, or -1 (out of memory). */
+int64_t coo_pattern(int64_t ncell, int32_t nper, const int32_t *blocks, int64_t nblk,
+                    int64_t npair, const int64_t *pr, const int64_t *pc, int64_t cap,
+                    int64_t *indptr, int32_t *indices)
+{
+  int64_t *cptr = calloc((size_t)nblk + 1, sizeof(int64_t)); /* cells of each block */
+  int64_t *pptr = calloc((size_t)nblk + 1, sizeof(int64_t)); /* extra pairs of each row */
+  int64_t *mark = malloc(sizeof(int64_t) * ((size_t)nblk + 1));
+  int64_t nval = 0;
+  for (int64_t e = 0; e < ncell * nper; ++e)
+    nval += blocks[e] >= 0;
+  int64_t *ccell = malloc(sizeof(int64_t) * ((size_t)nval + 1));
+  int64_t *pcol = malloc(sizeof(int64_t) * ((size_t)npair + 1));
+  if (!cptr || !pptr || !mark || !ccell || !pcol) {
+    free(cptr); free(pptr); free(mark); free(ccell); free(pcol);
+    return -1;
+  }
+  for (int64_t e = 0; e < ncell * nper; ++e)
+    if (blocks[e] >= 0)
+      ++cptr[blocks[e] + 1];
+  for (int64_t p = 0; p < npair; ++p)
+    ++pptr[pr[p] + 1];
+  for (int64_t i = 0; i < nblk; ++i) {
+    cptr[i + 1] += cptr[i];
+    pptr[i + 1] += pptr[i];
+  }
+  for (int64_t c = 0; c < ncell; ++c)
+    for (int32_t k = 0; k < nper; ++k) {
+      const int32_t b = blocks[c * nper + k];
+      if (b >= 0)
+        ccell[cptr[b]++] = c;
+    }
+  for (int64_t p = 0; p < npair; ++p)
+    pcol[pptr[pr[p]]++] = pc[p];
+  for (int64_t i = nblk; i > 0; --i) {
+    cptr[i] = cptr[i - 1];
+    pptr[i] = pptr[i - 1];
+  }
+  cptr[0] = pptr[0] = 0;
+  for (int64_t i = 0; i < nblk; ++i)
+    mark[i] = -1;
+  int64_t total = 0;
+  indptr[0] = 0;
+  for (int64_t i = 0; i < nblk; ++i) {
+    const int64_t first = total;
+    for (int64_t q = cptr[i]; q < cptr[i + 1]; ++q) {
+      const int32_t *row = blocks + ccell[q] * nper;
+      for (int32_t k = 0; k < nper; ++k) {
+        const int32_t j = row[k];
+        if (j >= 0 && mark[j] != i) {
+          mark[j] = i;
+          if (total < cap)
+            indices[total] = j;
+          ++total;
+        }
+      }
+    }
+    for (int64_t q = pptr[i]; q < pptr[i + 1]; ++q) {
+      const int64_t j = pcol[q];
+      if (mark[j] != i) {
+        mark[j] = i;
+        if (total < cap)
+          indices[total] = (int32_t)j;
+        ++total;
+      }
+    }
+    if (total <= cap)
+      coo_sort_row(indices + first, total - first);
+    indptr[i + 1] = total;
+  }
+  free(cptr); free(pptr); free(mark); free(ccell); free(pcol);
+  return total;
+}

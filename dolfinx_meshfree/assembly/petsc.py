@@ -15,13 +15,12 @@ from petsc4py import PETSc
 
 import numpy as np
 import numpy.typing as npt
-from scipy.sparse import csr_array
 
 import dolfinx
 from dolfinx import fem
 
 from ..arrays import unique
-from .coo import BlockPattern, COOValues
+from .coo import COOValues, block_pattern
 
 __all__ = [
     "accumulate",
@@ -90,12 +89,11 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
 
     The pattern is built on blocks (one per node / function, all components together; the
     combined local index of component c of a block is bs * block + c). Blocks couple when they
-    share an enriched cell: the pairs are the non-zeros of :math:`C^T C` for the cell-block
-    incidence matrix C (one sparse product instead of sorting the n_f² keys of every cell:
-    measured 4x faster for P1 + quadratic RK, 4.8k dofs); FE-FE pairs are the mesh's, plus
-    ``fe_pairs`` (local FE nodes coupled across facets, e.g. by a ghost penalty). The union is
-    one sorted block CSR (:class:`~.coo.BlockPattern`, kept on the matrix): the COO keys are
-    handed to PETSc in that order, which the value array of :mod:`.coo` follows.
+    share an enriched cell (the non-zeros of :math:`C^T C` for the cell-block incidence matrix
+    C, by :func:`~.coo.block_pattern`); FE-FE pairs are the mesh's, plus ``fe_pairs`` (local FE
+    nodes coupled across facets, e.g. by a ghost penalty). The union is one sorted block CSR
+    (:class:`~.coo.BlockPattern`, kept on the matrix): the COO keys are handed to PETSc in that
+    order, sorted by scalar row and column, which the value array of :mod:`.coo` follows.
     """
     lay = layout
     bs = W.bs
@@ -106,21 +104,13 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
         lay.fe_to_local[V.dofmap.list[cells].astype(np.int64) * bs] // bs,
         np.where(edofs >= 0, lay.enr_to_local[np.maximum(edofs, 0) * bs] // bs, -1),
     ], axis=1)
-    valid = blocks >= 0
-    C = csr_array((np.ones(int(valid.sum())),
-                   (np.broadcast_to(np.arange(len(cells))[:, None], blocks.shape)[valid],
-                    blocks[valid])), shape=(len(cells), n_blk))
     fr, fc = fe_node_pairs(V)  # the FE-FE pattern (FE node pairs) is the mesh's
     if fe_pairs is not None:
         fr, fc = np.concatenate([fr, fe_pairs[0]]), np.concatenate([fc, fe_pairs[1]])
     piv = (pivots // bs).astype(np.int64)
-    other = csr_array((np.ones(len(fr) + len(piv)), (
-        np.concatenate([lay.fe_to_local[fr * bs] // bs, piv]),
-        np.concatenate([lay.fe_to_local[fc * bs] // bs, piv]))), shape=(n_blk, n_blk))
-    # the union, sorted by row and column (PETSc's COO set-up is fastest on sorted keys)
-    G = C.T @ C + other
-    G.sum_duplicates()
-    pattern = BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
+    pattern = block_pattern(blocks, n_blk,
+                            np.concatenate([lay.fe_to_local[fr * bs] // bs, piv]),
+                            np.concatenate([lay.fe_to_local[fc * bs] // bs, piv]), bs)
     I, J = pattern.keys()
     A = PETSc.Mat().create(comm=lay.comm)
     A.setSizes(((lay.n_owned, lay.n_global), (lay.n_owned, lay.n_global)))
