@@ -651,3 +651,41 @@ def test_operator_jit_key_does_not_depend_on_earlier_forms():
                pointwise_linear(residual)]
         sigs.append([compute_signature([(op.groups[0].operator, X)], "") for op in ops])
     assert sigs[0] == sigs[1]
+
+
+@serial_only
+def test_argument_free_factors_stay_unlowered_and_give_dolfinx_operators():
+    """assembly/opaque.py: the argument-free factors of an integrand (a manufactured load
+    -div(grad(u_e)), a flux dot(grad(u_e), n) on ds, a coefficient expression kappa(x)) are
+    hidden from UFL's lowering and put back into the operator, which still reproduces
+    dolfinx's assembly (TOL); where the lowering must see inside a factor (grad(f * u), a
+    Gateaux derivative) nothing is hidden, and the operators are again dolfinx's."""
+    from dolfinx_meshfree.assembly.opaque import hide_argument_free
+
+    msh = _distorted_quad()
+    V = fem.functionspace(msh, ("Lagrange", 2))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.exp(0.7 * x[0]) * ufl.sin(2.3 * x[1] + 0.4)
+    kappa = 1.0 + x[0] ** 2 * ufl.cos(x[1])
+    n = ufl.FacetNormal(msh)
+    L = -ufl.div(kappa * ufl.grad(ue)) * v * ufl.dx + ufl.dot(ufl.grad(ue), n) * v * ufl.ds
+    a = ufl.inner(kappa * ufl.grad(u), ufl.grad(v)) * ufl.dx + ue * u * v * ufl.ds
+    for itg in (*L.integrals(), *a.integrals()):
+        _, back = hide_argument_free(itg.integrand(), msh.ufl_domain())
+        assert back, "the argument-free factors are hidden"
+        assert all(not ufl.algorithms.extract_type(s, ufl.classes.Argument)
+                   for s in back.values())
+    check_vector(L)
+    check_matrix(a)
+    # grad(f * u) needs grad(f): nothing inside a derivative of an argument is hidden
+    f = ufl.sin(x[0]) + x[1]
+    a2 = ufl.inner(ufl.grad(f * u), ufl.grad(v)) * ufl.dx
+    assert hide_argument_free(a2.integrals()[0].integrand(), msh.ufl_domain())[1] == {}
+    check_matrix(a2)
+    # a Gateaux derivative: the lowering sees everything
+    w = fem.Function(V)
+    w.interpolate(lambda X: 1.0 + 0.1 * X[0] * X[1])
+    J = ufl.derivative((1 + w**2) * ufl.inner(ufl.grad(w), ufl.grad(v)) * ufl.dx, w, u)
+    assert hide_argument_free(J.integrals()[0].integrand(), msh.ufl_domain())[1] == {}
+    check_matrix(J)

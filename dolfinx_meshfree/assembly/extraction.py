@@ -7,6 +7,7 @@ placeholders of :math:`\eta(v)`, :math:`\xi(u)`; see :mod:`~.assembly.forms`).
 
 from __future__ import annotations
 
+import functools
 import typing
 from dataclasses import dataclass, field
 
@@ -20,6 +21,8 @@ from ufl.algorithms.check_arities import ArityMismatch, check_integrand_arity
 from ufl.algorithms.compute_form_data import preprocess_form
 from ufl.algorithms.estimate_degrees import estimate_total_polynomial_degree
 from ufl.corealg.traversal import traverse_unique_terminals, unique_pre_traversal
+
+from .opaque import hide_argument_free, restore
 
 __all__ = [
     "EVERYWHERE",
@@ -68,24 +71,40 @@ class IntegralGroup:
     Attributes:
         integral_type: ``"cell"`` (``dx``) or ``"exterior_facet"`` (``ds``).
         subdomain_id: Integer id, ``-1`` for "everywhere".
-        integrand: Sum of the lowered integrands (``preprocess_form``: algebra lowering,
-            derivatives applied, complex nodes removed).
         subdomain_data: The measure's ``subdomain_data`` (``MeshTags``, a list of
             ``(id, entities)`` pairs, or ``None``).
-        degree: Estimated total polynomial degree of the integrand, arguments included
-            (UFL's estimate, the one FFCx uses without metadata; a hint for the
-            plugin's rule).
         operator: UFL expression of ``D`` (``n_η × n_ξ``) or ``l`` (``n_η``), already
             multiplied by ``fem.Constant(msh, 1.0)``; ``None`` if identically zero.
+        sources: The form's integrals in the group.
     """
 
     integral_type: str
     subdomain_id: int
-    integrand: ufl.core.expr.Expr
     subdomain_data: typing.Any = None
-    degree: int = 0
     operator: ufl.core.expr.Expr | None = None
+    sources: tuple = ()
     _expressions: dict = field(default_factory=dict, repr=False)
+
+    @functools.cached_property
+    def integrand(self) -> ufl.core.expr.Expr:
+        """Sum of the lowered integrands.
+
+        ``preprocess_form``: algebra lowering, derivatives applied, complex nodes removed; the
+        user's ``ufl.variable`` stripped.
+        """
+        lowered = [i.integrand() for orig in self.sources
+                   for i in preprocess_form(ufl.Form([orig]), False).integrals()]
+        return strip_variables(sum(lowered[1:], lowered[0]))
+
+    @functools.cached_property
+    def degree(self) -> int:
+        """Estimated total polynomial degree of the integrand, arguments included.
+
+        UFL's estimate, the one FFCx uses without metadata; a hint for the plugin's rule.
+        """
+        return int(max(estimate_total_polynomial_degree(i.integrand())
+                       for orig in self.sources
+                       for i in preprocess_form(ufl.Form([orig]), False).integrals()))
 
 
 def _is_complex(dtype: typing.Any) -> bool:
@@ -242,25 +261,32 @@ def build_groups(form: ufl.Form, msh: dolfinx.mesh.Mesh, rank: int, bs: int, gdi
     arguments = sorted(form.arguments(), key=lambda a: a.number())
     merged: dict[tuple[str, int], list] = {}
     for orig in form.integrals():
-        # lower one integral at a time (integrals that vanish are dropped by UFL)
-        for itg in preprocess_form(ufl.Form([orig]), False).integrals():
+        # lower one integral at a time (integrals that vanish are dropped by UFL), its
+        # argument-free factors kept as written (opaque.py: FFCx lowers them when it
+        # compiles the operator)
+        hidden, back = hide_argument_free(orig.integrand(), orig.ufl_domain())
+        for itg in preprocess_form(ufl.Form([orig.reconstruct(integrand=hidden)]),
+                                   False).integrals():
             _check_integrand(itg.integrand(), orig, arguments, rank)
             sid = itg.subdomain_id()
             for i in sid if isinstance(sid, tuple) else (sid,):
                 everywhere = i in ("everywhere", "otherwise")
                 key = (itg.integral_type(), EVERYWHERE if everywhere else int(i))
-                merged.setdefault(key, []).append(itg)
+                merged.setdefault(key, []).append((itg, orig, back))
     groups = []
-    for (t, sid), itgs in merged.items():
+    for (t, sid), entries in merged.items():
+        itgs = [e[0] for e in entries]
+        back = {k: v for e in entries for k, v in e[2].items()}
         integrand = sum((i.integrand() for i in itgs[1:]), itgs[0].integrand())
         # a user's ufl.variable (e.g. F in a hyperelastic P = diff(psi, F)) survives the
         # lowering; its label carries UFL's running count into the FFCx signature of the
         # operator, so every new instance of the form would be a JIT cache miss
         integrand = strip_variables(integrand)
         sd = next((i.subdomain_data() for i in itgs if i.subdomain_data() is not None), None)
-        degree = max(estimate_total_polynomial_degree(i.integrand()) for i in itgs)
-        g = IntegralGroup(t, sid, integrand, sd, int(degree))
-        g.operator = _operator(integrand, arguments, itgs, msh, rank, bs, gdim, placeholders)
+        sources = tuple(dict.fromkeys(e[1] for e in entries))
+        g = IntegralGroup(t, sid, sd, sources=sources)
+        g.operator = restore(
+            _operator(integrand, arguments, itgs, msh, rank, bs, gdim, placeholders), back)
         groups.append(g)
     return groups
 
