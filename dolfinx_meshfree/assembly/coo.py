@@ -24,6 +24,8 @@ from petsc4py import PETSc
 import numpy as np
 import numpy.typing as npt
 
+from ..rk.compiled import LazyModule
+
 __all__ = ["BlockPattern", "COOValues", "block_pattern", "coo_values"]
 
 _SOURCE = pathlib.Path(__file__).with_name("coo_kernels.c")
@@ -38,7 +40,8 @@ int64_t coo_pattern(int64_t ncell, int32_t nper, const int32_t *blocks, int64_t 
                     int64_t *indptr, int32_t *indices);
 """
 _ATTR = "dmf_block_pattern"
-_state: dict[str, Any] = {"lib": None, "error": None}
+_module = LazyModule("_dmf_coo_", _SOURCE, _CDEF)
+_state = _module.state  # (tests set "lib" to None to take the paths without a compiler)
 
 
 @dataclass(frozen=True)
@@ -72,7 +75,7 @@ class BlockPattern:
             rows = np.repeat(np.arange(nb, dtype=PETSc.IntType), counts)
             return rows, self.indices.astype(PETSc.IntType)
         n = len(self.indices) * bs * bs
-        lib = _library()
+        lib = _module.get()
         if lib is not None and np.dtype(PETSc.IntType) == np.int32:
             I, J = np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int32)
             ffi = lib.ffi
@@ -148,7 +151,7 @@ def block_pattern(blocks: npt.NDArray, n_blk: int, rows: npt.NDArray, cols: npt.
     sum_duplicates took 19 ms; scipy is the fallback without a C compiler, with the same
     pattern).
     """
-    lib = _library()
+    lib = _module.get()
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
     if lib is not None:
@@ -180,18 +183,6 @@ def block_pattern(blocks: npt.NDArray, n_blk: int, rows: npt.NDArray, cols: npt.
     return BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
 
 
-def _library() -> Any:
-    """The compiled module (built and cached once; None if it cannot be built)."""
-    if _state["lib"] is None and _state["error"] is None:
-        from ..rk.compiled import CompiledKernelError, load_module
-
-        try:
-            _state["lib"] = load_module("_dmf_coo_", _SOURCE.read_text(), _CDEF)
-        except CompiledKernelError as e:
-            _state["error"] = e
-    return _state["lib"]
-
-
 def coo_values(A: PETSc.Mat) -> COOValues | None:
     """An empty value array for ``A`` (None: A has no block pattern, or no C compiler).
 
@@ -199,7 +190,7 @@ def coo_values(A: PETSc.Mat) -> COOValues | None:
     (a rank whose build failed sends every rank to the per-element path, not into a hang).
     """
     pattern = A.getAttr(_ATTR)
-    usable = pattern is not None and _library() is not None
+    usable = pattern is not None and _module.get() is not None
     comm = A.getComm()
     if comm.getSize() > 1:
         usable = bool(comm.tompi4py().allreduce(usable, op=MPI.LAND))

@@ -58,6 +58,7 @@ if TYPE_CHECKING:
 __all__ = [
     "BACKENDS",
     "CompiledKernelError",
+    "LazyModule",
     "backend",
     "cache_dir",
     "get_backend",
@@ -256,6 +257,29 @@ def load_module(prefix: str, src: str, cdef: str) -> Any:
         raise CompiledKernelError(f"cannot load the compiled kernel {target}: {e}") from e
     sys.modules[name] = mod
     return mod
+
+
+class LazyModule:
+    """A C module of the package, built and loaded on first use (:func:`load_module`).
+
+    Attributes:
+        state: ``{"lib": module or None, "error": CompiledKernelError or None}``; a failed
+            build is remembered (not retried in this process).
+    """
+
+    def __init__(self, prefix: str, source: pathlib.Path, cdef: str):
+        self.prefix, self.source, self.cdef = prefix, source, cdef
+        self.state: dict[str, Any] = {"lib": None, "error": None}
+
+    def get(self) -> Any:
+        """The module, or None if it cannot be built (no C compiler)."""
+        st = self.state
+        if st["lib"] is None and st["error"] is None:
+            try:
+                st["lib"] = load_module(self.prefix, self.source.read_text(), self.cdef)
+            except CompiledKernelError as e:
+                st["error"] = e
+        return st["lib"]
 
 
 def kernel() -> Kernel | None:

@@ -10,12 +10,13 @@ spacing used in diagnostics.
 from __future__ import annotations
 
 import pathlib
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from scipy.sparse import csr_array
 from scipy.spatial import cKDTree
+
+from .compiled import LazyModule
 
 __all__ = ["find_candidates", "median_spacing", "simplex_candidates"]
 
@@ -25,7 +26,7 @@ int64_t nb_cell_candidates(int64_t nc, int32_t nv, int32_t gd, const double *V, 
                            const double *X, const double *rho, int64_t cap, int64_t *count,
                            int64_t *flat);
 """
-_state: dict[str, Any] = {"lib": None, "error": None}
+_module = LazyModule("_dmf_nb_", _SOURCE, _CDEF)
 
 
 def find_candidates(
@@ -93,18 +94,6 @@ def median_spacing(tree: cKDTree, points: npt.NDArray[np.float64]) -> float:
     return float(np.median(dist[:, 1]))
 
 
-def _library() -> Any:
-    """The compiled search (built and cached once; None if it cannot be built)."""
-    if _state["lib"] is None and _state["error"] is None:
-        from .compiled import CompiledKernelError, load_module
-
-        try:
-            _state["lib"] = load_module("_dmf_nb_", _SOURCE.read_text(), _CDEF)
-        except CompiledKernelError as e:
-            _state["error"] = e
-    return _state["lib"]
-
-
 def simplex_candidates(
     vertices: npt.NDArray[np.float64], points: npt.NDArray[np.float64],
     rho: npt.NDArray[np.float64],
@@ -126,7 +115,7 @@ def simplex_candidates(
         ``(nc, k)`` ascending particle indices per cell, -1 padded; None without the
         compiled module (no C compiler).
     """
-    lib = _library()
+    lib = _module.get()
     if lib is None:
         return None
     nc, nv, gd = vertices.shape
