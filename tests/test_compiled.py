@@ -95,13 +95,50 @@ def test_compiled_kernels_and_shapes(kernel, shape):
     pts, h = cloud(2, 13, 0.3)
     rk = RKShapeFunctions(pts, 2.6 * h, 2, kernel=kernel, shape=shape)
     x = cell_groups(2, h, 20, 6)
-    assert_close(*both(rk, x, rk.candidates(x.mean(axis=1), np.sqrt(2) * h)))
+    cand = rk.candidates(x.mean(axis=1), np.sqrt(2) * h)
+    assert_close(*both(rk, x, cand))
+    assert_close(*both(rk, x, cand, derivatives=0))  # the 4-lane values-only kernel
     # 1D, order 3 and per-particle radii
     p1 = np.sort(np.random.default_rng(1).uniform(0, 1, 30))[:, None]
     rad = np.random.default_rng(2).uniform(5.0, 6.0, 30) / 29
     rk1 = RKShapeFunctions(p1, rad, 3, kernel=kernel, shape=shape)
     x1 = np.random.default_rng(4).uniform(0.1, 0.9, (10, 4, 1)) * 0.02 + 0.4
     assert_close(*both(rk1, x1, rk1.candidates(x1.mean(axis=1), 0.02)))
+    assert_close(*both(rk1, x1, rk1.candidates(x1.mean(axis=1), 0.02), derivatives=0))
+
+
+def test_values_kernel_without_avx2_matches_numpy():
+    """The values-only kernel runs 4 points per AVX2 vector operation where the CPU has AVX2
+    (chosen at run time), else the scalar values-only build; the latter, forced here by
+    DOLFINX_MESHFREE_NO_AVX2 in a fresh process (the choice is made once per process), also
+    equals the numpy values to RTOL, for both windows, both shapes, 1D-3D and orders 1-3."""
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        f"sys.path.insert(0, {str(pathlib.Path(__file__).parent)!r})\n"
+        "import numpy as np\n"
+        "from test_compiled import assert_close, both, cell_groups, cloud\n"
+        "from dolfinx_meshfree.rk.shape_functions import RKShapeFunctions\n"
+        "for d, order, kernel, shape, n in ((2, 2, 'cubic_spline', 'circular', 13),\n"
+        "        (3, 1, 'quintic_spline', 'tensor', 6), (2, 3, 'cubic_spline', 'circular', 13),\n"
+        "        (1, 2, 'quintic_spline', 'circular', 30)):\n"
+        "    pts, h = cloud(d, n, 0.3)\n"
+        "    rk = RKShapeFunctions(pts, (order + 1.6) * h, order, kernel=kernel, shape=shape)\n"
+        "    x = cell_groups(d, h, 6, 5)\n"
+        "    cand = rk.candidates(x.mean(axis=1), np.sqrt(d) * h)\n"
+        "    ref, got = both(rk, x, cand, derivatives=0)\n"
+        "    assert ref.ok.all()\n"
+        "    assert_close(ref, got)\n"
+        "print('scalar path ok')\n"
+    )
+    env = dict(os.environ, DOLFINX_MESHFREE_NO_AVX2="1")
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0 and "scalar path ok" in r.stdout, r.stderr[-2000:]
 
 
 def test_compiled_singular_moment_matrix():

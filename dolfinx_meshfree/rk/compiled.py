@@ -86,7 +86,7 @@ int rk_eval(int d, int order, const rk_args *a);
 # -fassociative-math (with its prerequisites) lets the sums over particles vectorise; the
 # results differ from the numpy ones by rounding only (the tests compare to 1e-12)
 _CFLAGS = ("-O3", "-fno-math-errno", "-fassociative-math", "-fno-signed-zeros",
-           "-fno-trapping-math")
+           "-fno-trapping-math", "-Wno-psabi")
 
 Kernel = Callable[..., tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray]]
 

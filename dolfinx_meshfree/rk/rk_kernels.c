@@ -17,6 +17,7 @@
  * The constants RK_GAUSS_C, RK_GAUSS_E1 and RK_QUINTIC_SCALE are prepended by compiled.py from
  * kernels.py, so both implementations use the same values.
  */
+#include <float.h>
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -423,13 +424,348 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   return 0;
 }
 
+/* ---- values only, RK_L points of a group at a time -------------------------------------------
+ * The values-only call (the projected-gradient rule's only tabulation) vectorised across the
+ * points instead of over the monomials: every valid candidate is visited for RK_L points at
+ * once, its window clamped at z = 1 (where the cubic and quintic windows are exactly 0, so no
+ * mask is needed), and the moment sums and P_I . b run in RK_L lanes. The factorisation stays
+ * per point (rk_factor, rk_cho_solve as above). Cubic and quintic windows only (the Gaussian
+ * takes rk_groups). */
+#define RK_L 4
+
+static inline __attribute__((always_inline)) double rk_window_value(const int kernel, double z)
+{
+  z = z < 1.0 ? z : 1.0;
+  if (kernel == 0) {
+    const double t1 = 1.0 - z;
+    const double t2p = 0.5 - z;
+    const double t2 = t2p > 0.0 ? t2p : 0.0;
+    return (4.0 / 3.0) * (t1 * t1 * t1) - (16.0 / 3.0) * (t2 * t2 * t2);
+  }
+  const double t1 = 1.0 - z;
+  const double t2p = 2.0 / 3.0 - z, t3p = 1.0 / 3.0 - z;
+  const double t2 = t2p > 0.0 ? t2p : 0.0, t3 = t3p > 0.0 ? t3p : 0.0;
+  double t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
+  t1q *= t1q;
+  t2q *= t2q;
+  t3q *= t3q;
+  return RK_QUINTIC_SCALE * (t1q * t1 - 6.0 * (t2q * t2) + 15.0 * (t3q * t3));
+}
+
+/* (4-lane helpers, always inlined: GCC's -Wpsabi note on 32-byte vectors does not apply) */
+typedef double rk_v4 __attribute__((vector_size(4 * sizeof(double))));
+typedef int64_t rk_m4 __attribute__((vector_size(4 * sizeof(int64_t))));
+
+/* max(x, 0) and min(x, 1) lane-wise by masks (no branch, no libm call) */
+static inline __attribute__((always_inline)) rk_v4 rk_pos4(const rk_v4 x)
+{
+  const rk_m4 m = x > 0.0;
+  return (rk_v4)((rk_m4)x & m);
+}
+
+static inline __attribute__((always_inline)) rk_v4 rk_min1_4(const rk_v4 x)
+{
+  const rk_v4 one = {1.0, 1.0, 1.0, 1.0};
+  const rk_m4 m = x < 1.0;
+  return (rk_v4)(((rk_m4)x & m) | ((rk_m4)one & ~m));
+}
+
+/* the windows of 4 lanes, z >= 0 (rk_window_value lane-wise) */
+static inline __attribute__((always_inline)) rk_v4 rk_window_v4(const int kernel, rk_v4 z)
+{
+  z = rk_min1_4(z);
+  const rk_v4 t1 = 1.0 - z;
+  if (kernel == 0) {
+    const rk_v4 t2 = rk_pos4(0.5 - z);
+    return (4.0 / 3.0) * (t1 * t1 * t1) - (16.0 / 3.0) * (t2 * t2 * t2);
+  }
+  const rk_v4 t2 = rk_pos4(2.0 / 3.0 - z), t3 = rk_pos4(1.0 / 3.0 - z);
+  rk_v4 t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
+  t1q *= t1q;
+  t2q *= t2q;
+  t3q *= t3q;
+  return RK_QUINTIC_SCALE * (t1q * t1 - 6.0 * (t2q * t2) + 15.0 * (t3q * t3));
+}
+
+/* |x| lane-wise, and the lanes where x is finite (|x| <= DBL_MAX is false for inf and nan) */
+static inline __attribute__((always_inline)) rk_v4 rk_abs4(const rk_v4 x)
+{
+  const rk_m4 m = {INT64_MAX, INT64_MAX, INT64_MAX, INT64_MAX};
+  return (rk_v4)((rk_m4)x & m);
+}
+
+static inline __attribute__((always_inline)) rk_v4 rk_rsqrt4(const rk_v4 x)
+{
+  rk_v4 r;
+  for (int l = 0; l < 4; ++l)
+    r[l] = sqrt(x[l]);
+  return 1.0 / r;
+}
+
+static inline __attribute__((always_inline)) rk_v4 rk_select4(const rk_m4 m, const rk_v4 a,
+                                                               const rk_v4 b)
+{
+  return (rk_v4)(((rk_m4)a & m) | ((rk_m4)b & ~m));
+}
+
+/* rk_factor for 4 lanes (the same operations lane-wise); ok: the lanes whose matrix passed */
+static inline __attribute__((always_inline)) rk_m4 rk_factor4(const int M, const rk_v4 *mom,
+                                                               const int32_t *mom_index,
+                                                               const double cond_max, rk_v4 *L,
+                                                               rk_v4 *dsc, rk_v4 *cond)
+{
+  const rk_v4 one = {1.0, 1.0, 1.0, 1.0}, inf = {INFINITY, INFINITY, INFINITY, INFINITY};
+  rk_v4 A[RK_MAXM * RK_MAXM];
+  rk_m4 good = {-1, -1, -1, -1};
+  for (int a = 0; a < M; ++a) {
+    const rk_v4 dg = mom[mom_index[a * M + a]];
+    const rk_m4 gd = (dg > 0.0) & (rk_abs4(dg) <= DBL_MAX);
+    good &= gd;
+    dsc[a] = rk_rsqrt4(rk_select4(gd, dg, one));
+  }
+  for (int a = 0; a < M; ++a)
+    for (int b = 0; b < M; ++b)
+      A[a * M + b] = mom[mom_index[a * M + b]] * dsc[a] * dsc[b];
+  rk_v4 pmin = inf, lam = {0.0, 0.0, 0.0, 0.0};
+  for (int j = 0; j < M; ++j) {
+    rk_v4 p = A[j * M + j];
+    for (int i = 0; i < j; ++i)
+      p -= L[j * M + i] * L[j * M + i];
+    pmin = rk_select4(p < pmin, p, pmin);
+    const rk_v4 ilj = rk_rsqrt4(rk_select4(p > 0.0, p, one));
+    L[j * M + j] = ilj;
+    for (int r = j + 1; r < M; ++r) {
+      rk_v4 acc = A[r * M + j];
+      for (int i = 0; i < j; ++i)
+        acc -= L[r * M + i] * L[j * M + i];
+      L[r * M + j] = acc * ilj;
+    }
+  }
+  for (int a = 0; a < M; ++a) {
+    rk_v4 sum = {0.0, 0.0, 0.0, 0.0};
+    for (int b = 0; b < M; ++b)
+      sum += rk_abs4(A[a * M + b]);
+    lam = rk_select4(sum > lam, sum, lam);
+  }
+  const rk_m4 pos = pmin > 0.0;
+  *cond = rk_select4(pos, lam / rk_select4(pos, pmin, one), inf);
+  return good & pos & (*cond <= cond_max);
+}
+
+static inline __attribute__((always_inline)) void rk_cho_solve4(const int M, const rk_v4 *L,
+                                                                 rk_v4 *r)
+{
+  for (int i = 0; i < M; ++i) {
+    rk_v4 acc = r[i];
+    for (int j = 0; j < i; ++j)
+      acc -= r[j] * L[i * M + j];
+    r[i] = acc * L[i * M + i];
+  }
+  for (int i = M - 1; i >= 0; --i) {
+    rk_v4 acc = r[i];
+    for (int j = i + 1; j < M; ++j)
+      acc -= r[j] * L[j * M + i];
+    r[i] = acc * L[i * M + i];
+  }
+}
+
+#if defined(__GNUC__) && !defined(__clang__)
+/* GCC 12 reports the whole-vector stores of pxv below as "may be used uninitialized" */
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
+static inline __attribute__((always_inline)) int rk_values(const int D, const int M,
+                                                           const int N2, const int kernel,
+                                                           const rk_args *a)
+{
+  const int64_t q = a->q, k = a->k;
+  const int tensor = a->shape != 0;
+  const size_t kp = (size_t)k + 1;
+  double *restrict H = malloc(sizeof(double) * kp * N2);
+  double *restrict xs = malloc(sizeof(double) * kp * D);
+  double *restrict iav = malloc(sizeof(double) * kp);
+  int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);
+  double *restrict wb = malloc(sizeof(double) * kp * RK_L); /* (nv, RK_L) windows */
+  if (!H || !xs || !iav || !vidx || !wb) {
+    free(H); free(xs); free(iav); free(vidx); free(wb);
+    return -1;
+  }
+  for (int64_t gi = 0; gi < a->g; ++gi) {
+    const double *xg = a->x + gi * q * D;
+    const int64_t *cg = a->cand + gi * k;
+    double centre[RK_MAXD] = {0.0, 0.0, 0.0};
+    for (int64_t p = 0; p < q; ++p)
+      for (int i = 0; i < D; ++i)
+        centre[i] += xg[p * D + i];
+    for (int i = 0; i < D; ++i)
+      centre[i] /= (double)q;
+    double ssum = 0.0;
+    int64_t nv = 0;
+    for (int64_t I = 0; I < k; ++I)
+      if (cg[I] >= 0) {
+        ssum += a->radii[cg[I]];
+        vidx[nv++] = I;
+      }
+    const double inv_s = 1.0 / (nv > 0 ? ssum / (double)nv : 1.0);
+    for (int64_t v = 0; v < nv; ++v) {
+      const int64_t c = cg[vidx[v]];
+      const double *xp = a->pts + c * D;
+      iav[v] = 1.0 / a->radii[c];
+      double y[RK_MAXD];
+      for (int i = 0; i < D; ++i) {
+        xs[i * kp + v] = xp[i];
+        y[i] = (xp[i] - centre[i]) * inv_s;
+      }
+      double *h = H + v * N2;
+      h[0] = 1.0;
+      RK_UNROLL
+      for (int st = 0; st < N2 - 1; ++st)
+        h[a->steps2[3 * st]] = h[a->steps2[3 * st + 1]] * y[a->steps2[3 * st + 2]];
+    }
+    for (int64_t p0 = 0; p0 < q; p0 += RK_L) {
+      const int nl = q - p0 < RK_L ? (int)(q - p0) : RK_L;
+      double px[RK_MAXD][RK_L];
+      rk_v4 pxv[RK_MAXD] = {{0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0}};
+      for (int l = 0; l < RK_L; ++l) { /* the last block repeats its last point */
+        const int64_t src = p0 + (l < nl ? l : nl - 1);
+        for (int i = 0; i < D; ++i)
+          px[i][l] = xg[src * D + i];
+      }
+      for (int i = 0; i < D; ++i)
+        pxv[i] = (rk_v4){px[i][0], px[i][1], px[i][2], px[i][3]};
+      rk_v4 mom[N2 > 0 ? N2 : 1];
+      for (int c = 0; c < N2; ++c)
+        mom[c] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+      int64_t npos[RK_L] = {0, 0, 0, 0};
+      for (int64_t v = 0; v < nv; ++v) {
+        double w[RK_L];
+        const double ia = iav[v];
+        if (!tensor) {
+          rk_v4 r2 = {0.0, 0.0, 0.0, 0.0};
+          for (int i = 0; i < D; ++i) { /* one vector operation per dimension */
+            const rk_v4 di = pxv[i] - xs[i * kp + v];
+            r2 += di * di;
+          }
+          rk_v4 z;
+          for (int l = 0; l < RK_L; ++l)
+            z[l] = sqrt(r2[l]);
+          const rk_v4 wv = rk_window_v4(kernel, z * ia);
+          for (int l = 0; l < RK_L; ++l)
+            w[l] = wv[l];
+        } else {
+          for (int l = 0; l < RK_L; ++l)
+            w[l] = 1.0;
+          for (int i = 0; i < D; ++i) {
+            const double xv = xs[i * kp + v];
+            for (int l = 0; l < RK_L; ++l)
+              w[l] *= rk_window_value(kernel, fabs(px[i][l] - xv) * ia);
+          }
+        }
+        const double *h = H + v * N2;
+        for (int l = 0; l < RK_L; ++l) {
+          wb[v * RK_L + l] = w[l];
+          npos[l] += w[l] > 0.0;
+        }
+        const rk_v4 wv4 = {w[0], w[1], w[2], w[3]};
+        RK_UNROLL
+        for (int c = 0; c < N2; ++c)
+          mom[c] += wv4 * h[c];
+      }
+      /* the factorisations and b = M^{-1} P(x) of the 4 lanes together */
+      rk_v4 L4[RK_MAXM * RK_MAXM], dsc4[RK_MAXM], cond4, b4[RK_MAXM];
+      const rk_m4 okm = rk_factor4(M, mom, a->mom_index, a->cond_max, L4, dsc4, &cond4);
+      {
+        rk_v4 ye[RK_MAXD], pe[RK_MAXM];
+        for (int i = 0; i < D; ++i)
+          ye[i] = (pxv[i] - centre[i]) * inv_s;
+        pe[0] = (rk_v4){1.0, 1.0, 1.0, 1.0};
+        for (int st = 0; st < M - 1; ++st)
+          pe[a->steps2[3 * st]] = pe[a->steps2[3 * st + 1]] * ye[a->steps2[3 * st + 2]];
+        for (int i = 0; i < M; ++i)
+          b4[i] = dsc4[i] * pe[i];
+      }
+      rk_cho_solve4(M, L4, b4);
+      rk_m4 fin = okm;
+      for (int i = 0; i < M; ++i) {
+        b4[i] *= dsc4[i];
+        fin &= rk_abs4(b4[i]) <= DBL_MAX;
+      }
+      int valid[RK_L];
+      const rk_v4 zero4 = {0.0, 0.0, 0.0, 0.0};
+      for (int i = 0; i < M; ++i)
+        b4[i] = rk_select4(fin, b4[i], zero4);
+      for (int l = 0; l < nl; ++l) {
+        const int64_t P = gi * q + p0 + l;
+        memset(a->phi + P * k, 0, sizeof(double) * (size_t)k);
+        a->nb[P] = npos[l];
+        a->cond[P] = cond4[l];
+        valid[l] = fin[l] != 0;
+        a->ok[P] = (uint8_t)valid[l];
+      }
+      /* Psi_I = phi_I (P_I . b) */
+      for (int64_t v = 0; v < nv; ++v) {
+        const double *h = H + v * N2;
+        rk_v4 c = {0.0, 0.0, 0.0, 0.0};
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          c += h[i] * b4[i];
+        for (int l = 0; l < nl; ++l)
+          if (valid[l])
+            a->phi[(gi * q + p0 + l) * k + vidx[v]] = wb[v * RK_L + l] * c[l];
+      }
+    }
+  }
+  free(H); free(xs); free(iav); free(vidx); free(wb);
+  return 0;
+}
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
+
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+#define RK_X86_DISPATCH 1
+/* AVX2 where the CPU has it (checked at run time: the cached build stays portable); no FMA
+ * (the rounding stays that of the scalar code's operations) */
+static int rk_has_avx2(void)
+{
+  static int has = -1;
+  if (has < 0) {
+    __builtin_cpu_init();
+    const char *off = getenv("DOLFINX_MESHFREE_NO_AVX2"); /* (tests of the portable path) */
+    has = __builtin_cpu_supports("avx2") && !(off && off[0] && off[0] != '0');
+  }
+  return has;
+}
+#endif
+
 /* One instantiation per (d, order) and per values-only / with gradients: m = C(n + d, d),
  * n2 = C(2n + d, d) and the derivative flag are compile-time (the values-only builds skip the
  * window gradients: measured 3-10 % faster per values-only call, the same with gradients). */
+/* The 4-lane values-only kernel is built for AVX2 only and chosen at run time where the CPU
+ * has it (measured 2D quadratic RK, 18 points per cell: 0.25-0.28 against 0.51-0.55 us per
+ * point); elsewhere the values-only build of rk_groups runs (the same code compiled for
+ * SSE2 lanes measured 0.59 us). The window is a compile-time constant (cubic 0, quintic 1). */
+#ifdef RK_X86_DISPATCH
+#define RK_VALUES_INST(D_, O_, M_, N2_) \
+  __attribute__((target("avx2"))) static int rk_v##D_##o##O_(const rk_args *a) \
+  { \
+    return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, a) : rk_values(D_, M_, N2_, 1, a); \
+  }
+#define RK_VALUES_CALL(D_, O_) \
+  if (a->kernel != 2 && rk_has_avx2()) \
+    return rk_v##D_##o##O_(a);
+#else
+#define RK_VALUES_INST(D_, O_, M_, N2_)
+#define RK_VALUES_CALL(D_, O_)
+#endif
 #define RK_INST(D_, O_, M_, N2_) \
+  RK_VALUES_INST(D_, O_, M_, N2_) \
   static int rk_d##D_##o##O_(const rk_args *a) \
   { \
-    return a->deriv ? rk_groups(D_, M_, N2_, 1, a) : rk_groups(D_, M_, N2_, 0, a); \
+    if (a->deriv) \
+      return rk_groups(D_, M_, N2_, 1, a); \
+    RK_VALUES_CALL(D_, O_) \
+    return rk_groups(D_, M_, N2_, 0, a); \
   }
 RK_INST(1, 0, 1, 1)
 RK_INST(1, 1, 2, 3)
