@@ -107,6 +107,13 @@ def test_compiled_kernels_and_shapes(kernel, shape):
     assert_close(*both(rk1, x1, rk1.candidates(x1.mean(axis=1), 0.02), derivatives=0))
 
 
+def _mpi_size() -> int:
+    from mpi4py import MPI
+
+    return MPI.COMM_WORLD.size
+
+
+@pytest.mark.skipif(_mpi_size() > 1, reason="spawns its own process (serial run only)")
 def test_values_kernel_without_avx2_matches_numpy():
     """The values-only kernel runs 4 points per AVX2 vector operation where the CPU has AVX2
     (chosen at run time), else the scalar values-only build; the latter, forced here by
