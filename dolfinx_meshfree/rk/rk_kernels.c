@@ -585,9 +585,10 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
   double *restrict xs = malloc(sizeof(double) * kp * D);
   double *restrict iav = malloc(sizeof(double) * kp);
   int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);
-  double *restrict wb = malloc(sizeof(double) * kp * RK_L); /* (nv, RK_L) windows */
-  if (!H || !xs || !iav || !vidx || !wb) {
-    free(H); free(xs); free(iav); free(vidx); free(wb);
+  double *restrict wb = malloc(sizeof(double) * kp * RK_L); /* (nlive, RK_L) windows */
+  int64_t *restrict live = malloc(sizeof(int64_t) * kp); /* candidates inside at some lane */
+  if (!H || !xs || !iav || !vidx || !wb || !live) {
+    free(H); free(xs); free(iav); free(vidx); free(wb); free(live);
     return -1;
   }
   for (int64_t gi = 0; gi < a->g; ++gi) {
@@ -637,6 +638,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       for (int c = 0; c < N2; ++c)
         mom[c] = (rk_v4){0.0, 0.0, 0.0, 0.0};
       int64_t npos[RK_L] = {0, 0, 0, 0};
+      int64_t nlive = 0;
       for (int64_t v = 0; v < nv; ++v) {
         double w[RK_L];
         const double ia = iav[v];
@@ -661,11 +663,17 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
               w[l] *= rk_window_value(kernel, fabs(px[i][l] - xv) * ia);
           }
         }
+        /* outside the support at all 4 points: adds nothing. Skipped in 3D, where the cell
+         * lists hold about twice the particles in support (quadratic RK 2.9 -> 2.3 us per
+         * point); in 2D the branch cost more than it saved (0.29 -> 0.33 us, measured) */
+        if (D == 3 && w[0] == 0.0 && w[1] == 0.0 && w[2] == 0.0 && w[3] == 0.0)
+          continue;
         const double *h = H + v * N2;
         for (int l = 0; l < RK_L; ++l) {
-          wb[v * RK_L + l] = w[l];
+          wb[nlive * RK_L + l] = w[l];
           npos[l] += w[l] > 0.0;
         }
+        live[nlive++] = v;
         const rk_v4 wv4 = {w[0], w[1], w[2], w[3]};
         RK_UNROLL
         for (int c = 0; c < N2; ++c)
@@ -703,7 +711,8 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         a->ok[P] = (uint8_t)valid[l];
       }
       /* Psi_I = phi_I (P_I . b) */
-      for (int64_t v = 0; v < nv; ++v) {
+      for (int64_t t = 0; t < nlive; ++t) {
+        const int64_t v = live[t];
         const double *h = H + v * N2;
         rk_v4 c = {0.0, 0.0, 0.0, 0.0};
         RK_UNROLL
@@ -711,11 +720,11 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
           c += h[i] * b4[i];
         for (int l = 0; l < nl; ++l)
           if (valid[l])
-            a->phi[(gi * q + p0 + l) * k + vidx[v]] = wb[v * RK_L + l] * c[l];
+            a->phi[(gi * q + p0 + l) * k + vidx[v]] = wb[t * RK_L + l] * c[l];
       }
     }
   }
-  free(H); free(xs); free(iav); free(vidx); free(wb);
+  free(H); free(xs); free(iav); free(vidx); free(wb); free(live);
   return 0;
 }
 #if defined(__GNUC__) && !defined(__clang__)
