@@ -114,11 +114,11 @@ def _mpi_size() -> int:
 
 
 @pytest.mark.skipif(_mpi_size() > 1, reason="spawns its own process (serial run only)")
-def test_values_kernel_without_avx2_matches_numpy():
-    """The values-only kernel runs 4 points per AVX2 vector operation where the CPU has AVX2
-    (chosen at run time), else the scalar values-only build; the latter, forced here by
-    DOLFINX_MESHFREE_NO_AVX2 in a fresh process (the choice is made once per process), also
-    equals the numpy values to RTOL, for both windows, both shapes, 1D-3D and orders 1-3."""
+def test_kernel_without_avx2_matches_numpy():
+    """The kernel runs 4 points per AVX2 vector operation where the CPU has AVX2 (chosen at
+    run time), else the scalar build; the latter, forced here by DOLFINX_MESHFREE_NO_AVX2 in a
+    fresh process (the choice is made once per process), also equals the numpy values and
+    gradients to RTOL (also stacked), for both windows, both shapes, 1D-3D and orders 1-3."""
     import os
     import pathlib
     import subprocess
@@ -137,9 +137,10 @@ def test_values_kernel_without_avx2_matches_numpy():
         "    rk = RKShapeFunctions(pts, (order + 1.6) * h, order, kernel=kernel, shape=shape)\n"
         "    x = cell_groups(d, h, 6, 5)\n"
         "    cand = rk.candidates(x.mean(axis=1), np.sqrt(d) * h)\n"
-        "    ref, got = both(rk, x, cand, derivatives=0)\n"
-        "    assert ref.ok.all()\n"
-        "    assert_close(ref, got)\n"
+        "    for kw in ({}, {'derivatives': 0}, {'stacked': True}):\n"
+        "        ref, got = both(rk, x, cand, **kw)\n"
+        "        assert ref.ok.all()\n"
+        "        assert_close(ref, got)\n"
         "print('scalar path ok')\n"
     )
     env = dict(os.environ, DOLFINX_MESHFREE_NO_AVX2="1")

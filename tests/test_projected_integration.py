@@ -209,9 +209,7 @@ def test_values_only_tables_equal_the_values_of_the_full_tables():
         vals = W.tabulate(c, X, derivatives=0)
         assert vals.dpsi is None and vals.stacked().shape[2] == 1
         np.testing.assert_array_equal(vals.dofs, full.dofs)
-        # the values-only kernel (4 points in vector lanes) rounds differently from the full
-        # one; the moment matrices amplify it (measured 3.3e-12 relative at the cloud's edge)
-        assert np.abs(vals.psi - full.psi).max() <= 2e-11 * max(1.0, np.abs(full.psi).max())
+        assert np.abs(vals.psi - full.psi).max() <= 1e-14 * max(1.0, np.abs(full.psi).max())
         if sm and len(sm[0]) == 3:  # projected: one values-only call at points and contours
             Xe, Wn, Wi = sm[0]
             _, SE, dofs = projected_tables(V, W, c, X, Xe, Wn, Wi)

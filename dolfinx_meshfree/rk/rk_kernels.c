@@ -424,13 +424,13 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   return 0;
 }
 
-/* ---- values only, RK_L points of a group at a time -------------------------------------------
- * The values-only call (the projected-gradient rule's only tabulation) vectorised across the
- * points instead of over the monomials: every valid candidate is visited for RK_L points at
- * once, its window clamped at z = 1 (where the cubic and quintic windows are exactly 0, so no
- * mask is needed), and the moment sums and P_I . b run in RK_L lanes. The factorisation stays
- * per point (rk_factor, rk_cho_solve as above). Cubic and quintic windows only (the Gaussian
- * takes rk_groups). */
+/* ---- RK_L points of a group at a time -------------------------------------------------------
+ * rk_groups vectorised across the points instead of over the monomials: every valid candidate
+ * is visited for RK_L points at once, its window (and gradient) clamped at z = 1, where the
+ * cubic and quintic windows and their derivatives are exactly 0 (no mask needed); the moment
+ * sums, the factorisations (rk_factor4), the solves and the sums over the particles run in
+ * RK_L lanes, each lane with rk_groups' operations in its order. Cubic and quintic windows only
+ * (the Gaussian takes rk_groups). */
 #define RK_L 4
 
 static inline __attribute__((always_inline)) double rk_window_value(const int kernel, double z)
@@ -574,12 +574,30 @@ static inline __attribute__((always_inline)) void rk_cho_solve4(const int M, con
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #endif
+/* w'(z) of 4 lanes (rk_window lane-wise), z clamped at 1 where w' is 0 too */
+static inline __attribute__((always_inline)) rk_v4 rk_dwindow_v4(const int kernel, rk_v4 z)
+{
+  z = rk_min1_4(z);
+  const rk_v4 t1 = 1.0 - z;
+  if (kernel == 0) {
+    const rk_v4 t2 = rk_pos4(0.5 - z);
+    return 16.0 * (t2 * t2) - 4.0 * (t1 * t1);
+  }
+  const rk_v4 t2 = rk_pos4(2.0 / 3.0 - z), t3 = rk_pos4(1.0 / 3.0 - z);
+  rk_v4 t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
+  t1q *= t1q;
+  t2q *= t2q;
+  t3q *= t3q;
+  return -5.0 * RK_QUINTIC_SCALE * (t1q - 6.0 * t2q + 15.0 * t3q);
+}
+
 static inline __attribute__((always_inline)) int rk_values(const int D, const int M,
                                                            const int N2, const int kernel,
-                                                           const rk_args *a)
+                                                           const int deriv, const rk_args *a)
 {
   const int64_t q = a->q, k = a->k;
   const int tensor = a->shape != 0;
+  const int stacked = deriv && a->stacked != 0;
   const size_t kp = (size_t)k + 1;
   double *restrict H = malloc(sizeof(double) * kp * N2);
   double *restrict xs = malloc(sizeof(double) * kp * D);
@@ -587,8 +605,10 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
   int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);
   double *restrict wb = malloc(sizeof(double) * kp * RK_L); /* (nlive, RK_L) windows */
   int64_t *restrict live = malloc(sizeof(int64_t) * kp); /* candidates inside at some lane */
-  if (!H || !xs || !iav || !vidx || !wb || !live) {
-    free(H); free(xs); free(iav); free(vidx); free(wb); free(live);
+  double *restrict dwb = malloc(sizeof(double) * kp * RK_L * (deriv ? D : 1)); /* (nlive, D, L) */
+  double *restrict cb = malloc(sizeof(double) * kp * RK_L); /* (nlive, RK_L) P_I . b */
+  if (!H || !xs || !iav || !vidx || !wb || !live || !dwb || !cb) {
+    free(H); free(xs); free(iav); free(vidx); free(wb); free(live); free(dwb); free(cb);
     return -1;
   }
   for (int64_t gi = 0; gi < a->g; ++gi) {
@@ -641,27 +661,51 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       int64_t nlive = 0;
       for (int64_t v = 0; v < nv; ++v) {
         double w[RK_L];
+        rk_v4 gw[RK_MAXD]; /* window gradients (deriv only) */
         const double ia = iav[v];
         if (!tensor) {
-          rk_v4 r2 = {0.0, 0.0, 0.0, 0.0};
+          rk_v4 r2 = {0.0, 0.0, 0.0, 0.0}, dxv[RK_MAXD];
           for (int i = 0; i < D; ++i) { /* one vector operation per dimension */
-            const rk_v4 di = pxv[i] - xs[i * kp + v];
-            r2 += di * di;
+            dxv[i] = pxv[i] - xs[i * kp + v];
+            r2 += dxv[i] * dxv[i];
           }
-          rk_v4 z;
+          rk_v4 r;
           for (int l = 0; l < RK_L; ++l)
-            z[l] = sqrt(r2[l]);
-          const rk_v4 wv = rk_window_v4(kernel, z * ia);
+            r[l] = sqrt(r2[l]);
+          const rk_v4 z = r * ia;
+          const rk_v4 wv = rk_window_v4(kernel, z);
           for (int l = 0; l < RK_L; ++l)
             w[l] = wv[l];
-        } else {
-          for (int l = 0; l < RK_L; ++l)
-            w[l] = 1.0;
-          for (int i = 0; i < D; ++i) {
-            const double xv = xs[i * kp + v];
-            for (int l = 0; l < RK_L; ++l)
-              w[l] *= rk_window_value(kernel, fabs(px[i][l] - xv) * ia);
+          if (deriv) { /* (dw ia / r) dx, with r = 1 at the particle (kernels._kernel_components) */
+            const rk_v4 one = {1.0, 1.0, 1.0, 1.0};
+            const rk_v4 fac = rk_dwindow_v4(kernel, z) * ia / rk_select4(r > 0.0, r, one);
+            for (int i = 0; i < D; ++i)
+              gw[i] = fac * dxv[i];
           }
+        } else {
+          rk_v4 ws[RK_MAXD], dws[RK_MAXD];
+          for (int i = 0; i < D; ++i) {
+            const rk_v4 dx = pxv[i] - xs[i * kp + v];
+            const rk_v4 z = rk_abs4(dx) * ia;
+            ws[i] = rk_window_v4(kernel, z);
+            if (deriv) {
+              const rk_v4 zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0};
+              const rk_v4 sg = rk_select4(dx > 0.0, one, rk_select4(dx < 0.0, -one, zero));
+              dws[i] = rk_dwindow_v4(kernel, z) * ia * sg;
+            }
+          }
+          rk_v4 wv = ws[0];
+          for (int i = 1; i < D; ++i)
+            wv *= ws[i];
+          for (int l = 0; l < RK_L; ++l)
+            w[l] = wv[l];
+          if (deriv)
+            for (int j = 0; j < D; ++j) { /* product rule, in rk_phi's order */
+              rk_v4 g = j == 0 ? dws[0] : ws[0];
+              for (int i = 1; i < D; ++i)
+                g *= i == j ? dws[i] : ws[i];
+              gw[j] = g;
+            }
         }
         /* outside the support at all 4 points: adds nothing. Skipped in 3D, where the cell
          * lists hold about twice the particles in support (quadratic RK 2.9 -> 2.3 us per
@@ -673,6 +717,10 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
           wb[nlive * RK_L + l] = w[l];
           npos[l] += w[l] > 0.0;
         }
+        if (deriv)
+          for (int j = 0; j < D; ++j)
+            for (int l = 0; l < RK_L; ++l)
+              dwb[(nlive * D + j) * RK_L + l] = gw[j][l];
         live[nlive++] = v;
         const rk_v4 wv4 = {w[0], w[1], w[2], w[3]};
         RK_UNROLL
@@ -682,8 +730,9 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       /* the factorisations and b = M^{-1} P(x) of the 4 lanes together */
       rk_v4 L4[RK_MAXM * RK_MAXM], dsc4[RK_MAXM], cond4, b4[RK_MAXM];
       const rk_m4 okm = rk_factor4(M, mom, a->mom_index, a->cond_max, L4, dsc4, &cond4);
+      rk_v4 pe[RK_MAXM];
       {
-        rk_v4 ye[RK_MAXD], pe[RK_MAXM];
+        rk_v4 ye[RK_MAXD];
         for (int i = 0; i < D; ++i)
           ye[i] = (pxv[i] - centre[i]) * inv_s;
         pe[0] = (rk_v4){1.0, 1.0, 1.0, 1.0};
@@ -698,33 +747,91 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         b4[i] *= dsc4[i];
         fin &= rk_abs4(b4[i]) <= DBL_MAX;
       }
+      /* c_I = P_I . b */
+      for (int64_t t = 0; t < nlive; ++t) {
+        const double *h = H + live[t] * N2;
+        rk_v4 c = {0.0, 0.0, 0.0, 0.0};
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          c += h[i] * b4[i];
+        for (int l = 0; l < RK_L; ++l)
+          cb[t * RK_L + l] = c[l];
+      }
+      rk_v4 db[RK_MAXD][RK_MAXM];
+      if (deriv) {
+        /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I (rk_groups, lane-wise) */
+        for (int j = 0; j < D; ++j)
+          for (int i = 0; i < M; ++i)
+            db[j][i] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+        for (int64_t t = 0; t < nlive; ++t) {
+          const double *h = H + live[t] * N2;
+          const rk_v4 c = {cb[t * RK_L], cb[t * RK_L + 1], cb[t * RK_L + 2], cb[t * RK_L + 3]};
+          for (int j = 0; j < D; ++j) {
+            const double *g = dwb + (t * D + j) * RK_L;
+            const rk_v4 sj = (rk_v4){g[0], g[1], g[2], g[3]} * c;
+            RK_UNROLL
+            for (int i = 0; i < M; ++i)
+              db[j][i] += sj * h[i];
+          }
+        }
+        for (int j = 0; j < D; ++j)
+          for (int i = 0; i < M; ++i)
+            db[j][i] = -db[j][i];
+        for (int st = 0; st < a->nds; ++st)
+          db[a->ds[3 * st]][a->ds[3 * st + 1]] +=
+              a->ds_fac[st] * inv_s * pe[a->ds[3 * st + 2]];
+        for (int j = 0; j < D; ++j) {
+          for (int i = 0; i < M; ++i)
+            db[j][i] *= dsc4[i];
+          rk_cho_solve4(M, L4, db[j]);
+          for (int i = 0; i < M; ++i) {
+            db[j][i] *= dsc4[i];
+            fin &= rk_abs4(db[j][i]) <= DBL_MAX;
+          }
+        }
+      }
       int valid[RK_L];
-      const rk_v4 zero4 = {0.0, 0.0, 0.0, 0.0};
-      for (int i = 0; i < M; ++i)
-        b4[i] = rk_select4(fin, b4[i], zero4);
+      const int64_t si = stacked ? 1 : D, sj = stacked ? k : 1;
       for (int l = 0; l < nl; ++l) {
         const int64_t P = gi * q + p0 + l;
-        memset(a->phi + P * k, 0, sizeof(double) * (size_t)k);
+        double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
+        memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
+        if (deriv && !stacked)
+          memset(a->dphi + P * k * D, 0, sizeof(double) * (size_t)(k * D));
         a->nb[P] = npos[l];
         a->cond[P] = cond4[l];
         valid[l] = fin[l] != 0;
         a->ok[P] = (uint8_t)valid[l];
       }
-      /* Psi_I = phi_I (P_I . b) */
+      /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I */
       for (int64_t t = 0; t < nlive; ++t) {
         const int64_t v = live[t];
         const double *h = H + v * N2;
-        rk_v4 c = {0.0, 0.0, 0.0, 0.0};
-        RK_UNROLL
-        for (int i = 0; i < M; ++i)
-          c += h[i] * b4[i];
-        for (int l = 0; l < nl; ++l)
-          if (valid[l])
-            a->phi[(gi * q + p0 + l) * k + vidx[v]] = wb[t * RK_L + l] * c[l];
+        rk_v4 hdb[RK_MAXD];
+        if (deriv)
+          for (int j = 0; j < D; ++j) {
+            hdb[j] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+            RK_UNROLL
+            for (int i = 0; i < M; ++i)
+              hdb[j] += h[i] * db[j][i];
+          }
+        for (int l = 0; l < nl; ++l) {
+          if (!valid[l])
+            continue;
+          const int64_t P = gi * q + p0 + l;
+          const double wl = wb[t * RK_L + l], cl = cb[t * RK_L + l];
+          double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
+          ph[vidx[v]] = wl * cl;
+          if (deriv) {
+            double *out = (stacked ? ph + k : a->dphi + P * k * D) + vidx[v] * si;
+            for (int j = 0; j < D; ++j)
+              out[j * sj] = wl * hdb[j][l] + dwb[(t * D + j) * RK_L + l] * cl;
+          }
+        }
       }
     }
   }
-  free(H); free(xs); free(iav); free(vidx); free(wb); free(live);
+  free(H); free(xs); free(iav); free(vidx); free(wb); free(live); free(dwb); free(cb);
   return 0;
 }
 #if defined(__GNUC__) && !defined(__clang__)
@@ -750,15 +857,20 @@ static int rk_has_avx2(void)
 /* One instantiation per (d, order) and per values-only / with gradients: m = C(n + d, d),
  * n2 = C(2n + d, d) and the derivative flag are compile-time (the values-only builds skip the
  * window gradients: measured 3-10 % faster per values-only call, the same with gradients). */
-/* The 4-lane values-only kernel is built for AVX2 only and chosen at run time where the CPU
- * has it (measured 2D quadratic RK, 18 points per cell: 0.25-0.28 against 0.51-0.55 us per
- * point); elsewhere the values-only build of rk_groups runs (the same code compiled for
- * SSE2 lanes measured 0.59 us). The window is a compile-time constant (cubic 0, quintic 1). */
+/* The 4-lane kernel (rk_values, values-only and with gradients) is built for AVX2 only and
+ * chosen at run time where the CPU has it (measured, 2D quadratic RK, 18 points per cell,
+ * values only: 0.27-0.28 against 0.53-0.59 us per point; with gradients per cell 2D linear
+ * 0.46 -> 0.27, 3D quadratic 6.4 -> 4.0 us); elsewhere rk_groups runs (rk_values compiled
+ * for SSE2 lanes measured 0.59 us). The window is a compile-time constant (cubic 0, quintic 1);
+ * the Gaussian takes rk_groups. */
 #ifdef RK_X86_DISPATCH
 #define RK_VALUES_INST(D_, O_, M_, N2_) \
   __attribute__((target("avx2"))) static int rk_v##D_##o##O_(const rk_args *a) \
   { \
-    return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, a) : rk_values(D_, M_, N2_, 1, a); \
+    if (a->deriv) \
+      return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, 1, a) \
+                            : rk_values(D_, M_, N2_, 1, 1, a); \
+    return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, 0, a) : rk_values(D_, M_, N2_, 1, 0, a); \
   }
 #define RK_VALUES_CALL(D_, O_) \
   if (a->kernel != 2 && rk_has_avx2()) \
@@ -771,10 +883,8 @@ static int rk_has_avx2(void)
   RK_VALUES_INST(D_, O_, M_, N2_) \
   static int rk_d##D_##o##O_(const rk_args *a) \
   { \
-    if (a->deriv) \
-      return rk_groups(D_, M_, N2_, 1, a); \
     RK_VALUES_CALL(D_, O_) \
-    return rk_groups(D_, M_, N2_, 0, a); \
+    return a->deriv ? rk_groups(D_, M_, N2_, 1, a) : rk_groups(D_, M_, N2_, 0, a); \
   }
 RK_INST(1, 0, 1, 1)
 RK_INST(1, 1, 2, 3)
