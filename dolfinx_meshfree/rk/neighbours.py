@@ -102,7 +102,7 @@ def simplex_candidates(
 
     The compiled equivalent of :func:`find_candidates` on the cells followed by the exact
     filter of :func:`~dolfinx_meshfree.enrichments.rk_dofs.filter_by_distance` (the same
-    point-simplex distance; ``tests/test_rk.py`` compares them), in one pass over a bucket
+    point-simplex distance; ``tests/test_geometry.py`` compares them), in one pass over a bucket
     grid of the particles: measured about 5x faster than the two together (P1 mesh n = 48,
     quadratic RK, support 2.5: 26-28 ms -> 5.8 ms).
 

@@ -210,6 +210,55 @@ typedef struct {
   int64_t *nb;             /* (g, q) particles with phi > 0 */
 } rk_args;
 
+/* The set-up of group gi shared by its points (rk_groups, rk_values): the centre of its points,
+ * the valid candidates (vidx, returned count nv), the scale 1/s (s the mean support radius),
+ * and per valid candidate its coordinates (SoA, stride kp), 1/a_I and the monomials of degree
+ * <= 2n of its shifted, scaled position. */
+static inline __attribute__((always_inline)) int64_t rk_group_setup(
+    const int D, const int N2, const rk_args *a, const int64_t gi, const size_t kp,
+    double *centre, double *inv_s_out, double *H, double *xs, double *iav, int64_t *vidx)
+{
+  const int64_t q = a->q, k = a->k;
+  const double *xg = a->x + gi * q * D;
+  const int64_t *cg = a->cand + gi * k;
+  RK_UNROLL
+  for (int i = 0; i < RK_MAXD; ++i)
+    centre[i] = 0.0;
+  for (int64_t p = 0; p < q; ++p)
+    RK_UNROLL
+    for (int i = 0; i < D; ++i)
+      centre[i] += xg[p * D + i];
+  RK_UNROLL
+  for (int i = 0; i < D; ++i)
+    centre[i] /= (double)q;
+  double ssum = 0.0;
+  int64_t nv = 0;
+  for (int64_t I = 0; I < k; ++I)
+    if (cg[I] >= 0) {
+      ssum += a->radii[cg[I]];
+      vidx[nv++] = I;
+    }
+  const double inv_s = 1.0 / (nv > 0 ? ssum / (double)nv : 1.0);
+  *inv_s_out = inv_s;
+  for (int64_t v = 0; v < nv; ++v) {
+    const int64_t c = cg[vidx[v]];
+    const double *xp = a->pts + c * D;
+    iav[v] = 1.0 / a->radii[c];
+    double y[RK_MAXD];
+    RK_UNROLL
+    for (int i = 0; i < D; ++i) {
+      xs[i * kp + v] = xp[i];
+      y[i] = (xp[i] - centre[i]) * inv_s;
+    }
+    double *h = H + v * N2;
+    h[0] = 1.0;
+    RK_UNROLL
+    for (int st = 0; st < N2 - 1; ++st)
+      h[a->steps2[3 * st]] = h[a->steps2[3 * st + 1]] * y[a->steps2[3 * st + 2]];
+  }
+  return nv;
+}
+
 static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
                                                            const int N2, const int deriv,
                                                            const rk_args *a)
@@ -233,40 +282,8 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   }
   for (int64_t gi = 0; gi < a->g; ++gi) {
     const double *xg = a->x + gi * q * D;
-    const int64_t *cg = a->cand + gi * k;
-    double centre[RK_MAXD] = {0.0, 0.0, 0.0};
-    for (int64_t p = 0; p < q; ++p)
-      RK_UNROLL
-      for (int i = 0; i < D; ++i)
-        centre[i] += xg[p * D + i];
-    RK_UNROLL
-    for (int i = 0; i < D; ++i)
-      centre[i] /= (double)q;
-    double ssum = 0.0;
-    int64_t nv = 0;
-    for (int64_t I = 0; I < k; ++I)
-      if (cg[I] >= 0) {
-        ssum += a->radii[cg[I]];
-        vidx[nv++] = I;
-      }
-    const double inv_s = 1.0 / (nv > 0 ? ssum / (double)nv : 1.0);
-    /* per valid candidate: coordinates (SoA), 1/a_I, monomials of degree <= 2n */
-    for (int64_t v = 0; v < nv; ++v) {
-      const int64_t c = cg[vidx[v]];
-      const double *xp = a->pts + c * D;
-      iav[v] = 1.0 / a->radii[c];
-      double y[RK_MAXD];
-      RK_UNROLL
-      for (int i = 0; i < D; ++i) {
-        xs[i * kp + v] = xp[i];
-        y[i] = (xp[i] - centre[i]) * inv_s;
-      }
-      double *h = H + v * N2;
-      h[0] = 1.0;
-      RK_UNROLL
-      for (int st = 0; st < N2 - 1; ++st)
-        h[a->steps2[3 * st]] = h[a->steps2[3 * st + 1]] * y[a->steps2[3 * st + 2]];
-    }
+    double centre[RK_MAXD], inv_s;
+    const int64_t nv = rk_group_setup(D, N2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
     const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
     for (int64_t p = 0; p < q; ++p) {
       const int64_t P = gi * q + p;
@@ -433,25 +450,6 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
  * (the Gaussian takes rk_groups). */
 #define RK_L 4
 
-static inline __attribute__((always_inline)) double rk_window_value(const int kernel, double z)
-{
-  z = z < 1.0 ? z : 1.0;
-  if (kernel == 0) {
-    const double t1 = 1.0 - z;
-    const double t2p = 0.5 - z;
-    const double t2 = t2p > 0.0 ? t2p : 0.0;
-    return (4.0 / 3.0) * (t1 * t1 * t1) - (16.0 / 3.0) * (t2 * t2 * t2);
-  }
-  const double t1 = 1.0 - z;
-  const double t2p = 2.0 / 3.0 - z, t3p = 1.0 / 3.0 - z;
-  const double t2 = t2p > 0.0 ? t2p : 0.0, t3 = t3p > 0.0 ? t3p : 0.0;
-  double t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
-  t1q *= t1q;
-  t2q *= t2q;
-  t3q *= t3q;
-  return RK_QUINTIC_SCALE * (t1q * t1 - 6.0 * (t2q * t2) + 15.0 * (t3q * t3));
-}
-
 /* (4-lane helpers, always inlined: GCC's -Wpsabi note on 32-byte vectors does not apply) */
 typedef double rk_v4 __attribute__((vector_size(4 * sizeof(double))));
 typedef int64_t rk_m4 __attribute__((vector_size(4 * sizeof(int64_t))));
@@ -470,7 +468,7 @@ static inline __attribute__((always_inline)) rk_v4 rk_min1_4(const rk_v4 x)
   return (rk_v4)(((rk_m4)x & m) | ((rk_m4)one & ~m));
 }
 
-/* the windows of 4 lanes, z >= 0 (rk_window_value lane-wise) */
+/* the windows of 4 lanes, z >= 0 (rk_window lane-wise, z clamped at 1) */
 static inline __attribute__((always_inline)) rk_v4 rk_window_v4(const int kernel, rk_v4 z)
 {
   z = rk_min1_4(z);
@@ -613,36 +611,8 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
   }
   for (int64_t gi = 0; gi < a->g; ++gi) {
     const double *xg = a->x + gi * q * D;
-    const int64_t *cg = a->cand + gi * k;
-    double centre[RK_MAXD] = {0.0, 0.0, 0.0};
-    for (int64_t p = 0; p < q; ++p)
-      for (int i = 0; i < D; ++i)
-        centre[i] += xg[p * D + i];
-    for (int i = 0; i < D; ++i)
-      centre[i] /= (double)q;
-    double ssum = 0.0;
-    int64_t nv = 0;
-    for (int64_t I = 0; I < k; ++I)
-      if (cg[I] >= 0) {
-        ssum += a->radii[cg[I]];
-        vidx[nv++] = I;
-      }
-    const double inv_s = 1.0 / (nv > 0 ? ssum / (double)nv : 1.0);
-    for (int64_t v = 0; v < nv; ++v) {
-      const int64_t c = cg[vidx[v]];
-      const double *xp = a->pts + c * D;
-      iav[v] = 1.0 / a->radii[c];
-      double y[RK_MAXD];
-      for (int i = 0; i < D; ++i) {
-        xs[i * kp + v] = xp[i];
-        y[i] = (xp[i] - centre[i]) * inv_s;
-      }
-      double *h = H + v * N2;
-      h[0] = 1.0;
-      RK_UNROLL
-      for (int st = 0; st < N2 - 1; ++st)
-        h[a->steps2[3 * st]] = h[a->steps2[3 * st + 1]] * y[a->steps2[3 * st + 2]];
-    }
+    double centre[RK_MAXD], inv_s;
+    const int64_t nv = rk_group_setup(D, N2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
     for (int64_t p0 = 0; p0 < q; p0 += RK_L) {
       const int nl = q - p0 < RK_L ? (int)(q - p0) : RK_L;
       double px[RK_MAXD][RK_L];
