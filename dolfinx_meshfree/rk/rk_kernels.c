@@ -215,7 +215,7 @@ typedef struct {
  * and per valid candidate its coordinates (SoA, stride kp), 1/a_I and the monomials of degree
  * <= 2n of its shifted, scaled position. */
 static inline __attribute__((always_inline)) int64_t rk_group_setup(
-    const int D, const int N2, const rk_args *a, const int64_t gi, const size_t kp,
+    const int D, const int N2, const int NS, const rk_args *a, const int64_t gi, const size_t kp,
     double *centre, double *inv_s_out, double *H, double *xs, double *iav, int64_t *vidx)
 {
   const int64_t q = a->q, k = a->k;
@@ -250,11 +250,13 @@ static inline __attribute__((always_inline)) int64_t rk_group_setup(
       xs[i * kp + v] = xp[i];
       y[i] = (xp[i] - centre[i]) * inv_s;
     }
-    double *h = H + v * N2;
+    double *h = H + v * NS;
     h[0] = 1.0;
     RK_UNROLL
     for (int st = 0; st < N2 - 1; ++st)
       h[a->steps2[3 * st]] = h[a->steps2[3 * st + 1]] * y[a->steps2[3 * st + 2]];
+    for (int c = N2; c < NS; ++c) /* (row padding) */
+      h[c] = 0.0;
   }
   return nv;
 }
@@ -283,7 +285,7 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   for (int64_t gi = 0; gi < a->g; ++gi) {
     const double *xg = a->x + gi * q * D;
     double centre[RK_MAXD], inv_s;
-    const int64_t nv = rk_group_setup(D, N2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
+    const int64_t nv = rk_group_setup(D, N2, N2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
     const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
     for (int64_t p = 0; p < q; ++p) {
       const int64_t P = gi * q + p;
@@ -447,7 +449,12 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
  * cubic and quintic windows and their derivatives are exactly 0 (no mask needed); the moment
  * sums, the factorisations (rk_factor4), the solves and the sums over the particles run in
  * RK_L lanes, each lane with rk_groups' operations in its order. Cubic and quintic windows only
- * (the Gaussian takes rk_groups). */
+ * (the Gaussian takes rk_groups).
+ * Three things keep it fast (measured on the bench_rk cases, the same results to the bit):
+ * a candidate outside the support at all RK_L points is skipped before its square root and
+ * window (3D quadratic values 2.1 -> 1.4 us per point); the sums over the candidates run in
+ * chunks of at most 8 accumulators, which stay in registers (all N2 at once: 2D quadratic
+ * values 0.32 against 0.26 us); and the output is written one point's row at a time. */
 #define RK_L 4
 
 /* (4-lane helpers, always inlined: GCC's -Wpsabi note on 32-byte vectors does not apply) */
@@ -597,7 +604,10 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
   const int tensor = a->shape != 0;
   const int stacked = deriv && a->stacked != 0;
   const size_t kp = (size_t)k + 1;
-  double *restrict H = malloc(sizeof(double) * kp * N2);
+  /* the moment sums run over RK_NC chunks of RK_CS monomials (at most 8 accumulators in
+   * registers); H's rows are padded to RK_NC * RK_CS */
+  const int RK_NC = (N2 + 7) / 8, RK_CS = (N2 + RK_NC - 1) / RK_NC, NS = RK_NC * RK_CS;
+  double *restrict H = malloc(sizeof(double) * kp * NS);
   double *restrict xs = malloc(sizeof(double) * kp * D);
   double *restrict iav = malloc(sizeof(double) * kp);
   int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);
@@ -612,7 +622,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
   for (int64_t gi = 0; gi < a->g; ++gi) {
     const double *xg = a->x + gi * q * D;
     double centre[RK_MAXD], inv_s;
-    const int64_t nv = rk_group_setup(D, N2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
+    const int64_t nv = rk_group_setup(D, N2, NS, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
     for (int64_t p0 = 0; p0 < q; p0 += RK_L) {
       const int nl = q - p0 < RK_L ? (int)(q - p0) : RK_L;
       double px[RK_MAXD][RK_L];
@@ -624,14 +634,11 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       }
       for (int i = 0; i < D; ++i)
         pxv[i] = (rk_v4){px[i][0], px[i][1], px[i][2], px[i][3]};
-      rk_v4 mom[N2 > 0 ? N2 : 1];
-      for (int c = 0; c < N2; ++c)
-        mom[c] = (rk_v4){0.0, 0.0, 0.0, 0.0};
-      int64_t npos[RK_L] = {0, 0, 0, 0};
+      rk_v4 mom[NS];
+      rk_m4 npos4 = {0, 0, 0, 0};
       int64_t nlive = 0;
       for (int64_t v = 0; v < nv; ++v) {
-        double w[RK_L];
-        rk_v4 gw[RK_MAXD]; /* window gradients (deriv only) */
+        rk_v4 wv, gw[RK_MAXD]; /* windows, window gradients (deriv only) */
         const double ia = iav[v];
         if (!tensor) {
           rk_v4 r2 = {0.0, 0.0, 0.0, 0.0}, dxv[RK_MAXD];
@@ -639,13 +646,16 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
             dxv[i] = pxv[i] - xs[i * kp + v];
             r2 += dxv[i] * dxv[i];
           }
+          /* outside the support at all 4 points (z >= 1 surely: r2 / a^2 > 1 + 1e-12): the
+           * windows are 0 and add nothing; tested before the square root and the window */
+          const rk_m4 out = r2 * (ia * ia) > 1.0 + 1e-12;
+          if (out[0] & out[1] & out[2] & out[3])
+            continue;
           rk_v4 r;
           for (int l = 0; l < RK_L; ++l)
             r[l] = sqrt(r2[l]);
           const rk_v4 z = r * ia;
-          const rk_v4 wv = rk_window_v4(kernel, z);
-          for (int l = 0; l < RK_L; ++l)
-            w[l] = wv[l];
+          wv = rk_window_v4(kernel, z);
           if (deriv) { /* (dw ia / r) dx, with r = 1 at the particle (kernels._kernel_components) */
             const rk_v4 one = {1.0, 1.0, 1.0, 1.0};
             const rk_v4 fac = rk_dwindow_v4(kernel, z) * ia / rk_select4(r > 0.0, r, one);
@@ -653,22 +663,26 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
               gw[i] = fac * dxv[i];
           }
         } else {
-          rk_v4 ws[RK_MAXD], dws[RK_MAXD];
+          rk_v4 dx[RK_MAXD], z[RK_MAXD], ws[RK_MAXD], dws[RK_MAXD];
+          rk_m4 out = {0, 0, 0, 0};
           for (int i = 0; i < D; ++i) {
-            const rk_v4 dx = pxv[i] - xs[i * kp + v];
-            const rk_v4 z = rk_abs4(dx) * ia;
-            ws[i] = rk_window_v4(kernel, z);
+            dx[i] = pxv[i] - xs[i * kp + v];
+            z[i] = rk_abs4(dx[i]) * ia;
+            out |= z[i] >= 1.0;
+          }
+          if (out[0] & out[1] & out[2] & out[3]) /* (as above: the windows are 0) */
+            continue;
+          for (int i = 0; i < D; ++i) {
+            ws[i] = rk_window_v4(kernel, z[i]);
             if (deriv) {
               const rk_v4 zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0};
-              const rk_v4 sg = rk_select4(dx > 0.0, one, rk_select4(dx < 0.0, -one, zero));
-              dws[i] = rk_dwindow_v4(kernel, z) * ia * sg;
+              const rk_v4 sg = rk_select4(dx[i] > 0.0, one, rk_select4(dx[i] < 0.0, -one, zero));
+              dws[i] = rk_dwindow_v4(kernel, z[i]) * ia * sg;
             }
           }
-          rk_v4 wv = ws[0];
+          wv = ws[0];
           for (int i = 1; i < D; ++i)
             wv *= ws[i];
-          for (int l = 0; l < RK_L; ++l)
-            w[l] = wv[l];
           if (deriv)
             for (int j = 0; j < D; ++j) { /* product rule, in rk_phi's order */
               rk_v4 g = j == 0 ? dws[0] : ws[0];
@@ -677,25 +691,32 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
               gw[j] = g;
             }
         }
-        /* outside the support at all 4 points: adds nothing. Skipped in 3D, where the cell
-         * lists hold about twice the particles in support (quadratic RK 2.9 -> 2.3 us per
-         * point); in 2D the branch cost more than it saved (0.29 -> 0.33 us, measured) */
-        if (D == 3 && w[0] == 0.0 && w[1] == 0.0 && w[2] == 0.0 && w[3] == 0.0)
-          continue;
-        const double *h = H + v * N2;
-        for (int l = 0; l < RK_L; ++l) {
-          wb[nlive * RK_L + l] = w[l];
-          npos[l] += w[l] > 0.0;
-        }
+        memcpy(wb + nlive * RK_L, &wv, sizeof(wv));
+        npos4 -= wv > 0.0; /* (true is -1) */
         if (deriv)
           for (int j = 0; j < D; ++j)
-            for (int l = 0; l < RK_L; ++l)
-              dwb[(nlive * D + j) * RK_L + l] = gw[j][l];
+            memcpy(dwb + (nlive * D + j) * RK_L, gw + j, sizeof(wv));
         live[nlive++] = v;
-        const rk_v4 wv4 = {w[0], w[1], w[2], w[3]};
+      }
+      /* the moments sum_t w_t H_t (the same sums in the same order as rk_groups), one chunk
+       * of monomials at a time: its accumulators stay in registers (measured: all N2 at once
+       * spill) */
+      for (int c0 = 0; c0 < NS; c0 += RK_CS) {
+        rk_v4 acc[RK_CS];
         RK_UNROLL
-        for (int c = 0; c < N2; ++c)
-          mom[c] += wv4 * h[c];
+        for (int c = 0; c < RK_CS; ++c)
+          acc[c] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+        for (int64_t t = 0; t < nlive; ++t) {
+          rk_v4 wv4;
+          memcpy(&wv4, wb + t * RK_L, sizeof(wv4));
+          const double *h = H + live[t] * NS + c0;
+          RK_UNROLL
+          for (int c = 0; c < RK_CS; ++c)
+            acc[c] += wv4 * h[c];
+        }
+        RK_UNROLL
+        for (int c = 0; c < RK_CS; ++c)
+          mom[c0 + c] = acc[c];
       }
       /* the factorisations and b = M^{-1} P(x) of the 4 lanes together */
       rk_v4 L4[RK_MAXM * RK_MAXM], dsc4[RK_MAXM], cond4, b4[RK_MAXM];
@@ -719,7 +740,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       }
       /* c_I = P_I . b */
       for (int64_t t = 0; t < nlive; ++t) {
-        const double *h = H + live[t] * N2;
+        const double *h = H + live[t] * NS;
         rk_v4 c = {0.0, 0.0, 0.0, 0.0};
         RK_UNROLL
         for (int i = 0; i < M; ++i)
@@ -730,20 +751,28 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       rk_v4 db[RK_MAXD][RK_MAXM];
       if (deriv) {
         /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I (rk_groups, lane-wise) */
+        /* (per j, chunks of at most 8 rows summed in registers, as the moments; the rows of H
+         * are long enough for the last chunk's reads) */
+        const int MC = (M + 7) / 8, MS = (M + MC - 1) / MC;
         for (int j = 0; j < D; ++j)
-          for (int i = 0; i < M; ++i)
-            db[j][i] = (rk_v4){0.0, 0.0, 0.0, 0.0};
-        for (int64_t t = 0; t < nlive; ++t) {
-          const double *h = H + live[t] * N2;
-          const rk_v4 c = {cb[t * RK_L], cb[t * RK_L + 1], cb[t * RK_L + 2], cb[t * RK_L + 3]};
-          for (int j = 0; j < D; ++j) {
-            const double *g = dwb + (t * D + j) * RK_L;
-            const rk_v4 sj = (rk_v4){g[0], g[1], g[2], g[3]} * c;
+          for (int i0 = 0; i0 < M; i0 += MS) {
+            rk_v4 acc[MS];
             RK_UNROLL
-            for (int i = 0; i < M; ++i)
-              db[j][i] += sj * h[i];
+            for (int c = 0; c < MS; ++c)
+              acc[c] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+            for (int64_t t = 0; t < nlive; ++t) {
+              rk_v4 c4, g4;
+              memcpy(&c4, cb + t * RK_L, sizeof(c4));
+              memcpy(&g4, dwb + (t * D + j) * RK_L, sizeof(g4));
+              const rk_v4 sj = g4 * c4;
+              const double *h = H + live[t] * NS + i0;
+              RK_UNROLL
+              for (int c = 0; c < MS; ++c)
+                acc[c] += sj * h[c];
+            }
+            for (int c = 0; c < MS && i0 + c < M; ++c)
+              db[j][i0 + c] = acc[c];
           }
-        }
         for (int j = 0; j < D; ++j)
           for (int i = 0; i < M; ++i)
             db[j][i] = -db[j][i];
@@ -768,34 +797,50 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
         if (deriv && !stacked)
           memset(a->dphi + P * k * D, 0, sizeof(double) * (size_t)(k * D));
-        a->nb[P] = npos[l];
+        a->nb[P] = npos4[l];
         a->cond[P] = cond4[l];
         valid[l] = fin[l] != 0;
         a->ok[P] = (uint8_t)valid[l];
       }
-      /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I */
+      /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I, lane-wise, in place
+       * of c_I (cb) and dphi_I,j (dwb) */
       for (int64_t t = 0; t < nlive; ++t) {
-        const int64_t v = live[t];
-        const double *h = H + v * N2;
-        rk_v4 hdb[RK_MAXD];
-        if (deriv)
-          for (int j = 0; j < D; ++j) {
+        rk_v4 w4, c4;
+        memcpy(&w4, wb + t * RK_L, sizeof(w4));
+        memcpy(&c4, cb + t * RK_L, sizeof(c4));
+        if (deriv) {
+          const double *h = H + live[t] * NS;
+          rk_v4 hdb[RK_MAXD];
+          for (int j = 0; j < D; ++j)
             hdb[j] = (rk_v4){0.0, 0.0, 0.0, 0.0};
-            RK_UNROLL
-            for (int i = 0; i < M; ++i)
-              hdb[j] += h[i] * db[j][i];
-          }
-        for (int l = 0; l < nl; ++l) {
-          if (!valid[l])
-            continue;
-          const int64_t P = gi * q + p0 + l;
-          const double wl = wb[t * RK_L + l], cl = cb[t * RK_L + l];
-          double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
-          ph[vidx[v]] = wl * cl;
-          if (deriv) {
-            double *out = (stacked ? ph + k : a->dphi + P * k * D) + vidx[v] * si;
+          RK_UNROLL
+          for (int i = 0; i < M; ++i) /* (the D sums side by side: independent chains) */
             for (int j = 0; j < D; ++j)
-              out[j * sj] = wl * hdb[j][l] + dwb[(t * D + j) * RK_L + l] * cl;
+              hdb[j] += h[i] * db[j][i];
+          for (int j = 0; j < D; ++j) {
+            rk_v4 g4;
+            memcpy(&g4, dwb + (t * D + j) * RK_L, sizeof(g4));
+            g4 = w4 * hdb[j] + g4 * c4;
+            memcpy(dwb + (t * D + j) * RK_L, &g4, sizeof(g4));
+          }
+        }
+        c4 = w4 * c4;
+        memcpy(cb + t * RK_L, &c4, sizeof(c4));
+      }
+      /* then one output row (point) at a time (measured: faster than 4 rows per candidate) */
+      for (int l = 0; l < nl; ++l) {
+        if (!valid[l])
+          continue;
+        const int64_t P = gi * q + p0 + l;
+        double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
+        for (int64_t t = 0; t < nlive; ++t)
+          ph[vidx[live[t]]] = cb[t * RK_L + l];
+        if (deriv) {
+          double *base = stacked ? ph + k : a->dphi + P * k * D;
+          for (int64_t t = 0; t < nlive; ++t) {
+            double *out = base + vidx[live[t]] * si;
+            for (int j = 0; j < D; ++j)
+              out[j * sj] = dwb[(t * D + j) * RK_L + l];
           }
         }
       }
@@ -811,7 +856,8 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
 #if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
 #define RK_X86_DISPATCH 1
 /* AVX2 where the CPU has it (checked at run time: the cached build stays portable); no FMA
- * (the rounding stays that of the scalar code's operations) */
+ * (the rounding stays that of the scalar code's operations; FMA and AVX-512's 32 registers
+ * measured no faster) */
 static int rk_has_avx2(void)
 {
   static int has = -1;
