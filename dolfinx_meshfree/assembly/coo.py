@@ -6,8 +6,9 @@ together) in sorted COO order. Instead of one
 ``MatSetValuesLocal`` per element (an index translation and a binary search per row and
 entry inside PETSc, about 10 ns per entry: 0.19 s of 19M entries for vector P1 + quadratic
 RK at n = 48), the element matrices are added into an array laid out like the COO values by
-a compiled merge along the pattern rows (``coo_kernels.c``, built and cached like the RK
-kernel, :func:`~dolfinx_meshfree.rk.compiled.load_module`), and PETSc receives the array in
+a compiled pass that visits the element rows row by row and reads each column's position
+from the marked pattern row (``coo_kernels.c``, about 2.5 ns per entry, built and cached like
+the RK kernel, :func:`~dolfinx_meshfree.rk.compiled.load_module`), and PETSc receives the array in
 one collective ``MatSetValuesCOO`` call (entries of ghost rows go to their owners there).
 Without a C compiler the per-element PETSc path is used.
 """
@@ -32,7 +33,7 @@ _SOURCE = pathlib.Path(__file__).with_name("coo_kernels.c")
 _CDEF = """
 int64_t coo_add(int64_t ne, int32_t nr, int32_t nk, const int32_t *rows, const int32_t *cols,
                 const double *vals, int32_t bs, const int64_t *indptr, const int32_t *indices,
-                double *coo, int32_t *work, int64_t *pos);
+                int64_t nb, double *coo, int64_t *mark);
 void coo_keys(int64_t nb, int32_t bs, const int64_t *indptr, const int32_t *indices, int32_t *I,
               int32_t *J);
 int64_t coo_pattern(int64_t ncell, int32_t nper, const int32_t *blocks, int64_t nblk,
@@ -110,6 +111,7 @@ class COOValues:
         self.pattern = pattern
         self.values = np.zeros(len(pattern.indices) * pattern.bs**2)
         self._lib = lib
+        self._mark = np.full(len(pattern.indptr) - 1, -1, dtype=np.int64)  # (coo_kernels.c)
 
     def add(self, rows: npt.NDArray, cols: npt.NDArray, vals: npt.NDArray) -> None:
         """Add element matrices ``vals (ne, nr, nk)`` at local ``rows (ne, nr)``, ``cols``.
@@ -124,14 +126,14 @@ class COOValues:
         c = np.ascontiguousarray(cols, dtype=np.int32)
         v = np.ascontiguousarray(vals, dtype=np.float64)
         p = self.pattern
-        work = np.empty(3 * nk, dtype=np.int32)
-        pos = np.empty(nk, dtype=np.int64)
         ffi = self._lib.ffi
         missing = self._lib.lib.coo_add(
             ne, nr, nk, ffi.from_buffer("int32_t[]", r), ffi.from_buffer("int32_t[]", c),
             ffi.from_buffer("double[]", v), p.bs, ffi.from_buffer("int64_t[]", p.indptr),
-            ffi.from_buffer("int32_t[]", p.indices), ffi.from_buffer("double[]", self.values),
-            ffi.from_buffer("int32_t[]", work), ffi.from_buffer("int64_t[]", pos))
+            ffi.from_buffer("int32_t[]", p.indices), len(p.indptr) - 1,
+            ffi.from_buffer("double[]", self.values), ffi.from_buffer("int64_t[]", self._mark))
+        if missing < 0:
+            raise MemoryError("coo_add could not allocate its work arrays")
         if missing:
             raise RuntimeError(f"{missing} element entries lie outside the matrix pattern")
 
