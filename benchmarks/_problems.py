@@ -245,6 +245,7 @@ class FESystem:
         pre = prefix("fe")
         self.ksp.setOptionsPrefix(pre)
         o = PETSc.Options()
+        self._options = [pre + k for k in (opts or DIRECT)]
         o.prefixPush(pre)
         for k, v in (opts or DIRECT).items():
             o[k] = v
@@ -285,6 +286,9 @@ class FESystem:
     def destroy(self):
         for o in (self.ksp, self.A, self.b, self.x):
             o.destroy()
+        opts = PETSc.Options()  # (as dolfinx's LinearProblem: an unused option warns at exit)
+        for k in self._options:
+            opts.delValue(k)
 
 
 def destroy_enriched(lp) -> None:
