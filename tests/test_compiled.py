@@ -107,6 +107,38 @@ def test_compiled_kernels_and_shapes(kernel, shape):
     assert_close(*both(rk1, x1, rk1.candidates(x1.mean(axis=1), 0.02), derivatives=0))
 
 
+def test_compiled_far_groups_equal_the_numpy_test():
+    """``compiled.far_groups`` flags the groups ``evaluate`` takes point by point.
+
+    The flag is max_p |x_p - centroid| > min over the valid candidates of their radius (the
+    numpy expression in ``RKShapeFunctions.evaluate``): the same flags on graded radii, groups
+    spread over one to four supports, groups without valid candidates (never far) and 3D; a
+    group that is far is evaluated point by point, and both backends give the same values.
+    """
+    rng = np.random.default_rng(7)
+    for d in (2, 3):
+        pts, h = cloud(d, 9 if d == 2 else 5, 0.3)
+        radii = rng.uniform(1.6, 3.2, len(pts)) * h
+        rk = RKShapeFunctions(pts, radii, 1)
+        centre = rng.uniform(0.3, 0.7, (60, 1, d))
+        scale = rng.uniform(0.0, 4.0, (60, 1, 1)) * h  # spreads from 0 to several supports
+        x = np.clip(centre + scale * rng.uniform(-1.0, 1.0, (60, 6, d)), 0.15, 0.85)
+        cand = rk.candidates(x.mean(axis=1), 4.0 * h * np.sqrt(d) + 3.2 * h)
+        cand[:3] = -1  # no valid candidate: never far
+        valid = cand >= 0
+        rad = np.where(valid, radii[np.where(valid, cand, 0)], np.inf).min(axis=1)
+        spread = np.linalg.norm(x - x.mean(axis=1, keepdims=True), axis=2).max(axis=1)
+        with compiled.backend("compiled"):
+            far = compiled.far_groups(x, cand, radii)
+        assert np.array_equal(far, spread > rad)
+        assert 5 < far.sum() < 55 and not far[:3].any()
+        with compiled.backend("numpy"):
+            assert compiled.far_groups(x, cand, radii) is None
+        ref, got = both(rk, x[3:], cand[3:])
+        assert ref.ok.all()
+        assert_close(ref, got)
+
+
 def _mpi_size() -> int:
     from mpi4py import MPI
 

@@ -61,6 +61,7 @@ __all__ = [
     "LazyModule",
     "backend",
     "cache_dir",
+    "far_groups",
     "get_backend",
     "kernel",
     "load_module",
@@ -82,6 +83,8 @@ typedef struct {
   double *phi; double *dphi; int32_t stacked; uint8_t *ok; double *cond; int64_t *nb;
 } rk_args;
 int rk_eval(int d, int order, const rk_args *a);
+void rk_far_groups(int64_t g, int64_t q, int64_t k, int32_t d, const double *x,
+                   const int64_t *cand, const double *radii, uint8_t *far);
 """
 # -fassociative-math (with its prerequisites) lets the sums over particles vectorise; the
 # results differ from the numpy ones by rounding only (the tests compare to 1e-12)
@@ -311,6 +314,32 @@ def kernel() -> Kernel | None:
             stacklevel=3,
         )
     return None
+
+
+def far_groups(
+    x: npt.NDArray[np.float64], cand: npt.NDArray[np.int64], radii: npt.NDArray[np.float64]
+) -> npt.NDArray[np.bool_] | None:
+    """The groups of ``x (g, q, d)`` that spread over more than their smallest support radius.
+
+    The compiled form of the test in
+    :meth:`~.shape_functions.RKShapeFunctions.evaluate` (max over the points of the distance
+    to the group's centroid > min radius over the valid candidates ``cand (g, k)``), one pass
+    instead of five numpy temporaries; None where the kernel does not run (numpy backend, no
+    compiler).
+    """
+    if kernel() is None:
+        return None
+    lib = _state["lib"]
+    ffi = lib.ffi
+    g, q, d = x.shape
+    xa = np.ascontiguousarray(x, dtype=np.float64)
+    ca = np.ascontiguousarray(cand, dtype=np.int64)
+    ra = np.ascontiguousarray(radii, dtype=np.float64)
+    far = np.zeros(g, dtype=np.uint8)
+    lib.lib.rk_far_groups(g, q, ca.shape[1], d, ffi.from_buffer("double[]", xa),
+                          ffi.from_buffer("int64_t[]", ca), ffi.from_buffer("double[]", ra),
+                          ffi.from_buffer("uint8_t[]", far))
+    return far.view(bool)
 
 
 @functools.cache

@@ -915,6 +915,35 @@ RK_INST(3, 1, 4, 10)
 RK_INST(3, 2, 10, 35)
 RK_INST(3, 3, 20, 84)
 
+/* The groups whose points spread over more than the smallest support radius of their valid
+ * candidates (RKShapeFunctions.evaluate evaluates them point by point: a basis centred at the
+ * group's centroid would condition badly): the numpy test of evaluate in one pass. */
+void rk_far_groups(int64_t g, int64_t q, int64_t k, int32_t d, const double *x,
+                   const int64_t *cand, const double *radii, uint8_t *far)
+{
+  for (int64_t gi = 0; gi < g; ++gi) {
+    const double *xg = x + gi * q * d;
+    double c[RK_MAXD] = {0.0, 0.0, 0.0}, s2 = 0.0, rad = INFINITY;
+    for (int64_t p = 0; p < q; ++p)
+      for (int i = 0; i < d; ++i)
+        c[i] += xg[p * d + i];
+    for (int i = 0; i < d; ++i)
+      c[i] /= (double)q;
+    for (int64_t p = 0; p < q; ++p) {
+      double r2 = 0.0;
+      for (int i = 0; i < d; ++i)
+        r2 += (xg[p * d + i] - c[i]) * (xg[p * d + i] - c[i]);
+      s2 = r2 > s2 ? r2 : s2;
+    }
+    for (int64_t I = 0; I < k; ++I) {
+      const int64_t ci = cand[gi * k + I];
+      if (ci >= 0 && radii[ci] < rad)
+        rad = radii[ci];
+    }
+    far[gi] = (uint8_t)(sqrt(s2) > rad);
+  }
+}
+
 /* Evaluate g groups; returns 0, -1 (out of memory) or -2 (unsupported d, order). */
 int rk_eval(int d, int order, const rk_args *a)
 {

@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from . import compiled
 from .basis import BasisTables, monomial_exponents
 from .diffraction import Diffraction
 from .evaluation import fill_groups
@@ -275,10 +276,14 @@ class RKShapeFunctions:
         far = np.zeros(g, dtype=bool)
         lone = None  # (g, q): points evaluated on their own (near a singular particle)
         if q > 1:
-            valid = ca >= 0
-            rad = np.where(valid, self.radii[np.where(valid, ca, 0)], np.inf).min(axis=1)
-            spread = np.linalg.norm(xa - xa.mean(axis=1, keepdims=True), axis=2).max(axis=1)
-            far = spread > rad
+            fast = compiled.far_groups(xa, ca, self.radii)  # (the same test, one pass)
+            if fast is not None:
+                far = fast
+            else:
+                valid = ca >= 0
+                rad = np.where(valid, self.radii[np.where(valid, ca, 0)], np.inf).min(axis=1)
+                spread = np.linalg.norm(xa - xa.mean(axis=1, keepdims=True), axis=2).max(axis=1)
+                far = spread > rad
         if self._stree is not None and q > 1:
             # a point near (or on) a singular particle: the group's centroid basis would
             # condition like the singular weight, so such points are evaluated on their own
