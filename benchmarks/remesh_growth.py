@@ -245,7 +245,8 @@ def default_radius(msh, points, tip, direction) -> float:
     return float(max(0.9 * d, 4.0 * h_tip))
 
 
-def slit_sif(uh, points, sif_radius: float | None = None) -> dict:
+def slit_sif(uh, points, sif_radius: float | None = None, E: float = E, nu: float = NU,
+             plane: str = PLANE) -> dict:
     """K_I, K_II at the end of the polyline ``points`` from a dolfinx Function on a slit mesh."""
     P = np.asarray(points, dtype=np.float64)
     tip = P[-1]
@@ -255,7 +256,7 @@ def slit_sif(uh, points, sif_radius: float | None = None) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         r = dmf.fracture.interaction_integral(msh, dmf.fracture.fe_gradient(uh), tip,
-                                              direction, E, NU, PLANE, radius=R)
+                                              direction, E, nu, plane, radius=R)
     r["tip"], r["direction"] = tip, direction
     return r
 

@@ -33,20 +33,25 @@ HOLE_RADIUS = 2.0
 HOLE_CENTRES = ((-7.0, 2.0), (7.0, -2.0))
 BOTTOM_LEFT, BOTTOM_RIGHT = (X_MIN, Y_MIN), (X_MAX, Y_MIN)
 TOP_LEFT, TOP_RIGHT = (X_MIN, Y_MAX), (X_MAX, Y_MAX)
-#: Refinement band for ``h_min``: between the hole centres, ``|y| < 4``.
-BAND = (-7.0, 7.0, -4.0, 4.0)
+#: Refinement band for ``h_min``: where the cracks of the demo grow, from the mouths at the
+#: edges (``y = -2.15`` and ``2.15``) past the holes to the top edge: ``-3 < y < 5``, all x.
+#: (Between the hole centres only, ``-7 < x < 7``, ``|y| < 4``, the first kinks were computed on
+#: the coarse mesh: the left path 0.09 off the converged one, against 0.006;
+#: ``benchmarks/bench_growth_bouchard.py``.)
+BAND = (-10.0, 10.0, -3.0, 5.0)
 AREA = (X_MAX - X_MIN) * (Y_MAX - Y_MIN) - len(HOLE_CENTRES) * np.pi * HOLE_RADIUS**2
 
 
-def bouchard_plate(comm, h=0.25, h_min=None, rank=0):
+def bouchard_plate(comm, h=0.25, h_min=None, rank=0, band=BAND):
     """Mesh the plate ``[-10, 10] x [-5, 5]`` minus the two holes of radius 2.
 
     Args:
         comm: MPI communicator of the mesh.
         h: Target mesh size (uniform when ``h_min`` is None).
-        h_min: Mesh size in the band ``BAND`` (``-7 < x < 7``, ``|y| < 4``, where the cracks
-            grow); it grows linearly to ``h`` over a distance 1 outside the band. None: uniform.
+        h_min: Mesh size in the band ``BAND`` (``-3 < y < 5``, where the cracks grow); it
+            grows linearly to ``h`` over a distance 1 outside the band. None: uniform.
         rank: Rank that builds the gmsh model.
+        band: The box ``(x_min, x_max, y_min, y_max)`` meshed with ``h_min``.
 
     Returns:
         ``(msh, facet_tags)``.
@@ -74,7 +79,7 @@ def bouchard_plate(comm, h=0.25, h_min=None, rank=0):
                 groups[HOLES].append(curve)
         return groups
 
-    return mesh_2d(comm, "bouchard_plate", geometry, h, h_min=h_min, band=BAND, rank=rank)
+    return mesh_2d(comm, "bouchard_plate", geometry, h, h_min=h_min, band=band, rank=rank)
 
 
 if __name__ == "__main__":
