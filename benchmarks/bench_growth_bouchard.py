@@ -48,7 +48,6 @@ import numpy as np
 import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import default_scalar_type, fem, mesh
-from dolfinx.fem import petsc as fem_petsc
 from dolfinx_meshfree.growth.advance import kinked_direction
 from dolfinx_meshfree.growth.criteria import kink_angle
 
@@ -76,7 +75,6 @@ ENRICHED = (((H, H_MIN, None),) if QUICK else
             ((H, H_MIN, None), (H, H_MIN, OLD_BAND), (0.2, None, None), (0.1, None, None),
              (0.05, None, None)))
 START = ([[-10.2, -2.15], [-9.0, -2.15]], [[10.2, 2.15], [9.0, 2.15]])
-_prefix = [0]
 
 
 def in_plate(points: np.ndarray) -> np.ndarray:
@@ -133,26 +131,7 @@ def build_mesh(paths, h: float, h_tip: float, tip_radius: float = 1.0, grading: 
         tips = [t for _, t in ends if t not in mouths]
         if len(mouths) != len(paths) or len(tips) != len(paths):
             raise RuntimeError(f"crack ends: mouths {mouths}, tips {tips}")
-        gmsh.model.addPhysicalGroup(0, mouths, 3)
-        f_dist = gmsh.model.mesh.field.add("Distance")
-        gmsh.model.mesh.field.setNumbers(f_dist, "PointsList", tips)
-        f_thr = gmsh.model.mesh.field.add("Threshold")
-        gmsh.model.mesh.field.setNumber(f_thr, "InField", f_dist)
-        gmsh.model.mesh.field.setNumber(f_thr, "SizeMin", h_tip)
-        gmsh.model.mesh.field.setNumber(f_thr, "SizeMax", h)
-        gmsh.model.mesh.field.setNumber(f_thr, "DistMin", tip_radius)
-        gmsh.model.mesh.field.setNumber(f_thr, "DistMax", tip_radius + grading)
-        gmsh.model.mesh.field.setAsBackgroundMesh(f_thr)
-        for opt in ("Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature",
-                    "Mesh.MeshSizeExtendFromBoundary"):
-            gmsh.option.setNumber(opt, 0)
-        gmsh.model.mesh.generate(2)
-        gmsh.plugin.setNumber("Crack", "Dimension", 1)
-        gmsh.plugin.setNumber("Crack", "PhysicalGroup", 2)
-        gmsh.plugin.setNumber("Crack", "OpenBoundaryPhysicalGroup", 3)
-        gmsh.plugin.run("Crack")
-        gmsh.model.mesh.renumberNodes()
-        gmsh.model.mesh.renumberElements()
+        R.mesh_slits(mouths, tips, h, h_tip, tip_radius, grading)
         t1 = time.perf_counter()
         msh = dgmsh.model_to_mesh(gmsh.model, comm, 0, gdim=2).mesh
     finally:
@@ -163,14 +142,7 @@ def build_mesh(paths, h: float, h_tip: float, tip_radius: float = 1.0, grading: 
 def elasticity(msh, degree: int):
     """The plain UFL forms and boundary conditions of the demo on a mesh, P``degree``."""
     V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
-    mu, lmbda = E / (2 * (1 + NU)), E * NU / ((1 + NU) * (1 - 2 * NU))
-
-    def eps(w):
-        return ufl.sym(ufl.grad(w))
-
-    def sigma(w):
-        return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
-
+    eps, sigma = R.strain_stress(E, NU)
     top = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], Y_MAX))
     bottom = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], Y_MIN))
     corner = mesh.locate_entities_boundary(
@@ -200,16 +172,7 @@ def remeshed_growth(h_tip: float, degree: int) -> dict:
         msh, _ = build_mesh(paths, H, h_tip)
         V, forms, bcs = elasticity(msh, degree)
         u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
-        a, L = forms(u, v)
-        _prefix[0] += 1
-        problem = fem_petsc.LinearProblem(a, L, bcs=bcs, petsc_options=R.DIRECT,
-                                          petsc_options_prefix=f"bouchard_remesh{_prefix[0]}_")
-        uh = problem.solve()
-        if problem.solver.getConvergedReason() <= 0:
-            raise RuntimeError("the MUMPS solve failed")
-        dofs = problem.A.getSize()[0]
-        for o in (problem.solver, problem.A, problem.b, problem.x):
-            o.destroy()
+        uh, dofs = R.solve_direct(*forms(u, v), bcs)
         new = []
         for k, P in enumerate(paths):
             if not active[k]:

@@ -93,6 +93,38 @@ def clip_to_plate(points: np.ndarray) -> np.ndarray:
     raise ValueError("the crack polyline does not reach into the plate")
 
 
+def mesh_slits(mouths: list[int], tips: list[int], h: float, h_tip: float,
+               tip_radius: float, grading: float) -> None:
+    """Mesh the current gmsh model with its crack curves (physical group 2) opened as slits.
+
+    ``mouths`` (gmsh points, physical group 3) open too; the size is ``h_tip`` within
+    ``tip_radius`` of the ``tips``, growing to ``h`` over ``grading``; then the "Crack"
+    plugin duplicates the nodes of the crack curves.
+    """
+    import gmsh
+
+    gmsh.model.addPhysicalGroup(0, mouths, 3)
+    f_dist = gmsh.model.mesh.field.add("Distance")
+    gmsh.model.mesh.field.setNumbers(f_dist, "PointsList", tips)
+    f_thr = gmsh.model.mesh.field.add("Threshold")
+    gmsh.model.mesh.field.setNumber(f_thr, "InField", f_dist)
+    gmsh.model.mesh.field.setNumber(f_thr, "SizeMin", h_tip)
+    gmsh.model.mesh.field.setNumber(f_thr, "SizeMax", h)
+    gmsh.model.mesh.field.setNumber(f_thr, "DistMin", tip_radius)
+    gmsh.model.mesh.field.setNumber(f_thr, "DistMax", tip_radius + grading)
+    gmsh.model.mesh.field.setAsBackgroundMesh(f_thr)
+    for opt in ("Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature",
+                "Mesh.MeshSizeExtendFromBoundary"):
+        gmsh.option.setNumber(opt, 0)
+    gmsh.model.mesh.generate(2)
+    gmsh.plugin.setNumber("Crack", "Dimension", 1)
+    gmsh.plugin.setNumber("Crack", "PhysicalGroup", 2)
+    gmsh.plugin.setNumber("Crack", "OpenBoundaryPhysicalGroup", 3)
+    gmsh.plugin.run("Crack")
+    gmsh.model.mesh.renumberNodes()
+    gmsh.model.mesh.renumberElements()
+
+
 def build_mesh(points, h: float, h_tip: float, tip_radius: float = 0.05,
                grading: float = 0.3, comm=MPI.COMM_WORLD):
     """gmsh: the plate with the crack polyline as a slit (duplicated nodes), refined at the tip.
@@ -130,26 +162,7 @@ def build_mesh(points, h: float, h_tip: float, tip_radius: float = 0.05,
         tip = [t for d, t in ends if t not in mouth]
         if len(mouth) != 1 or len(tip) != 1:
             raise RuntimeError(f"crack ends: mouth {mouth}, tip {tip}")
-        gmsh.model.addPhysicalGroup(0, mouth, 3)
-        f_dist = gmsh.model.mesh.field.add("Distance")
-        gmsh.model.mesh.field.setNumbers(f_dist, "PointsList", tip)
-        f_thr = gmsh.model.mesh.field.add("Threshold")
-        gmsh.model.mesh.field.setNumber(f_thr, "InField", f_dist)
-        gmsh.model.mesh.field.setNumber(f_thr, "SizeMin", h_tip)
-        gmsh.model.mesh.field.setNumber(f_thr, "SizeMax", h)
-        gmsh.model.mesh.field.setNumber(f_thr, "DistMin", tip_radius)
-        gmsh.model.mesh.field.setNumber(f_thr, "DistMax", tip_radius + grading)
-        gmsh.model.mesh.field.setAsBackgroundMesh(f_thr)
-        for opt in ("Mesh.MeshSizeFromPoints", "Mesh.MeshSizeFromCurvature",
-                    "Mesh.MeshSizeExtendFromBoundary"):
-            gmsh.option.setNumber(opt, 0)
-        gmsh.model.mesh.generate(2)
-        gmsh.plugin.setNumber("Crack", "Dimension", 1)
-        gmsh.plugin.setNumber("Crack", "PhysicalGroup", 2)
-        gmsh.plugin.setNumber("Crack", "OpenBoundaryPhysicalGroup", 3)
-        gmsh.plugin.run("Crack")
-        gmsh.model.mesh.renumberNodes()
-        gmsh.model.mesh.renumberElements()
+        mesh_slits(mouth, tip, h, h_tip, tip_radius, grading)
         t1 = time.perf_counter()
         msh = dgmsh.model_to_mesh(gmsh.model, comm, 0, gdim=2).mesh
         t2 = time.perf_counter()
@@ -158,13 +171,9 @@ def build_mesh(points, h: float, h_tip: float, tip_radius: float = 0.05,
     return msh, t1 - t0, t2 - t1
 
 
-def solve_elasticity(msh, degree: int):
-    """Plain dolfinx vector P``degree`` elasticity of the edge-crack plate (MUMPS).
-
-    Returns ``(uh, dofs)``.
-    """
-    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
-    mu, lmbda = E / (2 * (1 + NU)), E * NU / ((1 + NU) * (1 - 2 * NU))
+def strain_stress(E: float, nu: float):
+    """``(eps, sigma)``: the UFL strain and the isotropic stress (plane strain Lamé values)."""
+    mu, lmbda = E / (2 * (1 + nu)), E * nu / ((1 + nu) * (1 - 2 * nu))
 
     def eps(w):
         return ufl.sym(ufl.grad(w))
@@ -172,6 +181,16 @@ def solve_elasticity(msh, degree: int):
     def sigma(w):
         return 2 * mu * eps(w) + lmbda * ufl.tr(eps(w)) * ufl.Identity(2)
 
+    return eps, sigma
+
+
+def solve_elasticity(msh, degree: int):
+    """Plain dolfinx vector P``degree`` elasticity of the edge-crack plate (MUMPS).
+
+    Returns ``(uh, dofs)``.
+    """
+    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
+    eps, sigma = strain_stress(E, NU)
     top = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], WIDTH))
     bot = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], -WIDTH))
     facets = np.concatenate([top, bot])
@@ -193,6 +212,11 @@ def solve_elasticity(msh, degree: int):
            for i in (0, 1)]
     bcs.append(fem.dirichletbc(zero, fem.locate_dofs_topological(V.sub(0), 0, roller),
                                V.sub(0)))
+    return solve_direct(a, L, bcs)
+
+
+def solve_direct(a, L, bcs) -> tuple:
+    """dolfinx's ``LinearProblem`` with MUMPS (``DIRECT``); ``(uh, dofs)``, PETSc objects freed."""
     _prefix[0] += 1
     problem = fem_petsc.LinearProblem(a, L, bcs=bcs, petsc_options=DIRECT,
                                       petsc_options_prefix=f"remesh{_prefix[0]}_")
