@@ -107,6 +107,41 @@ def test_compiled_kernels_and_shapes(kernel, shape):
     assert_close(*both(rk1, x1, rk1.candidates(x1.mean(axis=1), 0.02), derivatives=0))
 
 
+def test_compiled_kernel_writes_every_entry():
+    """The kernel overwrites every entry of its output rows, zeros included.
+
+    ``RKShapeFunctions.evaluate`` relies on it: with the compiled kernel evaluating every
+    group, its tables are allocated with ``np.empty``. Output arrays prefilled with NaN must come
+    back NaN-free and equal to the numpy values, with masked (singular) points among them, in
+    the plain and the stacked layouts and values only.
+    """
+    pts, h = cloud(2, 9, 0.3)
+    rk = RKShapeFunctions(pts, 2.2 * h, 2)
+    x = cell_groups(2, h, 30, 7)
+    x[0] += 3.0  # outside the cloud: no neighbours, a singular moment matrix
+    cand = rk.candidates(x.mean(axis=1), np.sqrt(2) * h)
+    with compiled.backend("numpy"):
+        ref = rk.evaluate(x, cand, on_singular="mask")
+    kern = compiled.kernel()
+    g, q, _ = x.shape
+    k = cand.shape[1]
+    for layout in ("plain", "stacked", "values"):
+        if layout == "stacked":
+            S = np.full((g, q, 3, k), np.nan)
+            phi, dphi = S[:, :, 0], S[:, :, 1:].swapaxes(2, 3)
+        else:
+            phi = np.full((g, q, k), np.nan)
+            dphi = np.full((g, q, k, 2), np.nan) if layout == "plain" else None
+        ok, _, _ = kern(rk, x, cand, phi, dphi)
+        assert not ok[0].any() and ok[1:].all()
+        assert not np.isnan(phi).any()
+        np.testing.assert_allclose(phi, ref.phi, rtol=0, atol=RTOL * np.abs(ref.phi).max())
+        if dphi is not None:
+            assert not np.isnan(dphi).any()
+            np.testing.assert_allclose(dphi, ref.dphi, rtol=0,
+                                       atol=RTOL * np.abs(ref.dphi).max())
+
+
 def test_compiled_far_groups_equal_the_numpy_test():
     """``compiled.far_groups`` flags the groups ``evaluate`` takes point by point.
 
