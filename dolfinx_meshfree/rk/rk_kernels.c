@@ -452,7 +452,7 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
  * (the Gaussian takes rk_groups).
  * Three things keep it fast (measured on the bench_rk cases, the same results to the bit):
  * a candidate outside the support at all RK_L points is skipped before its square root and
- * window (3D quadratic values 2.1 -> 1.4 us per point); the sums over the candidates run in
+ * window (3D quadratic values 1.7 -> 1.3 us per point); the sums over the candidates run in
  * chunks of at most 8 accumulators, which stay in registers (all N2 at once: 2D quadratic
  * values 0.32 against 0.26 us); and the output is written one point's row at a time. */
 #define RK_L 4
