@@ -167,14 +167,16 @@ class Crack:
             ``[0, 1]`` along it, ``c (n, 2)`` closest point.
         """
         x = np.asarray(x, dtype=np.float64).reshape(-1, np.shape(x)[-1])[:, :2]
-        p0 = self.points[:-1]
-        d = x[:, None, :] - p0[None]  # (n, k, 2)
-        s = np.clip(np.einsum("nki,ki->nk", d, self.tangents) / self.lengths, 0.0, 1.0)
-        c = p0[None] + (s * self.lengths)[..., None] * self.tangents[None]
-        dist2 = np.einsum("nki,nki->nk", x[:, None] - c, x[:, None] - c)
-        j = np.argmin(dist2, axis=1)
+        p0, t = self.points[:-1], self.tangents
+        # (n, k) arrays per coordinate (einsum over the axis of length 2 was 3x slower)
+        s = np.clip(((x[:, :1] - p0[:, 0]) * t[:, 0] + (x[:, 1:2] - p0[:, 1]) * t[:, 1])
+                    / self.lengths, 0.0, 1.0)
+        sl = s * self.lengths
+        ex = x[:, :1] - (p0[:, 0] + sl * t[:, 0])
+        ey = x[:, 1:2] - (p0[:, 1] + sl * t[:, 1])
+        j = np.argmin(ex * ex + ey * ey, axis=1)
         r = np.arange(len(x))
-        return j, s[r, j], c[r, j]
+        return j, s[r, j], p0[j] + sl[r, j][:, None] * t[j]
 
     def signed_distance(
         self, x: npt.ArrayLike, h: float | npt.ArrayLike | None = None

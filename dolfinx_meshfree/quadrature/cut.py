@@ -150,7 +150,9 @@ def segments_touch_polygons(
     # bounding-box pre-filter (cheap), then the exact test on the few survivors
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     plo, phi = polygon_boxes(P) if boxes is None else boxes
-    out = np.all((plo <= hi + tol[:, None]) & (phi >= lo - tol[:, None]), axis=1)
+    # (per coordinate: numpy's all() over an axis of length 2 costs several times more)
+    out = ((plo[:, 0] <= hi[0] + tol) & (phi[:, 0] >= lo[0] - tol)
+           & (plo[:, 1] <= hi[1] + tol) & (phi[:, 1] >= lo[1] - tol))
     idx = np.flatnonzero(out)
     if len(idx) == 0:
         return out
