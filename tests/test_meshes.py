@@ -133,7 +133,9 @@ def test_bouchard_plate_grading():
     n_uniform = plate.bouchard_plate(comm, h=0.5)[0].topology.index_map(2).size_global
     msh, _ = plate.bouchard_plate(comm, h=0.5, h_min=0.25)
     n_graded = msh.topology.index_map(2).size_global
-    assert n_graded > 2 * n_uniform  # the band (~1/2 of the plate) has 4x the cell density
+    # the band -3 < y < 5 holds ~78 % of the material and 4x its cell density: ~3.3x the
+    # cells of the uniform mesh (measured 3.40x)
+    assert 3.0 < n_graded / n_uniform < 3.8
 
 
 @pytest.mark.parametrize("h, h_min", [(0.4, None), (0.5, 0.1)])
