@@ -1,7 +1,7 @@
 """Crack growth in the Bouchard plate: the fixed enriched mesh against remeshing every step.
 
 Problem: ``demos/demo_growth_bouchard.py`` (Bouchard, Bay & Chastel 2003): the plate
-[-10, 10] x [-5, 5] with holes of radius 2 at (-7, 2) and (7, -2), edge cracks of length 0.8
+[-10, 10] x [-5, 5] with holes of radius 2 at (-7, 2) and (7, -2), edge cracks of length 1
 inside the plate at y = -2.15 (left edge) and y = +2.15 (right edge), traction (0, 100) on top,
 u_y = 0 at the bottom, u_x = 0 at the bottom-left corner, E = 98 000, nu = 0.3, plane strain;
 maximum hoop stress, explicit steps of 0.7 for both tips (no predictor-corrector on either
