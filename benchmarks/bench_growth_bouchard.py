@@ -44,6 +44,7 @@ from pathlib import Path
 from mpi4py import MPI
 
 import numpy as np
+from _problems import save_csv
 
 import dolfinx_meshfree as dmf
 import ufl
@@ -262,14 +263,7 @@ def main() -> None:
                      "s_per_step": t,
                      "end0_x": ends[0][0], "end0_y": ends[0][1], "end1_x": ends[1][0],
                      "end1_y": ends[1][1], "dist0": d[0], "dist1": d[1]})
-    out = ROOT / "results"
-    out.mkdir(exist_ok=True)
-    import csv
-
-    with open(out / "bench_growth_bouchard.csv", "w", newline="") as f:
-        wr = csv.DictWriter(f, fieldnames=list(rows[0]))
-        wr.writeheader()
-        wr.writerows(rows)
+    out = save_csv("bench_growth_bouchard.csv", rows).parent
     import matplotlib
 
     matplotlib.use("Agg")
