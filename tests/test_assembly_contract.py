@@ -187,3 +187,92 @@ def test_compiled_block_pattern_equals_scipy(elasticity):
     assert len(p1.indices) > 0
     A1.destroy()
     A2.destroy()
+
+
+@pytest.mark.parametrize("elasticity", [False, True])
+def test_split_arrays_matrix_equals_petsc_coo_matrix(elasticity):
+    """The matrix on the plugin's own CSR arrays (assembly/aij.py: the ghost rows' patterns
+    merged by their owners, values written into PETSc's storage in place) equals the matrix
+    of PETSc's COO set-up (``MatSetPreallocationCOOLocal`` + ``MatSetValuesCOO``) to round-off
+    (1e-14: the ghost rows' sums are added in another order), in serial and under
+    ``mpiexec -n 2``; a second assembly into the same matrix replaces its values and a KSP
+    factors it again (the state rises); with one rank unable to build the module, every rank
+    takes PETSc's path (no hang)."""
+    from mpi4py import MPI
+    from petsc4py import PETSc
+
+    from manufactured import DIRECT, dirichlet_square, u_el, u_exact
+
+    import dolfinx_meshfree as dmf
+    from dolfinx_meshfree.assembly import aij
+
+    msh, V, a, L, _, bc = dirichlet_square(6, elasticity=elasticity)
+    parts = dmf.sprinkle(msh, 1.0 / 6, where=lambda x: x[0] < 0.7, jitter=0.3, seed=2)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
+    lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="split_",
+                           dirichlet_values=[u_el if elasticity else u_exact])
+    asm = lp.assembler
+    A1, b = asm.assemble_system()
+    assert aij.split_aij(A1) is not None  # the plugin's arrays
+    saved = dict(aij._state)
+    try:
+        if MPI.COMM_WORLD.rank == 0:  # one rank without the module: all take PETSc's COO
+            aij._state.update(lib=None, error=RuntimeError("no compiler"))
+        A2 = asm.create_matrix()
+    finally:
+        aij._state.update(saved)
+    assert aij.split_aij(A2) is None
+    asm.assemble_matrix(A2)
+    assert A2.getInfo()["nz_used"] == A1.getInfo()["nz_used"]
+    A2.axpy(-1.0, A1)
+    assert A2.norm() <= 1e-14 * A1.norm()
+    # re-assembly: A1 scaled by 2 is factored, then reassembled in place and factored again
+    ksp = PETSc.KSP().create(msh.comm)
+    ksp.setOperators(A1)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("lu")
+    pc.setFactorSolverType(DIRECT["pc_factor_mat_solver_type"])
+    x1, x2 = A1.createVecRight(), A1.createVecRight()
+    ksp.solve(b, x1)
+    A1.scale(2.0)
+    ksp.solve(b, x2)
+    assert np.allclose(2.0 * x2.getArray(), x1.getArray(), rtol=1e-10, atol=1e-12)
+    asm.assemble_matrix(A1)
+    ksp.solve(b, x2)
+    assert np.allclose(x2.getArray(), x1.getArray(), rtol=1e-10, atol=1e-12)
+    for obj in (ksp, x1, x2, b, A1, A2):
+        obj.destroy()
+
+
+def test_split_arrays_merge_ghost_rows():
+    """The owners' merge of aij_kernels.c on a hand-made pattern: owned rows' diagonal and
+    off-diagonal columns sorted (local and global), received entries inserted or merged with
+    the local ones, and every entry's code names its column."""
+    from dolfinx_meshfree.assembly import aij
+
+    lib = aij._module.get()
+    if lib is None:
+        pytest.skip("no C compiler")
+    # 3 owned blocks (global 10, 11, 12), 2 ghosts (local 3 -> global 20, 4 -> global 5)
+    gblk = np.array([10, 11, 12, 20, 5], dtype=np.int64)
+    indptr = np.array([0, 3, 5, 7], dtype=np.int64)
+    indices = np.array([0, 3, 4, 1, 2, 0, 2], dtype=np.int32)
+    rrow = np.array([0, 2, 2], dtype=np.int32)  # received: (row 0, col 5), (2, 12), (2, 30)
+    rcol = np.array([5, 12, 30], dtype=np.int64)
+    m, nl, nr = 3, 7, 3
+    dptr, optr = np.empty(m + 1, np.int64), np.empty(m + 1, np.int64)
+    dcol, ocol = np.empty(nl + nr, np.int32), np.empty(nl + nr, np.int64)
+    lcode, rcode = np.empty(nl, np.int64), np.empty(nr, np.int64)
+    P = aij._ptr
+    assert lib.lib.aij_merge(m, P(indptr), P(indices), P(gblk), 10, nr, P(rrow), P(rcol),
+                             P(dptr), P(dcol), P(optr), P(ocol), P(lcode), P(rcode)) == 0
+    assert dptr.tolist() == [0, 1, 3, 5] and dcol[:5].tolist() == [0, 1, 2, 0, 2]
+    assert optr.tolist() == [0, 2, 2, 3] and ocol[:3].tolist() == [5, 20, 30]
+
+    def column(code):
+        return 10 + dcol[code] if code >= 0 else ocol[-code - 1]
+
+    assert [column(c) for c in lcode] == [10, 20, 5, 11, 12, 10, 12]
+    assert [column(c) for c in rcode] == [5, 12, 30]
+    assert rcode[1] == lcode[6]  # merged with the local entry

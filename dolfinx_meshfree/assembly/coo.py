@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..rk.compiled import LazyModule
+from . import aij
 
 __all__ = ["BlockPattern", "COOValues", "block_pattern", "coo_values"]
 
@@ -138,8 +139,15 @@ class COOValues:
             raise RuntimeError(f"{missing} element entries lie outside the matrix pattern")
 
     def set_into(self, A: PETSc.Mat) -> None:
-        """``MatSetValuesCOO`` (collective): the summed values replace A's."""
-        A.setValuesCOO(self.values, addv=PETSc.InsertMode.INSERT_VALUES)
+        """The summed values replace A's (collective).
+
+        Written into the arrays of a matrix made by :mod:`.aij`, else one ``MatSetValuesCOO``.
+        """
+        split = aij.split_aij(A)
+        if split is not None:
+            split.set_values(self.values)
+        else:
+            A.setValuesCOO(self.values, addv=PETSc.InsertMode.INSERT_VALUES)
 
 
 def block_pattern(blocks: npt.NDArray, n_blk: int, rows: npt.NDArray, cols: npt.NDArray,

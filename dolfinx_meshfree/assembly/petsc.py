@@ -20,6 +20,7 @@ import dolfinx
 from dolfinx import fem
 
 from ..arrays import unique
+from . import aij
 from .coo import COOValues, block_pattern
 
 __all__ = [
@@ -111,6 +112,10 @@ def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32]
     pattern = block_pattern(blocks, n_blk,
                             np.concatenate([lay.fe_to_local[fr * bs] // bs, piv]),
                             np.concatenate([lay.fe_to_local[fc * bs] // bs, piv]), bs)
+    if aij.available(lay.comm):  # the plugin's own arrays (no PETSc COO set-up)
+        A = aij.SplitAIJ(pattern, lay).matrix()
+        pattern.attach(A)
+        return A
     I, J = pattern.keys()
     A = PETSc.Mat().create(comm=lay.comm)
     A.setSizes(((lay.n_owned, lay.n_global), (lay.n_owned, lay.n_global)))
