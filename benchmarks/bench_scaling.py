@@ -17,6 +17,10 @@ Phases (wall time, each closed by a barrier, slowest rank): ``sprinkle``, ``spac
 pattern), ``assembly``, ``solve``. The speed-up of a phase is t(1 rank) / t(2 ranks). A kernel
 change that serialises a phase shows as a speed-up near 1 while the ceiling stays near 2.
 
+Beside each case, plain dolfinx P2 with about as many unknowns runs on one and two ranks
+(``fe_*`` columns): at these sizes MUMPS itself gains little from a second rank, and that
+bounds the whole pipeline's speed-up of the plugin too.
+
 Writes ``results/bench_scaling.csv`` and ``results/bench_scaling.png``.
 """
 
@@ -42,9 +46,15 @@ HERE = Path(__file__).resolve()
 
 
 def worker(kind: str, n: int, out: str) -> None:
-    """Run the pipeline once on COMM_WORLD; rank 0 writes the phase times (slowest rank)."""
+    """Run the pipeline once on COMM_WORLD; rank 0 writes the phase times (slowest rank).
+
+    ``kind`` ``"fe:<problem>"``: plain dolfinx P2 on an n x n mesh instead (forms, matrix and
+    KSP in ``problem``, matrix and vector in ``assembly``), the reference of what MUMPS and
+    dolfinx themselves gain from a second rank at these sizes.
+    """
     comm = MPI.COMM_WORLD
-    p = P.build(kind, n, 1, comm)
+    fe = kind.startswith("fe:")
+    p = P.build(kind.removeprefix("fe:"), n, 2 if fe else 1, comm)
     t = {}
 
     def phase(name, fn):
@@ -55,6 +65,17 @@ def worker(kind: str, n: int, out: str) -> None:
         t[name] = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
         return r
 
+    if fe:
+        t["sprinkle"] = t["space"] = 0.0
+        sys_ = phase("problem", lambda: P.FESystem(p))
+        phase("assembly", lambda: (sys_.assemble_matrix(), sys_.assemble_vector()))
+        phase("solve", sys_.solve)
+        t["total"] = sum(t[k] for k in PHASES)
+        t["dofs"] = sys_.A.getSize()[0]
+        sys_.destroy()
+        if comm.rank == 0:
+            Path(out).write_text(json.dumps(t))
+        return
     particles = phase("sprinkle", lambda: dmf.sprinkle(p.msh, spacing=1.0 / n))
     W = phase("space", lambda: dmf.EnrichedSpace(p.V, [dmf.RKEnrichment(particles, order=2)]))
     lp = phase("problem", lambda: dmf.LinearProblem(
@@ -104,6 +125,17 @@ def main() -> None:
         for k in (*PHASES, "total"):
             print(f"  {k:9s} 1 rank {one[k]:7.3f} s   2 ranks {two[k]:7.3f} s   "
                   f"speed-up {one[k] / two[k]:5.2f}x")
+        # dolfinx P2 with as many unknowns, the same MUMPS options: what it gains itself
+        m = P.p2_size_for(one["dofs"], 2 if kind == "elasticity" else 1)
+        _run([_launch(f"fe:{kind}", m, tmp / "fe1.json")])
+        _run([_launch(f"fe:{kind}", m, tmp / "fe2.json", ranks=2)])
+        f1, f2 = (json.loads((tmp / f).read_text()) for f in ("fe1.json", "fe2.json"))
+        for k in ("problem", "assembly", "solve", "total"):
+            row[f"fe_t1_{k}"], row[f"fe_t2_{k}"] = f1[k], f2[k]
+        row["fe_dofs"] = f1["dofs"]
+        print(f"  dolfinx P2 ({f1['dofs']} unknowns): " + ", ".join(
+            f"{k} {f1[k] / f2[k]:.2f}x" for k in ("problem", "assembly", "solve", "total"))
+            + f" (total 1 rank {f1['total']:.3f} s, 2 ranks {f2['total']:.3f} s)")
     P.save_csv("bench_scaling.csv", rows)
     plot(rows)
 
