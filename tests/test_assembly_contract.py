@@ -276,3 +276,30 @@ def test_split_arrays_merge_ghost_rows():
     assert [column(c) for c in lcode] == [10, 20, 5, 11, 12, 10, 12]
     assert [column(c) for c in rcode] == [5, 12, 30]
     assert rcode[1] == lcode[6]  # merged with the local entry
+
+
+def test_compiled_block_pattern_random_cells_and_unsymmetric_pairs():
+    """The compiled block pattern (upper half of the cells' part, its mirror, then the extra
+    pairs) equals scipy's C^T C + extra pairs on random cells with -1 padding, repeated
+    blocks, and extra pairs that are not symmetric (they must not be mirrored)."""
+    from dolfinx_meshfree.assembly import coo
+
+    if coo._module.get() is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(5)
+    nblk = 60
+    blocks = rng.integers(-1, nblk, size=(40, 9)).astype(np.int32)
+    blocks[:, 0] = blocks[:, 1]  # a block twice in a cell
+    rows = rng.integers(0, nblk, size=50)
+    cols = rng.integers(0, nblk, size=50)
+    p1 = coo.block_pattern(blocks, nblk, rows, cols, 1)
+    saved = dict(coo._state)
+    try:
+        coo._state.update(lib=None, error=RuntimeError("no compiler"))
+        p2 = coo.block_pattern(blocks, nblk, rows, cols, 1)
+    finally:
+        coo._state.update(saved)
+    assert np.array_equal(p1.indptr, p2.indptr) and np.array_equal(p1.indices, p2.indices)
+    G = np.zeros((nblk, nblk), bool)
+    G[rows, cols] = True
+    assert not np.array_equal(G, G.T)  # the extra pairs are not symmetric

@@ -49,7 +49,8 @@ static int64_t aij_unique(int64_t *key, const int64_t n, const int64_t first, co
   return cnt;
 }
 
-/* Merge the m owned block rows of the local pattern (indptr, indices: local block columns;
+/* Merge the m owned block rows of the local pattern (indptr, indices: local block columns,
+ * sorted and unique per row, as BlockPattern keeps them;
  * gblk: global block of every local block; owned columns are local blocks < m, global
  * lo + local) with nr received entries (rrow: local row, rcol: global block column). Writes
  * dptr, dcol (local), optr, ocol (global), the codes of the local entries (lcode, indptr[m])
@@ -103,6 +104,25 @@ int64_t aij_merge(int64_t m, const int64_t *indptr, const int32_t *indices, cons
     const int64_t s0 = indptr[i], nl = indptr[i + 1] - s0;
     const int64_t r0 = rstart[i], nrr = rstart[i + 1] - r0;
     int64_t nd = 0, no = 0;
+    if (nrr == 0) { /* no received entry: the owned columns are sorted already (local order) */
+      int64_t cd = 0;
+      for (int64_t k = 0; k < nl; ++k) {
+        const int64_t c = indices[s0 + k];
+        if (c < m) {
+          dcol[dptr[i] + cd] = (int32_t)c;
+          lcode[s0 + k] = dptr[i] + cd++;
+        } else
+          ko[no++] = (gblk[c] << 24) | k;
+      }
+      const int64_t co = aij_unique(ko, no, optr[i], 0, ocol + optr[i], NULL, code);
+      for (int64_t t = 0; t < no; ++t) {
+        const int64_t k = ko[t] & 0xffffff;
+        lcode[s0 + k] = code[k];
+      }
+      dptr[i + 1] = dptr[i] + cd;
+      optr[i + 1] = optr[i] + co;
+      continue;
+    }
     for (int64_t k = 0; k < nl; ++k) { /* tags 0..nl-1: the local entries */
       const int64_t c = indices[s0 + k];
       if (c < m)

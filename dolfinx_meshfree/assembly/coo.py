@@ -155,11 +155,13 @@ def block_pattern(blocks: npt.NDArray, n_blk: int, rows: npt.NDArray, cols: npt.
     """The sorted block pattern of cells and extra pairs.
 
     Block rows i and j couple when a cell lists both (``blocks (ncell, nper)``, -1 padded) or
-    ``(i, j)`` is an extra pair (``rows``, ``cols``: FE node pairs, pivots). Compiled: per
-    block row the union over its cells with a marker array, then a sort (measured at n = 48,
-    P1 + quadratic RK: ``create_matrix`` 25.5 -> 10.5 ms, of which scipy's C^T C + extra +
-    sum_duplicates took 19 ms; scipy is the fallback without a C compiler, with the same
-    pattern).
+    ``(i, j)`` is an extra pair (``rows``, ``cols``: FE node pairs, pivots; not necessarily
+    symmetric). Compiled (``coo_kernels.c``): per block row the union over its cells of the
+    blocks j >= i with a marker array and a sort, the lower half as its mirror, then the
+    extra pairs (measured at n = 48, P1 + quadratic RK: ``create_matrix`` 25.5 -> 10.5 ms
+    with the whole union per row, of which scipy's C^T C + extra + sum_duplicates took 19 ms;
+    Poisson n = 96: the whole union 46 ms, the upper half and mirror 27 ms). scipy is the
+    fallback without a C compiler, with the same pattern.
     """
     lib = _module.get()
     rows = np.asarray(rows, dtype=np.int64)
@@ -188,8 +190,9 @@ def block_pattern(blocks: npt.NDArray, n_blk: int, rows: npt.NDArray, cols: npt.
                    (np.broadcast_to(np.arange(len(blocks))[:, None], blocks.shape)[valid],
                     blocks[valid])), shape=(len(blocks), n_blk))
     other = csr_array((np.ones(len(rows)), (rows, cols)), shape=(n_blk, n_blk))
-    G = C.T @ C + other  # the union, sorted by row and column
+    G = csr_array(C.T @ C + other)  # the union (C.T @ C is CSC: rows, not columns)
     G.sum_duplicates()
+    G.sort_indices()
     return BlockPattern(G.indptr.astype(np.int64), G.indices.astype(np.int32), bs)
 
 

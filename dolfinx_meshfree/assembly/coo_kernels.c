@@ -119,38 +119,51 @@ static void coo_sort_row(int32_t *a, const int64_t n)
 /* The block pattern of assembly/petsc.create_matrix: block rows i and j couple when a cell
  * lists both (blocks (ncell, nper), -1 padded) or (i, j) is one of the npair extra pairs.
  * indptr (nblk + 1) and the sorted indices (up to cap) are written; returns the number of
- * entries, or -1 (out of memory). */
+ * entries, or -1 (out of memory).
+ * The cells' part is symmetric, so only its upper half (j >= i) is collected: each cell's
+ * blocks sorted once, row i visits in each of its cells the blocks from its own position on
+ * (half the visits of the whole union), marked per row and sorted; the lower half is the
+ * mirror, which comes out sorted. Row i is then lower(i), upper(i), and the extra pairs of
+ * row i not among them (the row sorted again only then; the extra pairs need not be
+ * symmetric). */
 int64_t coo_pattern(int64_t ncell, int32_t nper, const int32_t *blocks, int64_t nblk,
                     int64_t npair, const int64_t *pr, const int64_t *pc, int64_t cap,
                     int64_t *indptr, int32_t *indices)
 {
-  int64_t *cptr = calloc((size_t)nblk + 1, sizeof(int64_t)); /* cells of each block */
+  const int64_t ne = ncell * nper;
+  int32_t *sblk = malloc(sizeof(int32_t) * (size_t)(ne > 0 ? ne : 1));
+  int64_t *cptr = calloc((size_t)nblk + 1, sizeof(int64_t)); /* (cell, position) of blocks */
   int64_t *pptr = calloc((size_t)nblk + 1, sizeof(int64_t)); /* extra pairs of each row */
+  int64_t *uptr = malloc(sizeof(int64_t) * ((size_t)nblk + 1));
+  int64_t *lptr = calloc((size_t)nblk + 1, sizeof(int64_t));
   int64_t *mark = malloc(sizeof(int64_t) * ((size_t)nblk + 1));
-  int64_t nval = 0;
-  for (int64_t e = 0; e < ncell * nper; ++e)
-    nval += blocks[e] >= 0;
-  int64_t *ccell = malloc(sizeof(int64_t) * ((size_t)nval + 1));
   int64_t *pcol = malloc(sizeof(int64_t) * ((size_t)npair + 1));
-  if (!cptr || !pptr || !mark || !ccell || !pcol) {
-    free(cptr); free(pptr); free(mark); free(ccell); free(pcol);
-    return -1;
+  int64_t nval = 0;
+  for (int64_t e = 0; e < ne; ++e)
+    nval += blocks[e] >= 0;
+  int64_t *cpos = malloc(sizeof(int64_t) * ((size_t)nval + 1));
+  int64_t ucap = 2 * nval + npair + 16;
+  int32_t *uind = malloc(sizeof(int32_t) * (size_t)ucap);
+  int32_t *lind = NULL;
+  if (!sblk || !cptr || !pptr || !uptr || !lptr || !mark || !pcol || !cpos || !uind)
+    goto fail;
+  for (int64_t c = 0; c < ncell; ++c) { /* each cell's blocks, ascending (-1 first) */
+    for (int32_t k = 0; k < nper; ++k)
+      sblk[c * nper + k] = blocks[c * nper + k];
+    coo_sort_row(sblk + c * nper, nper);
   }
-  for (int64_t e = 0; e < ncell * nper; ++e)
-    if (blocks[e] >= 0)
-      ++cptr[blocks[e] + 1];
+  for (int64_t e = 0; e < ne; ++e)
+    if (sblk[e] >= 0)
+      ++cptr[sblk[e] + 1];
   for (int64_t p = 0; p < npair; ++p)
     ++pptr[pr[p] + 1];
   for (int64_t i = 0; i < nblk; ++i) {
     cptr[i + 1] += cptr[i];
     pptr[i + 1] += pptr[i];
   }
-  for (int64_t c = 0; c < ncell; ++c)
-    for (int32_t k = 0; k < nper; ++k) {
-      const int32_t b = blocks[c * nper + k];
-      if (b >= 0)
-        ccell[cptr[b]++] = c;
-    }
+  for (int64_t e = 0; e < ne; ++e)
+    if (sblk[e] >= 0)
+      cpos[cptr[sblk[e]]++] = e;
   for (int64_t p = 0; p < npair; ++p)
     pcol[pptr[pr[p]]++] = pc[p];
   for (int64_t i = nblk; i > 0; --i) {
@@ -160,35 +173,86 @@ int64_t coo_pattern(int64_t ncell, int32_t nper, const int32_t *blocks, int64_t 
   cptr[0] = pptr[0] = 0;
   for (int64_t i = 0; i < nblk; ++i)
     mark[i] = -1;
+  /* the upper half of the cells' part: blocks j >= i of row i's cells */
+  int64_t nu = 0;
+  uptr[0] = 0;
+  for (int64_t i = 0; i < nblk; ++i) {
+    if (nu + (cptr[i + 1] - cptr[i]) * nper > ucap) {
+      int64_t grow = ucap + ucap / 2 + (cptr[i + 1] - cptr[i]) * nper;
+      int32_t *u2 = realloc(uind, sizeof(int32_t) * (size_t)grow);
+      if (!u2)
+        goto fail;
+      uind = u2;
+      ucap = grow;
+    }
+    const int64_t first = nu;
+    for (int64_t q = cptr[i]; q < cptr[i + 1]; ++q) {
+      const int64_t e = cpos[q], end = (e / nper + 1) * nper;
+      for (int64_t f = e; f < end; ++f) {
+        const int32_t j = sblk[f];
+        if (mark[j] != i) {
+          mark[j] = i;
+          uind[nu++] = j;
+        }
+      }
+    }
+    coo_sort_row(uind + first, nu - first);
+    uptr[i + 1] = nu;
+  }
+  /* the lower half: the mirror of the upper one (filled by ascending row: sorted) */
+  for (int64_t i = 0; i < nblk; ++i)
+    for (int64_t q = uptr[i]; q < uptr[i + 1]; ++q)
+      if (uind[q] > i)
+        ++lptr[uind[q] + 1];
+  for (int64_t i = 0; i < nblk; ++i)
+    lptr[i + 1] += lptr[i];
+  lind = malloc(sizeof(int32_t) * (size_t)(lptr[nblk] > 0 ? lptr[nblk] : 1));
+  if (!lind)
+    goto fail;
+  for (int64_t i = 0; i < nblk; ++i)
+    for (int64_t q = uptr[i]; q < uptr[i + 1]; ++q)
+      if (uind[q] > i)
+        lind[lptr[uind[q]]++] = (int32_t)i;
+  for (int64_t i = nblk; i > 0; --i)
+    lptr[i] = lptr[i - 1];
+  lptr[0] = 0;
+  /* row i: lower(i), upper(i), then the extra pairs below the diagonal the mirror lacks */
   int64_t total = 0;
   indptr[0] = 0;
   for (int64_t i = 0; i < nblk; ++i) {
     const int64_t first = total;
-    for (int64_t q = cptr[i]; q < cptr[i + 1]; ++q) {
-      const int32_t *row = blocks + ccell[q] * nper;
-      for (int32_t k = 0; k < nper; ++k) {
-        const int32_t j = row[k];
-        if (j >= 0 && mark[j] != i) {
-          mark[j] = i;
-          if (total < cap)
-            indices[total] = j;
-          ++total;
-        }
-      }
+    for (int64_t q = lptr[i]; q < lptr[i + 1]; ++q) {
+      mark[lind[q]] = nblk + i; /* (tags above nblk: not the upper pass's) */
+      if (total < cap)
+        indices[total] = lind[q];
+      ++total;
     }
+    for (int64_t q = uptr[i]; q < uptr[i + 1]; ++q) {
+      mark[uind[q]] = nblk + i;
+      if (total < cap)
+        indices[total] = uind[q];
+      ++total;
+    }
+    int extra = 0;
     for (int64_t q = pptr[i]; q < pptr[i + 1]; ++q) {
       const int64_t j = pcol[q];
-      if (mark[j] != i) {
-        mark[j] = i;
+      if (mark[j] != nblk + i) {
+        mark[j] = nblk + i;
         if (total < cap)
           indices[total] = (int32_t)j;
         ++total;
+        extra = 1;
       }
     }
-    if (total <= cap)
+    if (extra && total <= cap)
       coo_sort_row(indices + first, total - first);
     indptr[i + 1] = total;
   }
-  free(cptr); free(pptr); free(mark); free(ccell); free(pcol);
+  free(sblk); free(cptr); free(pptr); free(uptr); free(lptr); free(mark); free(pcol);
+  free(cpos); free(uind); free(lind);
   return total;
+fail:
+  free(sblk); free(cptr); free(pptr); free(uptr); free(lptr); free(mark); free(pcol);
+  free(cpos); free(uind); free(lind);
+  return -1;
 }
