@@ -49,6 +49,7 @@ import time
 import warnings
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
 
@@ -61,7 +62,9 @@ from dolfinx_meshfree.growth.criteria import kink_angle
 E, NU, PLANE = 1.0, 0.3, "strain"
 WIDTH = 1.0
 # MUMPS with the AMD ordering on both sides (the plugin's default on 2D meshes)
-DIRECT = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+# MUMPS Cholesky of the SPD elasticity matrix (flagged MAT_SPD in solve_direct), the
+# factorisation dmf.CrackGrowth uses by default: the same solver on both sides
+DIRECT = {"ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps",
           "mat_mumps_icntl_7": 0}
 _prefix = [0]
 
@@ -220,6 +223,7 @@ def solve_direct(a, L, bcs) -> tuple:
     _prefix[0] += 1
     problem = fem_petsc.LinearProblem(a, L, bcs=bcs, petsc_options=DIRECT,
                                       petsc_options_prefix=f"remesh{_prefix[0]}_")
+    problem.A.setOption(PETSc.Mat.Option.SPD, True)
     uh = problem.solve()
     if problem.solver.getConvergedReason() <= 0:
         raise RuntimeError("the MUMPS solve failed")

@@ -129,6 +129,51 @@ def test_straight_mode_one_growth_follows_tada():
     assert np.abs(sim.cracks[0].points[:, 1]).max() <= 1e-3
 
 
+def test_default_cholesky_equals_lu_and_falls_back():
+    """The default solver (MUMPS Cholesky, the block-scaled operator flagged SPD: half the
+    factor of LU) gives LU's K to 1e-9 over 3 steps of a kinking crack; with a form that is
+    not symmetric (an added 0.5 u_x,y v_y: Cholesky reads one triangle, the residual check
+    fails) the run continues with LU, with one warning, to LU's K on that form."""
+    import ufl
+    from dolfinx_meshfree.problem import LinearProblem
+
+    lu = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+
+    def run(opts, unsymmetric=False):
+        V, forms, bcs, crack, _ = inclined_crack(n=21)
+
+        def fs(u, v):
+            a, L = forms(u, v)
+            return (a + 0.5 * u[0].dx(1) * v[1] * ufl.dx if unsymmetric else a), L
+
+        sim = dmf.CrackGrowth(V, crack, fs, bcs, E=E, nu=NU, increment=0.05, tip_radius=0.15,
+                              petsc_options=opts)
+        return sim, [(t.K_I, t.K_II) for s in sim.run(max_steps=3, progress=False)
+                     for t in s.tips]
+
+    sim, K_chol = run(None)
+    assert sim._spd and sim.petsc_options["pc_type"] == "cholesky"
+    _, K_lu = run(lu)
+    assert np.allclose(K_chol, K_lu, rtol=1e-9, atol=0.0)
+    seen = []
+    orig = LinearProblem.solve
+
+    def solve(self):
+        seen.append(self.spd)
+        return orig(self)
+
+    LinearProblem.solve = solve
+    try:
+        with pytest.warns(RuntimeWarning, match="continues with MUMPS LU"):
+            sim, K_uns = run(None, unsymmetric=True)
+    finally:
+        LinearProblem.solve = orig
+    assert seen[0] and not any(seen[2:]) and sim.petsc_options["pc_type"] == "lu"
+    _, K_uns_lu = run(lu, unsymmetric=True)
+    assert np.allclose(K_uns, K_uns_lu, rtol=1e-9, atol=0.0)
+    assert not np.allclose(K_uns_lu, K_lu, rtol=1e-3)  # the term matters
+
+
 def test_tip_leaving_the_body_stops_the_run(tmp_path):
     """A crack that reaches the boundary ends outside it (a through cut) and the run stops."""
     V, forms, bcs, _ = edge_crack(n=15, a0=0.2)

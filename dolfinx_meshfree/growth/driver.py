@@ -9,6 +9,7 @@ crack polylines. The mesh, the FE space and the user's forms never change.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -66,7 +67,8 @@ class CrackGrowth:
         symmetry_tol: Tolerance of the local symmetry criterion on :math:`|K_{II}/K_I|`.
         symmetry_iterations: Most trial solves per step of the local symmetry criterion.
         petsc_options_prefix: Prefix of the PETSc options (as in ``LinearProblem``).
-        petsc_options: PETSc options of every solve (default: MUMPS LU).
+        petsc_options: PETSc options of every solve (default: MUMPS Cholesky, the matrix
+            flagged SPD; MUMPS LU if that fails).
         tip_particles: ``dict(radius, spacing, order=2, support=3.2, diffraction_power=2.0)``:
             an RK cloud around every growing tip enriches each step's space (:mod:`~.tip_cloud`,
             seed section 3.4). None (default): X-FEM enrichments only.
@@ -136,8 +138,12 @@ class CrackGrowth:
         self.tip_radius, self.sif_radius = tip_radius, sif_radius
         self.symmetry_tol, self.symmetry_iterations = float(symmetry_tol), int(symmetry_iterations)
         self.prefix = petsc_options_prefix
+        # default: MUMPS Cholesky of the SPD elasticity system (no pivoting, half the
+        # factor of LU; measured on the edge crack at n = 81, 33.6k dofs: 0.11 s against
+        # 0.19-0.20 s); LU if a factorisation fails (a form that is not SPD)
+        self._spd = petsc_options is None
         self.petsc_options = petsc_options or {
-            "ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+            "ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
         self.steps: list[GrowthStep] = []
         self.stopped: dict[str, str] = {}
         self.stop_reason: str | None = None
@@ -186,9 +192,22 @@ class CrackGrowth:
         t1 = time.perf_counter()
         problem = LinearProblem(self._a, self._L, W, bcs=self.bcs,
                                 petsc_options=self.petsc_options,
-                                petsc_options_prefix=self.prefix)
+                                petsc_options_prefix=self.prefix, spd=self._spd)
         t2 = time.perf_counter()
-        uh = problem.solve()
+        try:
+            uh = problem.solve()
+        except RuntimeError:
+            if not self._spd:
+                raise
+            self._spd = False  # the default Cholesky failed: LU from now on
+            self.petsc_options = dict(self.petsc_options, pc_type="lu")
+            problem = LinearProblem(self._a, self._L, W, bcs=self.bcs,
+                                    petsc_options=self.petsc_options,
+                                    petsc_options_prefix=self.prefix)
+            uh = problem.solve()
+            warnings.warn("CrackGrowth: the Cholesky factorisation of the default solver "
+                          "failed (is the form symmetric positive definite?); the growth "
+                          "continues with MUMPS LU.", RuntimeWarning, stacklevel=2)
         t3 = time.perf_counter()
         K = {}
         for k, c in enumerate(cracks):
