@@ -144,6 +144,13 @@ class CrackGrowth:
         self._spd = petsc_options is None
         self.petsc_options = petsc_options or {
             "ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
+        # a direct factorisation needs no block scaling (the K of the edge crack at n = 81
+        # and of the inclined crack agree with the block-scaled solve to 1.3e-13), and
+        # T^T A T cost 55-90 ms of the 0.26-0.29 s solve phase there; iterative solvers keep
+        # Béchet's scaling (LinearProblem's default)
+        direct = (self.petsc_options.get("ksp_type") == "preonly"
+                  and self.petsc_options.get("pc_type") in ("lu", "cholesky"))
+        self._scaling = "none" if direct else None
         self.steps: list[GrowthStep] = []
         self.stopped: dict[str, str] = {}
         self.stop_reason: str | None = None
@@ -192,7 +199,8 @@ class CrackGrowth:
         t1 = time.perf_counter()
         problem = LinearProblem(self._a, self._L, W, bcs=self.bcs,
                                 petsc_options=self.petsc_options,
-                                petsc_options_prefix=self.prefix, spd=self._spd)
+                                petsc_options_prefix=self.prefix, spd=self._spd,
+                                scaling=self._scaling)
         t2 = time.perf_counter()
         try:
             uh = problem.solve()
@@ -203,7 +211,7 @@ class CrackGrowth:
             self.petsc_options = dict(self.petsc_options, pc_type="lu")
             problem = LinearProblem(self._a, self._L, W, bcs=self.bcs,
                                     petsc_options=self.petsc_options,
-                                    petsc_options_prefix=self.prefix)
+                                    petsc_options_prefix=self.prefix, scaling=self._scaling)
             uh = problem.solve()
             warnings.warn("CrackGrowth: the Cholesky factorisation of the default solver "
                           "failed (is the form symmetric positive definite?); the growth "
