@@ -32,6 +32,29 @@ __all__ = ["LinearProblem"]
 _CONSTRAINED = ("lagrange", "transformation", "singular_kernel")
 
 
+def _check_arguments(W, scaling, enrichment_dirichlet: str, transformation: str) -> None:
+    """The argument checks of :class:`LinearProblem` (a clear error for each bad choice)."""
+    if scaling not in (None, "block", "none"):
+        raise ValueError(f"scaling must be 'block', 'none' or None, got {scaling!r}")
+    methods = ("nitsche", "penalty", "flux", "none", *_CONSTRAINED)
+    if enrichment_dirichlet not in methods:
+        raise ValueError(
+            f"enrichment_dirichlet must be one of {methods}, got {enrichment_dirichlet!r}"
+        )
+    if not isinstance(W, EnrichedSpace):
+        raise TypeError("W must be a dolfinx_meshfree.EnrichedSpace (wrap V with it).")
+    if transformation not in ("boundary", "full"):
+        raise ValueError(f"transformation must be 'boundary' or 'full', got {transformation!r}")
+    if enrichment_dirichlet == "singular_kernel" and not any(
+        e.singular_facets is not None for e in W.enrichments
+    ):
+        raise ValueError(
+            "enrichment_dirichlet='singular_kernel' needs a space whose RK functions have "
+            "singular boundary kernels: build it with MeshfreeSpace(..., "
+            "singular_facets=<the Dirichlet facets>)."
+        )
+
+
 class LinearProblem:
     """Solve a(u, v) = L(v) on an enriched space with PETSc.
 
@@ -102,33 +125,13 @@ class LinearProblem:
         dirichlet_recovery: bool = True,
         spd: bool = False,
     ):
-        if scaling not in (None, "block", "none"):
-            raise ValueError(f"scaling must be 'block', 'none' or None, got {scaling!r}")
-        methods = ("nitsche", "penalty", "flux", "none", *_CONSTRAINED)
-        if enrichment_dirichlet not in methods:
-            raise ValueError(
-                f"enrichment_dirichlet must be one of {methods}, got {enrichment_dirichlet!r}"
-            )
-        if not isinstance(W, EnrichedSpace):
-            raise TypeError("W must be a dolfinx_meshfree.EnrichedSpace (wrap V with it).")
-        if transformation not in ("boundary", "full"):
-            raise ValueError(
-                f"transformation must be 'boundary' or 'full', got {transformation!r}"
-            )
+        _check_arguments(W, scaling, enrichment_dirichlet, transformation)
         self.W = W
         self.spd = bool(spd)
         self.method = enrichment_dirichlet
         self.transformation = transformation
         self.multiplier_space = multipliers
         constrained = enrichment_dirichlet in _CONSTRAINED
-        if enrichment_dirichlet == "singular_kernel" and not any(
-            e.singular_facets is not None for e in W.enrichments
-        ):
-            raise ValueError(
-                "enrichment_dirichlet='singular_kernel' needs a space whose RK functions have "
-                "singular boundary kernels: build it with MeshfreeSpace(..., "
-                "singular_facets=<the Dirichlet facets>)."
-            )
         nitsche = NitscheData(
             gamma=nitsche_penalty, values=dirichlet_values,
             enabled=enrichment_dirichlet != "none" and not constrained,

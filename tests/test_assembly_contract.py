@@ -196,9 +196,8 @@ def test_split_arrays_matrix_equals_petsc_coo_matrix(elasticity):
     of PETSc's COO set-up (``MatSetPreallocationCOOLocal`` + ``MatSetValuesCOO``) to round-off
     (1e-14: the ghost rows' sums are added in another order), in serial and under
     ``mpiexec -n 2``; a second assembly into the same matrix replaces its values and a KSP
-    factors it again (the state rises); with one rank unable to build the module, every rank
-    takes PETSc's path (no hang)."""
-    from mpi4py import MPI
+    factors it again (the state rises). (With one rank unable to build the compiled module,
+    which holds these kernels too, every rank takes PETSc's path: the test above.)"""
     from petsc4py import PETSc
 
     from manufactured import DIRECT, dirichlet_square, u_el, u_exact
@@ -214,13 +213,12 @@ def test_split_arrays_matrix_equals_petsc_coo_matrix(elasticity):
     asm = lp.assembler
     A1, b = asm.assemble_system()
     assert aij.split_aij(A1) is not None  # the plugin's arrays
-    saved = dict(aij._state)
+    available = aij.available
     try:
-        if MPI.COMM_WORLD.rank == 0:  # one rank without the module: all take PETSc's COO
-            aij._state.update(lib=None, error=RuntimeError("no compiler"))
+        aij.available = lambda comm: False  # PETSc's COO set-up, the compiled sums
         A2 = asm.create_matrix()
     finally:
-        aij._state.update(saved)
+        aij.available = available
     assert aij.split_aij(A2) is None
     asm.assemble_matrix(A2)
     assert A2.getInfo()["nz_used"] == A1.getInfo()["nz_used"]
@@ -246,7 +244,7 @@ def test_split_arrays_matrix_equals_petsc_coo_matrix(elasticity):
 
 
 def test_split_arrays_merge_ghost_rows():
-    """The owners' merge of aij_kernels.c on a hand-made pattern: owned rows' diagonal and
+    """The owners' merge (coo_kernels.c, aij_merge) on a hand-made pattern: owned rows' diagonal and
     off-diagonal columns sorted (local and global), received entries inserted or merged with
     the local ones, and every entry's code names its column."""
     from dolfinx_meshfree.assembly import aij

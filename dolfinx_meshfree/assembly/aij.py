@@ -6,7 +6,7 @@ quadratic RK at n = 64 (one rank, warm: 9-14 ms), the one phase of a solve that 
 number of ranks. The block pattern of :mod:`.coo` is already sorted, so here:
 
 * the rows this rank holds as ghosts go once to their owners (``Alltoallv`` of global block
-  rows and columns), and each owner merges them into its rows (``aij_kernels.c``), split into
+  rows and columns), and each owner merges them into its rows (``coo_kernels.c``), split into
   the diagonal block (owned columns, local index) and the off-diagonal block (global index),
   sorted per row as PETSc keeps them;
 * the matrix is created on these arrays (``MatCreateMPIAIJWithSplitArrays``, one rank
@@ -24,7 +24,6 @@ one rank, first call) and 70-106 ms (two ranks) against a few ms for the arrays.
 
 from __future__ import annotations
 
-import pathlib
 from typing import TYPE_CHECKING
 
 from mpi4py import MPI
@@ -33,29 +32,15 @@ from petsc4py import PETSc
 import numpy as np
 import numpy.typing as npt
 
-from ..rk.compiled import LazyModule
+from .coo import SPLIT_ATTR, kernels
 
 if TYPE_CHECKING:
     from .coo import BlockPattern
 
 __all__ = ["SplitAIJ", "available"]
 
-_SOURCE = pathlib.Path(__file__).with_name("aij_kernels.c")
-_CDEF = """
-int64_t aij_merge(int64_t m, const int64_t *indptr, const int32_t *indices, const int64_t *gblk,
-                  int64_t lo, int64_t nr, const int32_t *rrow, const int64_t *rcol,
-                  int64_t *dptr, int32_t *dcol, int64_t *optr, int64_t *ocol, int64_t *lcode,
-                  int64_t *rcode);
-void aij_scalar(int64_t m, int32_t bs, const int64_t *dptr, const int32_t *dcol,
-                const int64_t *optr, const int64_t *ocol, int32_t *di, int32_t *dj, int32_t *oi,
-                int32_t *oj);
-void aij_add_rows(int64_t nrow, const int64_t *row, const int64_t *cnt, const int64_t *code,
-                  int32_t bs, const int64_t *dptr, const int64_t *optr, int64_t nd,
-                  const double *vals, double *buf);
-"""
-_module = LazyModule("_dmf_aij_", _SOURCE, _CDEF)
-_state = _module.state  # (tests set "lib" to None to take PETSc's COO set-up)
-_ATTR = "dmf_split_aij"
+_module = kernels  # (coo_kernels.c: one build for the sums and the split arrays)
+_ATTR = SPLIT_ATTR
 
 
 def available(comm: MPI.Comm) -> bool:

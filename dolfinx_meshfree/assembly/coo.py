@@ -26,7 +26,6 @@ import numpy as np
 import numpy.typing as npt
 
 from ..rk.compiled import LazyModule
-from . import aij
 
 __all__ = ["BlockPattern", "COOValues", "block_pattern", "coo_values"]
 
@@ -40,9 +39,24 @@ void coo_keys(int64_t nb, int32_t bs, const int64_t *indptr, const int32_t *indi
 int64_t coo_pattern(int64_t ncell, int32_t nper, const int32_t *blocks, int64_t nblk,
                     int64_t npair, const int64_t *pr, const int64_t *pc, int64_t cap,
                     int64_t *indptr, int32_t *indices);
+int64_t aij_merge(int64_t m, const int64_t *indptr, const int32_t *indices, const int64_t *gblk,
+                  int64_t lo, int64_t nr, const int32_t *rrow, const int64_t *rcol,
+                  int64_t *dptr, int32_t *dcol, int64_t *optr, int64_t *ocol, int64_t *lcode,
+                  int64_t *rcode);
+void aij_scalar(int64_t m, int32_t bs, const int64_t *dptr, const int32_t *dcol,
+                const int64_t *optr, const int64_t *ocol, int32_t *di, int32_t *dj, int32_t *oi,
+                int32_t *oj);
+void aij_add_rows(int64_t nrow, const int64_t *row, const int64_t *cnt, const int64_t *code,
+                  int32_t bs, const int64_t *dptr, const int64_t *optr, int64_t nd,
+                  const double *vals, double *buf);
 """
 _ATTR = "dmf_block_pattern"
-_module = LazyModule("_dmf_coo_", _SOURCE, _CDEF)
+#: The attribute under which a matrix made by :mod:`.aij` keeps its value layout.
+SPLIT_ATTR = "dmf_split_aij"
+#: The compiled module of ``coo_kernels.c`` (the value sums here, the split arrays of
+#: :mod:`.aij`).
+kernels = LazyModule("_dmf_coo_", _SOURCE, _CDEF)
+_module = kernels
 _state = _module.state  # (tests set "lib" to None to take the paths without a compiler)
 
 
@@ -143,7 +157,7 @@ class COOValues:
 
         Written into the arrays of a matrix made by :mod:`.aij`, else one ``MatSetValuesCOO``.
         """
-        split = aij.split_aij(A)
+        split = A.getAttr(SPLIT_ATTR)  # (a matrix of .aij)
         if split is not None:
             split.set_values(self.values)
         else:

@@ -138,19 +138,7 @@ class CrackGrowth:
         self.tip_radius, self.sif_radius = tip_radius, sif_radius
         self.symmetry_tol, self.symmetry_iterations = float(symmetry_tol), int(symmetry_iterations)
         self.prefix = petsc_options_prefix
-        # default: MUMPS Cholesky of the SPD elasticity system (no pivoting, half the
-        # factor of LU; measured on the edge crack at n = 81, 33.6k dofs: 0.11 s against
-        # 0.19-0.20 s); LU if a factorisation fails (a form that is not SPD)
-        self._spd = petsc_options is None
-        self.petsc_options = petsc_options or {
-            "ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
-        # a direct factorisation needs no block scaling (the K of the edge crack at n = 81
-        # and of the inclined crack agree with the block-scaled solve to 1.3e-13), and
-        # T^T A T cost 55-90 ms of the 0.26-0.29 s solve phase there; iterative solvers keep
-        # Béchet's scaling (LinearProblem's default)
-        direct = (self.petsc_options.get("ksp_type") == "preonly"
-                  and self.petsc_options.get("pc_type") in ("lu", "cholesky"))
-        self._scaling = "none" if direct else None
+        self.petsc_options, self._spd, self._scaling = _solver(petsc_options)
         self.steps: list[GrowthStep] = []
         self.stopped: dict[str, str] = {}
         self.stop_reason: str | None = None
@@ -197,25 +185,7 @@ class CrackGrowth:
         t0 = time.perf_counter()
         W = EnrichedSpace(self.V, self._enrichments(cracks))
         t1 = time.perf_counter()
-        problem = LinearProblem(self._a, self._L, W, bcs=self.bcs,
-                                petsc_options=self.petsc_options,
-                                petsc_options_prefix=self.prefix, spd=self._spd,
-                                scaling=self._scaling)
-        t2 = time.perf_counter()
-        try:
-            uh = problem.solve()
-        except RuntimeError:
-            if not self._spd:
-                raise
-            self._spd = False  # the default Cholesky failed: LU from now on
-            self.petsc_options = dict(self.petsc_options, pc_type="lu")
-            problem = LinearProblem(self._a, self._L, W, bcs=self.bcs,
-                                    petsc_options=self.petsc_options,
-                                    petsc_options_prefix=self.prefix, scaling=self._scaling)
-            uh = problem.solve()
-            warnings.warn("CrackGrowth: the Cholesky factorisation of the default solver "
-                          "failed (is the form symmetric positive definite?); the growth "
-                          "continues with MUMPS LU.", RuntimeWarning, stacklevel=2)
+        problem, uh = _linear_solve(self, W)
         t3 = time.perf_counter()
         K = {}
         for k, c in enumerate(cracks):
@@ -228,7 +198,7 @@ class CrackGrowth:
                 K[(k, t.end)] = {**r, "tip_object": t}
         t4 = time.perf_counter()
         timings = {"update": t1 - t0,
-                   "assembly": t2 - t1 + problem.timings["assembly"],
+                   "assembly": t3 - t1 - problem.timings["solve"],  # set-up + assembly
                    "solve": problem.timings["solve"], "sif": t4 - t3}
         dofs = problem.A.getSize()[0]
         out = (uh, K, timings, dofs)
@@ -354,3 +324,42 @@ def _progress(total: int, done: int, show: bool):
         return None
 
     return tqdm(total=total, initial=done, desc="crack growth", unit="step")
+
+
+def _solver(petsc_options: dict | None) -> tuple[dict, bool, str | None]:
+    """The PETSc options, SPD flag and scaling of :class:`CrackGrowth`'s solves.
+
+    Default: MUMPS Cholesky of the SPD elasticity system (no pivoting, half the factor of LU;
+    measured on the edge crack at n = 81, 33.6k dofs: 0.11 s against 0.19-0.20 s). A direct
+    factorisation needs no block scaling (the K of the edge crack at n = 81 and of the
+    inclined crack agree with the block-scaled solve to 1.3e-13, and T^T A T cost 55-90 ms of
+    the 0.26-0.29 s solve phase there); iterative solvers keep Béchet's scaling
+    (LinearProblem's default).
+    """
+    opts = petsc_options or {
+        "ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
+    direct = opts.get("ksp_type") == "preonly" and opts.get("pc_type") in ("lu", "cholesky")
+    return opts, petsc_options is None, "none" if direct else None
+
+
+def _linear_solve(sim: CrackGrowth, W: EnrichedSpace) -> tuple[LinearProblem, object]:
+    """Solve on ``W``; if the default Cholesky fails (a form that is not SPD), LU from then on."""
+    def problem():
+        return LinearProblem(sim._a, sim._L, W, bcs=sim.bcs, petsc_options=sim.petsc_options,
+                             petsc_options_prefix=sim.prefix, spd=sim._spd,
+                             scaling=sim._scaling)
+
+    lp = problem()
+    try:
+        return lp, lp.solve()
+    except RuntimeError:
+        if not sim._spd:
+            raise
+    sim._spd = False
+    sim.petsc_options = dict(sim.petsc_options, pc_type="lu")
+    lp = problem()
+    uh = lp.solve()
+    warnings.warn("CrackGrowth: the Cholesky factorisation of the default solver failed (is the "
+                  "form symmetric positive definite?); the growth continues with MUMPS LU.",
+                  RuntimeWarning, stacklevel=3)
+    return lp, uh
