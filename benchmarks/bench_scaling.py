@@ -1,7 +1,8 @@
 """One MPI rank against two, phase by phase, beside the machine's own ceiling in the same run.
 
-Problems (``_problems.py``): Poisson n = 48 and elasticity n = 32 on the unit square, P1 +
-quadratic RK (particles on the lattice of spacing 1/n, support 2.5), MUMPS.
+Problems (``_problems.py``): Poisson n = 48, 96, 192 and elasticity n = 32, 64, 128 on the
+unit square (4.4k to 74k unknowns), P1 + quadratic RK (particles on the lattice of spacing 1/n,
+support 2.5), MUMPS.
 
 Three runs of the same script, one after the other, in one invocation:
 
@@ -40,7 +41,8 @@ from mpi4py import MPI
 
 import dolfinx_meshfree as dmf
 
-CASES = (("poisson", 48), ("elasticity", 32), ("poisson", 96), ("elasticity", 64))
+CASES = (("poisson", 48), ("elasticity", 32), ("poisson", 96), ("elasticity", 64),
+         ("poisson", 192), ("elasticity", 128))
 PHASES = ("sprinkle", "space", "problem", "assembly", "solve")
 HERE = Path(__file__).resolve()
 
