@@ -82,26 +82,34 @@ def test_blocked_matrix_degenerate(bs):
     assert blocked_matrix(bs, E, D, E, w).shape == (nc, 0, 0)
 
 
+def _partial_cloud_problem(elasticity: bool, prefix: str):
+    """The LinearProblem of P1 + quadratic RK on a partial jittered cloud with Dirichlet rows,
+    null-space pivots and Nitsche blocks (the matrix-path tests below)."""
+    from manufactured import dirichlet_square, u_el, u_exact
+
+    import dolfinx_meshfree as dmf
+
+    msh, V, a, L, _, bc = dirichlet_square(6, elasticity=elasticity)
+    parts = dmf.sprinkle(msh, 1.0 / 6, where=lambda x: x[0] < 0.7, jitter=0.3, seed=2)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
+    return dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=prefix,
+                             dirichlet_values=[u_el if elasticity else u_exact])
+
+
 @pytest.mark.parametrize("elasticity", [False, True])
 def test_coo_insertion_equals_petsc_insertion(elasticity):
-    """The element matrices summed into the COO value array (compiled merge along the block
-    pattern, one ``MatSetValuesCOO``: assembly/coo.py) give the matrix of PETSc's own
+    """The element matrices summed into the COO value array (compiled pass along the block
+    pattern, assembly/coo.py; then into the matrix's own arrays, assembly/aij.py) give the
+    matrix of PETSc's own
     per-element ``MatSetValuesLocal`` path, to round-off (the order of the sums differs), on
     a partial jittered cloud with Dirichlet rows, null-space pivots, Nitsche and ``ds``
     blocks; in serial and under ``mpiexec -n 2`` (ghost rows go to their owners); and with one
     rank unable to build the kernel, all ranks take the PETSc path (no hang)."""
     from mpi4py import MPI
 
-    from manufactured import dirichlet_square, u_el, u_exact
-
-    import dolfinx_meshfree as dmf
     from dolfinx_meshfree.assembly import coo
 
-    msh, V, a, L, _, bc = dirichlet_square(6, elasticity=elasticity)
-    parts = dmf.sprinkle(msh, 1.0 / 6, where=lambda x: x[0] < 0.7, jitter=0.3, seed=2)
-    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
-    lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="coo_",
-                           dirichlet_values=[u_el if elasticity else u_exact])
+    lp = _partial_cloud_problem(elasticity, "coo_")
     asm = lp.assembler
     A1 = asm.assemble_matrix()
     assert coo.coo_values(A1) is not None  # the compiled path
@@ -200,17 +208,12 @@ def test_split_arrays_matrix_equals_petsc_coo_matrix(elasticity):
     which holds these kernels too, every rank takes PETSc's path: the test above.)"""
     from petsc4py import PETSc
 
-    from manufactured import DIRECT, dirichlet_square, u_el, u_exact
+    from manufactured import DIRECT
 
-    import dolfinx_meshfree as dmf
     from dolfinx_meshfree.assembly import aij
 
-    msh, V, a, L, _, bc = dirichlet_square(6, elasticity=elasticity)
-    parts = dmf.sprinkle(msh, 1.0 / 6, where=lambda x: x[0] < 0.7, jitter=0.3, seed=2)
-    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(parts, order=2)])
-    lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="split_",
-                           dirichlet_values=[u_el if elasticity else u_exact])
-    asm = lp.assembler
+    lp = _partial_cloud_problem(elasticity, "split_")
+    asm, msh = lp.assembler, lp.W.mesh
     A1, b = asm.assemble_system()
     assert aij.split_aij(A1) is not None  # the plugin's arrays
     available = aij.available

@@ -1,6 +1,6 @@
-r"""Element matrices summed into the matrix's own value array, then one ``MatSetValuesCOO``.
+r"""Element matrices summed into a value array in the order of the matrix's block pattern.
 
-The enriched matrix is preallocated from a :class:`BlockPattern` (made by
+The enriched matrix is laid out by a :class:`BlockPattern` (made by
 :func:`~.petsc.create_matrix`: one block per FE node / enrichment function, all components
 together) in sorted COO order. Instead of one
 ``MatSetValuesLocal`` per element (an index translation and a binary search per row and
@@ -8,9 +8,10 @@ entry inside PETSc, about 10 ns per entry: 0.19 s of 19M entries for vector P1 +
 RK at n = 48), the element matrices are added into an array laid out like the COO values by
 a compiled pass that visits the element rows row by row and reads each column's position
 from the marked pattern row (``coo_kernels.c``, about 2.5 ns per entry, built and cached like
-the RK kernel, :func:`~dolfinx_meshfree.rk.compiled.load_module`), and PETSc receives the array in
-one collective ``MatSetValuesCOO`` call (entries of ghost rows go to their owners there).
-Without a C compiler the per-element PETSc path is used.
+the RK kernel, :func:`~dolfinx_meshfree.rk.compiled.load_module`). The array then goes into
+the matrix's own CSR arrays (:mod:`.aij`: entries of ghost rows to their owners), or, for a
+matrix made by PETSc's COO set-up, in one collective ``MatSetValuesCOO`` call. Without a C
+compiler the per-element PETSc path is used.
 """
 
 from __future__ import annotations

@@ -86,15 +86,16 @@ def pivot_local(W, layout) -> npt.NDArray[np.int32]:
 def create_matrix(V: fem.FunctionSpace, W, layout, pivots: npt.NDArray[np.int32],
                   fe_pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None,
                   ) -> PETSc.Mat:
-    """Monolithic AIJ matrix preallocated for FE and enrichment couplings (COO, local).
+    """Monolithic AIJ matrix preallocated for FE and enrichment couplings.
 
     The pattern is built on blocks (one per node / function, all components together; the
     combined local index of component c of a block is bs * block + c). Blocks couple when they
     share an enriched cell (the non-zeros of :math:`C^T C` for the cell-block incidence matrix
     C, by :func:`~.coo.block_pattern`); FE-FE pairs are the mesh's, plus ``fe_pairs`` (local FE
     nodes coupled across facets, e.g. by a ghost penalty). The union is one sorted block CSR
-    (:class:`~.coo.BlockPattern`, kept on the matrix): the COO keys are handed to PETSc in that
-    order, sorted by scalar row and column, which the value array of :mod:`.coo` follows.
+    (:class:`~.coo.BlockPattern`, kept on the matrix), in whose order the value array of
+    :mod:`.coo` is summed. The matrix is built on the plugin's own CSR arrays (:mod:`.aij`);
+    without the compiled module, from the pattern's COO keys by PETSc's COO set-up.
     """
     lay = layout
     bs = W.bs
