@@ -10,21 +10,20 @@ number of ranks. The block pattern of :mod:`.coo` is already sorted, so here:
   the diagonal block (owned columns, local index) and the off-diagonal block (global index),
   sorted per row as PETSc keeps them;
 * the matrix is created on these arrays (``MatCreateMPIAIJWithSplitArrays``, one rank
-  ``MatCreateSeqAIJWithArrays``: PETSc stores the values in the buffer given, no copy), and the
-  position of every value of the COO layout in that buffer is computed once;
+  ``MatCreateSeqAIJWithArrays``: PETSc stores the values in the buffer given, no copy), and
+  each block entry of the pattern keeps a code of its place there (diagonal or off-diagonal
+  block, position), from which every value's position follows;
 * per assembly (:meth:`SplitAIJ.set_values`, collective) the buffer is zeroed, the owned rows'
   values are added at their positions, and the ghost rows' values go to their owners
   (``Alltoallv``) to be added there. dolfinx then adds the FE block through
   ``MatSetValuesLocal``, and ``MatAssemblyEnd`` increases the matrix's state (so a KSP
   factors it again).
 
-Measured (vector P1 + quadratic RK, n = 64, 3M entries): the set-up of the matrix 58 ms (COO,
-one rank, first call) and 70-106 ms (two ranks) against a few ms for the arrays.
+Measured (vector P1 + quadratic RK, n = 64, 3M entries): ``create_matrix`` on two ranks 94 ->
+20 ms; PETSc's part on one rank 58 ms (first call) -> 1-2 ms. The assembly is unchanged.
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -32,10 +31,7 @@ from petsc4py import PETSc
 import numpy as np
 import numpy.typing as npt
 
-from .coo import SPLIT_ATTR, kernels
-
-if TYPE_CHECKING:
-    from .coo import BlockPattern
+from .coo import SPLIT_ATTR, BlockPattern, kernels
 
 __all__ = ["SplitAIJ", "available"]
 
