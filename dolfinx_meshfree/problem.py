@@ -97,10 +97,7 @@ class LinearProblem:
         jit_options: Passed to dolfinx.
         scaling: ``"block"``: solve with Béchet's block scaling of the enrichment dofs
             (:mod:`~.assembly.scaling`), ``"none"``: solve A x = b as assembled. Default:
-            block scaling when node-attached (X-FEM) enrichments are present and the solver is
-            iterative; a direct factorisation (``preonly`` + ``lu``/``cholesky``) gets the same
-            solution unscaled (crack K to 1.3e-13, tip-patch fields to 3.6e-15, measured),
-            without the T^T A T product (55-90 ms of a 0.26-0.29 s solve at 33.6k dofs).
+            block scaling when node-attached (X-FEM) enrichments are present.
         spd: The system is symmetric positive definite: the operator (also the block-scaled
             one) is flagged ``MAT_SPD``, so that ``pc_type cholesky`` with MUMPS factors
             without pivoting (SYM = 1; measured on an X-FEM crack system of 33.6k dofs: 0.11 s
@@ -151,10 +148,16 @@ class LinearProblem:
         self._b = W.layout.create_vector()
         self._x = W.layout.create_vector()
         self.u = EnrichedFunction(W)
+        if scaling is None:
+            block = any(e.default_scaling == "block" for e in W.enrichments)
+            scaling = "block" if block else "none"
+        if constrained:
+            scaling = "none"
         self._constraints: Constraints | None = None
         self._K: PETSc.Mat | None = None
         self.multiplier: np.ndarray | None = None
         self.nodal_values: np.ndarray | None = None
+        self.scaling = scaling
         self._T: PETSc.Mat | None = None
         self._As: PETSc.Mat | None = None
         self._rhs: PETSc.Vec | None = None
@@ -173,11 +176,6 @@ class LinearProblem:
         self._A.setFromOptions()
         self._b.setFromOptions()
         pc = self._ksp.getPC()
-        direct = self._ksp.getType() == "preonly" and pc.getType() in ("lu", "cholesky")
-        if scaling is None:  # Béchet's scaling where it suits the enrichment, unless factored
-            block = any(e.default_scaling == "block" for e in W.enrichments)
-            scaling = "block" if block and not direct else "none"
-        self.scaling = "none" if constrained else scaling
         if pc.getType() == "fieldsplit":
             fe, en = W.layout.index_sets()
             pc.setFieldSplitIS(("fe", fe), ("enr", en))

@@ -134,7 +134,7 @@ def test_heaviside_min_fraction_drops_the_predicted_nodes():
     assert ndofs == [2 * (18 - d) for d in dropped]  # 2 rows of 9 nodes, 2 components
 
 
-def _tip_patch_problem(scaling, prefix, opts=DIRECT):
+def _tip_patch_problem(scaling, prefix):
     E, NU, KI, KII = 1.0, 0.3, 1.0, 0.6
     tip = np.array([0.013, 0.007])
     d = np.array([1.0, 0.05]) / np.linalg.norm([1.0, 0.05])
@@ -160,19 +160,16 @@ def _tip_patch_problem(scaling, prefix, opts=DIRECT):
     crack = dmf.Crack([tip - 2.0 * d, tip])
     W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.3)])
     return dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=prefix,
-                             petsc_options=opts, dirichlet_values=[u_exact], scaling=scaling)
+                             petsc_options=DIRECT, dirichlet_values=[u_exact], scaling=scaling)
 
 
 def test_scaling_none_solves_the_unscaled_system():
     # block scaling T^T A T is a change of basis of the enrichment dofs: the same function;
     # "none" keeps A, whose condition number is 3.7e7 (test_xfem.py) against 3.0e2 scaled
-    # (measured difference of the functions 3.6e-15); with a direct solver (MUMPS LU here)
-    # "none" is the default, with an iterative one "block"
-    pb, pn = _tip_patch_problem("block", "sb_"), _tip_patch_problem(None, "sn_")
+    # (measured difference of the functions 3.6e-15)
+    pb, pn = _tip_patch_problem(None, "sb_"), _tip_patch_problem("none", "sn_")
     ub, un = pb.solve(), pn.solve()
     assert pb.scaling == "block" and pn.scaling == "none"
-    iterative = {"ksp_type": "cg", "pc_type": "gamg"}
-    assert _tip_patch_problem(None, "si_", iterative).scaling == "block"
     pts = np.random.default_rng(2).uniform(-0.9, 0.9, (40, 2))
     vb = ub.eval(pts)
     diff = np.abs(un.eval(pts) - vb).max() / np.abs(vb).max()
