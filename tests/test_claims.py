@@ -14,6 +14,8 @@
   of nodes.
 * ``scaling="none"``: solves the unscaled system (ill-conditioned, cond > 1e6 as measured in
   test_xfem.py) and gives the block-scaled function (block scaling is a change of basis).
+* The block scaling stays the default with a direct solver: the plane-wave PU on 16 x 16
+  breaks MUMPS LU down unscaled and solves to < 1e-6 scaled.
 * ``nitsche_penalty`` γ: the Nitsche matrix is affine in γ (the term γκ/h ∫ v u), and the
   linear patch is exact for every γ (Nitsche is consistent).
 * VCI (``vci=True``) corrects the test gradients only: A is non-symmetric (Petrov-Galerkin),
@@ -224,3 +226,52 @@ def test_vci_matrix_is_non_symmetric(vci):
         assert asym > 2e-4
     else:
         assert asym < 1e-14
+
+
+def test_block_scaling_stays_the_default_with_a_direct_solver():
+    # Plane-wave PU (Helmholtz k = 20, 8 directions: nearly dependent functions, condition
+    # ~1e11 unscaled, test_demos.py) on 16 x 16: with MUMPS LU the default block scaling
+    # solves it (measured relative L2 error 2.2e-7), the unscaled system breaks MUMPS down
+    # (NaN residual: the solve raises; on 8 x 8 both solve, 4.3e-8). So the scaling stays the
+    # default for direct solvers too; only CrackGrowth, whose crack enrichments were measured
+    # (K to 1.3e-13), factors unscaled.
+    k, n_dir = 20.0, 8
+    d0 = np.array([np.cos(np.pi / 7), np.sin(np.pi / 7)])
+    msh = mesh.create_unit_square(COMM, 16, 16)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = (ufl.inner(ufl.grad(u), ufl.grad(v)) - k**2 * u * v) * ufl.dx
+    L = fem.Constant(msh, 0.0) * v * ufl.dx
+
+    def ue(x):
+        return np.cos(k * (d0[0] * x[0] + d0[1] * x[1]))
+
+    def ge(x):
+        s = -k * np.sin(k * (d0[0] * x[0] + d0[1] * x[1]))
+        return np.stack([d0[0] * s, d0[1] * s])
+
+    g = fem.Function(V)
+    g.interpolate(ue)
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(
+        V, 1, mesh.exterior_facet_indices(msh.topology)))
+    x = ufl.SpatialCoordinate(msh)
+    phases = [k * (np.cos(t) * x[0] + np.sin(t) * x[1]) for t in np.pi * np.arange(n_dir) / n_dir]
+    waves = dmf.PUEnrichment([ufl.cos(p) for p in phases] + [ufl.sin(p) for p in phases],
+                             degree=11)
+    W = dmf.EnrichedSpace(V, [waves])
+
+    def solve(scaling, prefix):
+        lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=prefix,
+                               petsc_options=DIRECT, dirichlet_values=[ue], scaling=scaling)
+        e = dmf.error_norms(lp.solve(), ue, ge)
+        return lp.scaling, e["L2"] / e["L2_exact"]
+
+    scaling, err = solve(None, "wb_")
+    assert scaling == "block" and err < 1e-6
+    if COMM.size == 1:
+        try:
+            err_none = solve("none", "wn_")[1]
+        except RuntimeError:
+            err_none = np.inf
+        assert err_none > 10 * err
