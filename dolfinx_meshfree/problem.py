@@ -97,7 +97,9 @@ class LinearProblem:
         jit_options: Passed to dolfinx.
         scaling: ``"block"``: solve with Béchet's block scaling of the enrichment dofs
             (:mod:`~.assembly.scaling`), ``"none"``: solve A x = b as assembled. Default:
-            block scaling when node-attached (X-FEM) enrichments are present.
+            what the enrichments ask for (``default_scaling``, or ``direct_scaling`` with a
+            direct solver): block scaling for node-attached enrichments, except cracks
+            factored directly (the same K unscaled).
         spd: The system is symmetric positive definite: the operator (also the block-scaled
             one) is flagged ``MAT_SPD``, so that ``pc_type cholesky`` with MUMPS factors
             without pivoting (SYM = 1; measured on an X-FEM crack system of 33.6k dofs: 0.11 s
@@ -148,16 +150,10 @@ class LinearProblem:
         self._b = W.layout.create_vector()
         self._x = W.layout.create_vector()
         self.u = EnrichedFunction(W)
-        if scaling is None:
-            block = any(e.default_scaling == "block" for e in W.enrichments)
-            scaling = "block" if block else "none"
-        if constrained:
-            scaling = "none"
         self._constraints: Constraints | None = None
         self._K: PETSc.Mat | None = None
         self.multiplier: np.ndarray | None = None
         self.nodal_values: np.ndarray | None = None
-        self.scaling = scaling
         self._T: PETSc.Mat | None = None
         self._As: PETSc.Mat | None = None
         self._rhs: PETSc.Vec | None = None
@@ -176,6 +172,12 @@ class LinearProblem:
         self._A.setFromOptions()
         self._b.setFromOptions()
         pc = self._ksp.getPC()
+        if scaling is None:  # what the enrichments ask for, with this kind of solver
+            direct = self._ksp.getType() == "preonly" and pc.getType() in ("lu", "cholesky")
+            block = any((e.direct_scaling if direct and e.direct_scaling else e.default_scaling)
+                        == "block" for e in W.enrichments)
+            scaling = "block" if block else "none"
+        self.scaling = "none" if constrained else scaling
         if pc.getType() == "fieldsplit":
             fe, en = W.layout.index_sets()
             pc.setFieldSplitIS(("fe", fe), ("enr", en))

@@ -14,8 +14,9 @@
   of nodes.
 * ``scaling="none"``: solves the unscaled system (ill-conditioned, cond > 1e6 as measured in
   test_xfem.py) and gives the block-scaled function (block scaling is a change of basis).
-* The block scaling stays the default with a direct solver: the plane-wave PU on 16 x 16
-  breaks MUMPS LU down unscaled and solves to < 1e-6 scaled.
+* The block scaling stays the default with a direct solver for PU functions (the plane-wave PU
+  on 16 x 16 breaks MUMPS LU down unscaled and solves to < 1e-6 scaled); the crack
+  enrichments are factored unscaled (``direct_scaling``), with CG + GAMG block-scaled.
 * ``nitsche_penalty`` γ: the Nitsche matrix is affine in γ (the term γκ/h ∫ v u), and the
   linear patch is exact for every γ (Nitsche is consistent).
 * VCI (``vci=True``) corrects the test gradients only: A is non-symmetric (Petrov-Galerkin),
@@ -136,7 +137,7 @@ def test_heaviside_min_fraction_drops_the_predicted_nodes():
     assert ndofs == [2 * (18 - d) for d in dropped]  # 2 rows of 9 nodes, 2 components
 
 
-def _tip_patch_problem(scaling, prefix):
+def _tip_patch_problem(scaling, prefix, opts=DIRECT):
     E, NU, KI, KII = 1.0, 0.3, 1.0, 0.6
     tip = np.array([0.013, 0.007])
     d = np.array([1.0, 0.05]) / np.linalg.norm([1.0, 0.05])
@@ -162,16 +163,19 @@ def _tip_patch_problem(scaling, prefix):
     crack = dmf.Crack([tip - 2.0 * d, tip])
     W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.3)])
     return dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=prefix,
-                             petsc_options=DIRECT, dirichlet_values=[u_exact], scaling=scaling)
+                             petsc_options=opts, dirichlet_values=[u_exact], scaling=scaling)
 
 
 def test_scaling_none_solves_the_unscaled_system():
     # block scaling T^T A T is a change of basis of the enrichment dofs: the same function;
     # "none" keeps A, whose condition number is 3.7e7 (test_xfem.py) against 3.0e2 scaled
     # (measured difference of the functions 3.6e-15)
-    pb, pn = _tip_patch_problem(None, "sb_"), _tip_patch_problem("none", "sn_")
+    pb, pn = _tip_patch_problem("block", "sb_"), _tip_patch_problem(None, "sn_")
     ub, un = pb.solve(), pn.solve()
+    # the crack enrichments' default: unscaled with a direct solver, block with CG + GAMG
     assert pb.scaling == "block" and pn.scaling == "none"
+    iterative = {"ksp_type": "cg", "pc_type": "gamg"}
+    assert _tip_patch_problem(None, "si_", iterative).scaling == "block"
     pts = np.random.default_rng(2).uniform(-0.9, 0.9, (40, 2))
     vb = ub.eval(pts)
     diff = np.abs(un.eval(pts) - vb).max() / np.abs(vb).max()
@@ -233,8 +237,8 @@ def test_block_scaling_stays_the_default_with_a_direct_solver():
     # ~1e11 unscaled, test_demos.py) on 16 x 16: with MUMPS LU the default block scaling
     # solves it (measured relative L2 error 2.2e-7), the unscaled system breaks MUMPS down
     # (NaN residual: the solve raises; on 8 x 8 both solve, 4.3e-8). So the scaling stays the
-    # default for direct solvers too; only CrackGrowth, whose crack enrichments were measured
-    # (K to 1.3e-13), factors unscaled.
+    # default for direct solvers too; only the crack enrichments, measured (K to 1.3e-13),
+    # are factored unscaled (direct_scaling).
     k, n_dir = 20.0, 8
     d0 = np.array([np.cos(np.pi / 7), np.sin(np.pi / 7)])
     msh = mesh.create_unit_square(COMM, 16, 16)

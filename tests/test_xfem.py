@@ -232,7 +232,7 @@ def test_block_scaling_restores_conditioning_and_iterative_solves():
     W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack),
                               dmf.CrackTip(crack, radius=0.3)])
     direct = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="bsd_",
-                               petsc_options=DIRECT, dirichlet_values=[u_exact])
+                               petsc_options=DIRECT, dirichlet_values=[u_exact], scaling="block")
     u1 = direct.solve()
     assert direct.scaling == "block"
     if MPI.COMM_WORLD.size == 1:

@@ -96,6 +96,11 @@ class Enrichment:
         default_scaling: Scaling of the enriched system that suits the enrichment when the
             user gives none: ``"block"`` (Béchet's per-node block scaling, X-FEM node
             enrichments) or ``"none"`` (default).
+        direct_scaling: The same for a direct factorisation (``preonly`` + ``lu`` or
+            ``cholesky``); None (default): ``default_scaling``. The crack enrichments set
+            ``"none"`` (measured: the same K to 1.3e-13 without T^T A T); nearly dependent PU
+            functions need the block scaling with MUMPS too (plane waves on 16 x 16 break LU
+            down unscaled).
         particles: The :class:`~dolfinx_meshfree.Particles` the functions live on (their
             spacing sizes the default multiplier lattice); None (default): not particle based.
         singular_facets: Dirichlet facets whose particles carry boundary singular kernels
@@ -128,6 +133,7 @@ class Enrichment:
     integration: str = "gauss"
     order: int | None = None
     default_scaling: str = "none"
+    direct_scaling: str | None = None
     particles: object | None = None
     singular_facets: npt.NDArray[np.int32] | None = None
     replaced_cells: npt.NDArray[np.int32] | None = None

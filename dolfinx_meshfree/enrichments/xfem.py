@@ -40,10 +40,15 @@ class Heaviside(_NodeEnrichment):
             support area are not enriched (their function is nearly zero: it only spoils the
             conditioning). Dropping a node leaves an error of about the opening times
             sqrt(fraction), so the default 1e-8 is small; with Béchet's block scaling (the
-            default) such nodes are harmless down to that level (1e-4 left a mesh-independent
-            floor in K at 256² cells).
+            default with iterative solvers) or a direct factorisation such nodes are harmless
+            down to that level (1e-4 left a mesh-independent floor in K at 256² cells; MUMPS
+            gave the same K scaled and unscaled for a crack 1e-2 to 1e-6 h above a node row).
         degree: Gauss degree on each sub-triangle of a cut cell.
     """
+
+    # a direct factorisation needs no block scaling here (K of the edge and inclined cracks
+    # equal the block-scaled solve's to 1.3e-13; T^T A T was 55-90 ms of a 0.26 s solve)
+    direct_scaling = "none"
 
     nfun = 1
     rule_priority = 1
@@ -174,6 +179,7 @@ class CrackTip(_NodeEnrichment):
 
     nfun = 4
     rule_priority = 2
+    direct_scaling = "none"  # (as Heaviside)
 
     def __init__(
         self, crack, radius: float | None = None, tip: int | None = None, n_radial: int = 8,

@@ -138,7 +138,7 @@ class CrackGrowth:
         self.tip_radius, self.sif_radius = tip_radius, sif_radius
         self.symmetry_tol, self.symmetry_iterations = float(symmetry_tol), int(symmetry_iterations)
         self.prefix = petsc_options_prefix
-        self.petsc_options, self._spd, self._scaling = _solver(petsc_options)
+        self.petsc_options, self._spd = _solver(petsc_options)
         self.steps: list[GrowthStep] = []
         self.stopped: dict[str, str] = {}
         self.stop_reason: str | None = None
@@ -326,28 +326,23 @@ def _progress(total: int, done: int, show: bool):
     return tqdm(total=total, initial=done, desc="crack growth", unit="step")
 
 
-def _solver(petsc_options: dict | None) -> tuple[dict, bool, str | None]:
-    """The PETSc options, SPD flag and scaling of :class:`CrackGrowth`'s solves.
+def _solver(petsc_options: dict | None) -> tuple[dict, bool]:
+    """The PETSc options of :class:`CrackGrowth`'s solves and whether they declare SPD.
 
     Default: MUMPS Cholesky of the SPD elasticity system (no pivoting, half the factor of LU;
-    measured on the edge crack at n = 81, 33.6k dofs: 0.11 s against 0.19-0.20 s). A direct
-    factorisation needs no block scaling (the K of the edge crack at n = 81 and of the
-    inclined crack agree with the block-scaled solve to 1.3e-13, and T^T A T cost 55-90 ms of
-    the 0.26-0.29 s solve phase there); iterative solvers keep Béchet's scaling
-    (LinearProblem's default).
+    measured on the edge crack at n = 81, 33.6k dofs: 0.11 s against 0.19-0.20 s), unscaled
+    as every direct solve of the crack enrichments (their ``direct_scaling``).
     """
     opts = petsc_options or {
         "ksp_type": "preonly", "pc_type": "cholesky", "pc_factor_mat_solver_type": "mumps"}
-    direct = opts.get("ksp_type") == "preonly" and opts.get("pc_type") in ("lu", "cholesky")
-    return opts, petsc_options is None, "none" if direct else None
+    return opts, petsc_options is None
 
 
 def _linear_solve(sim: CrackGrowth, W: EnrichedSpace) -> tuple[LinearProblem, object]:
     """Solve on ``W``; if the default Cholesky fails (a form that is not SPD), LU from then on."""
     def problem():
         return LinearProblem(sim._a, sim._L, W, bcs=sim.bcs, petsc_options=sim.petsc_options,
-                             petsc_options_prefix=sim.prefix, spd=sim._spd,
-                             scaling=sim._scaling)
+                             petsc_options_prefix=sim.prefix, spd=sim._spd)
 
     lp = problem()
     try:
