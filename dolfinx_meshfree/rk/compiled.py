@@ -76,8 +76,6 @@ _CDEF = """
 typedef struct {
   int64_t g, q, k;
   const double *x; const int64_t *cand; const double *pts; const double *radii;
-  const int32_t *steps2; const int32_t *mom_index;
-  int32_t nds; const int32_t *ds; const double *ds_fac;
   int32_t kernel, shape, deriv;
   double cond_max;
   double *phi; double *dphi; int32_t stacked; uint8_t *ok; double *cond; int64_t *nb;
@@ -144,12 +142,33 @@ def cache_dir() -> pathlib.Path:
 
 
 def _source() -> str:
-    """The C source with the window constants of :mod:`.kernels` prepended."""
-    head = (
-        f"#define RK_GAUSS_C {_GAUSS_C!r}\n#define RK_GAUSS_E1 {_GAUSS_E1!r}\n"
-        f"#define RK_QUINTIC_SCALE {_QUINTIC_SCALE!r}\n"
-    )
-    return head + _SOURCE.read_text()
+    """The C source with the window constants of :mod:`.kernels` and the basis tables prepended.
+
+    The tables of each compiled (d, order) become static constants (``RK_S2_<d>_<o>`` the
+    monomial steps, ``RK_MI_`` the moment index, ``RK_DS_``/``RK_DF_``/``RK_NDS_`` the derivative
+    steps), so each instantiation's loops over them unroll to register operations.
+    """
+    head = [
+        f"#define RK_GAUSS_C {_GAUSS_C!r}\n#define RK_GAUSS_E1 {_GAUSS_E1!r}",
+        f"#define RK_QUINTIC_SCALE {_QUINTIC_SCALE!r}",
+    ]
+
+    def array(ctype: str, name: str, values: npt.NDArray) -> str:
+        body = ", ".join(repr(v) for v in values.ravel().tolist()) or "0"  # (no empty arrays)
+        return f"static const {ctype} {name}[] = {{{body}}};"
+
+    for d in (1, 2, 3):
+        for order in (0, 1, 2, 3):
+            steps2, mom_index, ds_idx, ds_fac = _tables(d, order)
+            tag = f"{d}_{order}"
+            head += [
+                array("int32_t", f"RK_S2_{tag}", steps2),
+                array("int32_t", f"RK_MI_{tag}", mom_index),
+                array("int32_t", f"RK_DS_{tag}", ds_idx),
+                array("double", f"RK_DF_{tag}", ds_fac),
+                f"#define RK_NDS_{tag} {ds_fac.shape[0]}",
+            ]
+    return "\n".join(head) + "\n" + _SOURCE.read_text()
 
 
 def _flags() -> list[str]:
@@ -391,7 +410,6 @@ def _evaluate(
     dphi = None
     if out_dphi is not None and not stacked:
         dphi = out_dphi if out_dphi.flags.c_contiguous else np.empty(out_dphi.shape)
-    steps2, mom_index, ds_idx, ds_fac = _tables(d, rk.order)
     a = ffi.new("rk_args *")
     a.g, a.q, a.k = g, q, k
     keep = []  # the buffers must outlive the call
@@ -405,11 +423,6 @@ def _evaluate(
     a.cand = buf("int64_t[]", ca)
     a.pts = buf("double[]", rk.points)
     a.radii = buf("double[]", rk.radii)
-    a.steps2 = buf("int32_t[]", steps2)
-    a.mom_index = buf("int32_t[]", mom_index)
-    a.nds = ds_fac.shape[0]
-    a.ds = buf("int32_t[]", ds_idx) if ds_fac.size else ffi.NULL
-    a.ds_fac = buf("double[]", ds_fac) if ds_fac.size else ffi.NULL
     a.kernel = KERNELS.index(rk.kernel)
     a.shape = SHAPES.index(rk.shape)
     a.deriv = int(out_dphi is not None)

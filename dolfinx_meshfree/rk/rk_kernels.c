@@ -14,8 +14,9 @@
  * than sums vectorised over the particles on structure-of-arrays copies). The numpy code (evaluation.eval_chunk_numpy) is the reference the tests
  * compare against.
  *
- * The constants RK_GAUSS_C, RK_GAUSS_E1 and RK_QUINTIC_SCALE are prepended by compiled.py from
- * kernels.py, so both implementations use the same values.
+ * The constants RK_GAUSS_C, RK_GAUSS_E1 and RK_QUINTIC_SCALE (from kernels.py) and the basis
+ * tables of every (d, order) (from basis.py) are prepended by compiled.py, so both
+ * implementations use the same values.
  */
 #include <float.h>
 #include <math.h>
@@ -30,9 +31,22 @@
  * of order 3 triples the build time for no measured gain) */
 #if defined(__GNUC__) && !defined(__clang__)
 #define RK_UNROLL _Pragma("GCC unroll 8")
+#define RK_UNROLL_ALL _Pragma("GCC unroll 128")
 #else
 #define RK_UNROLL
+#define RK_UNROLL_ALL
 #endif
+
+/* The basis tables of one (d, order) (basis.BasisTables, prepended by compiled.py as static
+ * constants RK_S2_<d>_<o>, ...): compile-time data of each instantiation, so the fully unrolled
+ * loops over them index registers, not memory (measured: the monomials of a group's particles
+ * through run-time indices were 13 % of the 2D quadratic kernel, a chain of stores and loads) */
+#define RK_TAB_PARAMS \
+  const int32_t *restrict S2, const int32_t *restrict MI, const int NDS, \
+      const int32_t *restrict DS, const double *restrict DF
+#define RK_TAB_ARGS S2, MI, NDS, DS, DF
+#define RK_TAB(D_, O_) \
+  RK_S2_##D_##_##O_, RK_MI_##D_##_##O_, RK_NDS_##D_##_##O_, RK_DS_##D_##_##O_, RK_DF_##D_##_##O_
 
 /* 1D window w(z) and w'(z) for 0 <= z < 1 (kernels.window, same operation order). */
 static inline void rk_window(const int kernel, const double z, double *w, double *dw)
@@ -140,21 +154,21 @@ static inline void rk_cho_solve(const int M, const double *L, double *r)
 
 /* Jacobi-scale and factorise one moment matrix (moments.factor_moments); returns ok. The
  * diagonal of L holds 1 / L_jj (multiplications instead of divisions in the solves). */
-static inline int rk_factor(const int M, const double *mom, const int *mom_index,
+static inline int rk_factor(const int M, const double *mom, const int32_t *mom_index,
                             const double cond_max, double *L, double *dsc, double *cond)
 {
   double A[RK_MAXM * RK_MAXM];
   int good = 1;
-  RK_UNROLL
+  RK_UNROLL_ALL
   for (int a = 0; a < M; ++a) {
     const double dg = mom[mom_index[a * M + a]];
     const int gd = isfinite(dg) && dg > 0.0;
     good &= gd;
     dsc[a] = 1.0 / sqrt(gd ? dg : 1.0);
   }
-  RK_UNROLL
+  RK_UNROLL_ALL
   for (int a = 0; a < M; ++a)
-    RK_UNROLL
+    RK_UNROLL_ALL
     for (int b = 0; b < M; ++b)
       A[a * M + b] = mom[mom_index[a * M + b]] * dsc[a] * dsc[b];
   double pmin = INFINITY, lam = 0.0;
@@ -195,11 +209,6 @@ typedef struct {
   const int64_t *cand;     /* (g, k) particle indices, -1 padded */
   const double *pts;       /* (N, d) particles */
   const double *radii;     /* (N,) support radii */
-  const int32_t *steps2;   /* (n2 - 1, 3): exp2[c] = exp2[parent] + e_j */
-  const int32_t *mom_index; /* (m, m) */
-  int32_t nds;             /* number of derivative steps */
-  const int32_t *ds;       /* (nds, 3): direction j, basis row a, lower row */
-  const double *ds_fac;    /* (nds,) */
   int32_t kernel, shape, deriv;
   double cond_max;
   double *phi;             /* (g, q, k); stacked: (g, q, 1 + d, k) [Psi; dPsi_1; ...] */
@@ -215,8 +224,8 @@ typedef struct {
  * and per valid candidate its coordinates (SoA, stride kp), 1/a_I and the monomials of degree
  * <= 2n of its shifted, scaled position. */
 static inline __attribute__((always_inline)) int64_t rk_group_setup(
-    const int D, const int N2, const int NS, const rk_args *a, const int64_t gi, const size_t kp,
-    double *centre, double *inv_s_out, double *H, double *xs, double *iav, int64_t *vidx)
+    const int D, const int N2, const int NS, const int32_t *restrict S2, const rk_args *a,
+    const int64_t gi, const size_t kp, double *centre, double *inv_s_out, double *H, double *xs, double *iav, int64_t *vidx)
 {
   const int64_t q = a->q, k = a->k;
   const double *xg = a->x + gi * q * D;
@@ -250,11 +259,12 @@ static inline __attribute__((always_inline)) int64_t rk_group_setup(
       xs[i * kp + v] = xp[i];
       y[i] = (xp[i] - centre[i]) * inv_s;
     }
-    double *h = H + v * NS;
+    double *restrict h = H + v * NS; /* (S2 is compile-time: the loads are register reuses) */
     h[0] = 1.0;
-    RK_UNROLL
+    RK_UNROLL_ALL
     for (int st = 0; st < N2 - 1; ++st)
-      h[a->steps2[3 * st]] = h[a->steps2[3 * st + 1]] * y[a->steps2[3 * st + 2]];
+      h[S2[3 * st]] = h[S2[3 * st + 1]] * y[S2[3 * st + 2]];
+    RK_UNROLL_ALL
     for (int c = N2; c < NS; ++c) /* (row padding) */
       h[c] = 0.0;
   }
@@ -263,7 +273,7 @@ static inline __attribute__((always_inline)) int64_t rk_group_setup(
 
 static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
                                                            const int N2, const int deriv,
-                                                           const rk_args *a)
+                                                           RK_TAB_PARAMS, const rk_args *a)
 {
   const int64_t q = a->q, k = a->k;
   const int stacked = deriv && a->stacked != 0;
@@ -285,7 +295,7 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
   for (int64_t gi = 0; gi < a->g; ++gi) {
     const double *xg = a->x + gi * q * D;
     double centre[RK_MAXD], inv_s;
-    const int64_t nv = rk_group_setup(D, N2, N2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
+    const int64_t nv = rk_group_setup(D, N2, N2, S2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
     const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
     for (int64_t p = 0; p < q; ++p) {
       const int64_t P = gi * q + p;
@@ -344,7 +354,7 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
           mom[c] += w * h[c];
       }
       double L[RK_MAXM * RK_MAXM], dsc[RK_MAXM];
-      const int okm = rk_factor(M, mom, a->mom_index, a->cond_max, L, dsc, a->cond + P);
+      const int okm = rk_factor(M, mom, MI, a->cond_max, L, dsc, a->cond + P);
       a->ok[P] = 0;
       if (!okm)
         continue;
@@ -354,9 +364,9 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
       for (int i = 0; i < D; ++i)
         ye[i] = (xx[i] - centre[i]) * inv_s;
       pe[0] = 1.0;
-      RK_UNROLL
+      RK_UNROLL_ALL
       for (int st = 0; st < M - 1; ++st)
-        pe[a->steps2[3 * st]] = pe[a->steps2[3 * st + 1]] * ye[a->steps2[3 * st + 2]];
+        pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
       RK_UNROLL
       for (int i = 0; i < M; ++i)
         b[i] = dsc[i] * pe[i];
@@ -401,9 +411,9 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
           RK_UNROLL
           for (int i = 0; i < M; ++i)
             db[j][i] = -acc[j][i];
-        for (int st = 0; st < a->nds; ++st)
-          db[a->ds[3 * st]][a->ds[3 * st + 1]] +=
-              a->ds_fac[st] * inv_s * pe[a->ds[3 * st + 2]];
+        RK_UNROLL_ALL
+        for (int st = 0; st < NDS; ++st)
+          db[DS[3 * st]][DS[3 * st + 1]] += DF[st] * inv_s * pe[DS[3 * st + 2]];
         RK_UNROLL
         for (int j = 0; j < D; ++j) {
           RK_UNROLL
@@ -522,13 +532,16 @@ static inline __attribute__((always_inline)) rk_m4 rk_factor4(const int M, const
   const rk_v4 one = {1.0, 1.0, 1.0, 1.0}, inf = {INFINITY, INFINITY, INFINITY, INFINITY};
   rk_v4 A[RK_MAXM * RK_MAXM];
   rk_m4 good = {-1, -1, -1, -1};
+  RK_UNROLL_ALL
   for (int a = 0; a < M; ++a) {
     const rk_v4 dg = mom[mom_index[a * M + a]];
     const rk_m4 gd = (dg > 0.0) & (rk_abs4(dg) <= DBL_MAX);
     good &= gd;
     dsc[a] = rk_rsqrt4(rk_select4(gd, dg, one));
   }
+  RK_UNROLL_ALL
   for (int a = 0; a < M; ++a)
+    RK_UNROLL_ALL
     for (int b = 0; b < M; ++b)
       A[a * M + b] = mom[mom_index[a * M + b]] * dsc[a] * dsc[b];
   rk_v4 pmin = inf, lam = {0.0, 0.0, 0.0, 0.0};
@@ -598,7 +611,8 @@ static inline __attribute__((always_inline)) rk_v4 rk_dwindow_v4(const int kerne
 
 static inline __attribute__((always_inline)) int rk_values(const int D, const int M,
                                                            const int N2, const int kernel,
-                                                           const int deriv, const rk_args *a)
+                                                           const int deriv, RK_TAB_PARAMS,
+                                                           const rk_args *a)
 {
   const int64_t q = a->q, k = a->k;
   const int tensor = a->shape != 0;
@@ -615,14 +629,18 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
   int64_t *restrict live = malloc(sizeof(int64_t) * kp); /* candidates inside at some lane */
   double *restrict dwb = malloc(sizeof(double) * kp * RK_L * (deriv ? D : 1)); /* (nlive, D, L) */
   double *restrict cb = malloc(sizeof(double) * kp * RK_L); /* (nlive, RK_L) P_I . b */
-  if (!H || !xs || !iav || !vidx || !wb || !live || !dwb || !cb) {
+  int64_t *restrict pos = malloc(sizeof(int64_t) * kp); /* candidate column -> live index, -1 */
+  if (!H || !xs || !iav || !vidx || !wb || !live || !dwb || !cb || !pos) {
     free(H); free(xs); free(iav); free(vidx); free(wb); free(live); free(dwb); free(cb);
+    free(pos);
     return -1;
   }
+  for (int64_t I = 0; I < k; ++I)
+    pos[I] = -1;
   for (int64_t gi = 0; gi < a->g; ++gi) {
     const double *xg = a->x + gi * q * D;
     double centre[RK_MAXD], inv_s;
-    const int64_t nv = rk_group_setup(D, N2, NS, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
+    const int64_t nv = rk_group_setup(D, N2, NS, S2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
     for (int64_t p0 = 0; p0 < q; p0 += RK_L) {
       const int nl = q - p0 < RK_L ? (int)(q - p0) : RK_L;
       double px[RK_MAXD][RK_L];
@@ -720,15 +738,16 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       }
       /* the factorisations and b = M^{-1} P(x) of the 4 lanes together */
       rk_v4 L4[RK_MAXM * RK_MAXM], dsc4[RK_MAXM], cond4, b4[RK_MAXM];
-      const rk_m4 okm = rk_factor4(M, mom, a->mom_index, a->cond_max, L4, dsc4, &cond4);
+      const rk_m4 okm = rk_factor4(M, mom, MI, a->cond_max, L4, dsc4, &cond4);
       rk_v4 pe[RK_MAXM];
       {
         rk_v4 ye[RK_MAXD];
         for (int i = 0; i < D; ++i)
           ye[i] = (pxv[i] - centre[i]) * inv_s;
         pe[0] = (rk_v4){1.0, 1.0, 1.0, 1.0};
+        RK_UNROLL_ALL
         for (int st = 0; st < M - 1; ++st)
-          pe[a->steps2[3 * st]] = pe[a->steps2[3 * st + 1]] * ye[a->steps2[3 * st + 2]];
+          pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
         for (int i = 0; i < M; ++i)
           b4[i] = dsc4[i] * pe[i];
       }
@@ -776,9 +795,9 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         for (int j = 0; j < D; ++j)
           for (int i = 0; i < M; ++i)
             db[j][i] = -db[j][i];
-        for (int st = 0; st < a->nds; ++st)
-          db[a->ds[3 * st]][a->ds[3 * st + 1]] +=
-              a->ds_fac[st] * inv_s * pe[a->ds[3 * st + 2]];
+        RK_UNROLL_ALL
+        for (int st = 0; st < NDS; ++st)
+          db[DS[3 * st]][DS[3 * st + 1]] += DF[st] * inv_s * pe[DS[3 * st + 2]];
         for (int j = 0; j < D; ++j) {
           for (int i = 0; i < M; ++i)
             db[j][i] *= dsc4[i];
@@ -790,13 +809,8 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         }
       }
       int valid[RK_L];
-      const int64_t si = stacked ? 1 : D, sj = stacked ? k : 1;
       for (int l = 0; l < nl; ++l) {
         const int64_t P = gi * q + p0 + l;
-        double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
-        memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
-        if (deriv && !stacked)
-          memset(a->dphi + P * k * D, 0, sizeof(double) * (size_t)(k * D));
         a->nb[P] = npos4[l];
         a->cond[P] = cond4[l];
         valid[l] = fin[l] != 0;
@@ -827,26 +841,48 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         c4 = w4 * c4;
         memcpy(cb + t * RK_L, &c4, sizeof(c4));
       }
-      /* then one output row (point) at a time (measured: faster than 4 rows per candidate) */
+      /* then one output row (point) at a time, every column in order: the live candidates'
+       * values, 0 elsewhere (measured: faster than zeroing the rows and scattering the live
+       * columns, 2D quadratic 7 % of the call in memset) */
+      for (int64_t t = 0; t < nlive; ++t)
+        pos[vidx[live[t]]] = t;
       for (int l = 0; l < nl; ++l) {
-        if (!valid[l])
-          continue;
         const int64_t P = gi * q + p0 + l;
         double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
-        for (int64_t t = 0; t < nlive; ++t)
-          ph[vidx[live[t]]] = cb[t * RK_L + l];
-        if (deriv) {
-          double *base = stacked ? ph + k : a->dphi + P * k * D;
-          for (int64_t t = 0; t < nlive; ++t) {
-            double *out = base + vidx[live[t]] * si;
-            for (int j = 0; j < D; ++j)
-              out[j * sj] = dwb[(t * D + j) * RK_L + l];
-          }
+        double *dph = !deriv ? NULL : (stacked ? ph + k : a->dphi + P * k * D);
+        if (!valid[l]) {
+          memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
+          if (deriv && !stacked)
+            memset(dph, 0, sizeof(double) * (size_t)(k * D));
+          continue;
         }
+        for (int64_t I = 0; I < k; ++I) {
+          const int64_t t = pos[I], tt = t < 0 ? 0 : t;
+          const double v = cb[tt * RK_L + l];
+          ph[I] = t < 0 ? 0.0 : v;
+        }
+        if (deriv && stacked)
+          for (int j = 0; j < D; ++j)
+            for (int64_t I = 0; I < k; ++I) {
+              const int64_t t = pos[I], tt = t < 0 ? 0 : t;
+              const double v = dwb[(tt * D + j) * RK_L + l];
+              dph[j * k + I] = t < 0 ? 0.0 : v;
+            }
+        else if (deriv)
+          for (int64_t I = 0; I < k; ++I) {
+            const int64_t t = pos[I], tt = t < 0 ? 0 : t;
+            for (int j = 0; j < D; ++j) {
+              const double v = dwb[(tt * D + j) * RK_L + l];
+              dph[I * D + j] = t < 0 ? 0.0 : v;
+            }
+          }
       }
+      for (int64_t t = 0; t < nlive; ++t)
+        pos[vidx[live[t]]] = -1;
     }
   }
   free(H); free(xs); free(iav); free(vidx); free(wb); free(live); free(dwb); free(cb);
+  free(pos);
   return 0;
 }
 #if defined(__GNUC__) && !defined(__clang__)
@@ -884,9 +920,10 @@ static int rk_has_avx2(void)
   __attribute__((target("avx2"))) static int rk_v##D_##o##O_(const rk_args *a) \
   { \
     if (a->deriv) \
-      return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, 1, a) \
-                            : rk_values(D_, M_, N2_, 1, 1, a); \
-    return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, 0, a) : rk_values(D_, M_, N2_, 1, 0, a); \
+      return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, 1, RK_TAB(D_, O_), a) \
+                            : rk_values(D_, M_, N2_, 1, 1, RK_TAB(D_, O_), a); \
+    return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, 0, RK_TAB(D_, O_), a) \
+                          : rk_values(D_, M_, N2_, 1, 0, RK_TAB(D_, O_), a); \
   }
 #define RK_VALUES_CALL(D_, O_) \
   if (a->kernel != 2 && rk_has_avx2()) \
@@ -900,7 +937,8 @@ static int rk_has_avx2(void)
   static int rk_d##D_##o##O_(const rk_args *a) \
   { \
     RK_VALUES_CALL(D_, O_) \
-    return a->deriv ? rk_groups(D_, M_, N2_, 1, a) : rk_groups(D_, M_, N2_, 0, a); \
+    return a->deriv ? rk_groups(D_, M_, N2_, 1, RK_TAB(D_, O_), a) \
+                    : rk_groups(D_, M_, N2_, 0, RK_TAB(D_, O_), a); \
   }
 RK_INST(1, 0, 1, 1)
 RK_INST(1, 1, 2, 3)
