@@ -10,7 +10,9 @@ spline, circular support. Two patterns:
 
 Each pattern is timed with the numpy reference code (backend ``"numpy"``) and the compiled C
 kernel (``"compiled"``, :mod:`dolfinx_meshfree.rk.compiled`) in the same run, with the ratio
-(``speedup_*`` columns). ``rk(x)`` includes the candidate search (cKDTree, not compiled).
+(``speedup_*`` columns); the compiled kernel's lanes (8 points per AVX-512 operation, 4 per
+AVX2 operation, chosen by the CPU) are printed first. ``rk(x)`` includes the candidate search
+(cKDTree, not compiled).
 
 Times are the best of 5 runs, measured as CPU time of this (single-threaded,
 ``OPENBLAS_NUM_THREADS=1``) process, so that other jobs on a shared machine distort them less
@@ -113,6 +115,7 @@ def main() -> None:
         (3, 2, 3.0, 31, 4000, 8),
     ]
     rows = []
+    print(f"compiled kernel: {compiled._lanes()} points per vector operation (AVX-512: 8, AVX2: 4)")
     for case in cases:
         r = run_case(*case)
         rows.append(r)

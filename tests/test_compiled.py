@@ -181,11 +181,17 @@ def _mpi_size() -> int:
 
 
 @pytest.mark.skipif(_mpi_size() > 1, reason="spawns its own process (serial run only)")
-def test_kernel_without_avx2_matches_numpy():
-    """The kernel runs 4 points per AVX2 vector operation where the CPU has AVX2 (chosen at
-    run time), else the scalar build; the latter, forced here by DOLFINX_MESHFREE_NO_AVX2 in a
-    fresh process (the choice is made once per process), also equals the numpy values and
-    gradients to RTOL (also stacked), for both windows, both shapes, 1D-3D and orders 1-3."""
+@pytest.mark.parametrize(
+    "env", [{"DOLFINX_MESHFREE_NO_AVX2": "1"}, {"DOLFINX_MESHFREE_RK_LANES": "4"}],
+    ids=["scalar", "4-lanes"])
+def test_kernel_other_builds_match_numpy(env):
+    """The kernel runs 8 points per AVX-512 operation where the CPU has AVX-512F/DQ/VL, else 4
+    per AVX2 operation where it has AVX2 (the build chosen by compiled._lanes, the path checked
+    at run time), else the scalar build. The scalar build (forced by DOLFINX_MESHFREE_NO_AVX2,
+    read once per process) and the 4-lane build (DOLFINX_MESHFREE_RK_LANES=4; on a CPU without
+    AVX2 this is the scalar build again) are run here in fresh processes: they also equal the
+    numpy values and gradients to RTOL (also stacked), for both windows, both shapes, 1D-3D
+    and orders 1-3."""
     import os
     import pathlib
     import subprocess
@@ -208,12 +214,14 @@ def test_kernel_without_avx2_matches_numpy():
         "        ref, got = both(rk, x, cand, **kw)\n"
         "        assert ref.ok.all()\n"
         "        assert_close(ref, got)\n"
-        "print('scalar path ok')\n"
+        "from dolfinx_meshfree.rk import compiled\n"
+        "print('build ok, lanes', compiled._lanes())\n"
     )
-    env = dict(os.environ, DOLFINX_MESHFREE_NO_AVX2="1")
-    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                       timeout=900)
-    assert r.returncode == 0 and "scalar path ok" in r.stdout, r.stderr[-2000:]
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, **env),
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0 and "build ok" in r.stdout, r.stderr[-2000:]
+    if "DOLFINX_MESHFREE_RK_LANES" in env:
+        assert "lanes 4" in r.stdout
 
 
 def test_compiled_singular_moment_matrix():

@@ -146,9 +146,13 @@ def _source() -> str:
 
     The tables of each compiled (d, order) become static constants (``RK_S2_<d>_<o>`` the
     monomial steps, ``RK_MI_`` the moment index, ``RK_DS_``/``RK_DF_``/``RK_NDS_`` the derivative
-    steps), so each instantiation's loops over them unroll to register operations.
+    steps), so each instantiation's loops over them unroll to register operations. Where
+    :func:`_lanes` is 8, ``RK_AVX512`` is defined: the lane code runs 8 points per AVX-512
+    operation instead of 4 per AVX2 operation.
     """
     head = [
+        "#include <stdint.h>",
+        *(["#define RK_AVX512 1"] if _lanes() == 8 else []),
         f"#define RK_GAUSS_C {_GAUSS_C!r}\n#define RK_GAUSS_E1 {_GAUSS_E1!r}",
         f"#define RK_QUINTIC_SCALE {_QUINTIC_SCALE!r}",
     ]
@@ -169,6 +173,25 @@ def _source() -> str:
                 f"#define RK_NDS_{tag} {ds_fac.shape[0]}",
             ]
     return "\n".join(head) + "\n" + _SOURCE.read_text()
+
+
+def _lanes() -> int:
+    """Points per vector operation of the compiled kernel: 8 with AVX-512F/DQ/VL, else 4.
+
+    ``$DOLFINX_MESHFREE_RK_LANES`` = 4 or 8 overrides the choice (the kernel checks the CPU
+    again at run time and takes its scalar build where the instructions are missing).
+    """
+    env = os.environ.get("DOLFINX_MESHFREE_RK_LANES", "").strip()
+    if env in ("4", "8"):
+        return int(env)
+    if env:
+        raise ValueError(f"DOLFINX_MESHFREE_RK_LANES={env!r}: use 4 or 8 (or unset it)")
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((ln.split(":", 1)[1].split() for ln in f if ln.startswith("flags")), [])
+    except OSError:  # (not Linux: the 4-lane AVX2 build)
+        return 4
+    return 8 if {"avx512f", "avx512dq", "avx512vl"} <= set(flags) else 4
 
 
 def _flags() -> list[str]:

@@ -271,13 +271,177 @@ static inline __attribute__((always_inline)) int64_t rk_group_setup(
   return nv;
 }
 
+/* One point p of group gi (after rk_group_setup; H's rows of stride NS): rk_groups' body, also
+ * the single-point blocks of rk_values (a group of one point, the last point of a group),
+ * where a lane block would waste all lanes but one (measured: 1.1-1.35x faster per point). The
+ * scratch arrays act, wa, ca hold kp entries, dwa D kp. */
+static inline __attribute__((always_inline)) void rk_point(
+    const int D, const int M, const int N2, const int NS, const int deriv, RK_TAB_PARAMS,
+    const rk_args *a, const int64_t gi, const int64_t p, const double *centre,
+    const double inv_s, const int64_t nv, const size_t kp, const double *restrict H,
+    const double *restrict xs, const double *restrict iav, const int64_t *restrict vidx,
+    int64_t *restrict act, double *restrict wa, double *restrict dwa, double *restrict ca)
+{
+  const int64_t q = a->q, k = a->k;
+  const int stacked = deriv && a->stacked != 0;
+  const int tensor = a->shape != 0;
+  const double *xg = a->x + gi * q * D;
+  const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
+  const int64_t P = gi * q + p;
+  const double *xx = xg + p * D;
+  /* gradient entry (I, j) at dph[I * si + j * sj] */
+  double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
+  double *dph = !deriv ? NULL : (stacked ? ph + k : a->dphi + P * k * D);
+  const int64_t si = stacked ? 1 : D, sj = stacked ? k : 1;
+  memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
+  if (deriv && !stacked)
+    memset(dph, 0, sizeof(double) * (size_t)(k * D));
+  /* candidates whose support (or its circumscribed ball) contains x: branch-free */
+  int64_t na = 0;
+  for (int64_t v = 0; v < nv; ++v) {
+    double r2 = 0.0;
+    RK_UNROLL
+    for (int i = 0; i < D; ++i) {
+      const double di = xx[i] - xs[i * kp + v];
+      r2 += di * di;
+    }
+    act[na] = v;
+    na += r2 * iav[v] * iav[v] <= reach;
+  }
+  /* windows and gradients of the active candidates (kernels._kernel_components) */
+  int64_t npos = 0;
+  for (int64_t t = 0; t < na; ++t) {
+    const int64_t v = act[t];
+    double dx[RK_MAXD], w, gw[RK_MAXD];
+    RK_UNROLL
+    for (int i = 0; i < D; ++i)
+      dx[i] = xx[i] - xs[i * kp + v];
+    if (!rk_phi(D, a->kernel, a->shape, dx, iav[v], deriv, &w, gw)) {
+      w = 0.0;
+      RK_UNROLL
+      for (int j = 0; j < D; ++j)
+        gw[j] = 0.0;
+    }
+    wa[t] = w;
+    npos += w > 0.0;
+    if (deriv)
+      RK_UNROLL
+      for (int j = 0; j < D; ++j)
+        dwa[j * kp + t] = gw[j];
+  }
+  a->nb[P] = npos;
+  /* moments (AoS rows of H, vectorised over the monomials) */
+  double mom[N2 > 0 ? N2 : 1];
+  RK_UNROLL
+  for (int c = 0; c < N2; ++c)
+    mom[c] = 0.0;
+  for (int64_t t = 0; t < na; ++t) {
+    const double *h = H + act[t] * NS;
+    const double w = wa[t];
+    RK_UNROLL
+    for (int c = 0; c < N2; ++c)
+      mom[c] += w * h[c];
+  }
+  double L[RK_MAXM * RK_MAXM], dsc[RK_MAXM];
+  const int okm = rk_factor(M, mom, MI, a->cond_max, L, dsc, a->cond + P);
+  a->ok[P] = 0;
+  if (!okm)
+    return;
+  /* evaluation basis P((x - c)/s), b = M^{-1} P */
+  double ye[RK_MAXD], pe[RK_MAXM], b[RK_MAXM];
+  RK_UNROLL
+  for (int i = 0; i < D; ++i)
+    ye[i] = (xx[i] - centre[i]) * inv_s;
+  pe[0] = 1.0;
+  RK_UNROLL_ALL
+  for (int st = 0; st < M - 1; ++st)
+    pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
+  RK_UNROLL
+  for (int i = 0; i < M; ++i)
+    b[i] = dsc[i] * pe[i];
+  rk_cho_solve(M, L, b);
+  int fin = 1;
+  RK_UNROLL
+  for (int i = 0; i < M; ++i) {
+    b[i] *= dsc[i];
+    fin &= isfinite(b[i]) != 0;
+  }
+  /* c_I = P_I . b */
+  for (int64_t t = 0; t < na; ++t) {
+    const double *h = H + act[t] * NS;
+    double c = 0.0;
+    RK_UNROLL
+    for (int i = 0; i < M; ++i)
+      c += h[i] * b[i];
+    ca[t] = c;
+  }
+  double db[RK_MAXD][RK_MAXM];
+  if (deriv) {
+    /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I */
+    /* one pass over the rows P_I (AoS), D x M independent accumulators */
+    double acc[RK_MAXD][RK_MAXM];
+    RK_UNROLL
+    for (int j = 0; j < D; ++j)
+      RK_UNROLL
+      for (int i = 0; i < M; ++i)
+        acc[j][i] = 0.0;
+    for (int64_t t = 0; t < na; ++t) {
+      const double *h = H + act[t] * NS;
+      RK_UNROLL
+      for (int j = 0; j < D; ++j) {
+        const double s = dwa[j * kp + t] * ca[t];
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          acc[j][i] += s * h[i];
+      }
+    }
+    RK_UNROLL
+    for (int j = 0; j < D; ++j)
+      RK_UNROLL
+      for (int i = 0; i < M; ++i)
+        db[j][i] = -acc[j][i];
+    RK_UNROLL_ALL
+    for (int st = 0; st < NDS; ++st)
+      db[DS[3 * st]][DS[3 * st + 1]] += DF[st] * inv_s * pe[DS[3 * st + 2]];
+    RK_UNROLL
+    for (int j = 0; j < D; ++j) {
+      RK_UNROLL
+      for (int i = 0; i < M; ++i)
+        db[j][i] *= dsc[i];
+      rk_cho_solve(M, L, db[j]);
+      RK_UNROLL
+      for (int i = 0; i < M; ++i) {
+        db[j][i] *= dsc[i];
+        fin &= isfinite(db[j][i]) != 0;
+      }
+    }
+  }
+  if (!fin)
+    return;
+  a->ok[P] = 1;
+  /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I */
+  for (int64_t t = 0; t < na; ++t)
+    ph[vidx[act[t]]] = wa[t] * ca[t];
+  if (deriv)
+    for (int64_t t = 0; t < na; ++t) {
+      const double *h = H + act[t] * NS;
+      double *out = dph + vidx[act[t]] * si;
+      RK_UNROLL
+      for (int j = 0; j < D; ++j) {
+        double hdb = 0.0;
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          hdb += h[i] * db[j][i];
+        out[j * sj] = wa[t] * hdb + dwa[j * kp + t] * ca[t];
+      }
+    }
+}
+
 static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
                                                            const int N2, const int deriv,
                                                            RK_TAB_PARAMS, const rk_args *a)
 {
   const int64_t q = a->q, k = a->k;
-  const int stacked = deriv && a->stacked != 0;
-  const int tensor = a->shape != 0;
   const size_t kp = (size_t)k + 1; /* (never a zero-size allocation) */
   double *restrict H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
   double *restrict xs = malloc(sizeof(double) * kp * D);      /* (d, k) particle coordinates */
@@ -293,160 +457,11 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
     return -1;
   }
   for (int64_t gi = 0; gi < a->g; ++gi) {
-    const double *xg = a->x + gi * q * D;
     double centre[RK_MAXD], inv_s;
     const int64_t nv = rk_group_setup(D, N2, N2, S2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
-    const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
-    for (int64_t p = 0; p < q; ++p) {
-      const int64_t P = gi * q + p;
-      const double *xx = xg + p * D;
-      /* gradient entry (I, j) at dph[I * si + j * sj] */
-      double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
-      double *dph = !deriv ? NULL : (stacked ? ph + k : a->dphi + P * k * D);
-      const int64_t si = stacked ? 1 : D, sj = stacked ? k : 1;
-      memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
-      if (deriv && !stacked)
-        memset(dph, 0, sizeof(double) * (size_t)(k * D));
-      /* candidates whose support (or its circumscribed ball) contains x: branch-free */
-      int64_t na = 0;
-      for (int64_t v = 0; v < nv; ++v) {
-        double r2 = 0.0;
-        RK_UNROLL
-        for (int i = 0; i < D; ++i) {
-          const double di = xx[i] - xs[i * kp + v];
-          r2 += di * di;
-        }
-        act[na] = v;
-        na += r2 * iav[v] * iav[v] <= reach;
-      }
-      /* windows and gradients of the active candidates (kernels._kernel_components) */
-      int64_t npos = 0;
-      for (int64_t t = 0; t < na; ++t) {
-        const int64_t v = act[t];
-        double dx[RK_MAXD], w, gw[RK_MAXD];
-        RK_UNROLL
-        for (int i = 0; i < D; ++i)
-          dx[i] = xx[i] - xs[i * kp + v];
-        if (!rk_phi(D, a->kernel, a->shape, dx, iav[v], deriv, &w, gw)) {
-          w = 0.0;
-          RK_UNROLL
-          for (int j = 0; j < D; ++j)
-            gw[j] = 0.0;
-        }
-        wa[t] = w;
-        npos += w > 0.0;
-        if (deriv)
-          RK_UNROLL
-          for (int j = 0; j < D; ++j)
-            dwa[j * kp + t] = gw[j];
-      }
-      a->nb[P] = npos;
-      /* moments (AoS rows of H, vectorised over the monomials) */
-      double mom[N2 > 0 ? N2 : 1];
-      RK_UNROLL
-      for (int c = 0; c < N2; ++c)
-        mom[c] = 0.0;
-      for (int64_t t = 0; t < na; ++t) {
-        const double *h = H + act[t] * N2;
-        const double w = wa[t];
-        RK_UNROLL
-        for (int c = 0; c < N2; ++c)
-          mom[c] += w * h[c];
-      }
-      double L[RK_MAXM * RK_MAXM], dsc[RK_MAXM];
-      const int okm = rk_factor(M, mom, MI, a->cond_max, L, dsc, a->cond + P);
-      a->ok[P] = 0;
-      if (!okm)
-        continue;
-      /* evaluation basis P((x - c)/s), b = M^{-1} P */
-      double ye[RK_MAXD], pe[RK_MAXM], b[RK_MAXM];
-      RK_UNROLL
-      for (int i = 0; i < D; ++i)
-        ye[i] = (xx[i] - centre[i]) * inv_s;
-      pe[0] = 1.0;
-      RK_UNROLL_ALL
-      for (int st = 0; st < M - 1; ++st)
-        pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
-      RK_UNROLL
-      for (int i = 0; i < M; ++i)
-        b[i] = dsc[i] * pe[i];
-      rk_cho_solve(M, L, b);
-      int fin = 1;
-      RK_UNROLL
-      for (int i = 0; i < M; ++i) {
-        b[i] *= dsc[i];
-        fin &= isfinite(b[i]) != 0;
-      }
-      /* c_I = P_I . b */
-      for (int64_t t = 0; t < na; ++t) {
-        const double *h = H + act[t] * N2;
-        double c = 0.0;
-        RK_UNROLL
-        for (int i = 0; i < M; ++i)
-          c += h[i] * b[i];
-        ca[t] = c;
-      }
-      double db[RK_MAXD][RK_MAXM];
-      if (deriv) {
-        /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I */
-        /* one pass over the rows P_I (AoS), D x M independent accumulators */
-        double acc[RK_MAXD][RK_MAXM];
-        RK_UNROLL
-        for (int j = 0; j < D; ++j)
-          RK_UNROLL
-          for (int i = 0; i < M; ++i)
-            acc[j][i] = 0.0;
-        for (int64_t t = 0; t < na; ++t) {
-          const double *h = H + act[t] * N2;
-          RK_UNROLL
-          for (int j = 0; j < D; ++j) {
-            const double s = dwa[j * kp + t] * ca[t];
-            RK_UNROLL
-            for (int i = 0; i < M; ++i)
-              acc[j][i] += s * h[i];
-          }
-        }
-        RK_UNROLL
-        for (int j = 0; j < D; ++j)
-          RK_UNROLL
-          for (int i = 0; i < M; ++i)
-            db[j][i] = -acc[j][i];
-        RK_UNROLL_ALL
-        for (int st = 0; st < NDS; ++st)
-          db[DS[3 * st]][DS[3 * st + 1]] += DF[st] * inv_s * pe[DS[3 * st + 2]];
-        RK_UNROLL
-        for (int j = 0; j < D; ++j) {
-          RK_UNROLL
-          for (int i = 0; i < M; ++i)
-            db[j][i] *= dsc[i];
-          rk_cho_solve(M, L, db[j]);
-          RK_UNROLL
-          for (int i = 0; i < M; ++i) {
-            db[j][i] *= dsc[i];
-            fin &= isfinite(db[j][i]) != 0;
-          }
-        }
-      }
-      if (!fin)
-        continue;
-      a->ok[P] = 1;
-      /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I */
-      for (int64_t t = 0; t < na; ++t)
-        ph[vidx[act[t]]] = wa[t] * ca[t];
-      if (deriv)
-        for (int64_t t = 0; t < na; ++t) {
-          const double *h = H + act[t] * N2;
-          double *out = dph + vidx[act[t]] * si;
-          RK_UNROLL
-          for (int j = 0; j < D; ++j) {
-            double hdb = 0.0;
-            RK_UNROLL
-            for (int i = 0; i < M; ++i)
-              hdb += h[i] * db[j][i];
-            out[j * sj] = wa[t] * hdb + dwa[j * kp + t] * ca[t];
-          }
-        }
-    }
+    for (int64_t p = 0; p < q; ++p)
+      rk_point(D, M, N2, N2, deriv, RK_TAB_ARGS, a, gi, p, centre, inv_s, nv, kp, H, xs, iav,
+               vidx, act, wa, dwa, ca);
   }
   free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
   free(ca);
@@ -465,11 +480,27 @@ static inline __attribute__((always_inline)) int rk_groups(const int D, const in
  * window (3D quadratic values 1.7 -> 1.3 us per point); the sums over the candidates run in
  * chunks of at most 8 accumulators, which stay in registers (all N2 at once: 2D quadratic
  * values 0.32 against 0.26 us); and the output is written one point's row at a time. */
+/* RK_L lanes of doubles: 4 (AVX2), or 8 where compiled.py defines RK_AVX512 (a CPU with
+ * AVX-512F/DQ/VL; measured 1.1-1.2x faster per point than 4 lanes in 3D, the same in 2D) */
+#ifdef RK_AVX512
+#define RK_L 8
+#define RK_TARGET "avx2,avx512f,avx512dq,avx512vl"
+#else
 #define RK_L 4
+#define RK_TARGET "avx2"
+#endif
 
 /* (4-lane helpers, always inlined: GCC's -Wpsabi note on 32-byte vectors does not apply) */
-typedef double rk_v4 __attribute__((vector_size(4 * sizeof(double))));
-typedef int64_t rk_m4 __attribute__((vector_size(4 * sizeof(int64_t))));
+typedef double rk_v4 __attribute__((vector_size(RK_L * sizeof(double))));
+typedef int64_t rk_m4 __attribute__((vector_size(RK_L * sizeof(int64_t))));
+#define RK_SPLAT(x_) ((rk_v4){0.0} + (x_))
+static inline __attribute__((always_inline)) int rk_all4(const rk_m4 m)
+{
+  int64_t r = m[0];
+  for (int l = 1; l < RK_L; ++l)
+    r &= m[l];
+  return r != 0;
+}
 
 /* max(x, 0) and min(x, 1) lane-wise by masks (no branch, no libm call) */
 static inline __attribute__((always_inline)) rk_v4 rk_pos4(const rk_v4 x)
@@ -480,7 +511,7 @@ static inline __attribute__((always_inline)) rk_v4 rk_pos4(const rk_v4 x)
 
 static inline __attribute__((always_inline)) rk_v4 rk_min1_4(const rk_v4 x)
 {
-  const rk_v4 one = {1.0, 1.0, 1.0, 1.0};
+  const rk_v4 one = RK_SPLAT(1.0);
   const rk_m4 m = x < 1.0;
   return (rk_v4)(((rk_m4)x & m) | ((rk_m4)one & ~m));
 }
@@ -505,14 +536,14 @@ static inline __attribute__((always_inline)) rk_v4 rk_window_v4(const int kernel
 /* |x| lane-wise, and the lanes where x is finite (|x| <= DBL_MAX is false for inf and nan) */
 static inline __attribute__((always_inline)) rk_v4 rk_abs4(const rk_v4 x)
 {
-  const rk_m4 m = {INT64_MAX, INT64_MAX, INT64_MAX, INT64_MAX};
+  const rk_m4 m = (rk_m4){0} + INT64_MAX;
   return (rk_v4)((rk_m4)x & m);
 }
 
 static inline __attribute__((always_inline)) rk_v4 rk_rsqrt4(const rk_v4 x)
 {
   rk_v4 r;
-  for (int l = 0; l < 4; ++l)
+  for (int l = 0; l < RK_L; ++l)
     r[l] = sqrt(x[l]);
   return 1.0 / r;
 }
@@ -529,9 +560,9 @@ static inline __attribute__((always_inline)) rk_m4 rk_factor4(const int M, const
                                                                const double cond_max, rk_v4 *L,
                                                                rk_v4 *dsc, rk_v4 *cond)
 {
-  const rk_v4 one = {1.0, 1.0, 1.0, 1.0}, inf = {INFINITY, INFINITY, INFINITY, INFINITY};
+  const rk_v4 one = RK_SPLAT(1.0), inf = RK_SPLAT(INFINITY);
   rk_v4 A[RK_MAXM * RK_MAXM];
-  rk_m4 good = {-1, -1, -1, -1};
+  rk_m4 good = (rk_m4){0} - 1;
   RK_UNROLL_ALL
   for (int a = 0; a < M; ++a) {
     const rk_v4 dg = mom[mom_index[a * M + a]];
@@ -544,7 +575,7 @@ static inline __attribute__((always_inline)) rk_m4 rk_factor4(const int M, const
     RK_UNROLL_ALL
     for (int b = 0; b < M; ++b)
       A[a * M + b] = mom[mom_index[a * M + b]] * dsc[a] * dsc[b];
-  rk_v4 pmin = inf, lam = {0.0, 0.0, 0.0, 0.0};
+  rk_v4 pmin = inf, lam = (rk_v4){0.0};
   for (int j = 0; j < M; ++j) {
     rk_v4 p = A[j * M + j];
     for (int i = 0; i < j; ++i)
@@ -560,7 +591,7 @@ static inline __attribute__((always_inline)) rk_m4 rk_factor4(const int M, const
     }
   }
   for (int a = 0; a < M; ++a) {
-    rk_v4 sum = {0.0, 0.0, 0.0, 0.0};
+    rk_v4 sum = (rk_v4){0.0};
     for (int b = 0; b < M; ++b)
       sum += rk_abs4(A[a * M + b]);
     lam = rk_select4(sum > lam, sum, lam);
@@ -629,37 +660,49 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
   int64_t *restrict live = malloc(sizeof(int64_t) * kp); /* candidates inside at some lane */
   double *restrict dwb = malloc(sizeof(double) * kp * RK_L * (deriv ? D : 1)); /* (nlive, D, L) */
   double *restrict cb = malloc(sizeof(double) * kp * RK_L); /* (nlive, RK_L) P_I . b */
-  int64_t *restrict pos = malloc(sizeof(int64_t) * kp); /* candidate column -> live index, -1 */
+  int64_t *restrict pos = malloc(sizeof(int64_t) * kp); /* candidate column -> live index */
   if (!H || !xs || !iav || !vidx || !wb || !live || !dwb || !cb || !pos) {
     free(H); free(xs); free(iav); free(vidx); free(wb); free(live); free(dwb); free(cb);
     free(pos);
     return -1;
   }
+  /* row k of cb and dwb (never a live candidate's: nlive <= k) is 0, the row of the columns
+   * outside the support: the output rows are gathers without a branch */
   for (int64_t I = 0; I < k; ++I)
-    pos[I] = -1;
+    pos[I] = k;
+  for (int l = 0; l < RK_L; ++l) {
+    cb[k * RK_L + l] = 0.0;
+    for (int j = 0; j < (deriv ? D : 1); ++j)
+      dwb[(k * (deriv ? D : 1) + j) * RK_L + l] = 0.0;
+  }
   for (int64_t gi = 0; gi < a->g; ++gi) {
     const double *xg = a->x + gi * q * D;
     double centre[RK_MAXD], inv_s;
     const int64_t nv = rk_group_setup(D, N2, NS, S2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
     for (int64_t p0 = 0; p0 < q; p0 += RK_L) {
       const int nl = q - p0 < RK_L ? (int)(q - p0) : RK_L;
+      if (nl == 1) { /* (the scalar code; its scratch: live, wb, dwb, cb, whose zero rows stay) */
+        rk_point(D, M, N2, NS, deriv, RK_TAB_ARGS, a, gi, p0, centre, inv_s, nv, kp, H, xs, iav,
+                 vidx, live, wb, dwb, cb);
+        continue;
+      }
       double px[RK_MAXD][RK_L];
-      rk_v4 pxv[RK_MAXD] = {{0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0}, {0.0, 0.0, 0.0, 0.0}};
+      rk_v4 pxv[RK_MAXD] = {{0.0}, {0.0}, {0.0}};
       for (int l = 0; l < RK_L; ++l) { /* the last block repeats its last point */
         const int64_t src = p0 + (l < nl ? l : nl - 1);
         for (int i = 0; i < D; ++i)
           px[i][l] = xg[src * D + i];
       }
       for (int i = 0; i < D; ++i)
-        pxv[i] = (rk_v4){px[i][0], px[i][1], px[i][2], px[i][3]};
+        memcpy(pxv + i, px[i], sizeof(pxv[i]));
       rk_v4 mom[NS];
-      rk_m4 npos4 = {0, 0, 0, 0};
+      rk_m4 npos4 = {0};
       int64_t nlive = 0;
       for (int64_t v = 0; v < nv; ++v) {
         rk_v4 wv, gw[RK_MAXD]; /* windows, window gradients (deriv only) */
         const double ia = iav[v];
         if (!tensor) {
-          rk_v4 r2 = {0.0, 0.0, 0.0, 0.0}, dxv[RK_MAXD];
+          rk_v4 r2 = (rk_v4){0.0}, dxv[RK_MAXD];
           for (int i = 0; i < D; ++i) { /* one vector operation per dimension */
             dxv[i] = pxv[i] - xs[i * kp + v];
             r2 += dxv[i] * dxv[i];
@@ -667,7 +710,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
           /* outside the support at all 4 points (z >= 1 surely: r2 / a^2 > 1 + 1e-12): the
            * windows are 0 and add nothing; tested before the square root and the window */
           const rk_m4 out = r2 * (ia * ia) > 1.0 + 1e-12;
-          if (out[0] & out[1] & out[2] & out[3])
+          if (rk_all4(out))
             continue;
           rk_v4 r;
           for (int l = 0; l < RK_L; ++l)
@@ -675,25 +718,25 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
           const rk_v4 z = r * ia;
           wv = rk_window_v4(kernel, z);
           if (deriv) { /* (dw ia / r) dx, with r = 1 at the particle (kernels._kernel_components) */
-            const rk_v4 one = {1.0, 1.0, 1.0, 1.0};
+            const rk_v4 one = RK_SPLAT(1.0);
             const rk_v4 fac = rk_dwindow_v4(kernel, z) * ia / rk_select4(r > 0.0, r, one);
             for (int i = 0; i < D; ++i)
               gw[i] = fac * dxv[i];
           }
         } else {
           rk_v4 dx[RK_MAXD], z[RK_MAXD], ws[RK_MAXD], dws[RK_MAXD];
-          rk_m4 out = {0, 0, 0, 0};
+          rk_m4 out = {0};
           for (int i = 0; i < D; ++i) {
             dx[i] = pxv[i] - xs[i * kp + v];
             z[i] = rk_abs4(dx[i]) * ia;
             out |= z[i] >= 1.0;
           }
-          if (out[0] & out[1] & out[2] & out[3]) /* (as above: the windows are 0) */
+          if (rk_all4(out)) /* (as above: the windows are 0) */
             continue;
           for (int i = 0; i < D; ++i) {
             ws[i] = rk_window_v4(kernel, z[i]);
             if (deriv) {
-              const rk_v4 zero = {0.0, 0.0, 0.0, 0.0}, one = {1.0, 1.0, 1.0, 1.0};
+              const rk_v4 zero = (rk_v4){0.0}, one = RK_SPLAT(1.0);
               const rk_v4 sg = rk_select4(dx[i] > 0.0, one, rk_select4(dx[i] < 0.0, -one, zero));
               dws[i] = rk_dwindow_v4(kernel, z[i]) * ia * sg;
             }
@@ -723,7 +766,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         rk_v4 acc[RK_CS];
         RK_UNROLL
         for (int c = 0; c < RK_CS; ++c)
-          acc[c] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+          acc[c] = (rk_v4){0.0};
         for (int64_t t = 0; t < nlive; ++t) {
           rk_v4 wv4;
           memcpy(&wv4, wb + t * RK_L, sizeof(wv4));
@@ -744,7 +787,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         rk_v4 ye[RK_MAXD];
         for (int i = 0; i < D; ++i)
           ye[i] = (pxv[i] - centre[i]) * inv_s;
-        pe[0] = (rk_v4){1.0, 1.0, 1.0, 1.0};
+        pe[0] = (rk_v4)RK_SPLAT(1.0);
         RK_UNROLL_ALL
         for (int st = 0; st < M - 1; ++st)
           pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
@@ -760,7 +803,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       /* c_I = P_I . b */
       for (int64_t t = 0; t < nlive; ++t) {
         const double *h = H + live[t] * NS;
-        rk_v4 c = {0.0, 0.0, 0.0, 0.0};
+        rk_v4 c = (rk_v4){0.0};
         RK_UNROLL
         for (int i = 0; i < M; ++i)
           c += h[i] * b4[i];
@@ -778,7 +821,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
             rk_v4 acc[MS];
             RK_UNROLL
             for (int c = 0; c < MS; ++c)
-              acc[c] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+              acc[c] = (rk_v4){0.0};
             for (int64_t t = 0; t < nlive; ++t) {
               rk_v4 c4, g4;
               memcpy(&c4, cb + t * RK_L, sizeof(c4));
@@ -826,7 +869,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
           const double *h = H + live[t] * NS;
           rk_v4 hdb[RK_MAXD];
           for (int j = 0; j < D; ++j)
-            hdb[j] = (rk_v4){0.0, 0.0, 0.0, 0.0};
+            hdb[j] = (rk_v4){0.0};
           RK_UNROLL
           for (int i = 0; i < M; ++i) /* (the D sums side by side: independent chains) */
             for (int j = 0; j < D; ++j)
@@ -856,29 +899,19 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
             memset(dph, 0, sizeof(double) * (size_t)(k * D));
           continue;
         }
-        for (int64_t I = 0; I < k; ++I) {
-          const int64_t t = pos[I], tt = t < 0 ? 0 : t;
-          const double v = cb[tt * RK_L + l];
-          ph[I] = t < 0 ? 0.0 : v;
-        }
+        for (int64_t I = 0; I < k; ++I)
+          ph[I] = cb[pos[I] * RK_L + l];
         if (deriv && stacked)
           for (int j = 0; j < D; ++j)
-            for (int64_t I = 0; I < k; ++I) {
-              const int64_t t = pos[I], tt = t < 0 ? 0 : t;
-              const double v = dwb[(tt * D + j) * RK_L + l];
-              dph[j * k + I] = t < 0 ? 0.0 : v;
-            }
+            for (int64_t I = 0; I < k; ++I)
+              dph[j * k + I] = dwb[(pos[I] * D + j) * RK_L + l];
         else if (deriv)
-          for (int64_t I = 0; I < k; ++I) {
-            const int64_t t = pos[I], tt = t < 0 ? 0 : t;
-            for (int j = 0; j < D; ++j) {
-              const double v = dwb[(tt * D + j) * RK_L + l];
-              dph[I * D + j] = t < 0 ? 0.0 : v;
-            }
-          }
+          for (int64_t I = 0; I < k; ++I)
+            for (int j = 0; j < D; ++j)
+              dph[I * D + j] = dwb[(pos[I] * D + j) * RK_L + l];
       }
       for (int64_t t = 0; t < nlive; ++t)
-        pos[vidx[live[t]]] = -1;
+        pos[vidx[live[t]]] = k;
     }
   }
   free(H); free(xs); free(iav); free(vidx); free(wb); free(live); free(dwb); free(cb);
@@ -891,16 +924,23 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
 
 #if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
 #define RK_X86_DISPATCH 1
-/* AVX2 where the CPU has it (checked at run time: the cached build stays portable); no FMA
- * (the rounding stays that of the scalar code's operations; FMA and AVX-512's 32 registers
- * measured no faster) */
+/* The lane code where the CPU has its instructions (checked at run time: a cached build stays
+ * safe on another CPU); the scalar build elsewhere. The AVX2 build has no FMA (each lane rounds
+ * as the scalar code's operations; measured no faster); AVX-512F implies FMA, which GCC
+ * contracts (results within rounding, the tests compare to 1e-12). */
 static int rk_has_avx2(void)
 {
   static int has = -1;
   if (has < 0) {
     __builtin_cpu_init();
     const char *off = getenv("DOLFINX_MESHFREE_NO_AVX2"); /* (tests of the portable path) */
-    has = __builtin_cpu_supports("avx2") && !(off && off[0] && off[0] != '0');
+#ifdef RK_AVX512
+    const int cpu = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
+                    __builtin_cpu_supports("avx512vl");
+#else
+    const int cpu = __builtin_cpu_supports("avx2");
+#endif
+    has = cpu && !(off && off[0] && off[0] != '0');
   }
   return has;
 }
@@ -917,7 +957,7 @@ static int rk_has_avx2(void)
  * the Gaussian takes rk_groups. */
 #ifdef RK_X86_DISPATCH
 #define RK_VALUES_INST(D_, O_, M_, N2_) \
-  __attribute__((target("avx2"))) static int rk_v##D_##o##O_(const rk_args *a) \
+  __attribute__((target(RK_TARGET))) static int rk_v##D_##o##O_(const rk_args *a) \
   { \
     if (a->deriv) \
       return a->kernel == 0 ? rk_values(D_, M_, N2_, 0, 1, RK_TAB(D_, O_), a) \
