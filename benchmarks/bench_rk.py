@@ -14,9 +14,10 @@ kernel (``"compiled"``, :mod:`dolfinx_meshfree.rk.compiled`) in the same run, wi
 AVX2 operation, chosen by the CPU) are printed first. ``rk(x)`` includes the candidate search
 (cKDTree, not compiled).
 
-Times are the best of 5 runs, measured as CPU time of this (single-threaded,
-``OPENBLAS_NUM_THREADS=1``) process, so that other jobs on a shared machine distort them less
-than wall-clock time would (cache/memory-bandwidth contention still does). Writes
+Times are the best of 5 runs (numpy and compiled alternately), measured as CPU time of this
+(single-threaded, ``OPENBLAS_NUM_THREADS=1``) process, so that other jobs on a shared machine
+distort them less than wall-clock time would (cache/memory-bandwidth contention still does).
+Writes
 ``results/bench_rk.csv`` (in the repository root).
 """
 
@@ -55,6 +56,22 @@ def best_time(fn, repeat: int = 5) -> float:
     return best
 
 
+def best_times_ab(fn, repeat: int = 5) -> dict[str, float]:
+    """Best CPU times of ``fn`` with the numpy and the compiled backend, run alternately.
+
+    Alternating the two (instead of all numpy runs, then all compiled runs) gives both the same
+    share of the machine's load: on a shared machine the ratio then varies less between runs.
+    """
+    best = {"numpy": np.inf, "compiled": np.inf}
+    for _ in range(repeat):
+        for name in best:
+            with compiled.backend(name):
+                t0 = time.process_time()
+                fn()
+                best[name] = min(best[name], time.process_time() - t0)
+    return best
+
+
 def run_case(d: int, order: int, support: float, n_side: int, n_eval: int, ncell_side: int):
     rng = np.random.default_rng(0)
     h = 1.0 / (n_side - 1)
@@ -86,20 +103,17 @@ def run_case(d: int, order: int, support: float, n_side: int, n_eval: int, ncell
             best_time(lambda: rk.candidates(centres, reach)) / npts * 1e6, 3
         ),
     }
-    # the same calls with the numpy reference code and the compiled kernel, in this run
-    for name in ("numpy", "compiled"):
-        with compiled.backend(name):
-            row[f"us_per_point_call_{name}"] = round(best_time(lambda: rk(x)) / n_eval * 1e6, 3)
-            row[f"us_per_point_evaluate_{name}"] = round(
-                best_time(lambda: rk.evaluate(x[:, None, :], idx)) / n_eval * 1e6, 3
-            )
-            row[f"us_per_point_cell_evaluate_{name}"] = round(
-                best_time(lambda: rk.evaluate(xc, cand)) / npts * 1e6, 3
-            )
-            # values only: the call of the projected-gradient default (quadrature/projection)
-            row[f"us_per_point_cell_values_{name}"] = round(
-                best_time(lambda: rk.evaluate(xc, cand, derivatives=0)) / npts * 1e6, 3
-            )
+    # the same calls with the numpy reference code and the compiled kernel, alternately
+    calls = {
+        "call": (lambda: rk(x), n_eval),
+        "evaluate": (lambda: rk.evaluate(x[:, None, :], idx), n_eval),
+        "cell_evaluate": (lambda: rk.evaluate(xc, cand), npts),
+        # values only: the call of the projected-gradient default (quadrature/projection)
+        "cell_values": (lambda: rk.evaluate(xc, cand, derivatives=0), npts),
+    }
+    for what, (fn, n) in calls.items():
+        for name, t in best_times_ab(fn).items():
+            row[f"us_per_point_{what}_{name}"] = round(t / n * 1e6, 3)
     for what in ("call", "evaluate", "cell_evaluate", "cell_values"):
         row[f"speedup_{what}"] = round(
             row[f"us_per_point_{what}_numpy"] / row[f"us_per_point_{what}_compiled"], 1
