@@ -350,3 +350,42 @@ def test_ds_over_the_whole_boundary_is_dropped_on_dirichlet_facets(vector):
     e = dmf.error_norms(uh, uq, gq)
     print("vector" if vector else "scalar", "H1", e["H1_semi"] / e["H1_semi_exact"])
     assert e["H1_semi"] < 1e-11 * e["H1_semi_exact"] and e["L2"] < 1e-11 * e["L2_exact"]
+
+
+def _band_space(n):
+    """P1 on the n x n unit square enriched by order-2 RK particles (spacing h/2, jitter 0.2,
+    seed 2) in the band |r - 0.7| < 0.2 around (-0.05, -0.05): demo_poisson_layer.py's cloud."""
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+
+    def band(x):
+        return np.abs(np.hypot(x[0] + 0.05, x[1] + 0.05) - 0.7) < 0.2
+
+    particles = dmf.sprinkle(msh, 1.0 / (2 * n), where=band, jitter=0.2, seed=2)
+    rk = dmf.RKEnrichment(particles, order=2, kernel="cubic_spline", support=2.5)
+    return V, dmf.EnrichedSpace(V, [rk]), rk
+
+
+def test_partial_cloud_is_regular_at_every_projected_rule_point(monkeypatch):
+    """At the edge of a partial cloud the active cells are those whose moment matrix is regular
+    at the points the projected rules use (`reference_points`: 1 and 2 x 2 sub-triangles,
+    interior and contour points), not only at the nodes, the Gauss points and a degree-4
+    lattice: here (demo_poisson_layer's band at n = 96) a contour point of an edge cell was
+    singular with the lattice test alone, and the default assembly raised
+    SingularMomentMatrixError. Every active cell now tabulates at all those points."""
+    from dolfinx_meshfree.enrichments import rk_ramp
+    from dolfinx_meshfree.quadrature.projection import reference_points
+    from dolfinx_meshfree.rk.moments import SingularMomentMatrixError
+
+    X = reference_points("triangle", 2)
+    _, W, rk = _band_space(96)
+    t = W.tabulate(rk.cells, X, derivatives=0)  # raises if any point is singular
+    assert np.isfinite(t.psi).all()
+    if MPI.COMM_WORLD.size > 1:
+        return
+    # the check can fail: without the projected rules' points the same cloud keeps a cell
+    # that is singular at one of them
+    monkeypatch.setattr(rk_ramp, "reference_points", lambda *a: np.zeros((0, 2)))
+    _, W, rk = _band_space(96)
+    with pytest.raises(SingularMomentMatrixError):
+        W.tabulate(rk.cells, X, derivatives=0)

@@ -187,7 +187,7 @@ class RKEnrichment(Enrichment):
         # The ramp and the active cells come from the cells whose moment matrix is regular.
         r, active = regular_cells(
             self._rk, msh, V, V1, d1, cand, centres, dof_x, covers, self.quadrature_rule,
-            self.order, self.support,
+            self.order, self.support, self.integration == "projected",
         )
         if self.ramp_facets is not None:  # eq. 75: the ramp vanishes on the given facets
             r = zero_on_facets(msh, V1, r, self.ramp_facets)

@@ -17,6 +17,7 @@ import dolfinx
 from dolfinx import fem
 
 from ..geometry import cell_geometry, tabulate_basis
+from ..quadrature.projection import reference_points
 from ..quadrature.rules import QuadratureRule
 from ..rk.shape_functions import RKShapeFunctions, SingularMomentMatrixError
 
@@ -48,13 +49,14 @@ def regular_cells(
     quadrature_rule: Callable[[], QuadratureRule],
     order: int,
     support: float,
+    projected: bool = False,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.bool_]]:
     """The ramp r_v and the active cells, from the cells with a regular moment matrix.
 
     A cell is regular if the moment matrix is regular at its FE nodes and centroid (and, at
-    the edge of a partial cloud, at its quadrature points and the points of a degree-4
-    lattice, tested on the active cells until the ramp is stable). ``r_v = 1`` at vertices
-    all of whose cells are regular.
+    the edge of a partial cloud, at its quadrature points, the points of a degree-4 lattice
+    and, for ``projected``, every point of the projected rules, tested on the active cells
+    until the ramp is stable). ``r_v = 1`` at vertices all of whose cells are regular.
 
     Args:
         rk: The RK shape functions of the halo particles.
@@ -69,6 +71,10 @@ def regular_cells(
         quadrature_rule: The enrichment's default rule (its points are tested at the edge).
         order: RK order (for the error message).
         support: Support in particle spacings (for the error message).
+        projected: The enrichment integrates with projected gradients: the points of its
+            rules (:func:`~dolfinx_meshfree.quadrature.projection.reference_points`) are tested
+            at the edge too (without them a contour point of an edge cell was singular in the
+            assembly: the Poisson layer demo's cloud at n = 96 and 128).
 
     Returns:
         The ramp values r_v at the P1 dofs (owned and ghost) and the active-cell flags.
@@ -115,7 +121,11 @@ def regular_cells(
     # the rule's points and an equispaced lattice of degree 4 (vertices, edges, interior):
     # other rules (cut cells, J-integral discs, output) evaluate at other points of the cell
     lattice = basix.create_lattice(msh.basix_cell(), 4, basix.LatticeType.equispaced, True)
-    Xq = np.concatenate([quadrature_rule().points, lattice])
+    Xq = [quadrature_rule().points, lattice]
+    if projected:
+        Xq.append(reference_points(msh.topology.cell_name(), order,
+                                   V.element.basix_element.embedded_superdegree))
+    Xq = np.concatenate(Xq)
     sure = np.zeros(ncells, dtype=bool)  # regular at all the points (tested once)
     for _ in range(4):
         r = vertex_all(V1, d1, capable)

@@ -76,6 +76,7 @@ __all__ = [
     "projected_degree",
     "projected_rules",
     "projection_available",
+    "reference_points",
     "spaced_projected_rules",
     "splits_cells",
 ]
@@ -265,6 +266,31 @@ def projected_rules(
                 X, w, maps = _simplex_maps(msh.basix_cell(), k, flags, qdeg)
             out.append((cells[rows], X, w, maps))
     return out
+
+
+def reference_points(cell_name: str, order: int, fe_degree: int = 1) -> npt.NDArray[np.float64]:
+    """Every reference point at which a projected rule of this cell type may evaluate.
+
+    The union over the rules :func:`projected_rules` builds: 1 or (triangles) 2 x 2
+    sub-triangles, 1 or 2 parts per edge, interior and exterior facets (a cell's pattern of
+    exterior facets takes, facet by facet, the points of one of these), interior points and
+    contour points. The RK enrichment tests its moment matrix at them on the cells at the edge
+    of a partial cloud (:func:`~dolfinx_meshfree.enrichments.rk_ramp.regular_cells`).
+    """
+    k = projected_degree(order, fe_degree)
+    qdeg = cell_degree(k, order, fe_degree)
+    tri = cell_name == "triangle"
+    nf = 3 if tri else 4
+    pts = []
+    for ext in ((False,) * nf, (True,) * nf):
+        if tri:
+            for s_, parts in ((1, 1), (1, 2), (2, 2)):
+                X, _, (Xe, _, _) = _triangle_maps(s_, k, ext, parts, qdeg)
+                pts += [X, Xe]
+        else:
+            X, _, (Xe, _, _) = _simplex_maps(basix.CellType[cell_name], k, ext, qdeg)
+            pts += [X, Xe]
+    return np.unique(np.round(np.concatenate(pts), 14), axis=0)
 
 
 def _pattern_codes(ext: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
