@@ -367,12 +367,12 @@ def _band_space(n):
 
 
 def test_partial_cloud_is_regular_at_every_projected_rule_point(monkeypatch):
-    """At the edge of a partial cloud the active cells are those whose moment matrix is regular
-    at the points the projected rules use (`reference_points`: 1 and 2 x 2 sub-triangles,
-    interior and contour points), not only at the nodes, the Gauss points and a degree-4
-    lattice: here (demo_poisson_layer's band at n = 96) a contour point of an edge cell was
-    singular with the lattice test alone, and the default assembly raised
-    SingularMomentMatrixError. Every active cell now tabulates at all those points."""
+    """At the edge of a partial cloud the blended cells are also tested at the points the
+    projected rules use (`reference_points`: 1 and 2 x 2 sub-triangles, interior and contour
+    points), not only at the nodes, the Gauss points and a degree-4 lattice: here
+    (demo_poisson_layer's band at n = 96) a contour point of an edge cell was singular with
+    the lattice test alone, and the default assembly raised SingularMomentMatrixError. Every
+    active cell now tabulates at all those points."""
     from dolfinx_meshfree.enrichments import rk_ramp
     from dolfinx_meshfree.quadrature.projection import reference_points
     from dolfinx_meshfree.rk.moments import SingularMomentMatrixError

@@ -54,9 +54,10 @@ def regular_cells(
     """The ramp r_v and the active cells, from the cells with a regular moment matrix.
 
     A cell is regular if the moment matrix is regular at its FE nodes and centroid (and, at
-    the edge of a partial cloud, at its quadrature points, the points of a degree-4 lattice
-    and, for ``projected``, every point of the projected rules, tested on the active cells
-    until the ramp is stable). ``r_v = 1`` at vertices all of whose cells are regular.
+    the edge of a partial cloud, at its quadrature points and the points of a degree-4
+    lattice and, for ``projected``, on the blended cells at every point of the projected
+    rules, tested on the active cells until the ramp is stable). ``r_v = 1`` at vertices all
+    of whose cells are regular.
 
     Args:
         rk: The RK shape functions of the halo particles.
@@ -121,24 +122,29 @@ def regular_cells(
     # the rule's points and an equispaced lattice of degree 4 (vertices, edges, interior):
     # other rules (cut cells, J-integral discs, output) evaluate at other points of the cell
     lattice = basix.create_lattice(msh.basix_cell(), 4, basix.LatticeType.equispaced, True)
-    Xq = [quadrature_rule().points, lattice]
-    if projected:
-        Xq.append(reference_points(msh.topology.cell_name(), order,
-                                   V.element.basix_element.embedded_superdegree))
-    Xq = np.concatenate(Xq)
-    sure = np.zeros(ncells, dtype=bool)  # regular at all the points (tested once)
+    Xq = np.concatenate([quadrature_rule().points, lattice])
+    # the projected rules' points (105 on a triangle) on the blended cells only, where the
+    # cloud thins out (a singular contour point was found there; on every active cell they
+    # made the space 1.7x slower to set up)
+    Xp = (reference_points(msh.topology.cell_name(), order,
+                           V.element.basix_element.embedded_superdegree) if projected else None)
+    sure = np.zeros((2, ncells), dtype=bool)  # regular at Xq / at Xp (tested once)
     for _ in range(4):
         r = vertex_all(V1, d1, capable)
         active = r[d1].max(axis=1) > 0.0
         if covers:
             break
-        chk = owned[active & ~sure]
-        failed = np.zeros(0, np.int64)
-        if len(chk):
-            xq = cell_geometry(msh, chk, Xq)[0]
-            okq = rk.evaluate(xq, cand[chk], derivatives=0, on_singular="mask").ok.all(axis=1)
-            sure[chk[okq]] = True  # the functions do not change: tested once is enough
-            failed = chk[~okq]
+        blended = active & (r[d1].min(axis=1) == 0.0)
+        failed = []
+        for s_, (X, want) in enumerate(((Xq, active), (Xp, blended))):
+            chk = owned[want & ~sure[s_]] if X is not None else owned[:0]
+            if len(chk):
+                xq = cell_geometry(msh, chk, X)[0]
+                okq = rk.evaluate(xq, cand[chk], derivatives=0,
+                                  on_singular="mask").ok.all(axis=1)
+                sure[s_, chk[okq]] = True  # the functions do not change: tested once is enough
+                failed.append(chk[~okq])
+        failed = np.concatenate(failed) if failed else np.zeros(0, np.int64)
         if comm.allreduce(len(failed)) == 0:
             break
         capable[failed] = False
