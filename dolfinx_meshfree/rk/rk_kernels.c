@@ -271,203 +271,6 @@ static inline __attribute__((always_inline)) int64_t rk_group_setup(
   return nv;
 }
 
-/* One point p of group gi (after rk_group_setup; H's rows of stride NS): rk_groups' body, also
- * the single-point blocks of rk_values (a group of one point, the last point of a group),
- * where a lane block would waste all lanes but one (measured: 1.1-1.35x faster per point). The
- * scratch arrays act, wa, ca hold kp entries, dwa D kp. */
-static inline __attribute__((always_inline)) void rk_point(
-    const int D, const int M, const int N2, const int NS, const int deriv, RK_TAB_PARAMS,
-    const rk_args *a, const int64_t gi, const int64_t p, const double *centre,
-    const double inv_s, const int64_t nv, const size_t kp, const double *restrict H,
-    const double *restrict xs, const double *restrict iav, const int64_t *restrict vidx,
-    int64_t *restrict act, double *restrict wa, double *restrict dwa, double *restrict ca)
-{
-  const int64_t q = a->q, k = a->k;
-  const int stacked = deriv && a->stacked != 0;
-  const int tensor = a->shape != 0;
-  const double *xg = a->x + gi * q * D;
-  const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
-  const int64_t P = gi * q + p;
-  const double *xx = xg + p * D;
-  /* gradient entry (I, j) at dph[I * si + j * sj] */
-  double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
-  double *dph = !deriv ? NULL : (stacked ? ph + k : a->dphi + P * k * D);
-  const int64_t si = stacked ? 1 : D, sj = stacked ? k : 1;
-  memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
-  if (deriv && !stacked)
-    memset(dph, 0, sizeof(double) * (size_t)(k * D));
-  /* candidates whose support (or its circumscribed ball) contains x: branch-free */
-  int64_t na = 0;
-  for (int64_t v = 0; v < nv; ++v) {
-    double r2 = 0.0;
-    RK_UNROLL
-    for (int i = 0; i < D; ++i) {
-      const double di = xx[i] - xs[i * kp + v];
-      r2 += di * di;
-    }
-    act[na] = v;
-    na += r2 * iav[v] * iav[v] <= reach;
-  }
-  /* windows and gradients of the active candidates (kernels._kernel_components) */
-  int64_t npos = 0;
-  for (int64_t t = 0; t < na; ++t) {
-    const int64_t v = act[t];
-    double dx[RK_MAXD], w, gw[RK_MAXD];
-    RK_UNROLL
-    for (int i = 0; i < D; ++i)
-      dx[i] = xx[i] - xs[i * kp + v];
-    if (!rk_phi(D, a->kernel, a->shape, dx, iav[v], deriv, &w, gw)) {
-      w = 0.0;
-      RK_UNROLL
-      for (int j = 0; j < D; ++j)
-        gw[j] = 0.0;
-    }
-    wa[t] = w;
-    npos += w > 0.0;
-    if (deriv)
-      RK_UNROLL
-      for (int j = 0; j < D; ++j)
-        dwa[j * kp + t] = gw[j];
-  }
-  a->nb[P] = npos;
-  /* moments (AoS rows of H, vectorised over the monomials) */
-  double mom[N2 > 0 ? N2 : 1];
-  RK_UNROLL
-  for (int c = 0; c < N2; ++c)
-    mom[c] = 0.0;
-  for (int64_t t = 0; t < na; ++t) {
-    const double *h = H + act[t] * NS;
-    const double w = wa[t];
-    RK_UNROLL
-    for (int c = 0; c < N2; ++c)
-      mom[c] += w * h[c];
-  }
-  double L[RK_MAXM * RK_MAXM], dsc[RK_MAXM];
-  const int okm = rk_factor(M, mom, MI, a->cond_max, L, dsc, a->cond + P);
-  a->ok[P] = 0;
-  if (!okm)
-    return;
-  /* evaluation basis P((x - c)/s), b = M^{-1} P */
-  double ye[RK_MAXD], pe[RK_MAXM], b[RK_MAXM];
-  RK_UNROLL
-  for (int i = 0; i < D; ++i)
-    ye[i] = (xx[i] - centre[i]) * inv_s;
-  pe[0] = 1.0;
-  RK_UNROLL_ALL
-  for (int st = 0; st < M - 1; ++st)
-    pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
-  RK_UNROLL
-  for (int i = 0; i < M; ++i)
-    b[i] = dsc[i] * pe[i];
-  rk_cho_solve(M, L, b);
-  int fin = 1;
-  RK_UNROLL
-  for (int i = 0; i < M; ++i) {
-    b[i] *= dsc[i];
-    fin &= isfinite(b[i]) != 0;
-  }
-  /* c_I = P_I . b */
-  for (int64_t t = 0; t < na; ++t) {
-    const double *h = H + act[t] * NS;
-    double c = 0.0;
-    RK_UNROLL
-    for (int i = 0; i < M; ++i)
-      c += h[i] * b[i];
-    ca[t] = c;
-  }
-  double db[RK_MAXD][RK_MAXM];
-  if (deriv) {
-    /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I */
-    /* one pass over the rows P_I (AoS), D x M independent accumulators */
-    double acc[RK_MAXD][RK_MAXM];
-    RK_UNROLL
-    for (int j = 0; j < D; ++j)
-      RK_UNROLL
-      for (int i = 0; i < M; ++i)
-        acc[j][i] = 0.0;
-    for (int64_t t = 0; t < na; ++t) {
-      const double *h = H + act[t] * NS;
-      RK_UNROLL
-      for (int j = 0; j < D; ++j) {
-        const double s = dwa[j * kp + t] * ca[t];
-        RK_UNROLL
-        for (int i = 0; i < M; ++i)
-          acc[j][i] += s * h[i];
-      }
-    }
-    RK_UNROLL
-    for (int j = 0; j < D; ++j)
-      RK_UNROLL
-      for (int i = 0; i < M; ++i)
-        db[j][i] = -acc[j][i];
-    RK_UNROLL_ALL
-    for (int st = 0; st < NDS; ++st)
-      db[DS[3 * st]][DS[3 * st + 1]] += DF[st] * inv_s * pe[DS[3 * st + 2]];
-    RK_UNROLL
-    for (int j = 0; j < D; ++j) {
-      RK_UNROLL
-      for (int i = 0; i < M; ++i)
-        db[j][i] *= dsc[i];
-      rk_cho_solve(M, L, db[j]);
-      RK_UNROLL
-      for (int i = 0; i < M; ++i) {
-        db[j][i] *= dsc[i];
-        fin &= isfinite(db[j][i]) != 0;
-      }
-    }
-  }
-  if (!fin)
-    return;
-  a->ok[P] = 1;
-  /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I */
-  for (int64_t t = 0; t < na; ++t)
-    ph[vidx[act[t]]] = wa[t] * ca[t];
-  if (deriv)
-    for (int64_t t = 0; t < na; ++t) {
-      const double *h = H + act[t] * NS;
-      double *out = dph + vidx[act[t]] * si;
-      RK_UNROLL
-      for (int j = 0; j < D; ++j) {
-        double hdb = 0.0;
-        RK_UNROLL
-        for (int i = 0; i < M; ++i)
-          hdb += h[i] * db[j][i];
-        out[j * sj] = wa[t] * hdb + dwa[j * kp + t] * ca[t];
-      }
-    }
-}
-
-static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
-                                                           const int N2, const int deriv,
-                                                           RK_TAB_PARAMS, const rk_args *a)
-{
-  const int64_t q = a->q, k = a->k;
-  const size_t kp = (size_t)k + 1; /* (never a zero-size allocation) */
-  double *restrict H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
-  double *restrict xs = malloc(sizeof(double) * kp * D);      /* (d, k) particle coordinates */
-  double *restrict iav = malloc(sizeof(double) * kp);         /* 1 / a_I */
-  int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);      /* valid candidate -> column of cand */
-  int64_t *restrict act = malloc(sizeof(int64_t) * kp);       /* active candidate -> valid index */
-  double *restrict wa = malloc(sizeof(double) * kp);          /* (na,) windows */
-  double *restrict dwa = malloc(sizeof(double) * kp * D);     /* (d, na) window gradients */
-  double *restrict ca = malloc(sizeof(double) * kp);          /* (na,) P_I . b */
-  if (!H || !xs || !iav || !vidx || !act || !wa || !dwa || !ca) {
-    free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
-    free(ca);
-    return -1;
-  }
-  for (int64_t gi = 0; gi < a->g; ++gi) {
-    double centre[RK_MAXD], inv_s;
-    const int64_t nv = rk_group_setup(D, N2, N2, S2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
-    for (int64_t p = 0; p < q; ++p)
-      rk_point(D, M, N2, N2, deriv, RK_TAB_ARGS, a, gi, p, centre, inv_s, nv, kp, H, xs, iav,
-               vidx, act, wa, dwa, ca);
-  }
-  free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
-  free(ca);
-  return 0;
-}
-
 /* ---- RK_L points of a group at a time -------------------------------------------------------
  * rk_groups vectorised across the points instead of over the monomials: every valid candidate
  * is visited for RK_L points at once, its window (and gradient) clamped at z = 1, where the
@@ -640,6 +443,267 @@ static inline __attribute__((always_inline)) rk_v4 rk_dwindow_v4(const int kerne
   return -5.0 * RK_QUINTIC_SCALE * (t1q - 6.0 * t2q + 15.0 * t3q);
 }
 
+/* One point p of group gi (after rk_group_setup; H's rows of stride NS): rk_groups' body, also
+ * the single-point blocks of rk_values (a group of one point, the last point of a group),
+ * where a lane block would waste all lanes but one (measured: 1.1-1.35x faster per point). The
+ * scratch arrays act, wa, ca hold kp entries, dwa D kp. */
+static inline __attribute__((always_inline)) void rk_point(
+    const int D, const int M, const int N2, const int NS, const int deriv, RK_TAB_PARAMS,
+    const rk_args *a, const int64_t gi, const int64_t p, const double *centre,
+    const double inv_s, const int64_t nv, const size_t kp, const double *restrict H,
+    const double *restrict xs, const double *restrict iav, const int64_t *restrict vidx,
+    int64_t *restrict act, double *restrict wa, double *restrict dwa, double *restrict ca)
+{
+  const int64_t q = a->q, k = a->k;
+  const int stacked = deriv && a->stacked != 0;
+  const int tensor = a->shape != 0;
+  const double *xg = a->x + gi * q * D;
+  const double reach = tensor ? (double)D * 1.0000001 : 1.0000001;
+  const int64_t P = gi * q + p;
+  const double *xx = xg + p * D;
+  /* gradient entry (I, j) at dph[I * si + j * sj] */
+  double *ph = a->phi + P * k * (stacked ? 1 + D : 1);
+  double *dph = !deriv ? NULL : (stacked ? ph + k : a->dphi + P * k * D);
+  const int64_t si = stacked ? 1 : D, sj = stacked ? k : 1;
+  memset(ph, 0, sizeof(double) * (size_t)(stacked ? k * (1 + D) : k));
+  if (deriv && !stacked)
+    memset(dph, 0, sizeof(double) * (size_t)(k * D));
+  int64_t na = 0, npos = 0;
+  if (a->kernel != 2) {
+    /* RK_L candidates at a time (rk_values' window code with the lanes over the candidates;
+     * xs and iav are padded by RK_L): those whose support (or its circumscribed ball)
+     * contains x are kept, branch-free, with their windows and gradients (measured: a
+     * single point 1.3-1.9x faster than with one candidate at a time) */
+    rk_v4 xv[RK_MAXD];
+    for (int i = 0; i < D; ++i)
+      xv[i] = RK_SPLAT(xx[i]);
+    const rk_v4 one = RK_SPLAT(1.0), zero = RK_SPLAT(0.0);
+    for (int64_t v0 = 0; v0 < nv; v0 += RK_L) {
+      rk_v4 dx[RK_MAXD], ia, r2 = zero, wv, gw[RK_MAXD];
+      memcpy(&ia, iav + v0, sizeof(ia));
+      for (int i = 0; i < D; ++i) {
+        rk_v4 xc;
+        memcpy(&xc, xs + i * kp + v0, sizeof(xc));
+        dx[i] = xv[i] - xc;
+        r2 += dx[i] * dx[i];
+      }
+      rk_m4 in = r2 * (ia * ia) <= reach;
+      for (int l = 0; l < RK_L; ++l)
+        in[l] &= v0 + l < nv ? -1 : 0;
+      if (!tensor) {
+        rk_v4 r;
+        for (int l = 0; l < RK_L; ++l)
+          r[l] = sqrt(r2[l]);
+        const rk_v4 z = r * ia;
+        wv = rk_window_v4(a->kernel, z);
+        if (deriv) {
+          const rk_v4 fac = rk_dwindow_v4(a->kernel, z) * ia / rk_select4(r > 0.0, r, one);
+          for (int i = 0; i < D; ++i)
+            gw[i] = fac * dx[i];
+        }
+      } else {
+        rk_v4 ws[RK_MAXD], dws[RK_MAXD];
+        for (int i = 0; i < D; ++i) {
+          const rk_v4 z = rk_abs4(dx[i]) * ia;
+          ws[i] = rk_window_v4(a->kernel, z);
+          if (deriv) {
+            const rk_v4 sg = rk_select4(dx[i] > 0.0, one, rk_select4(dx[i] < 0.0, -one, zero));
+            dws[i] = rk_dwindow_v4(a->kernel, z) * ia * sg;
+          }
+        }
+        wv = ws[0];
+        for (int i = 1; i < D; ++i)
+          wv *= ws[i];
+        if (deriv)
+          for (int j = 0; j < D; ++j) {
+            rk_v4 g = j == 0 ? dws[0] : ws[0];
+            for (int i = 1; i < D; ++i)
+              g *= i == j ? dws[i] : ws[i];
+            gw[j] = g;
+          }
+      }
+      for (int l = 0; l < RK_L; ++l) { /* compaction: written at na, kept where in */
+        act[na] = v0 + l;
+        wa[na] = wv[l];
+        if (deriv)
+          for (int j = 0; j < D; ++j)
+            dwa[j * kp + na] = gw[j][l];
+        npos += in[l] && wv[l] > 0.0;
+        na += in[l] != 0;
+      }
+    }
+  } else {
+    /* the Gaussian window: one candidate at a time, those in support first (branch-free) */
+    for (int64_t v = 0; v < nv; ++v) {
+      double r2 = 0.0;
+      RK_UNROLL
+      for (int i = 0; i < D; ++i) {
+        const double di = xx[i] - xs[i * kp + v];
+        r2 += di * di;
+      }
+      act[na] = v;
+      na += r2 * iav[v] * iav[v] <= reach;
+    }
+    for (int64_t t = 0; t < na; ++t) {
+      const int64_t v = act[t];
+      double dx[RK_MAXD], w, gw[RK_MAXD];
+      RK_UNROLL
+      for (int i = 0; i < D; ++i)
+        dx[i] = xx[i] - xs[i * kp + v];
+      if (!rk_phi(D, a->kernel, a->shape, dx, iav[v], deriv, &w, gw)) {
+        w = 0.0;
+        RK_UNROLL
+        for (int j = 0; j < D; ++j)
+          gw[j] = 0.0;
+      }
+      wa[t] = w;
+      npos += w > 0.0;
+      if (deriv)
+        RK_UNROLL
+        for (int j = 0; j < D; ++j)
+          dwa[j * kp + t] = gw[j];
+    }
+  }
+  a->nb[P] = npos;
+  /* moments (AoS rows of H, vectorised over the monomials) */
+  double mom[N2 > 0 ? N2 : 1];
+  RK_UNROLL
+  for (int c = 0; c < N2; ++c)
+    mom[c] = 0.0;
+  for (int64_t t = 0; t < na; ++t) {
+    const double *h = H + act[t] * NS;
+    const double w = wa[t];
+    RK_UNROLL
+    for (int c = 0; c < N2; ++c)
+      mom[c] += w * h[c];
+  }
+  double L[RK_MAXM * RK_MAXM], dsc[RK_MAXM];
+  const int okm = rk_factor(M, mom, MI, a->cond_max, L, dsc, a->cond + P);
+  a->ok[P] = 0;
+  if (!okm)
+    return;
+  /* evaluation basis P((x - c)/s), b = M^{-1} P */
+  double ye[RK_MAXD], pe[RK_MAXM], b[RK_MAXM];
+  RK_UNROLL
+  for (int i = 0; i < D; ++i)
+    ye[i] = (xx[i] - centre[i]) * inv_s;
+  pe[0] = 1.0;
+  RK_UNROLL_ALL
+  for (int st = 0; st < M - 1; ++st)
+    pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
+  RK_UNROLL
+  for (int i = 0; i < M; ++i)
+    b[i] = dsc[i] * pe[i];
+  rk_cho_solve(M, L, b);
+  int fin = 1;
+  RK_UNROLL
+  for (int i = 0; i < M; ++i) {
+    b[i] *= dsc[i];
+    fin &= isfinite(b[i]) != 0;
+  }
+  /* c_I = P_I . b */
+  for (int64_t t = 0; t < na; ++t) {
+    const double *h = H + act[t] * NS;
+    double c = 0.0;
+    RK_UNROLL
+    for (int i = 0; i < M; ++i)
+      c += h[i] * b[i];
+    ca[t] = c;
+  }
+  double db[RK_MAXD][RK_MAXM];
+  if (deriv) {
+    /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I */
+    /* one pass over the rows P_I (AoS), D x M independent accumulators */
+    double acc[RK_MAXD][RK_MAXM];
+    RK_UNROLL
+    for (int j = 0; j < D; ++j)
+      RK_UNROLL
+      for (int i = 0; i < M; ++i)
+        acc[j][i] = 0.0;
+    for (int64_t t = 0; t < na; ++t) {
+      const double *h = H + act[t] * NS;
+      RK_UNROLL
+      for (int j = 0; j < D; ++j) {
+        const double s = dwa[j * kp + t] * ca[t];
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          acc[j][i] += s * h[i];
+      }
+    }
+    RK_UNROLL
+    for (int j = 0; j < D; ++j)
+      RK_UNROLL
+      for (int i = 0; i < M; ++i)
+        db[j][i] = -acc[j][i];
+    RK_UNROLL_ALL
+    for (int st = 0; st < NDS; ++st)
+      db[DS[3 * st]][DS[3 * st + 1]] += DF[st] * inv_s * pe[DS[3 * st + 2]];
+    RK_UNROLL
+    for (int j = 0; j < D; ++j) {
+      RK_UNROLL
+      for (int i = 0; i < M; ++i)
+        db[j][i] *= dsc[i];
+      rk_cho_solve(M, L, db[j]);
+      RK_UNROLL
+      for (int i = 0; i < M; ++i) {
+        db[j][i] *= dsc[i];
+        fin &= isfinite(db[j][i]) != 0;
+      }
+    }
+  }
+  if (!fin)
+    return;
+  a->ok[P] = 1;
+  /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I */
+  for (int64_t t = 0; t < na; ++t)
+    ph[vidx[act[t]]] = wa[t] * ca[t];
+  if (deriv)
+    for (int64_t t = 0; t < na; ++t) {
+      const double *h = H + act[t] * NS;
+      double *out = dph + vidx[act[t]] * si;
+      RK_UNROLL
+      for (int j = 0; j < D; ++j) {
+        double hdb = 0.0;
+        RK_UNROLL
+        for (int i = 0; i < M; ++i)
+          hdb += h[i] * db[j][i];
+        out[j * sj] = wa[t] * hdb + dwa[j * kp + t] * ca[t];
+      }
+    }
+}
+
+static inline __attribute__((always_inline)) int rk_groups(const int D, const int M,
+                                                           const int N2, const int deriv,
+                                                           RK_TAB_PARAMS, const rk_args *a)
+{
+  const int64_t q = a->q, k = a->k;
+  const size_t kp = (size_t)k + 1; /* (never a zero-size allocation) */
+  double *restrict H = malloc(sizeof(double) * kp * N2);      /* (k, n2) particle monomials */
+  /* (d, k) particle coordinates and 1 / a_I, padded by RK_L (rk_point's lanes; zeros) */
+  double *restrict xs = calloc(kp * D + RK_L, sizeof(double));
+  double *restrict iav = calloc(kp + RK_L, sizeof(double));
+  int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);      /* valid candidate -> column of cand */
+  int64_t *restrict act = malloc(sizeof(int64_t) * kp);       /* active candidate -> valid index */
+  double *restrict wa = malloc(sizeof(double) * kp);          /* (na,) windows */
+  double *restrict dwa = malloc(sizeof(double) * kp * D);     /* (d, na) window gradients */
+  double *restrict ca = malloc(sizeof(double) * kp);          /* (na,) P_I . b */
+  if (!H || !xs || !iav || !vidx || !act || !wa || !dwa || !ca) {
+    free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
+    free(ca);
+    return -1;
+  }
+  for (int64_t gi = 0; gi < a->g; ++gi) {
+    double centre[RK_MAXD], inv_s;
+    const int64_t nv = rk_group_setup(D, N2, N2, S2, a, gi, kp, centre, &inv_s, H, xs, iav, vidx);
+    for (int64_t p = 0; p < q; ++p)
+      rk_point(D, M, N2, N2, deriv, RK_TAB_ARGS, a, gi, p, centre, inv_s, nv, kp, H, xs, iav,
+               vidx, act, wa, dwa, ca);
+  }
+  free(H); free(xs); free(iav); free(vidx); free(act); free(wa); free(dwa);
+  free(ca);
+  return 0;
+}
+
 static inline __attribute__((always_inline)) int rk_values(const int D, const int M,
                                                            const int N2, const int kernel,
                                                            const int deriv, RK_TAB_PARAMS,
@@ -653,8 +717,8 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
    * registers); H's rows are padded to RK_NC * RK_CS */
   const int RK_NC = (N2 + 7) / 8, RK_CS = (N2 + RK_NC - 1) / RK_NC, NS = RK_NC * RK_CS;
   double *restrict H = malloc(sizeof(double) * kp * NS);
-  double *restrict xs = malloc(sizeof(double) * kp * D);
-  double *restrict iav = malloc(sizeof(double) * kp);
+  double *restrict xs = calloc(kp * D + RK_L, sizeof(double)); /* (padded: rk_point) */
+  double *restrict iav = calloc(kp + RK_L, sizeof(double));
   int64_t *restrict vidx = malloc(sizeof(int64_t) * kp);
   double *restrict wb = malloc(sizeof(double) * kp * RK_L); /* (nlive, RK_L) windows */
   int64_t *restrict live = malloc(sizeof(int64_t) * kp); /* candidates inside at some lane */
