@@ -225,7 +225,8 @@ typedef struct {
  * <= 2n of its shifted, scaled position. */
 static inline __attribute__((always_inline)) int64_t rk_group_setup(
     const int D, const int N2, const int NS, const int32_t *restrict S2, const rk_args *a,
-    const int64_t gi, const size_t kp, double *centre, double *inv_s_out, double *H, double *xs, double *iav, int64_t *vidx)
+    const int64_t gi, const size_t kp, double *centre, double *inv_s_out, double *H,
+    double *xs, double *iav, int64_t *vidx)
 {
   const int64_t q = a->q, k = a->k;
   const double *xg = a->x + gi * q * D;
@@ -275,7 +276,7 @@ static inline __attribute__((always_inline)) int64_t rk_group_setup(
  * rk_groups vectorised across the points instead of over the monomials: every valid candidate
  * is visited for RK_L points at once, its window (and gradient) clamped at z = 1, where the
  * cubic and quintic windows and their derivatives are exactly 0 (no mask needed); the moment
- * sums, the factorisations (rk_factor4), the solves and the sums over the particles run in
+ * sums, the factorisations (rk_factorv), the solves and the sums over the particles run in
  * RK_L lanes, each lane with rk_groups' operations in its order. Cubic and quintic windows only
  * (the Gaussian takes rk_groups).
  * Three things keep it fast (measured on the bench_rk cases, the same results to the bit):
@@ -293,11 +294,11 @@ static inline __attribute__((always_inline)) int64_t rk_group_setup(
 #define RK_TARGET "avx2"
 #endif
 
-/* (4-lane helpers, always inlined: GCC's -Wpsabi note on 32-byte vectors does not apply) */
-typedef double rk_v4 __attribute__((vector_size(RK_L * sizeof(double))));
-typedef int64_t rk_m4 __attribute__((vector_size(RK_L * sizeof(int64_t))));
-#define RK_SPLAT(x_) ((rk_v4){0.0} + (x_))
-static inline __attribute__((always_inline)) int rk_all4(const rk_m4 m)
+/* (RK_L-lane helpers, always inlined: GCC's -Wpsabi note on wide vectors does not apply) */
+typedef double rk_vec __attribute__((vector_size(RK_L * sizeof(double))));
+typedef int64_t rk_mask __attribute__((vector_size(RK_L * sizeof(int64_t))));
+#define RK_SPLAT(x_) ((rk_vec){0.0} + (x_))
+static inline __attribute__((always_inline)) int rk_all(const rk_mask m)
 {
   int64_t r = m[0];
   for (int l = 1; l < RK_L; ++l)
@@ -306,30 +307,30 @@ static inline __attribute__((always_inline)) int rk_all4(const rk_m4 m)
 }
 
 /* max(x, 0) and min(x, 1) lane-wise by masks (no branch, no libm call) */
-static inline __attribute__((always_inline)) rk_v4 rk_pos4(const rk_v4 x)
+static inline __attribute__((always_inline)) rk_vec rk_posv(const rk_vec x)
 {
-  const rk_m4 m = x > 0.0;
-  return (rk_v4)((rk_m4)x & m);
+  const rk_mask m = x > 0.0;
+  return (rk_vec)((rk_mask)x & m);
 }
 
-static inline __attribute__((always_inline)) rk_v4 rk_min1_4(const rk_v4 x)
+static inline __attribute__((always_inline)) rk_vec rk_min1v(const rk_vec x)
 {
-  const rk_v4 one = RK_SPLAT(1.0);
-  const rk_m4 m = x < 1.0;
-  return (rk_v4)(((rk_m4)x & m) | ((rk_m4)one & ~m));
+  const rk_vec one = RK_SPLAT(1.0);
+  const rk_mask m = x < 1.0;
+  return (rk_vec)(((rk_mask)x & m) | ((rk_mask)one & ~m));
 }
 
-/* the windows of 4 lanes, z >= 0 (rk_window lane-wise, z clamped at 1) */
-static inline __attribute__((always_inline)) rk_v4 rk_window_v4(const int kernel, rk_v4 z)
+/* the windows of RK_L lanes, z >= 0 (rk_window lane-wise, z clamped at 1) */
+static inline __attribute__((always_inline)) rk_vec rk_window_vec(const int kernel, rk_vec z)
 {
-  z = rk_min1_4(z);
-  const rk_v4 t1 = 1.0 - z;
+  z = rk_min1v(z);
+  const rk_vec t1 = 1.0 - z;
   if (kernel == 0) {
-    const rk_v4 t2 = rk_pos4(0.5 - z);
+    const rk_vec t2 = rk_posv(0.5 - z);
     return (4.0 / 3.0) * (t1 * t1 * t1) - (16.0 / 3.0) * (t2 * t2 * t2);
   }
-  const rk_v4 t2 = rk_pos4(2.0 / 3.0 - z), t3 = rk_pos4(1.0 / 3.0 - z);
-  rk_v4 t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
+  const rk_vec t2 = rk_posv(2.0 / 3.0 - z), t3 = rk_posv(1.0 / 3.0 - z);
+  rk_vec t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
   t1q *= t1q;
   t2q *= t2q;
   t3q *= t3q;
@@ -337,84 +338,84 @@ static inline __attribute__((always_inline)) rk_v4 rk_window_v4(const int kernel
 }
 
 /* |x| lane-wise, and the lanes where x is finite (|x| <= DBL_MAX is false for inf and nan) */
-static inline __attribute__((always_inline)) rk_v4 rk_abs4(const rk_v4 x)
+static inline __attribute__((always_inline)) rk_vec rk_absv(const rk_vec x)
 {
-  const rk_m4 m = (rk_m4){0} + INT64_MAX;
-  return (rk_v4)((rk_m4)x & m);
+  const rk_mask m = (rk_mask){0} + INT64_MAX;
+  return (rk_vec)((rk_mask)x & m);
 }
 
-static inline __attribute__((always_inline)) rk_v4 rk_rsqrt4(const rk_v4 x)
+static inline __attribute__((always_inline)) rk_vec rk_rsqrtv(const rk_vec x)
 {
-  rk_v4 r;
+  rk_vec r;
   for (int l = 0; l < RK_L; ++l)
     r[l] = sqrt(x[l]);
   return 1.0 / r;
 }
 
-static inline __attribute__((always_inline)) rk_v4 rk_select4(const rk_m4 m, const rk_v4 a,
-                                                               const rk_v4 b)
+static inline __attribute__((always_inline)) rk_vec rk_selectv(const rk_mask m, const rk_vec a,
+                                                               const rk_vec b)
 {
-  return (rk_v4)(((rk_m4)a & m) | ((rk_m4)b & ~m));
+  return (rk_vec)(((rk_mask)a & m) | ((rk_mask)b & ~m));
 }
 
-/* rk_factor for 4 lanes (the same operations lane-wise); ok: the lanes whose matrix passed */
-static inline __attribute__((always_inline)) rk_m4 rk_factor4(const int M, const rk_v4 *mom,
+/* rk_factor for RK_L lanes (the same operations lane-wise); ok: the lanes whose matrix passed */
+static inline __attribute__((always_inline)) rk_mask rk_factorv(const int M, const rk_vec *mom,
                                                                const int32_t *mom_index,
-                                                               const double cond_max, rk_v4 *L,
-                                                               rk_v4 *dsc, rk_v4 *cond)
+                                                               const double cond_max, rk_vec *L,
+                                                               rk_vec *dsc, rk_vec *cond)
 {
-  const rk_v4 one = RK_SPLAT(1.0), inf = RK_SPLAT(INFINITY);
-  rk_v4 A[RK_MAXM * RK_MAXM];
-  rk_m4 good = (rk_m4){0} - 1;
+  const rk_vec one = RK_SPLAT(1.0), inf = RK_SPLAT(INFINITY);
+  rk_vec A[RK_MAXM * RK_MAXM];
+  rk_mask good = (rk_mask){0} - 1;
   RK_UNROLL_ALL
   for (int a = 0; a < M; ++a) {
-    const rk_v4 dg = mom[mom_index[a * M + a]];
-    const rk_m4 gd = (dg > 0.0) & (rk_abs4(dg) <= DBL_MAX);
+    const rk_vec dg = mom[mom_index[a * M + a]];
+    const rk_mask gd = (dg > 0.0) & (rk_absv(dg) <= DBL_MAX);
     good &= gd;
-    dsc[a] = rk_rsqrt4(rk_select4(gd, dg, one));
+    dsc[a] = rk_rsqrtv(rk_selectv(gd, dg, one));
   }
   RK_UNROLL_ALL
   for (int a = 0; a < M; ++a)
     RK_UNROLL_ALL
     for (int b = 0; b < M; ++b)
       A[a * M + b] = mom[mom_index[a * M + b]] * dsc[a] * dsc[b];
-  rk_v4 pmin = inf, lam = (rk_v4){0.0};
+  rk_vec pmin = inf, lam = (rk_vec){0.0};
   for (int j = 0; j < M; ++j) {
-    rk_v4 p = A[j * M + j];
+    rk_vec p = A[j * M + j];
     for (int i = 0; i < j; ++i)
       p -= L[j * M + i] * L[j * M + i];
-    pmin = rk_select4(p < pmin, p, pmin);
-    const rk_v4 ilj = rk_rsqrt4(rk_select4(p > 0.0, p, one));
+    pmin = rk_selectv(p < pmin, p, pmin);
+    const rk_vec ilj = rk_rsqrtv(rk_selectv(p > 0.0, p, one));
     L[j * M + j] = ilj;
     for (int r = j + 1; r < M; ++r) {
-      rk_v4 acc = A[r * M + j];
+      rk_vec acc = A[r * M + j];
       for (int i = 0; i < j; ++i)
         acc -= L[r * M + i] * L[j * M + i];
       L[r * M + j] = acc * ilj;
     }
   }
   for (int a = 0; a < M; ++a) {
-    rk_v4 sum = (rk_v4){0.0};
+    rk_vec sum = (rk_vec){0.0};
     for (int b = 0; b < M; ++b)
-      sum += rk_abs4(A[a * M + b]);
-    lam = rk_select4(sum > lam, sum, lam);
+      sum += rk_absv(A[a * M + b]);
+    lam = rk_selectv(sum > lam, sum, lam);
   }
-  const rk_m4 pos = pmin > 0.0;
-  *cond = rk_select4(pos, lam / rk_select4(pos, pmin, one), inf);
+  const rk_mask pos = pmin > 0.0;
+  *cond = rk_selectv(pos, lam / rk_selectv(pos, pmin, one), inf);
   return good & pos & (*cond <= cond_max);
 }
 
-static inline __attribute__((always_inline)) void rk_cho_solve4(const int M, const rk_v4 *L,
-                                                                 rk_v4 *r)
+static inline __attribute__((always_inline)) void rk_cho_solvev(const int M, const rk_vec *L,
+                                                                 rk_vec *r)
 {
   for (int i = 0; i < M; ++i) {
-    rk_v4 acc = r[i];
+    rk_vec acc = r[i];
     for (int j = 0; j < i; ++j)
       acc -= r[j] * L[i * M + j];
     r[i] = acc * L[i * M + i];
   }
   for (int i = M - 1; i >= 0; --i) {
-    rk_v4 acc = r[i];
+    rk_vec acc = r[i];
     for (int j = i + 1; j < M; ++j)
       acc -= r[j] * L[j * M + i];
     r[i] = acc * L[i * M + i];
@@ -426,17 +427,17 @@ static inline __attribute__((always_inline)) void rk_cho_solve4(const int M, con
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #endif
-/* w'(z) of 4 lanes (rk_window lane-wise), z clamped at 1 where w' is 0 too */
-static inline __attribute__((always_inline)) rk_v4 rk_dwindow_v4(const int kernel, rk_v4 z)
+/* w'(z) of RK_L lanes (rk_window lane-wise), z clamped at 1 where w' is 0 too */
+static inline __attribute__((always_inline)) rk_vec rk_dwindow_vec(const int kernel, rk_vec z)
 {
-  z = rk_min1_4(z);
-  const rk_v4 t1 = 1.0 - z;
+  z = rk_min1v(z);
+  const rk_vec t1 = 1.0 - z;
   if (kernel == 0) {
-    const rk_v4 t2 = rk_pos4(0.5 - z);
+    const rk_vec t2 = rk_posv(0.5 - z);
     return 16.0 * (t2 * t2) - 4.0 * (t1 * t1);
   }
-  const rk_v4 t2 = rk_pos4(2.0 / 3.0 - z), t3 = rk_pos4(1.0 / 3.0 - z);
-  rk_v4 t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
+  const rk_vec t2 = rk_posv(2.0 / 3.0 - z), t3 = rk_posv(1.0 / 3.0 - z);
+  rk_vec t1q = t1 * t1, t2q = t2 * t2, t3q = t3 * t3;
   t1q *= t1q;
   t2q *= t2q;
   t3q *= t3q;
@@ -474,41 +475,41 @@ static inline __attribute__((always_inline)) void rk_point(
      * xs and iav are padded by RK_L): those whose support (or its circumscribed ball)
      * contains x are kept, branch-free, with their windows and gradients (measured: a
      * single point 1.3-1.9x faster than with one candidate at a time) */
-    rk_v4 xv[RK_MAXD];
+    rk_vec xv[RK_MAXD];
     for (int i = 0; i < D; ++i)
       xv[i] = RK_SPLAT(xx[i]);
-    const rk_v4 one = RK_SPLAT(1.0), zero = RK_SPLAT(0.0);
+    const rk_vec one = RK_SPLAT(1.0), zero = RK_SPLAT(0.0);
     for (int64_t v0 = 0; v0 < nv; v0 += RK_L) {
-      rk_v4 dx[RK_MAXD], ia, r2 = zero, wv, gw[RK_MAXD];
+      rk_vec dx[RK_MAXD], ia, r2 = zero, wv, gw[RK_MAXD];
       memcpy(&ia, iav + v0, sizeof(ia));
       for (int i = 0; i < D; ++i) {
-        rk_v4 xc;
+        rk_vec xc;
         memcpy(&xc, xs + i * kp + v0, sizeof(xc));
         dx[i] = xv[i] - xc;
         r2 += dx[i] * dx[i];
       }
-      rk_m4 in = r2 * (ia * ia) <= reach;
+      rk_mask in = r2 * (ia * ia) <= reach;
       for (int l = 0; l < RK_L; ++l)
         in[l] &= v0 + l < nv ? -1 : 0;
       if (!tensor) {
-        rk_v4 r;
+        rk_vec r;
         for (int l = 0; l < RK_L; ++l)
           r[l] = sqrt(r2[l]);
-        const rk_v4 z = r * ia;
-        wv = rk_window_v4(a->kernel, z);
+        const rk_vec z = r * ia;
+        wv = rk_window_vec(a->kernel, z);
         if (deriv) {
-          const rk_v4 fac = rk_dwindow_v4(a->kernel, z) * ia / rk_select4(r > 0.0, r, one);
+          const rk_vec fac = rk_dwindow_vec(a->kernel, z) * ia / rk_selectv(r > 0.0, r, one);
           for (int i = 0; i < D; ++i)
             gw[i] = fac * dx[i];
         }
       } else {
-        rk_v4 ws[RK_MAXD], dws[RK_MAXD];
+        rk_vec ws[RK_MAXD], dws[RK_MAXD];
         for (int i = 0; i < D; ++i) {
-          const rk_v4 z = rk_abs4(dx[i]) * ia;
-          ws[i] = rk_window_v4(a->kernel, z);
+          const rk_vec z = rk_absv(dx[i]) * ia;
+          ws[i] = rk_window_vec(a->kernel, z);
           if (deriv) {
-            const rk_v4 sg = rk_select4(dx[i] > 0.0, one, rk_select4(dx[i] < 0.0, -one, zero));
-            dws[i] = rk_dwindow_v4(a->kernel, z) * ia * sg;
+            const rk_vec sg = rk_selectv(dx[i] > 0.0, one, rk_selectv(dx[i] < 0.0, -one, zero));
+            dws[i] = rk_dwindow_vec(a->kernel, z) * ia * sg;
           }
         }
         wv = ws[0];
@@ -516,7 +517,7 @@ static inline __attribute__((always_inline)) void rk_point(
           wv *= ws[i];
         if (deriv)
           for (int j = 0; j < D; ++j) {
-            rk_v4 g = j == 0 ? dws[0] : ws[0];
+            rk_vec g = j == 0 ? dws[0] : ws[0];
             for (int i = 1; i < D; ++i)
               g *= i == j ? dws[i] : ws[i];
             gw[j] = g;
@@ -751,7 +752,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         continue;
       }
       double px[RK_MAXD][RK_L];
-      rk_v4 pxv[RK_MAXD] = {{0.0}, {0.0}, {0.0}};
+      rk_vec pxv[RK_MAXD] = {{0.0}, {0.0}, {0.0}};
       for (int l = 0; l < RK_L; ++l) { /* the last block repeats its last point */
         const int64_t src = p0 + (l < nl ? l : nl - 1);
         for (int i = 0; i < D; ++i)
@@ -759,50 +760,50 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       }
       for (int i = 0; i < D; ++i)
         memcpy(pxv + i, px[i], sizeof(pxv[i]));
-      rk_v4 mom[NS];
-      rk_m4 npos4 = {0};
+      rk_vec mom[NS];
+      rk_mask npos4 = {0};
       int64_t nlive = 0;
       for (int64_t v = 0; v < nv; ++v) {
-        rk_v4 wv, gw[RK_MAXD]; /* windows, window gradients (deriv only) */
+        rk_vec wv, gw[RK_MAXD]; /* windows, window gradients (deriv only) */
         const double ia = iav[v];
         if (!tensor) {
-          rk_v4 r2 = (rk_v4){0.0}, dxv[RK_MAXD];
+          rk_vec r2 = (rk_vec){0.0}, dxv[RK_MAXD];
           for (int i = 0; i < D; ++i) { /* one vector operation per dimension */
             dxv[i] = pxv[i] - xs[i * kp + v];
             r2 += dxv[i] * dxv[i];
           }
           /* outside the support at all 4 points (z >= 1 surely: r2 / a^2 > 1 + 1e-12): the
            * windows are 0 and add nothing; tested before the square root and the window */
-          const rk_m4 out = r2 * (ia * ia) > 1.0 + 1e-12;
-          if (rk_all4(out))
+          const rk_mask out = r2 * (ia * ia) > 1.0 + 1e-12;
+          if (rk_all(out))
             continue;
-          rk_v4 r;
+          rk_vec r;
           for (int l = 0; l < RK_L; ++l)
             r[l] = sqrt(r2[l]);
-          const rk_v4 z = r * ia;
-          wv = rk_window_v4(kernel, z);
+          const rk_vec z = r * ia;
+          wv = rk_window_vec(kernel, z);
           if (deriv) { /* (dw ia / r) dx, with r = 1 at the particle (kernels._kernel_components) */
-            const rk_v4 one = RK_SPLAT(1.0);
-            const rk_v4 fac = rk_dwindow_v4(kernel, z) * ia / rk_select4(r > 0.0, r, one);
+            const rk_vec one = RK_SPLAT(1.0);
+            const rk_vec fac = rk_dwindow_vec(kernel, z) * ia / rk_selectv(r > 0.0, r, one);
             for (int i = 0; i < D; ++i)
               gw[i] = fac * dxv[i];
           }
         } else {
-          rk_v4 dx[RK_MAXD], z[RK_MAXD], ws[RK_MAXD], dws[RK_MAXD];
-          rk_m4 out = {0};
+          rk_vec dx[RK_MAXD], z[RK_MAXD], ws[RK_MAXD], dws[RK_MAXD];
+          rk_mask out = {0};
           for (int i = 0; i < D; ++i) {
             dx[i] = pxv[i] - xs[i * kp + v];
-            z[i] = rk_abs4(dx[i]) * ia;
+            z[i] = rk_absv(dx[i]) * ia;
             out |= z[i] >= 1.0;
           }
-          if (rk_all4(out)) /* (as above: the windows are 0) */
+          if (rk_all(out)) /* (as above: the windows are 0) */
             continue;
           for (int i = 0; i < D; ++i) {
-            ws[i] = rk_window_v4(kernel, z[i]);
+            ws[i] = rk_window_vec(kernel, z[i]);
             if (deriv) {
-              const rk_v4 zero = (rk_v4){0.0}, one = RK_SPLAT(1.0);
-              const rk_v4 sg = rk_select4(dx[i] > 0.0, one, rk_select4(dx[i] < 0.0, -one, zero));
-              dws[i] = rk_dwindow_v4(kernel, z[i]) * ia * sg;
+              const rk_vec zero = (rk_vec){0.0}, one = RK_SPLAT(1.0);
+              const rk_vec sg = rk_selectv(dx[i] > 0.0, one, rk_selectv(dx[i] < 0.0, -one, zero));
+              dws[i] = rk_dwindow_vec(kernel, z[i]) * ia * sg;
             }
           }
           wv = ws[0];
@@ -810,7 +811,7 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
             wv *= ws[i];
           if (deriv)
             for (int j = 0; j < D; ++j) { /* product rule, in rk_phi's order */
-              rk_v4 g = j == 0 ? dws[0] : ws[0];
+              rk_vec g = j == 0 ? dws[0] : ws[0];
               for (int i = 1; i < D; ++i)
                 g *= i == j ? dws[i] : ws[i];
               gw[j] = g;
@@ -827,12 +828,12 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
        * of monomials at a time: its accumulators stay in registers (measured: all N2 at once
        * spill) */
       for (int c0 = 0; c0 < NS; c0 += RK_CS) {
-        rk_v4 acc[RK_CS];
+        rk_vec acc[RK_CS];
         RK_UNROLL
         for (int c = 0; c < RK_CS; ++c)
-          acc[c] = (rk_v4){0.0};
+          acc[c] = (rk_vec){0.0};
         for (int64_t t = 0; t < nlive; ++t) {
-          rk_v4 wv4;
+          rk_vec wv4;
           memcpy(&wv4, wb + t * RK_L, sizeof(wv4));
           const double *h = H + live[t] * NS + c0;
           RK_UNROLL
@@ -843,38 +844,38 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         for (int c = 0; c < RK_CS; ++c)
           mom[c0 + c] = acc[c];
       }
-      /* the factorisations and b = M^{-1} P(x) of the 4 lanes together */
-      rk_v4 L4[RK_MAXM * RK_MAXM], dsc4[RK_MAXM], cond4, b4[RK_MAXM];
-      const rk_m4 okm = rk_factor4(M, mom, MI, a->cond_max, L4, dsc4, &cond4);
-      rk_v4 pe[RK_MAXM];
+      /* the factorisations and b = M^{-1} P(x) of the RK_L lanes together */
+      rk_vec L4[RK_MAXM * RK_MAXM], dsc4[RK_MAXM], cond4, b4[RK_MAXM];
+      const rk_mask okm = rk_factorv(M, mom, MI, a->cond_max, L4, dsc4, &cond4);
+      rk_vec pe[RK_MAXM];
       {
-        rk_v4 ye[RK_MAXD];
+        rk_vec ye[RK_MAXD];
         for (int i = 0; i < D; ++i)
           ye[i] = (pxv[i] - centre[i]) * inv_s;
-        pe[0] = (rk_v4)RK_SPLAT(1.0);
+        pe[0] = (rk_vec)RK_SPLAT(1.0);
         RK_UNROLL_ALL
         for (int st = 0; st < M - 1; ++st)
           pe[S2[3 * st]] = pe[S2[3 * st + 1]] * ye[S2[3 * st + 2]];
         for (int i = 0; i < M; ++i)
           b4[i] = dsc4[i] * pe[i];
       }
-      rk_cho_solve4(M, L4, b4);
-      rk_m4 fin = okm;
+      rk_cho_solvev(M, L4, b4);
+      rk_mask fin = okm;
       for (int i = 0; i < M; ++i) {
         b4[i] *= dsc4[i];
-        fin &= rk_abs4(b4[i]) <= DBL_MAX;
+        fin &= rk_absv(b4[i]) <= DBL_MAX;
       }
       /* c_I = P_I . b */
       for (int64_t t = 0; t < nlive; ++t) {
         const double *h = H + live[t] * NS;
-        rk_v4 c = (rk_v4){0.0};
+        rk_vec c = (rk_vec){0.0};
         RK_UNROLL
         for (int i = 0; i < M; ++i)
           c += h[i] * b4[i];
         for (int l = 0; l < RK_L; ++l)
           cb[t * RK_L + l] = c[l];
       }
-      rk_v4 db[RK_MAXD][RK_MAXM];
+      rk_vec db[RK_MAXD][RK_MAXM];
       if (deriv) {
         /* M db_j = dP_j - dM_j b, dM_j b = sum_I dphi_I,j c_I P_I (rk_groups, lane-wise) */
         /* (per j, chunks of at most 8 rows summed in registers, as the moments; the rows of H
@@ -882,15 +883,15 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         const int MC = (M + 7) / 8, MS = (M + MC - 1) / MC;
         for (int j = 0; j < D; ++j)
           for (int i0 = 0; i0 < M; i0 += MS) {
-            rk_v4 acc[MS];
+            rk_vec acc[MS];
             RK_UNROLL
             for (int c = 0; c < MS; ++c)
-              acc[c] = (rk_v4){0.0};
+              acc[c] = (rk_vec){0.0};
             for (int64_t t = 0; t < nlive; ++t) {
-              rk_v4 c4, g4;
+              rk_vec c4, g4;
               memcpy(&c4, cb + t * RK_L, sizeof(c4));
               memcpy(&g4, dwb + (t * D + j) * RK_L, sizeof(g4));
-              const rk_v4 sj = g4 * c4;
+              const rk_vec sj = g4 * c4;
               const double *h = H + live[t] * NS + i0;
               RK_UNROLL
               for (int c = 0; c < MS; ++c)
@@ -908,10 +909,10 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
         for (int j = 0; j < D; ++j) {
           for (int i = 0; i < M; ++i)
             db[j][i] *= dsc4[i];
-          rk_cho_solve4(M, L4, db[j]);
+          rk_cho_solvev(M, L4, db[j]);
           for (int i = 0; i < M; ++i) {
             db[j][i] *= dsc4[i];
-            fin &= rk_abs4(db[j][i]) <= DBL_MAX;
+            fin &= rk_absv(db[j][i]) <= DBL_MAX;
           }
         }
       }
@@ -926,20 +927,20 @@ static inline __attribute__((always_inline)) int rk_values(const int D, const in
       /* Psi_I = phi_I c_I, dPsi_I,j = phi_I (P_I . db_j) + dphi_I,j c_I, lane-wise, in place
        * of c_I (cb) and dphi_I,j (dwb) */
       for (int64_t t = 0; t < nlive; ++t) {
-        rk_v4 w4, c4;
+        rk_vec w4, c4;
         memcpy(&w4, wb + t * RK_L, sizeof(w4));
         memcpy(&c4, cb + t * RK_L, sizeof(c4));
         if (deriv) {
           const double *h = H + live[t] * NS;
-          rk_v4 hdb[RK_MAXD];
+          rk_vec hdb[RK_MAXD];
           for (int j = 0; j < D; ++j)
-            hdb[j] = (rk_v4){0.0};
+            hdb[j] = (rk_vec){0.0};
           RK_UNROLL
           for (int i = 0; i < M; ++i) /* (the D sums side by side: independent chains) */
             for (int j = 0; j < D; ++j)
               hdb[j] += h[i] * db[j][i];
           for (int j = 0; j < D; ++j) {
-            rk_v4 g4;
+            rk_vec g4;
             memcpy(&g4, dwb + (t * D + j) * RK_L, sizeof(g4));
             g4 = w4 * hdb[j] + g4 * c4;
             memcpy(dwb + (t * D + j) * RK_L, &g4, sizeof(g4));
@@ -1013,8 +1014,9 @@ static int rk_has_avx2(void)
 /* One instantiation per (d, order) and per values-only / with gradients: m = C(n + d, d),
  * n2 = C(2n + d, d) and the derivative flag are compile-time (the values-only builds skip the
  * window gradients: measured 3-10 % faster per values-only call, the same with gradients). */
-/* The 4-lane kernel (rk_values, values-only and with gradients) is built for AVX2 only and
- * chosen at run time where the CPU has it (measured, 2D quadratic RK, 18 points per cell,
+/* The lane kernel (rk_values, values-only and with gradients) is built for AVX2 (4 lanes) or
+ * AVX-512 (8 lanes) only and chosen at run time where the CPU has it (measured with 4 lanes
+ * against the scalar code, 2D quadratic RK, 18 points per cell,
  * values only: 0.27-0.28 against 0.53-0.59 us per point; with gradients per cell 2D linear
  * 0.46 -> 0.27, 3D quadratic 6.4 -> 4.0 us); elsewhere rk_groups runs (rk_values compiled
  * for SSE2 lanes measured 0.59 us). The window is a compile-time constant (cubic 0, quintic 1);
