@@ -224,6 +224,29 @@ def test_kernel_other_builds_match_numpy(env):
         assert "lanes 4" in r.stdout
 
 
+def test_lanes_choice_and_bad_override(monkeypatch):
+    """The lanes follow the CPU flags (8 with AVX-512F/DQ/VL, else 4; the RK_AVX512 define is
+    in the source exactly then), $DOLFINX_MESHFREE_RK_LANES = 4 or 8 overrides them, and
+    another value is an error naming the allowed ones."""
+    import pathlib
+
+    try:
+        flags = next(ln for ln in pathlib.Path("/proc/cpuinfo").read_text().splitlines()
+                     if ln.startswith("flags")).split(":", 1)[1].split()
+        want = 8 if {"avx512f", "avx512dq", "avx512vl"} <= set(flags) else 4
+    except (OSError, StopIteration):
+        want = 4
+    monkeypatch.delenv("DOLFINX_MESHFREE_RK_LANES", raising=False)
+    assert compiled._lanes() == want
+    assert ("#define RK_AVX512" in compiled._source()) == (want == 8)
+    for v in ("4", "8"):
+        monkeypatch.setenv("DOLFINX_MESHFREE_RK_LANES", v)
+        assert compiled._lanes() == int(v)
+    monkeypatch.setenv("DOLFINX_MESHFREE_RK_LANES", "16")
+    with pytest.raises(ValueError, match="use 4 or 8"):
+        compiled._lanes()
+
+
 def test_compiled_singular_moment_matrix():
     """Support 0.6 h: M is singular at many points; both backends flag the same points, with
     the same diagnosis, and raise the same error."""
