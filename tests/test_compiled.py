@@ -226,8 +226,9 @@ def test_kernel_other_builds_match_numpy(env):
 
 def test_lanes_choice_and_bad_override(monkeypatch):
     """The lanes follow the CPU flags (8 with AVX-512F/DQ/VL, else 4; the RK_AVX512 define is
-    in the source exactly then), $DOLFINX_MESHFREE_RK_LANES = 4 or 8 overrides them, and
-    another value is an error naming the allowed ones."""
+    in the source exactly then), $DOLFINX_MESHFREE_RK_LANES = 4 or 8 overrides them, another
+    value is an error naming the allowed ones, and a failed 8-lane build falls back to the
+    4-lane one."""
     import pathlib
 
     try:
@@ -245,6 +246,19 @@ def test_lanes_choice_and_bad_override(monkeypatch):
     monkeypatch.setenv("DOLFINX_MESHFREE_RK_LANES", "16")
     with pytest.raises(ValueError, match="use 4 or 8"):
         compiled._lanes()
+    # a compiler that cannot build the 8-lane source: the 4-lane one is built instead
+    monkeypatch.setenv("DOLFINX_MESHFREE_RK_LANES", "8")
+    built = []
+    real = compiled.load_module
+
+    def load(prefix, src, cdef):
+        built.append("#define RK_AVX512" in src)
+        if built[-1]:
+            raise compiled.CompiledKernelError("no AVX-512 target (test)")
+        return real(prefix, src, cdef)
+
+    monkeypatch.setattr(compiled, "load_module", load)
+    assert compiled._load_library() is not None and built == [True, False]
 
 
 def test_compiled_singular_moment_matrix():

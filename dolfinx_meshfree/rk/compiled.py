@@ -141,18 +141,19 @@ def cache_dir() -> pathlib.Path:
     return pathlib.Path(base) / "dolfinx_meshfree"
 
 
-def _source() -> str:
+def _source(lanes: int | None = None) -> str:
     """The C source with the window constants of :mod:`.kernels` and the basis tables prepended.
 
     The tables of each compiled (d, order) become static constants (``RK_S2_<d>_<o>`` the
     monomial steps, ``RK_MI_`` the moment index, ``RK_DS_``/``RK_DF_``/``RK_NDS_`` the derivative
     steps), so each instantiation's loops over them unroll to register operations. Where
-    :func:`_lanes` is 8, ``RK_AVX512`` is defined: the lane code runs 8 points per AVX-512
-    operation instead of 4 per AVX2 operation.
+    ``lanes`` (default :func:`_lanes`) is 8, ``RK_AVX512`` is defined: the lane code runs 8
+    points per AVX-512 operation instead of 4 per AVX2 operation.
     """
+    lanes = _lanes() if lanes is None else lanes
     head = [
         "#include <stdint.h>",
-        *(["#define RK_AVX512 1"] if _lanes() == 8 else []),
+        *(["#define RK_AVX512 1"] if lanes == 8 else []),
         f"#define RK_GAUSS_C {_GAUSS_C!r}\n#define RK_GAUSS_E1 {_GAUSS_E1!r}",
         f"#define RK_QUINTIC_SCALE {_QUINTIC_SCALE!r}",
     ]
@@ -254,8 +255,17 @@ def _build_locked(name: str, src: str, cdef: str, flags: list[str],
 
 
 def _load_library() -> Any:
-    """Build (once per cache) and import the compiled RK module; return the module."""
-    return load_module("_rk_kernels_", _source(), _CDEF)
+    """Build (once per cache) and import the compiled RK module; return the module.
+
+    If the 8-lane build fails (a compiler without AVX-512 targets), the 4-lane build is tried.
+    """
+    lanes = _lanes()
+    try:
+        return load_module("_rk_kernels_", _source(lanes), _CDEF)
+    except CompiledKernelError:
+        if lanes != 8:
+            raise
+        return load_module("_rk_kernels_", _source(4), _CDEF)
 
 
 def load_module(prefix: str, src: str, cdef: str) -> Any:
