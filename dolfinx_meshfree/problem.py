@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable, Sequence
 
@@ -30,6 +31,29 @@ from .space.enriched_space import EnrichedSpace
 __all__ = ["LinearProblem"]
 
 _CONSTRAINED = ("lagrange", "transformation", "singular_kernel")
+
+_collecting = [False]  # the cyclic garbage collector is running
+
+
+def _gc_phase(phase: str, info: dict) -> None:
+    _collecting[0] = phase == "start"
+
+
+gc.callbacks.append(_gc_phase)
+
+
+def _collective_now(comm: MPI.Comm) -> bool:
+    """Whether a finaliser may destroy PETSc objects on ``comm`` (collective) now.
+
+    Not when the cyclic garbage collector frees them in parallel (a reference cycle held
+    them: an exception's traceback is enough). The collector may run on one rank and not
+    (yet) on the others, and a collective destroy then hangs the ranks (it did: a crack
+    growth on 2 ranks that stopped on a failed SIF). petsc4py defers such objects to PETSc's
+    garbage list, which the next :class:`LinearProblem` set-up on the same communicator cleans
+    up on every rank (``PETSc.garbage_cleanup``). An object freed by its last reference going
+    away is freed at the same point on every rank: destroyed at once, as dolfinx does.
+    """
+    return comm.size == 1 or not _collecting[0]
 
 
 def _check_arguments(W, scaling, enrichment_dirichlet: str, transformation: str) -> None:
@@ -128,6 +152,10 @@ class LinearProblem:
         spd: bool = False,
     ):
         _check_arguments(W, scaling, enrichment_dirichlet, transformation)
+        if W.mesh.comm.size > 1:
+            # the PETSc objects of problems the cyclic garbage collector freed (``__del__``),
+            # destroyed collectively here, where every rank is
+            PETSc.garbage_cleanup(W.mesh.comm)
         self.W = W
         self.spd = bool(spd)
         self.method = enrichment_dirichlet
@@ -184,10 +212,11 @@ class LinearProblem:
             destroy(fe, en)
 
     def __del__(self):
-        """Destroy the PETSc objects held here and remove this problem's options (as dolfinx)."""
+        """Destroy the PETSc objects held here (see :func:`_collective_now`), drop the options."""
         try:
-            destroy(self._ksp, self._A, self._b, self._x, self._T, self._As, self._K,
-                    self._rhs, self._y)
+            if _collective_now(self.W.mesh.comm):
+                destroy(self._ksp, self._A, self._b, self._x, self._T, self._As, self._K,
+                        self._rhs, self._y)
             opts = PETSc.Options()
             for k in self._option_keys:
                 opts.delValue(k)

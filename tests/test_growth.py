@@ -28,6 +28,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -255,8 +256,19 @@ def _script(n, *args):
     if n > 1:
         mpiexec = Path(sys.executable).parent / "mpiexec"
         cmd = [str(mpiexec), "-n", str(n), *cmd]
-    return subprocess.Popen(cmd, env=env, cwd=str(HERE), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    # the output goes to a file, not a pipe: a child whose output filled the pipe while the
+    # test waited for another process would block until the timeout
+    log = tempfile.TemporaryFile("w+")
+    p = subprocess.Popen(cmd, env=env, cwd=str(HERE), stdout=log, stderr=subprocess.STDOUT,
+                         text=True, start_new_session=True)
+    p.log = log
+    return p
+
+
+def _output(p) -> str:
+    """What ``p`` (from :func:`_script`) printed."""
+    p.log.seek(0)
+    return p.log.read()
 
 
 def _wait(p, timeout=600):
@@ -273,7 +285,7 @@ def _wait(p, timeout=600):
 def test_sigkill_mid_step_loses_at_most_that_step(tmp_path):
     ref = tmp_path / "ref.npz"
     p = _script(1, ref, 5)
-    assert _wait(p) == 0, p.stdout.read()
+    assert _wait(p) == 0, _output(p)
     folder = tmp_path / "run"
     p = _script(1, tmp_path / "killed.npz", 5, folder)
     state = folder / "state.json"
@@ -288,7 +300,7 @@ def test_sigkill_mid_step_loses_at_most_that_step(tmp_path):
     done = len(json.loads(state.read_text())["steps"])
     assert 2 <= done < 5, "the kill must land inside the run"
     q = _script(1, tmp_path / "resumed.npz", 5, folder, "resume")
-    assert _wait(q) == 0, q.stdout.read()
+    assert _wait(q) == 0, _output(q)
     a, b = np.load(ref), np.load(tmp_path / "resumed.npz")
     np.testing.assert_array_equal(a["path"], b["path"])
     np.testing.assert_array_equal(a["K"], b["K"])
@@ -298,7 +310,7 @@ def test_sigkill_mid_step_loses_at_most_that_step(tmp_path):
 def test_two_ranks_equal_serial(tmp_path):
     ps = [_script(1, tmp_path / "s.npz", 3), _script(2, tmp_path / "p.npz", 3)]
     for p in ps:
-        assert _wait(p) == 0, p.stdout.read()
+        assert _wait(p) == 0, _output(p)
     s, p = np.load(tmp_path / "s.npz"), np.load(tmp_path / "p.npz")
     np.testing.assert_allclose(p["path"], s["path"], rtol=0, atol=1e-10)
     np.testing.assert_allclose(p["K"], s["K"], rtol=1e-10, atol=1e-12)
@@ -310,7 +322,7 @@ def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
     ps = [_script(1, tmp_path / "s.npz", 3, "-", "new", 21, "cloud"),
           _script(2, tmp_path / "p.npz", 3, "-", "new", 21, "cloud")]
     for p in ps:
-        assert _wait(p) == 0, p.stdout.read()
+        assert _wait(p) == 0, _output(p)
     s, p = np.load(tmp_path / "s.npz"), np.load(tmp_path / "p.npz")
     assert len(s["K"]) == 3  # every step grew (measured: 2 ranks = serial to 1.1e-11)
     np.testing.assert_allclose(p["path"], s["path"], rtol=0, atol=1e-10)

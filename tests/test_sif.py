@@ -587,3 +587,38 @@ def test_two_ranks_equal_serial(tmp_path):
 
 if __name__ == "__main__":  # mpiexec -n 2 python test_sif.py out.npz
     save_results(sys.argv[1], *_mpi_values(COMM), COMM)
+
+
+def test_a_failed_field_evaluation_leaves_no_reference_cycle():
+    """The error of a field that cannot be evaluated in the disc frees what its frames held.
+
+    ``interaction_integral`` keeps the error until every rank knows of it. Kept in its frame,
+    the error's traceback held that frame: a reference cycle, freed only by the cyclic
+    collector, at another time on each rank. A crack growth on 2 ranks that stopped on such
+    an error then hung in the collective destroy of the step's ``LinearProblem``
+    (``test_mpi.py``). Asserted, with the collector off: the object a failing frame held
+    goes with the error.
+    """
+    import gc
+    import weakref
+
+    class Marker:
+        pass
+
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 8, 8)
+    marker = Marker()
+    ref = weakref.ref(marker)
+
+    def grad_u(cells, X, held=marker):
+        raise ValueError(f"cannot evaluate the field here ({type(held).__name__})")
+
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        with pytest.raises(ValueError, match=r"cannot evaluate the field here|another rank"):
+            sif.interaction_integral(msh, grad_u, [0.5, 0.5], [1.0, 0.0], 1.0, 0.3, radius=0.2)
+        del grad_u, marker
+        assert ref() is None, "a reference cycle keeps the failed frames alive"
+    finally:
+        if was:
+            gc.enable()

@@ -268,7 +268,11 @@ def interaction_integral(
     sums = comm.allreduce(sums, op=MPI.SUM) if comm.size > 1 else sums
     if sums[4] > 0:
         if failure is not None:
-            raise failure
+            try:
+                raise failure
+            finally:  # (else this frame holds the traceback that holds it: a reference
+                failure = None  # cycle, which only the cyclic collector frees; see
+                # LinearProblem.__del__)
         raise ValueError("interaction_integral: the field could not be evaluated in the disc "
                          "on another rank (its error names the points)")
     q_tip = _q_at_tip(msh, t, qfun, comm) if Rin < h_tip else 1.0
