@@ -14,6 +14,7 @@ import numpy.typing as npt
 import dolfinx
 from dolfinx import fem
 
+from .collective import raised_together
 from .geometry import PointsOutsideMeshError, cell_geometry, pull_back, tabulate_basis
 from .quadrature.rules import QuadratureRule, gauss
 
@@ -99,7 +100,7 @@ class EnrichedFunction:
     def _eval(self, points: npt.NDArray[np.floating], gradient: bool):
         msh = self.W.mesh
         comm = msh.comm
-        tdim, gdim = msh.topology.dim, msh.geometry.dim
+        gdim = msh.geometry.dim
         pts = np.zeros((len(points), 3))
         pts[:, : np.asarray(points).shape[1]] = points
         pod = dolfinx.geometry.determine_point_ownership(msh, pts, 1e-10)
@@ -107,21 +108,12 @@ class EnrichedFunction:
         dpts = np.asarray(pod.dest_points).reshape(-1, 3)
         dcells = np.asarray(pod.dest_cells, dtype=np.int32)
         dsrc = np.asarray(pod.dest_owner)
-        # dolfinx #4450: points outside the mesh may be claimed; re-check the distance
         bs = self.W.bs
         width = bs * (gdim + 1 if gradient else 1)
         res = np.full((len(dpts), width), np.nan)
-        if len(dpts):
-            h = _cell_size(msh, dcells)
-            d2 = dolfinx.geometry.squared_distance(msh, tdim, dcells, dpts)
-            inside = d2 <= (1e-10 * np.maximum(h, 1.0)) ** 2 + 1e-20
-            if inside.any():
-                ii = np.flatnonzero(inside)
-                X = pull_back(msh, dpts[ii, :gdim], dcells[ii])
-                v, g = self.values_on_cells(dcells[ii], X[:, None, :], gradient)
-                res[ii, :bs] = v[:, 0]
-                if gradient:
-                    res[ii, bs:] = g[:, 0].reshape(len(ii), -1)
+        with raised_together(comm, "Evaluating the enriched field at points"):
+            if len(dpts):
+                self._eval_owned(dpts, dcells, gradient, res)
         # send results back to the ranks that asked, in the order they were received
         send = [res[dsrc == r] for r in range(comm.size)]
         recv = comm.alltoall(send) if comm.size > 1 else send
@@ -139,6 +131,22 @@ class EnrichedFunction:
                 "pass points inside the domain."
             )
         return out
+
+    def _eval_owned(self, dpts, dcells, gradient: bool, res: npt.NDArray[np.float64]) -> None:
+        """The values (and gradients) at the points this rank owns into ``res`` (local)."""
+        # dolfinx #4450: points outside the mesh may be claimed; re-check the distance
+        msh = self.W.mesh
+        tdim, gdim, bs = msh.topology.dim, msh.geometry.dim, self.W.bs
+        h = _cell_size(msh, dcells)
+        d2 = dolfinx.geometry.squared_distance(msh, tdim, dcells, dpts)
+        inside = d2 <= (1e-10 * np.maximum(h, 1.0)) ** 2 + 1e-20
+        if inside.any():
+            ii = np.flatnonzero(inside)
+            X = pull_back(msh, dpts[ii, :gdim], dcells[ii])
+            v, g = self.values_on_cells(dcells[ii], X[:, None, :], gradient)
+            res[ii, :bs] = v[:, 0]
+            if gradient:
+                res[ii, bs:] = g[:, 0].reshape(len(ii), -1)
 
     def eval(self, points: npt.NDArray[np.floating]) -> npt.NDArray[np.float64]:
         """Values at physical points (n, gdim or 3); collective, any rank may pass any points.
@@ -178,11 +186,12 @@ class EnrichedFunction:
         f = fem.Function(V_out, name=self.name)
         cells = np.arange(ncells, dtype=np.int32)
         per = X.shape[0] * (V.dofmap.list.shape[1] + 64) * bs
-        for s in _slices(ncells, per):
-            v, _ = self.values_on_cells(cells[s], X, gradient=False)
-            d = V_out.dofmap.list[cells[s]]
-            idx = (d[:, :, None] * bs + np.arange(bs)).ravel()
-            f.x.array[idx] = v.ravel()
+        with raised_together(msh.comm, "Interpolating the enriched field (to_dolfinx)"):
+            for s in _slices(ncells, per):
+                v, _ = self.values_on_cells(cells[s], X, gradient=False)
+                d = V_out.dofmap.list[cells[s]]
+                idx = (d[:, :, None] * bs + np.arange(bs)).ravel()
+                f.x.array[idx] = v.ravel()
         f.x.scatter_forward()
         return f
 
@@ -222,7 +231,7 @@ def error_norms(
     """
     W = uh.W
     msh = W.mesh
-    tdim, gdim, bs = msh.topology.dim, msh.geometry.dim, W.bs
+    tdim = msh.topology.dim
     ncells = msh.topology.index_map(tdim).size_local
     p = W.V.element.basix_element.degree
     fe_rule = gauss(msh.topology.cell_name(), degree if degree is not None else 2 * p + 4)
@@ -238,6 +247,22 @@ def error_norms(
         batches.append((body, quadrature.points, quadrature.weights))
     else:
         batches += W.quadrature_batches(body)
+    with raised_together(msh.comm, "error_norms"):
+        _error_sums(uh, u_exact, grad_exact, batches, sums)
+    sums = msh.comm.allreduce(sums, op=MPI.SUM)
+    out = {"L2": float(np.sqrt(sums[0])), "L2_exact": float(np.sqrt(sums[2]))}
+    if grad_exact is not None:
+        out["H1_semi"] = float(np.sqrt(sums[1]))
+        out["H1_semi_exact"] = float(np.sqrt(sums[3]))
+        out["H1"] = float(np.sqrt(sums[0] + sums[1]))
+    return out
+
+
+def _error_sums(uh, u_exact, grad_exact, batches, sums: npt.NDArray[np.float64]) -> None:
+    """The local sums of :func:`error_norms` (squared errors and norms) into ``sums``."""
+    W = uh.W
+    msh = W.mesh
+    gdim, bs = msh.geometry.dim, W.bs
     for cells, Xb, wb in batches:
         per = Xb.shape[-2] * (W.V.dofmap.list.shape[1] + 64) * bs * (gdim + 1)
         for s in _slices(len(cells), per):
@@ -255,10 +280,3 @@ def error_norms(
                 ge = np.moveaxis(ge, -1, 0).reshape(g.shape)
                 sums[1] += np.einsum("cq,cqbd->", wq, (g - ge) ** 2)
                 sums[3] += np.einsum("cq,cqbd->", wq, ge**2)
-    sums = msh.comm.allreduce(sums, op=MPI.SUM)
-    out = {"L2": float(np.sqrt(sums[0])), "L2_exact": float(np.sqrt(sums[2]))}
-    if grad_exact is not None:
-        out["H1_semi"] = float(np.sqrt(sums[1]))
-        out["H1_semi_exact"] = float(np.sqrt(sums[3]))
-        out["H1"] = float(np.sqrt(sums[0] + sums[1]))
-    return out

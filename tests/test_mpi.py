@@ -22,23 +22,27 @@ def test_two_ranks_equal_serial(tmp_path):
     assert_same_values(s, p)
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
-def test_problem_collected_on_one_rank_neither_hangs_nor_leaks(tmp_path):
-    """``mpi_collected_problem.py``: problems in reference cycles, collected on rank 0 only.
 
-    Before the fix ``LinearProblem.__del__`` destroyed the PETSc objects collectively from
-    inside the collector, and the two ranks hung (the script timed out); asserted: the run
-    ends, and once the next problem's set-up has cleaned up, no communicator is lost.
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
+def test_what_happens_on_one_rank_only_does_not_hang_the_other(tmp_path):
+    """``mpi_no_hang.py`` on 2 ranks: both ways the ranks hung before (the script timed out).
+
+    1. Problems in reference cycles, collected on rank 0 only: ``LinearProblem.__del__``
+       destroyed the PETSc objects collectively from inside the collector. Asserted: once
+       the next problem's set-up has cleaned up, no communicator is lost.
+    2. A local evaluation failing on rank 0 only inside ``eval``, ``eval_gradient``,
+       ``to_dolfinx`` and ``error_norms``: rank 1 waited in the collective that follows.
+       Asserted: rank 0 raises its error, rank 1 a RuntimeError naming another rank.
     """
     import os
     import signal
     import subprocess
     import sys
 
-    out = tmp_path / "lost.txt"
+    out = tmp_path / "out.txt"
     exe = Path(sys.executable)
-    cmd = [str(exe.parent / "mpiexec"), "-n", "2", str(exe),
-           str(HERE / "mpi_collected_problem.py"), str(out)]
+    cmd = [str(exe.parent / "mpiexec"), "-n", "2", str(exe), str(HERE / "mpi_no_hang.py"),
+           str(out)]
     p = subprocess.Popen(cmd, cwd=HERE, env=dict(os.environ, OMP_NUM_THREADS="1"),
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          start_new_session=True)
@@ -47,6 +51,9 @@ def test_problem_collected_on_one_rank_neither_hangs_nor_leaks(tmp_path):
     except subprocess.TimeoutExpired:
         os.killpg(p.pid, signal.SIGKILL)
         p.communicate()
-        pytest.fail("the 2-rank run hung (a collective destroy inside the garbage collector)")
+        pytest.fail("the 2-rank run hung")
     assert p.returncode == 0, log
-    assert int(out.read_text()) <= 0
+    lost, *ops = out.read_text().splitlines()
+    assert int(lost) <= 0
+    assert ops == [f"{op}: ValueError, RuntimeError (another rank)"
+                   for op in ("eval", "eval_gradient", "to_dolfinx", "error_norms")]
