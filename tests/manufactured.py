@@ -205,6 +205,19 @@ def elasticity_forms(msh):
     return V, ue, ufl.inner(sigma(u), eps(v)) * ufl.dx, ufl.inner(-ufl.div(sigma(ue)), v) * ufl.dx
 
 
+def free_context_ids() -> int:
+    """How many more communicators this process can create (MPICH has 2048 context ids)."""
+    comms = []
+    try:
+        while len(comms) < 5000:
+            comms.append(MPI.COMM_SELF.Dup())
+    except MPI.Exception:
+        pass
+    for c in comms:
+        c.Free()
+    return len(comms)
+
+
 def run_script(script, nproc: int, out):
     """Run ``script OUT`` with ``nproc`` MPI ranks (the venv's mpiexec) and load OUT (.npz).
 

@@ -8,8 +8,9 @@
    communicator. OUT's first line: the communicators lost at the end.
 2. A local evaluation that fails on rank 0 only (a singular RK moment matrix at its points, in
    practice), inside the collective ``eval``, ``eval_gradient``, ``to_dolfinx`` and
-   ``error_norms``. Every rank must raise: rank 0 its own error, rank 1 a RuntimeError that
-   says another rank failed. OUT's next lines: ``operation: rank 0 error, rank 1 error``.
+   ``error_norms``, and in the set-up of an RK space. Every rank must raise: rank 0 its own
+   error, rank 1 a RuntimeError that says another rank failed. OUT's next lines:
+   ``operation: rank 0 error, rank 1 error``.
 
 Usage: mpiexec -n 2 python mpi_no_hang.py OUT.txt
 """
@@ -21,12 +22,13 @@ from pathlib import Path
 from mpi4py import MPI
 
 import numpy as np
-from manufactured import DIRECT
+from manufactured import DIRECT, free_context_ids
 
 import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import fem, mesh
 from dolfinx_meshfree.function import EnrichedFunction
+from dolfinx_meshfree.rk.shape_functions import RKShapeFunctions
 
 comm = MPI.COMM_WORLD
 msh = mesh.create_unit_square(comm, 8, 8)
@@ -44,18 +46,6 @@ def solve():
     p = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="no_hang_",
                           petsc_options=DIRECT)
     return p, p.solve()
-
-
-def free_context_ids() -> int:
-    comms = []
-    try:
-        while len(comms) < 5000:
-            comms.append(MPI.COMM_SELF.Dup())
-    except MPI.Exception:
-        pass
-    for c in comms:
-        c.Free()
-    return len(comms)
 
 
 lines = []
@@ -86,6 +76,18 @@ def fails_on_rank_0(self, *args, **kwargs):
     return original(self, *args, **kwargs)
 
 
+def first_call_fails_on_rank_0(method):
+    calls = []
+
+    def wrapped(self, *args, **kwargs):
+        calls.append(1)
+        if comm.rank == 0 and len(calls) == 1:
+            raise ValueError("the evaluation failed here")
+        return method(self, *args, **kwargs)
+
+    return wrapped
+
+
 EnrichedFunction.values_on_cells = fails_on_rank_0
 pts = np.random.default_rng(3).random((40, 2))
 operations = {
@@ -94,6 +96,14 @@ operations = {
     "to_dolfinx": lambda: uh.to_dolfinx(),
     "error_norms": lambda: dmf.error_norms(uh, lambda x: 0 * x[0], lambda x: 0 * x[:2]),
 }
+
+
+def space():  # the set-up's first RK evaluation (the moment matrices at the cells) fails
+    RKShapeFunctions.evaluate = first_call_fails_on_rank_0(RKShapeFunctions.evaluate)
+    dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, spacing=1 / 8), order=1)])
+
+
+operations["space"] = space
 for name, op in operations.items():
     try:
         op()

@@ -31,7 +31,8 @@ def test_what_happens_on_one_rank_only_does_not_hang_the_other(tmp_path):
        destroyed the PETSc objects collectively from inside the collector. Asserted: once
        the next problem's set-up has cleaned up, no communicator is lost.
     2. A local evaluation failing on rank 0 only inside ``eval``, ``eval_gradient``,
-       ``to_dolfinx`` and ``error_norms``: rank 1 waited in the collective that follows.
+       ``to_dolfinx``, ``error_norms`` and the RK space's test of its moment matrices: rank 1
+       waited in the collective that follows.
        Asserted: rank 0 raises its error, rank 1 a RuntimeError naming another rank.
     """
     import os
@@ -56,4 +57,4 @@ def test_what_happens_on_one_rank_only_does_not_hang_the_other(tmp_path):
     lost, *ops = out.read_text().splitlines()
     assert int(lost) <= 0
     assert ops == [f"{op}: ValueError, RuntimeError (another rank)"
-                   for op in ("eval", "eval_gradient", "to_dolfinx", "error_norms")]
+                   for op in ("eval", "eval_gradient", "to_dolfinx", "error_norms", "space")]

@@ -20,7 +20,7 @@ from mpi4py import MPI
 
 import numpy as np
 import pytest
-from manufactured import DIRECT
+from manufactured import DIRECT, free_context_ids
 
 import dolfinx.fem.petsc  # noqa: F401
 import dolfinx_meshfree as dmf
@@ -353,19 +353,6 @@ def test_condition_estimate_leaves_the_matrix_untouched():
     assert A.getType() == t and np.isfinite(c)
 
 
-def _free_context_ids() -> int:
-    """How many more communicators this process can create (MPICH has 2048 context ids)."""
-    comms = []
-    try:
-        while len(comms) < 5000:
-            comms.append(MPI.COMM_SELF.Dup())
-    except MPI.Exception:
-        pass
-    for c in comms:
-        c.Free()
-    return len(comms)
-
-
 def test_problems_release_their_communicators():
     # petsc4py frees a parallel PETSc object that is only garbage-collected in a collective
     # PETSc.garbage_cleanup, never otherwise; each such object keeps a communicator, and on
@@ -390,11 +377,11 @@ def test_problems_release_their_communicators():
     for _ in range(2):  # warm the memoized forms (a bounded cache of meshes)
         solve_once()
     gc.collect()
-    before = _free_context_ids()
+    before = free_context_ids()
     for _ in range(4):
         solve_once()
     gc.collect()
-    lost = before - _free_context_ids()
+    lost = before - free_context_ids()
     assert MPI.COMM_WORLD.allreduce(lost, op=MPI.MAX) <= 0, f"{lost} communicators leaked"
 
 

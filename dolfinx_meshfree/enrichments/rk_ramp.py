@@ -16,6 +16,7 @@ import basix
 import dolfinx
 from dolfinx import fem
 
+from ..collective import raised_together
 from ..geometry import cell_geometry, tabulate_basis
 from ..quadrature.projection import reference_points
 from ..quadrature.rules import QuadratureRule
@@ -90,19 +91,21 @@ def regular_cells(
     has = (cand >= 0).any(axis=1)
     capable = np.zeros(ncells, dtype=bool)
     test_cells = owned[has]
-    if len(test_cells):
-        # each FE node once, with the candidates of one of its cells (a particle whose support
-        # covers the node meets every cell of the node, so each of them lists it): 2.6x
-        # fewer points than per cell on a P1 triangle mesh; then the centroids
-        dofs = V.dofmap.list[test_cells]
-        nodes, first = np.unique(dofs.ravel(), return_index=True)
-        host = test_cells[first // dofs.shape[1]]
-        node_ok = np.zeros(len(dof_x), dtype=bool)
-        node_ok[nodes] = rk.evaluate(dof_x[nodes][:, None], cand[host], derivatives=0,
-                                     on_singular="mask").ok[:, 0]
-        ok = rk.evaluate(centres[test_cells, None], cand[test_cells], derivatives=0,
-                         on_singular="mask").ok[:, 0]
-        capable[test_cells] = ok & node_ok[dofs].all(axis=1)
+    # (local evaluations before collectives: an error on one rank is raised on every rank)
+    with raised_together(comm, "testing the RK moment matrices of the cells"):
+        if len(test_cells):
+            # each FE node once, with the candidates of one of its cells (a particle whose
+            # support covers the node meets every cell of the node, so each of them lists it):
+            # 2.6x fewer points than per cell on a P1 triangle mesh; then the centroids
+            dofs = V.dofmap.list[test_cells]
+            nodes, first = np.unique(dofs.ravel(), return_index=True)
+            host = test_cells[first // dofs.shape[1]]
+            node_ok = np.zeros(len(dof_x), dtype=bool)
+            node_ok[nodes] = rk.evaluate(dof_x[nodes][:, None], cand[host], derivatives=0,
+                                         on_singular="mask").ok[:, 0]
+            ok = rk.evaluate(centres[test_cells, None], cand[test_cells], derivatives=0,
+                             on_singular="mask").ok[:, 0]
+            capable[test_cells] = ok & node_ok[dofs].all(axis=1)
     # Where the particles were meant to cover the whole mesh, every cell must be regular:
     # a failure there is a wrong support or order, not the edge of a cloud.
     bad = np.flatnonzero(~capable) if covers else np.zeros(0, np.int64)
@@ -136,14 +139,15 @@ def regular_cells(
             break
         blended = active & (r[d1].min(axis=1) == 0.0)
         failed = []
-        for s_, (X, want) in enumerate(((Xq, active), (Xp, blended))):
-            chk = owned[want & ~sure[s_]] if X is not None else owned[:0]
-            if len(chk):
-                xq = cell_geometry(msh, chk, X)[0]
-                okq = rk.evaluate(xq, cand[chk], derivatives=0,
-                                  on_singular="mask").ok.all(axis=1)
-                sure[s_, chk[okq]] = True  # the functions do not change: tested once is enough
-                failed.append(chk[~okq])
+        with raised_together(comm, "testing the RK moment matrices of the cells"):
+            for s_, (X, want) in enumerate(((Xq, active), (Xp, blended))):
+                chk = owned[want & ~sure[s_]] if X is not None else owned[:0]
+                if len(chk):
+                    xq = cell_geometry(msh, chk, X)[0]
+                    okq = rk.evaluate(xq, cand[chk], derivatives=0,
+                                      on_singular="mask").ok.all(axis=1)
+                    sure[s_, chk[okq]] = True  # the functions do not change: tested once
+                    failed.append(chk[~okq])
         failed = np.concatenate(failed) if failed else np.zeros(0, np.int64)
         if comm.allreduce(len(failed)) == 0:
             break
