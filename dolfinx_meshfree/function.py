@@ -79,9 +79,9 @@ class EnrichedFunction:
         a = self.fe.x.array[
             (V.dofmap.list[cells][:, :, None] * bs + np.arange(bs)).reshape(len(cells), -1)
         ].reshape(len(cells), -1, bs)
-        val += np.einsum("cqj,cjb->cqb", N, a)
+        val += N @ a
         if gradient:
-            grad += np.einsum("cqjd,cjb->cqbd", dN, a)
+            grad += (dN.swapaxes(2, 3) @ a[:, None]).swapaxes(2, 3)
         enr = np.isin(cells, W.cells)
         if enr.any():
             idx = np.flatnonzero(enr)
@@ -91,9 +91,13 @@ class EnrichedFunction:
                 t.dofs[:, :, None] >= 0, t.dofs[:, :, None] * bs + np.arange(bs), 0
             )
             coef = np.where(t.dofs[:, :, None] >= 0, self.enrichment[d], 0.0)  # (n, k, bs)
-            val[idx] += np.einsum("cqk,ckb->cqb", t.psi, coef)
+            # values and gradients in one batched product of the (n, nq, 1 + gdim, k) table
+            # (measured: error_norms of the Poisson layer demo's RK field at n = 64, h/2:
+            # 0.47-0.48 s with einsum on the strided views, 0.31-0.38 s)
+            out = (t.stacked() if gradient else t.psi[:, :, None]) @ coef[:, None]
+            val[idx] += out[:, :, 0]
             if gradient:
-                grad[idx] += np.einsum("cqkd,ckb->cqbd", t.dpsi, coef)
+                grad[idx] += out[:, :, 1:].swapaxes(2, 3)
         return val, grad
 
     # -- evaluation at points -----------------------------------------------------------------
