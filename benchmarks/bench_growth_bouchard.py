@@ -18,13 +18,26 @@ side, so both are Euler polygons of the same criterion).
   ``h_tip`` within 1 of each tip (growing to h over 2), plain dolfinx vector P1 or P2, MUMPS with
   the same options, K_I and K_II by the library's interaction integral at each tip
   (``remesh_growth.slit_sif``, the default disc of ``CrackGrowth``); a tip whose next segment
-  would leave the body stops there (the slit mesh cannot hold a crack that splits the body).
+  would run into a hole (within the look-ahead of ``CrackGrowth``: half an increment past
+  it) ends on the hole's circle, the ligament cut as in the enriched model (the slit then has
+  two open mouths); a tip whose next segment would leave the plate stops there
+  (the slit mesh cannot hold a crack that splits the body). Before, the remeshed crack stopped
+  short of the hole: the ligament it left (up to 0.7) changed K at the other tip by up to 7e-3
+  in K_II / K_I and sent the right paths 0.013 apart, whatever the mesh.
+
+Remeshed lines: far-field h = 0.4 (the demo's) with P1 and P2, and h = 0.2 with P2, each at
+``h_tip`` = 0.15, 0.075, 0.0375. The reference is remeshed P2 converged in the far field too
+(h = 0.1, ``h_tip`` = 0.0375, 250k dofs): the far field sets the stresses at the tips as well,
+through the holes' polygons. At h = 0.4 the first step's K_II / K_I is -0.16688 (left tip);
+at h = 0.2 -0.16737, at h = 0.1 -0.16759, and the enriched uniform h = 0.05 mesh gives
+-0.16764: a reference with the far field at 0.4 would be off by 7e-4 in K_II / K_I, about
+1.4e-3 rad per kink, and would favour the remeshed lines that share its far field.
 
 Reported per line: steps, median wall time per step, where each crack ends, and the Hausdorff
-distance (``dmf.growth.path_distance``) of each path from the reference (remeshed P2 at the
-finest ``h_tip``), both truncated to their common length from the mouth (the enriched path's
-last segment runs past the boundary, the remeshed one stops short of it). ``DMF_BENCH_QUICK=1``:
-3 steps, one remeshed line.
+distance (``dmf.growth.path_distance``) of each path from the reference, both truncated to
+their common length from the mouth (the enriched path's last segment runs past the boundary,
+the remeshed one stops short of it). ``DMF_BENCH_QUICK=1``: 3 steps, one remeshed line and a
+coarser reference.
 
 Writes ``results/bench_growth_bouchard.csv`` and ``results/bench_growth_bouchard.png``.
 """
@@ -49,6 +62,7 @@ from _problems import save_csv
 import dolfinx_meshfree as dmf
 import ufl
 from dolfinx import default_scalar_type, fem, mesh
+from dolfinx_meshfree.growth.advance import _LOOK_AHEAD as LOOK_AHEAD
 from dolfinx_meshfree.growth.advance import kinked_direction
 from dolfinx_meshfree.growth.criteria import kink_angle
 
@@ -69,6 +83,10 @@ E, NU, TRACTION, DA = 98_000.0, 0.3, 100.0, 0.7
 H, H_MIN = 0.4, 0.15
 STEPS = 3 if QUICK else 30
 H_TIPS = (0.1,) if QUICK else (0.15, 0.075, 0.0375)
+# remeshed lines: (far-field h, h_tip, degree); the reference: remeshed P2 fine everywhere
+REMESHED = (((H, 0.1, 2),) if QUICK else
+            tuple((H, t, d) for t in H_TIPS for d in (1, 2)) + tuple((0.2, t, 2) for t in H_TIPS))
+REFERENCE = (0.2, 0.1, 2) if QUICK else (0.1, 0.0375, 2)
 # the enriched meshes: the demo's (0.15 in the band -7 < x < 7, |y| < 4, 0.4 outside, where the
 # cracks start), and uniform ones
 OLD_BAND = (-7.0, 7.0, -4.0, 4.0)
@@ -96,6 +114,33 @@ def leaves_body(a: np.ndarray, b: np.ndarray) -> bool:
         if np.linalg.norm(a + s * ab - c) <= HOLE_RADIUS:
             return True
     return False
+
+
+def hole_entry(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Where the segment a -> b first meets a hole's circle, if it does inside the plate."""
+    ab = b - a
+    best = None
+    for c in HOLE_CENTRES:
+        ac = a - np.asarray(c)
+        # |ac + s ab|^2 = R^2: the smaller root in [0, 1]
+        qa, qb, qc = ab @ ab, 2.0 * ac @ ab, ac @ ac - HOLE_RADIUS**2
+        disc = qb * qb - 4.0 * qa * qc
+        if disc < 0.0:
+            continue
+        s = (-qb - np.sqrt(disc)) / (2.0 * qa)
+        if 0.0 <= s <= 1.0 and (best is None or s < best):
+            best = s
+    if best is None:
+        return None
+    p = a + best * ab
+    return p if X_MIN < p[0] < X_MAX and Y_MIN < p[1] < Y_MAX else None
+
+
+def _on_boundary(p) -> bool:
+    """A point on the plate's left/right edge or on a hole's circle (a crack mouth)."""
+    on_hole = any(abs(np.hypot(p[0] - c[0], p[1] - c[1]) - HOLE_RADIUS) < 1e-9
+                  for c in HOLE_CENTRES)
+    return on_hole or abs(abs(p[0]) - X_MAX) < 1e-9
 
 
 def build_mesh(paths, h: float, h_tip: float, tip_radius: float = 1.0, grading: float = 2.0,
@@ -127,10 +172,9 @@ def build_mesh(paths, h: float, h_tip: float, tip_radius: float = 1.0, grading: 
         gmsh.model.addPhysicalGroup(2, surf, 1)
         gmsh.model.addPhysicalGroup(1, curves, 2)
         ends = gmsh.model.getBoundary([(1, c) for c in curves], combined=True, oriented=False)
-        mouths = [t for _, t in ends
-                  if abs(abs(gmsh.model.getValue(0, t, [])[0]) - X_MAX) < 1e-9]
+        mouths = [t for _, t in ends if _on_boundary(gmsh.model.getValue(0, t, []))]
         tips = [t for _, t in ends if t not in mouths]
-        if len(mouths) != len(paths) or len(tips) != len(paths):
+        if len(mouths) + len(tips) != 2 * len(paths) or len(mouths) < len(paths):
             raise RuntimeError(f"crack ends: mouths {mouths}, tips {tips}")
         R.mesh_slits(mouths, tips, h, h_tip, tip_radius, grading)
         t1 = time.perf_counter()
@@ -161,8 +205,8 @@ def elasticity(msh, degree: int):
     return V, forms, bcs
 
 
-def remeshed_growth(h_tip: float, degree: int) -> dict:
-    """Both cracks grown by remeshing every step; the paths and the wall time per step."""
+def remeshed_growth(h: float, h_tip: float, degree: int) -> dict:
+    """Both cracks grown by remeshing every step (far field ``h``); paths, wall time per step."""
     paths = [in_plate(p) for p in START]
     active = [True, True]
     times = []
@@ -170,7 +214,7 @@ def remeshed_growth(h_tip: float, degree: int) -> dict:
         if not any(active):
             break
         t0 = time.perf_counter()
-        msh, _ = build_mesh(paths, H, h_tip)
+        msh, _ = build_mesh(paths, h, h_tip)
         V, forms, bcs = elasticity(msh, degree)
         u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
         uh, dofs = R.solve_direct(*forms(u, v), bcs)
@@ -182,8 +226,16 @@ def remeshed_growth(h_tip: float, degree: int) -> dict:
             r = R.slit_sif(uh, P, E=E, nu=NU, plane="strain")
             theta = kink_angle(r["K_I"], r["K_II"], "max_hoop_stress")
             tip = np.asarray(r["tip"], dtype=np.float64)
-            b = tip + DA * kinked_direction(r["direction"], theta)
-            if leaves_body(tip, b):
+            d = kinked_direction(r["direction"], theta)
+            b = tip + DA * d
+            # into a hole within the look-ahead of CrackGrowth (a ligament thinner than half
+            # an increment is cut): the crack ends on the circle, as the enriched crack does
+            # (its last segment runs into the hole); out of the plate: it stops here
+            end = hole_entry(tip, tip + (1.0 + LOOK_AHEAD) * DA * d)
+            if end is not None:
+                active[k] = False
+                new.append(np.vstack([P, end[None, :]]))
+            elif leaves_body(tip, b):
                 active[k] = False
                 new.append(P)
             else:
@@ -191,7 +243,7 @@ def remeshed_growth(h_tip: float, degree: int) -> dict:
         paths = new
         times.append(time.perf_counter() - t0)
         del uh, msh
-    return {"line": f"remesh P{degree} h_tip={h_tip}", "paths": paths, "times": times,
+    return {"line": f"remesh P{degree} h={h}, h_tip={h_tip}", "paths": paths, "times": times,
             "dofs": dofs}
 
 
@@ -239,24 +291,22 @@ def main() -> None:
     t_start = time.perf_counter()
     lines = [enriched_growth(*e) for e in ENRICHED]
     n_enr = len(lines)
-    for h_tip in H_TIPS:
-        for degree in (1, 2):
-            if QUICK and degree == 1:
-                continue
-            lines.append(remeshed_growth(h_tip, degree))
-            print(f"  done {lines[-1]['line']} ({time.perf_counter() - t_start:.0f} s)",
-                  flush=True)
-    ref = lines[-1]
+    for h, h_tip, degree in REMESHED:
+        lines.append(remeshed_growth(h, h_tip, degree))
+        print(f"  done {lines[-1]['line']} ({time.perf_counter() - t_start:.0f} s)", flush=True)
+    ref = remeshed_growth(*REFERENCE)
+    ref["line"] += " (reference)"
+    lines.append(ref)
     rows = []
     print(f"\nBouchard plate, max hoop stress, explicit steps of {DA}; distances to {ref['line']}"
           " (paths truncated to their common length)")
-    print(f"{'line':>33} {'steps':>5} {'dofs':>6} {'s/step':>7}  {'crack 0 end':>16} "
+    print(f"{'line':>44} {'steps':>5} {'dofs':>7} {'s/step':>7}  {'crack 0 end':>16} "
           f"{'crack 1 end':>16} {'dist 0':>7} {'dist 1':>7}")
     for ln in lines:
         d = [dmf.growth.path_distance(*common(ln["paths"][k], ref["paths"][k])) for k in (0, 1)]
         t = float(np.median(ln["times"]))
         ends = [ln["paths"][k][-1] for k in (0, 1)]
-        print(f"{ln['line']:>33} {len(ln['times']):5d} {ln['dofs']:6d} {t:7.3f}  "
+        print(f"{ln['line']:>44} {len(ln['times']):5d} {ln['dofs']:7d} {t:7.3f}  "
               f"({ends[0][0]:6.2f}, {ends[0][1]:6.2f}) ({ends[1][0]:6.2f}, {ends[1][1]:6.2f}) "
               f"{d[0]:7.3f} {d[1]:7.3f}")
         rows.append({"line": ln["line"], "steps": len(ln["times"]), "dofs": ln["dofs"],

@@ -12,8 +12,17 @@ behind that default. Systems:
 
 Each system is factorised with ``preonly`` + ``lu`` + MUMPS, ICNTL(7) = 5 (METIS, MUMPS's own
 choice on all of them) and 0 (AMD), best of 2 solves (wall time, slowest rank), in one process
-(1 rank) and under ``mpiexec -n 2``. Prints the times and the ratio METIS / AMD; writes
-``results/bench_ordering.csv``.
+(1 rank) and under ``mpiexec -n 2``. Prints the times, the ratio METIS / AMD and MUMPS's
+elimination flops (RINFOG(3)); writes ``results/bench_ordering.csv`` (also the factor entries,
+INFOG(29)).
+
+The flops show what the times hide: AMD depends on the numbering it starts from, METIS hardly
+does. On 2 ranks the global numbering is dolfinx's per-rank FE numbering, rank after rank
+(each rank's enrichment dofs after its FE dofs), and AMD does more flops than on one rank
+(measured on the Poisson n = 96 and 192 systems: +34 % and +68 % when the 2-rank matrix is
+factored in one process; the RK dofs' place does not matter, the FE dofs' order does: a global
+reverse Cuthill-McKee order of the FE dofs gives the 1-rank flops back exactly). AMD still wins
+on time at these sizes: METIS's ordering of the dense RK graph costs more than it saves.
 """
 
 from __future__ import annotations
@@ -112,6 +121,9 @@ def worker(kind: str, n: int, out: str) -> None:
             t = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
             assert ksp.getConvergedReason() > 0
             best = min(best, t)
+            F = ksp.getPC().getFactorMatrix()
+            row[f"flops_{name}"] = F.getMumpsRinfog(3)  # elimination flops (analysis)
+            row[f"entries_{name}"] = F.getMumpsInfog(29)  # entries in the factors
             ksp.destroy()
             x.destroy()
         row[f"t_{name}"] = best
@@ -136,7 +148,8 @@ def main() -> None:
             rows.append(r)
             print(f"{kind:6s} n={n:<4d} {r['dofs']:7d} dofs ({r['nnz_per_row']:5.1f} nnz/row), "
                   f"{ranks} rank(s): METIS {r['t_metis']:.3f} s, AMD {r['t_amd']:.3f} s, "
-                  f"METIS / AMD {r['metis_over_amd']:.2f}", flush=True)
+                  f"METIS / AMD {r['metis_over_amd']:.2f}; flops METIS {r['flops_metis']:.2e}, "
+                  f"AMD {r['flops_amd']:.2e}", flush=True)
     P.save_csv("bench_ordering.csv", rows)
 
 
