@@ -15,7 +15,13 @@ import dolfinx
 from dolfinx import fem
 
 from .collective import raised_together
-from .geometry import PointsOutsideMeshError, cell_geometry, pull_back, tabulate_basis
+from .geometry import (
+    PointsOutsideMeshError,
+    cell_geometry,
+    geometry_dofmap,
+    pull_back,
+    tabulate_basis,
+)
 from .quadrature.rules import QuadratureRule, gauss
 
 if TYPE_CHECKING:
@@ -206,7 +212,7 @@ def _slices(n: int, per_item: int) -> list[slice]:
 
 
 def _cell_size(msh: dolfinx.mesh.Mesh, cells: npt.NDArray[np.int32]) -> npt.NDArray[np.float64]:
-    x = msh.geometry.x[msh.geometry.dofmaps[0][cells]]
+    x = msh.geometry.x[geometry_dofmap(msh)[cells]]
     return np.linalg.norm(x.max(axis=1) - x.min(axis=1), axis=1)
 
 

@@ -196,7 +196,7 @@ def test_where_cut_by_a_level_set_selects_the_nodes_of_the_cut_cells():
     dmf.EnrichedSpace(V, [e])
     assert e.num_nodes == 18
     nown = V.dofmap.index_map.size_local
-    xs = V.tabulate_dof_coordinates()[:nown][e._selected[:nown]]
+    xs = V.tabulate_dof_coordinates()[e._nodes[e._nodes < nown]]  # the owned enriched nodes
     assert np.all(np.isclose(xs[:, 0], 0.25) | np.isclose(xs[:, 0], 0.375))
     bad = dmf.PUEnrichment([ufl.sin(x[0])], where=dmf.cut_by(lambda y: y[0] + 2.0))
     with pytest.raises(ValueError, match="cuts no cell"):

@@ -105,11 +105,16 @@ class _NodeEnrichment(Enrichment):
         # The shifts F(x_J), decided by the owner of each node and sent to the ghosts: ghost
         # coordinates can differ from the owner's at round-off, and a node on the crack would
         # otherwise get different sides (a non-conforming function) on different ranks.
+        # Only the enriched nodes' shifts are used (the other columns of a cell are zero), so
+        # only they are evaluated (the tip functions at every node were 20 ms of a growth
+        # step on 90k nodes).
         im = V.dofmap.index_map
         shift = dolfinx.la.vector(im, self.nfun)
-        xo = V.tabulate_dof_coordinates()[: im.size_local, : msh.geometry.dim]
+        own = self._nodes[self._nodes < im.size_local]
+        xo = V.tabulate_dof_coordinates()[own, : msh.geometry.dim]
         arr = shift.array.reshape(-1, self.nfun)
-        arr[: im.size_local] = self._node_values(xo)
+        arr[:] = 0.0
+        arr[own] = self._node_values(own, xo)
         shift.scatter_forward()
         self._shift = shift.array.reshape(-1, self.nfun).copy()
 
@@ -138,8 +143,10 @@ class _NodeEnrichment(Enrichment):
         """F (n, nfun) and grad F (n, nfun, gdim) at physical points x (n, gdim)."""
         raise NotImplementedError
 
-    def _node_values(self, xn: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """F at the FE nodes (n, nfun) (the shift of the shifted enrichment)."""
+    def _node_values(
+        self, nodes: npt.NDArray[np.int32], xn: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
+        """F (n, nfun) at the owned enriched FE ``nodes`` (coordinates ``xn``): the shifts."""
         return self._functions(xn)[0]
 
     def tabulate(

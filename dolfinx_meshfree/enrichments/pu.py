@@ -219,8 +219,6 @@ class PUEnrichment(_NodeEnrichment):
             touch = np.flatnonzero(zone[V.dofmap.list[:ncells]].any(axis=1)).astype(np.int32)
             nodes = _nodes_of_cells(V, touch)
             self._ramp = zone.astype(np.float64)
-        self._selected = np.zeros(nloc, dtype=bool)
-        self._selected[nodes] = True
         self._bind_nodes(V, nodes)
         if self.blending == "corrected":  # R = 0 on cells without a zone node
             self.cells = self.cells[zone[V.dofmap.list[self.cells]].any(axis=1)]
@@ -252,15 +250,15 @@ class PUEnrichment(_NodeEnrichment):
             raise ValueError("PUEnrichment: where= cell indices outside the local mesh.")
         return _nodes_of_cells(V, cells)
 
-    def _node_values(self, xn: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """L_j at the owned FE nodes that are enriched (0 at the others): the shifts."""
-        out = np.zeros((len(xn), self.nfun))
-        sel = np.flatnonzero(self._selected[: len(xn)])
+    def _node_values(
+        self, nodes: npt.NDArray[np.int32], xn: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
+        """L_j at the owned enriched FE ``nodes``: the shifts."""
         # at the nodes themselves: dolfinx's coordinates carry round-off, and a function
         # singular at a node (1/r) would be huge there instead of inf, and pass the check
-        xe = dof_coordinates(self.V)[: len(xn), : xn.shape[1]]
-        out[sel] = self._L(xe[sel])[0]
-        bad = ~np.isfinite(out[sel]).all(axis=0)
+        xe = dof_coordinates(self.V)[nodes, : xn.shape[1]]
+        out = self._L(xe)[0].reshape(len(nodes), self.nfun)
+        bad = ~np.isfinite(out).all(axis=0)
         self._node_bad = [self._L.names[j] for j in np.flatnonzero(bad)]
         return out
 

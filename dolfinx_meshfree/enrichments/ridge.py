@@ -80,7 +80,9 @@ class Ridge(_NodeEnrichment):
         self.num_nodes = int(V.mesh.comm.allreduce(
             int((self._nodes < V.dofmap.index_map.size_local).sum())))
 
-    def _node_values(self, xn: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    def _node_values(
+        self, nodes: npt.NDArray[np.int32], xn: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
         """ψ(x_J) = 0 at every node: no shift."""
         return np.zeros((len(xn), 1))
 

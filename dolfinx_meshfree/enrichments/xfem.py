@@ -119,7 +119,7 @@ class Heaviside(_NodeEnrichment):
         H = np.where(phi >= 0.0, 1.0, -1.0)
         return H[:, None], np.zeros((len(x), 1, x.shape[1]))
 
-    def _node_values(self, xn):
+    def _node_values(self, nodes, xn):
         # The geometric side of the node, not a snapped one: at a node the FE coefficient is
         # the limit of u^h from the side where H = H(x_J), so this must be the side the
         # Dirichlet data of a node near the crack come from (on the crack: +). Evaluated by

@@ -53,13 +53,13 @@ import dolfinx
 from ..arrays import unique
 from ..geometry import locate
 from ..quadrature.cut import (
-    cell_polygons,
     polygon_boxes,
     polygon_diameters,
     polyline_crossings,
     segments_touch_polygons,
     side_areas,
 )
+from .mesh_polygons import owned_polygons
 
 __all__ = ["Crack", "CrackCells", "Tip", "nodes_within"]
 
@@ -81,19 +81,9 @@ class Tip:
     crack: Crack | None = field(default=None, repr=False)
 
 
-def _owned_cells(msh: dolfinx.mesh.Mesh) -> npt.NDArray[np.int32]:
-    return np.arange(msh.topology.index_map(msh.topology.dim).size_local, dtype=np.int32)
-
-
 def _check_2d(msh: dolfinx.mesh.Mesh) -> None:
     if msh.topology.dim != 2 or msh.geometry.dim < 2:
         raise ValueError("Crack supports 2D meshes (triangles, quadrilaterals) only")
-
-
-def _global_h(msh: dolfinx.mesh.Mesh, P: npt.NDArray) -> float:
-    """Largest vertex-to-vertex diameter of the owned cell polygons ``P``, over all ranks."""
-    h = polygon_diameters(P).max() if len(P) else 0.0
-    return float(msh.comm.allreduce(float(h), op=MPI.MAX))
 
 
 class Crack:
@@ -253,10 +243,17 @@ class Crack:
     # mesh queries (collective)
     # ----------------------------------------------------------------------------------------
     def _touching(self, P: npt.NDArray, tol: float, boxes: tuple | None = None) -> npt.NDArray:
-        hit = np.zeros(P.shape[0], dtype=bool)
-        boxes = polygon_boxes(P) if boxes is None else boxes
+        lo, hi = polygon_boxes(P) if boxes is None else boxes
+        # only cells whose box meets the crack's (a cell farther than tol touches no segment)
+        c0, c1 = self.points.min(axis=0) - tol, self.points.max(axis=0) + tol
+        near = np.flatnonzero((hi[:, 0] >= c0[0]) & (hi[:, 1] >= c0[1])
+                              & (lo[:, 0] <= c1[0]) & (lo[:, 1] <= c1[1]))
+        Pn, bn = P[near], (lo[near], hi[near])
+        sub = np.zeros(len(near), dtype=bool)
         for j in range(self.num_segments):  # few segments; vectorised over cells
-            hit |= segments_touch_polygons(P, self.points[j], self.points[j + 1], tol, boxes)
+            sub |= segments_touch_polygons(Pn, self.points[j], self.points[j + 1], tol, bn)
+        hit = np.zeros(P.shape[0], dtype=bool)
+        hit[near] = sub
         return hit
 
     def _check_inside(self, msh: dolfinx.mesh.Mesh, hit: npt.NDArray) -> None:
@@ -286,10 +283,9 @@ class Crack:
         _check_2d(msh)
 
         def compute():
-            P = cell_polygons(msh, _owned_cells(msh))
-            h = _global_h(msh, P)
-            self._check_inside(msh, self._touching(P, self.snap * h))
-            return self._tips(msh, h)
+            op = owned_polygons(msh)
+            self._check_inside(msh, self._touching(op.P, self.snap * op.h, op.boxes))
+            return self._tips(msh, op.h)
 
         return [replace(t, position=t.position.copy(), direction=t.direction.copy())
                 for t in self._cached(msh, "tips", compute)]
@@ -351,11 +347,9 @@ class Crack:
         return self._cached(msh, "cells", lambda: self._classify(msh))
 
     def _classify(self, msh: dolfinx.mesh.Mesh) -> CrackCells:
-        cells = _owned_cells(msh)
-        P = cell_polygons(msh, cells)
-        h = _global_h(msh, P)
+        op = owned_polygons(msh)
+        cells, P, boxes, h = op.cells, op.P, op.boxes, op.h
         tol = self.snap * h
-        boxes = polygon_boxes(P)
         hit = self._touching(P, tol, boxes)
         self._check_inside(msh, hit)
         tips = self._tips(msh, h)

@@ -27,6 +27,7 @@ from ..geometry import (
 )
 from ..quadrature.rules import QuadratureRule, subcell_rule
 from . import williams
+from .mesh_polygons import owned_polygons
 
 __all__ = [
     "DEFAULT_DEGREE",
@@ -124,19 +125,23 @@ def _num_vertices(msh: dolfinx.mesh.Mesh) -> int:
     return len(basix.geometry(msh.basix_cell()))
 
 
-def _tip_size(msh, cells, t, comm) -> float:
-    """Largest diameter of cells whose vertices come within one diameter of the tip."""
+def _tip_size(msh, t, comm) -> float:
+    """Largest diameter of owned cells whose vertices come within one diameter of the tip.
+
+    The owned cells' polygons and boxes are the mesh's (:func:`.mesh_polygons.owned_polygons`):
+    a box test against the tip's distance picks the few cells whose diameters are computed.
+    """
+    op = owned_polygons(msh)
     loc = 0.0
-    if len(cells):
-        xv = cell_node_coordinates(msh, cells)[:, : _num_vertices(msh), :2]
+    if len(op.cells):
         # per-vertex columns: numpy's reductions over an axis of length 3 or 2 cost 5x more
-        cols = [xv[:, i] for i in range(xv.shape[1])]
+        cols = [op.P[:, i] for i in range(op.P.shape[1])]
         d = np.sqrt(np.minimum.reduce([(c[:, 0] - t[0]) ** 2 + (c[:, 1] - t[1]) ** 2
                                        for c in cols]))
-        ext = np.maximum.reduce(cols) - np.minimum.reduce(cols)
+        ext = op.boxes[1] - op.boxes[0]
         pre = np.flatnonzero(d <= np.hypot(ext[:, 0], ext[:, 1]) * (1 + 1e-12))  # bbox >= diam
         if len(pre):
-            h = cell_diameters(msh, cells[pre])
+            h = cell_diameters(msh, op.cells[pre])
             near = d[pre] <= h * (1 + 1e-12)
             loc = float(h[near].max()) if near.any() else 0.0
     return comm.allreduce(loc, op=MPI.MAX)
@@ -281,11 +286,11 @@ def _q_at_tip(msh, t, qfun, comm) -> float:
     return comm.allreduce(val, op=MPI.MAX)
 
 
-def _sif_radius(msh, crack, t, nown: int) -> float:
+def _sif_radius(msh, crack, t) -> float:
     """Default q-disc radius at tip ``t`` (see :func:`stress_intensity_factors`)."""
     comm = msh.comm
     tp = np.asarray(t.position, dtype=np.float64)
-    h_tip = _tip_size(msh, np.arange(nown, dtype=np.int32), tp, comm)
+    h_tip = _tip_size(msh, tp, comm)
     _, frame = williams._frame(tp, t.direction)
     d_bnd = _boundary_distance(msh, tp, frame, h_tip, comm)
     pts = np.asarray(crack.points, dtype=np.float64)

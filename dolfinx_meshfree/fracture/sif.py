@@ -36,6 +36,7 @@ from .jdomain import (
     analytic_gradient,
     fe_gradient,
 )
+from .mesh_polygons import owned_polygons
 
 __all__ = [
     "DEFAULT_DEGREE",
@@ -215,12 +216,7 @@ def interaction_integral(
     comm = msh.comm
     t, R = williams._frame(tip_position, tip_direction)
     nown = msh.topology.index_map(2).size_local
-    if cells is None:
-        cand = np.arange(nown, dtype=np.int32)
-    else:
-        cand = np.asarray(cells, dtype=np.int32)
-        cand = cand[cand < nown]
-    h_tip = _tip_size(msh, np.arange(nown, dtype=np.int32), t, comm)
+    h_tip = _tip_size(msh, t, comm)
     if not h_tip > 0:
         raise ValueError(f"the crack tip {t.tolist()} is not inside the mesh")
     d_bnd = _boundary_distance(msh, t, R, h_tip, comm)
@@ -242,6 +238,13 @@ def interaction_integral(
             f"{h_tip:.4g}; the singular tip cells are integrated (less accurate)",
             stacklevel=2,
         )
+    if cells is None:  # the owned cells whose bounding box meets the disc
+        op = owned_polygons(msh)
+        gap = np.maximum(np.maximum(op.boxes[0] - t, t - op.boxes[1]), 0.0)
+        cand = op.cells[np.hypot(gap[:, 0], gap[:, 1]) <= Rout * (1 + 1e-12)]
+    else:
+        cand = np.asarray(cells, dtype=np.int32)
+        cand = cand[cand < nown]
     # vertex values of q; integrate only cells where they differ
 
     def qfun(xv):
@@ -336,11 +339,10 @@ def stress_intensity_factors(
         return [b for b in W.quadrature_batches(cells) if b[1].ndim == 3]
 
     out = []
-    nown = msh.topology.index_map(2).size_local
     for t in crack.tips(msh):
         R = radius
         if R is None:
-            R = _sif_radius(msh, crack, t, nown)
+            R = _sif_radius(msh, crack, t)
         r = interaction_integral(msh, fe_gradient(uh), t.position, t.direction, E, nu, plane,
                                  radius=R, rule=rule)
         r["tip"], r["direction"] = t.position, t.direction

@@ -8,6 +8,7 @@ Python loop) and is local to the calling rank (no communication).
 from __future__ import annotations
 
 import functools
+import weakref
 
 import numpy as np
 import numpy.typing as npt
@@ -23,6 +24,7 @@ __all__ = [
     "cell_volumes",
     "coordinate_element",
     "facet_geometry",
+    "geometry_dofmap",
     "inside_reference",
     "pull_back",
     "push_forward",
@@ -66,13 +68,30 @@ def push_forward(
     return _contract_nodes(tab[0], xc, per_cell)
 
 
+_GEOMETRY_DOFMAPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def geometry_dofmap(msh: dolfinx.mesh.Mesh) -> npt.NDArray[np.int32]:
+    """``msh.geometry.dofmaps[0]``, kept per mesh (read-only).
+
+    dolfinx copies the whole dofmap on every access (0.1 ms at 180k cells; a growth step
+    gathered cell coordinates about 100 times); a mesh's geometry dofmap never changes.
+    """
+    dm = _GEOMETRY_DOFMAPS.get(msh)
+    if dm is None:
+        dm = np.asarray(msh.geometry.dofmaps[0])
+        dm.flags.writeable = False
+        _GEOMETRY_DOFMAPS[msh] = dm
+    return dm
+
+
 def cell_node_coordinates(
     msh: dolfinx.mesh.Mesh, cells: npt.ArrayLike
 ) -> npt.NDArray[np.float64]:
     """Geometry node coordinates of cells, shape ``(nc, nnodes, gdim)``."""
     cells = np.asarray(cells, dtype=np.int32)
     gdim = msh.geometry.dim
-    return msh.geometry.x[msh.geometry.dofmaps[0][cells], :gdim]
+    return msh.geometry.x[geometry_dofmap(msh)[cells], :gdim]
 
 
 def dof_coordinates(V: dolfinx.fem.FunctionSpace) -> npt.NDArray[np.float64]:
@@ -91,7 +110,7 @@ def dof_coordinates(V: dolfinx.fem.FunctionSpace) -> npt.NDArray[np.float64]:
     if any(len(d) != 1 for d in local):
         return x
     dm = V.dofmap.list
-    gdm = msh.geometry.dofmaps[0]
+    gdm = geometry_dofmap(msh)
     for i, (d,) in enumerate(local):
         x[dm[:, d]] = msh.geometry.x[gdm[:, i]]
     return x
