@@ -659,3 +659,36 @@ def test_tips_and_cells_kept_per_mesh():
     for d in (copy.deepcopy(c), pickle.loads(pickle.dumps(c))):
         assert np.allclose(d.tips(msh)[0].position, [0.44, 0.53])
         assert np.array_equal(d.classify(msh).cut, c.classify(msh).cut)
+
+
+def _cut_centroids(msh, crack):
+    """Sorted centroids of the cut and tip cells on all ranks (independent of the numbering)."""
+    cc = crack.classify(msh)
+    cells = np.concatenate([cc.cut, *cc.tip_cells]).astype(np.int32)
+    x = cell_polygons(msh, cells).mean(axis=1)
+    x = np.concatenate(msh.comm.allgather(x))
+    return x[np.lexsort(x.T[::-1])]
+
+
+def test_mesh_polygons_follow_a_mesh_moved_in_place():
+    """The cells' polygons, boxes and h are kept per mesh, keyed by its coordinates: a mesh
+    stretched in place gets new ones, and a crack's cells and tip size are those of a mesh
+    built stretched (h: the diagonal of a cell of the 8 x 8 grid)."""
+    from dolfinx_meshfree.fracture.jdomain import _tip_size
+    from dolfinx_meshfree.fracture.mesh_polygons import owned_polygons
+
+    msh = mesh.create_unit_square(COMM, 8, 8)
+    ref = mesh.create_rectangle(COMM, [[0.0, 0.0], [2.0, 1.0]], [8, 8])
+    crack = Crack([[-0.1, 0.53], [0.9, 0.53]])
+    assert owned_polygons(msh).h == pytest.approx(math.hypot(1 / 8, 1 / 8), rel=1e-14)
+    before = _cut_centroids(msh, crack)
+    tip = np.array([0.9, 0.53])
+    assert _tip_size(msh, tip, COMM) == pytest.approx(math.hypot(1 / 8, 1 / 8), rel=1e-14)
+    msh.geometry.x[:, 0] *= 2.0
+    op = owned_polygons(msh)
+    assert np.array_equal(op.P, cell_polygons(msh, op.cells))
+    assert op.h == pytest.approx(math.hypot(2 / 8, 1 / 8), rel=1e-14)
+    assert _tip_size(msh, tip, COMM) == pytest.approx(math.hypot(2 / 8, 1 / 8), rel=1e-14)
+    after = _cut_centroids(msh, crack)
+    assert len(after) < len(before)  # the crack now crosses half as many columns
+    assert np.allclose(after, _cut_centroids(ref, crack), atol=1e-14)
