@@ -25,7 +25,12 @@ from .boundary.multipliers import (
     saddle_point_system,
 )
 from .function import EnrichedFunction
-from .solve_checks import checked_solve, mumps_null_pivot_detection, set_options
+from .solve_checks import (
+    checked_solve,
+    mumps_null_pivot_detection,
+    release_options,
+    set_options,
+)
 from .space.enriched_space import EnrichedSpace
 
 __all__ = ["LinearProblem"]
@@ -217,9 +222,7 @@ class LinearProblem:
             if _collective_now(self.W.mesh.comm):
                 destroy(self._ksp, self._A, self._b, self._x, self._T, self._As, self._K,
                         self._rhs, self._y)
-            opts = PETSc.Options()
-            for k in self._option_keys:
-                opts.delValue(k)
+            release_options(self._option_keys)
         except Exception:
             pass
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections import Counter
 
 from petsc4py import PETSc
 
@@ -13,8 +14,15 @@ __all__ = [
     "check_direct_solve",
     "checked_solve",
     "mumps_null_pivot_detection",
+    "release_options",
     "set_options",
 ]
+
+#: Full option keys put into PETSc's database by live problems, with how many hold each: a
+#: key is removed when the last problem holding it goes (two problems with one prefix alive at
+#: once, e.g. CrackGrowth's LU retry after a failed Cholesky, lost the MUMPS ordering of the
+#: second when the first went: it factored with MUMPS's default and broke down, measured).
+_HELD: Counter = Counter()
 
 #: MUMPS ordering (ICNTL(7)) set on 2D meshes unless the options choose one: 0, approximate
 #: minimum degree. MUMPS's own choice there is METIS, whose ordering time dominates the
@@ -34,20 +42,32 @@ def set_options(prefix: str, options: dict | None, tdim: int | None) -> list[str
     serial and 2-rank solutions agreed to 3.2e-12 instead of 6e-13, measured).
 
     Returns:
-        The full keys set (removed again when the problem is destroyed, as dolfinx does).
+        The full keys set, to be given back with :func:`release_options` when the problem is
+        destroyed (dolfinx removes its keys then; here the last problem holding a key does).
     """
     opts = PETSc.Options()
     options = dict(options or {})
     key = "mat_mumps_icntl_7"
-    if tdim == 2 and key not in options and not (
-        opts.hasName(prefix + key) or opts.hasName(key)
-    ):
+    user = opts.hasName(key) or (opts.hasName(prefix + key) and not _HELD[prefix + key])
+    if tdim == 2 and key not in options and not user:
         options[key] = MUMPS_ORDERING_2D
     opts.prefixPush(prefix)
     for k, v in options.items():
         opts[k] = v
     opts.prefixPop()
-    return [prefix + k for k in options]
+    keys = [prefix + k for k in options]
+    _HELD.update(keys)
+    return keys
+
+
+def release_options(keys: list[str]) -> None:
+    """Give back the keys of :func:`set_options`: each leaves the database with its last holder."""
+    opts = PETSc.Options()
+    for k in keys:
+        _HELD[k] -= 1
+        if _HELD[k] <= 0:
+            del _HELD[k]
+            opts.delValue(k)
 
 
 def mumps_null_pivot_detection(ksp: PETSc.KSP) -> PETSc.Mat | None:
@@ -92,8 +112,10 @@ def check_direct_solve(
             "part of the domain without Dirichlet data (a rigid piece cut off by a crack), "
             "enrichment functions without support on any integration point, or nearly "
             "dependent enrichment functions (e.g. too many plane-wave directions for the "
-            "mesh: the condition number grows by orders of magnitude per direction added). "
-            "Check the bcs and the enrichments."
+            "mesh: the condition number grows by orders of magnitude per direction added; "
+            "or a geometric crack-tip zone many cells wide on P2: the P2 edge crack broke "
+            "down with a radius of 16 cells, not with 8 or less). Check the bcs and the "
+            "enrichments."
         )
     if nulls > 0:
         warnings.warn(

@@ -39,8 +39,11 @@ def _elasticity(V):
     return eps, sigma
 
 
-def edge_crack(comm=MPI.COMM_WORLD, n: int = 41, a0: float = 0.2, width: float = 1.0):
+def edge_crack(comm=MPI.COMM_WORLD, n: int = 41, a0: float = 0.2, width: float = 1.0,
+               degree: int = 1):
     """Plate [0, W] x [-W, W], edge crack along y = 0 to (a0, 0), traction 1 on top/bottom.
+
+    Vector Lagrange of ``degree`` on an n x (2n + 1) triangle mesh.
 
     The load is self-equilibrated; a pinned corner and a roller remove the rigid motions
     (their reactions vanish). Odd cell counts put y = 0 inside cells.
@@ -49,7 +52,7 @@ def edge_crack(comm=MPI.COMM_WORLD, n: int = 41, a0: float = 0.2, width: float =
         ``(V, forms, bcs, crack)``.
     """
     msh = mesh.create_rectangle(comm, [[0.0, -width], [width, width]], [n, 2 * n + 1])
-    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
     eps, sigma = _elasticity(V)
     top = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], width))
     bot = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], -width))

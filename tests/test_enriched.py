@@ -528,3 +528,34 @@ def test_mumps_ordering_default_on_2d_meshes_and_the_users_choice():
     F = lp.solver.getPC().getFactorMatrix()
     assert F.getMumpsIcntl(7) == 7
     F.destroy()
+
+
+def test_two_problems_with_one_prefix_keep_the_mumps_ordering():
+    """Two live problems with one prefix (CrackGrowth's LU retry after a failed Cholesky):
+    when the first goes, the second still factors with the AMD ordering (before, the first
+    took the option with it; the second factored with MUMPS's METIS and, on the P2 edge
+    crack, broke down); the option leaves the database with the last of them."""
+    import gc
+
+    from manufactured import dirichlet_square, u_exact
+
+    msh, V, a, L, _, bc = dirichlet_square(6)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1.0 / 6), order=2)])
+    key = "ord_same_mat_mumps_icntl_7"
+
+    def problem():
+        return dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="ord_same_",
+                                 petsc_options=DIRECT, dirichlet_values=[u_exact])
+
+    first = problem()
+    second = problem()
+    del first
+    gc.collect()
+    assert PETSc.Options().hasName(key)
+    second.solve()
+    F = second.solver.getPC().getFactorMatrix()
+    assert F.getMumpsIcntl(7) == 0
+    F.destroy()
+    del second
+    gc.collect()
+    assert not PETSc.Options().hasName(key)

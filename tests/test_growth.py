@@ -130,6 +130,21 @@ def test_straight_mode_one_growth_follows_tada():
     assert np.abs(sim.cracks[0].points[:, 1]).max() <= 1e-3
 
 
+def test_p2_growth_step_with_a_wide_tip_zone():
+    """P2 edge crack (n = 41, 34.6k dofs), tip zone of radius 0.2 (8 cells): the default
+    solver gives K_I(a = 0.2) within 1e-4 of the converged 1.0843805 (benchmarks/bench_growth.py:
+    P2 on a slit mesh graded to h = 3e-5 at the tip, disc 0.15; measured 1.5e-5). Unscaled, as
+    on P1, MUMPS Cholesky broke down (residual NaN) and so did the LU retry (it lost the AMD
+    ordering to the first problem's options); the crack enrichments block-scale direct solves
+    above degree 1."""
+    V, forms, bcs, crack = edge_crack(n=41, a0=0.2, degree=2)
+    sim = dmf.CrackGrowth(V, crack, forms, bcs, E=E, nu=NU, increment=0.025, tip_radius=0.2)
+    (step,) = list(sim.run(max_steps=1, progress=False, fields=False))
+    (t,) = step.tips
+    assert abs(t.K_I / 1.0843805 - 1) < 1e-4, t.K_I
+    assert sim.petsc_options["pc_type"] == "cholesky"  # no LU retry was needed
+
+
 def test_default_cholesky_equals_lu_and_falls_back():
     """The default solver (MUMPS Cholesky, the block-scaled operator flagged SPD: half the
     factor of LU) gives LU's K to 1e-9 over 3 steps of a kinking crack; with a form that is

@@ -21,6 +21,16 @@ from .nodal import _NodeEnrichment
 __all__ = ["CrackTip", "Heaviside", "multi_crack_rules"]
 
 
+def _direct_scaling(V: fem.FunctionSpace) -> str | None:
+    """The crack enrichments' scaling for direct solves: none on P1, block (None) above.
+
+    Unscaled, the P2 edge crack of ``tests/growth_problems.py`` at n = 41 (34.6k dofs) broke
+    MUMPS down (residual NaN: Cholesky with 77 null pivots, LU with every ordering but AMD);
+    block-scaled, Cholesky solved it with K_I within 1.5e-5 of the converged value.
+    """
+    return "none" if V.element.basix_element.degree == 1 else None
+
+
 class Heaviside(_NodeEnrichment):
     r"""Shifted Heaviside enrichment of the nodes whose support the crack cuts (seed eq. 47).
 
@@ -46,8 +56,9 @@ class Heaviside(_NodeEnrichment):
         degree: Gauss degree on each sub-triangle of a cut cell.
     """
 
-    # a direct factorisation needs no block scaling here (K of the edge and inclined cracks
-    # equal the block-scaled solve's to 1.3e-13; T^T A T was 55-90 ms of a 0.26 s solve)
+    # a direct factorisation of P1 needs no block scaling here (K of the edge and inclined
+    # cracks equal the block-scaled solve's to 1.3e-13; T^T A T was 55-90 ms of a 0.26 s
+    # solve); P2 does (setup: _direct_scaling)
     direct_scaling = "none"
 
     nfun = 1
@@ -66,6 +77,7 @@ class Heaviside(_NodeEnrichment):
 
     def setup(self, V: fem.FunctionSpace) -> None:
         """Attach one dof per component to every node with a cut support."""
+        self.direct_scaling = _direct_scaling(V)
         msh = V.mesh
         self._cc = self.crack.classify(msh)
         nodes = self._cc.heaviside_nodes(V, tip_radius=self.tip_radius)
@@ -206,6 +218,7 @@ class CrackTip(_NodeEnrichment):
 
     def setup(self, V: fem.FunctionSpace) -> None:
         """Attach four dofs per component to the nodes of the tip zone."""
+        self.direct_scaling = _direct_scaling(V)
         self._cc = self.crack.classify(V.mesh)
         if self.tip is None:
             if len(self._cc.tips) != 1:
