@@ -2,7 +2,7 @@
 
 Problems (``_problems.py``): Poisson n = 48, 96, 192 and elasticity n = 32, 64, 128 on the
 unit square (4.4k to 74k unknowns), P1 + quadratic RK (particles on the lattice of spacing 1/n,
-support 2.5), MUMPS.
+support 2.5), MUMPS Cholesky (``SOLVER``).
 
 Three runs of the same script, one after the other, in one invocation:
 
@@ -41,6 +41,10 @@ from mpi4py import MPI
 
 import dolfinx_meshfree as dmf
 
+# MUMPS Cholesky: the systems are SPD (the plugin's flagged with ``spd=True``); on 2 ranks it
+# gains more than LU (Poisson n = 192, factorisation: LU 2.2-2.4 s on 1 and on 2 ranks,
+# Cholesky 2.2 s on 1 rank, 1.75-1.87 s on 2; measured 2026-12-25)
+SOLVER = dict(P.DIRECT, pc_type="cholesky")
 CASES = (("poisson", 48), ("elasticity", 32), ("poisson", 96), ("elasticity", 64),
          ("poisson", 192), ("elasticity", 128))
 PHASES = ("sprinkle", "space", "problem", "assembly", "solve")
@@ -69,7 +73,7 @@ def worker(kind: str, n: int, out: str) -> None:
 
     if fe:
         t["sprinkle"] = t["space"] = 0.0
-        sys_ = phase("problem", lambda: P.FESystem(p))
+        sys_ = phase("problem", lambda: P.FESystem(p, SOLVER))
         phase("assembly", lambda: (sys_.assemble_matrix(), sys_.assemble_vector()))
         phase("solve", sys_.solve)
         t["total"] = sum(t[k] for k in PHASES)
@@ -81,8 +85,8 @@ def worker(kind: str, n: int, out: str) -> None:
     particles = phase("sprinkle", lambda: dmf.sprinkle(p.msh, spacing=1.0 / n))
     W = phase("space", lambda: dmf.EnrichedSpace(p.V, [dmf.RKEnrichment(particles, order=2)]))
     lp = phase("problem", lambda: dmf.LinearProblem(
-        p.a, p.L, W, bcs=[p.bc], petsc_options_prefix=P.prefix("sc"), petsc_options=P.DIRECT,
-        dirichlet_values=[p.u_exact]))
+        p.a, p.L, W, bcs=[p.bc], petsc_options_prefix=P.prefix("sc"), petsc_options=SOLVER,
+        dirichlet_values=[p.u_exact], spd=True))
     phase("assembly", lp.assemble)
     phase("solve", lambda: lp.solver.solve(lp.b, lp.x))
     assert lp.solver.getConvergedReason() > 0
@@ -161,7 +165,7 @@ def plot(rows) -> None:
     ax.axhline(1.0, color="gray", lw=0.8)
     ax.set_xticks(x + 0.4 - w / 2, keys)
     ax.set_ylabel("t(1 rank) / t(2 ranks)")
-    ax.set_title("two MPI ranks against one, per phase (P1 + quadratic RK, MUMPS)")
+    ax.set_title("two MPI ranks against one, per phase (P1 + quadratic RK, MUMPS Cholesky)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(P.RESULTS / "bench_scaling.png", dpi=120)
