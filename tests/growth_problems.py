@@ -39,11 +39,33 @@ def _elasticity(V):
     return eps, sigma
 
 
+def _gmsh_rectangle(comm, width: float, h: float):
+    """An unstructured (gmsh, Delaunay) triangle mesh of [0, W] x [-W, W] of size h."""
+    import gmsh
+
+    from dolfinx.io import gmsh as dgmsh
+
+    gmsh.initialize()
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("edge_crack")
+        s = gmsh.model.occ.addRectangle(0.0, -width, 0.0, width, 2 * width)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(2, [s], 1)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", h)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.model.mesh.generate(2)
+        return dgmsh.model_to_mesh(gmsh.model, comm, 0, gdim=2).mesh
+    finally:
+        gmsh.finalize()
+
+
 def edge_crack(comm=MPI.COMM_WORLD, n: int = 41, a0: float = 0.2, width: float = 1.0,
-               degree: int = 1):
+               degree: int = 1, mesh_size: float | None = None):
     """Plate [0, W] x [-W, W], edge crack along y = 0 to (a0, 0), traction 1 on top/bottom.
 
-    Vector Lagrange of ``degree`` on an n x (2n + 1) triangle mesh.
+    Vector Lagrange of ``degree`` on an n x (2n + 1) triangle mesh, or on an unstructured
+    gmsh mesh of size ``mesh_size``.
 
     The load is self-equilibrated; a pinned corner and a roller remove the rigid motions
     (their reactions vanish). Odd cell counts put y = 0 inside cells.
@@ -51,7 +73,10 @@ def edge_crack(comm=MPI.COMM_WORLD, n: int = 41, a0: float = 0.2, width: float =
     Returns:
         ``(V, forms, bcs, crack)``.
     """
-    msh = mesh.create_rectangle(comm, [[0.0, -width], [width, width]], [n, 2 * n + 1])
+    if mesh_size is None:
+        msh = mesh.create_rectangle(comm, [[0.0, -width], [width, width]], [n, 2 * n + 1])
+    else:
+        msh = _gmsh_rectangle(comm, width, mesh_size)
     V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
     eps, sigma = _elasticity(V)
     top = mesh.locate_entities_boundary(msh, 1, lambda x: np.isclose(x[1], width))

@@ -145,6 +145,17 @@ def test_p2_growth_step_with_a_wide_tip_zone():
     assert sim.petsc_options["pc_type"] == "cholesky"  # no LU retry was needed
 
 
+def test_p2_tip_zone_rule_on_an_unstructured_mesh():
+    """P2 edge crack on an unstructured gmsh mesh (h = 0.025, 32k dofs), tip zone 0.1:
+    K_I(a = 0.2) within 5e-5 of the converged 1.0843805 (measured 8e-6 with the zone rule
+    of degree 10 that CrackTip takes on P2; 1.3e-4 with the P1 rule of degree 6)."""
+    V, forms, bcs, crack = edge_crack(a0=0.2, degree=2, mesh_size=0.025)
+    sim = dmf.CrackGrowth(V, crack, forms, bcs, E=E, nu=NU, increment=0.025, tip_radius=0.1)
+    (step,) = list(sim.run(max_steps=1, progress=False, fields=False))
+    (t,) = step.tips
+    assert abs(t.K_I / 1.0843805 - 1) < 5e-5, t.K_I
+
+
 def test_default_cholesky_equals_lu_and_falls_back():
     """The default solver (MUMPS Cholesky, the block-scaled operator flagged SPD: half the
     factor of LU) gives LU's K to 1e-9 over 3 steps of a kinking crack; with a form that is

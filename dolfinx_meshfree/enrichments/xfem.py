@@ -183,6 +183,10 @@ class CrackTip(_NodeEnrichment):
         n_angular: Angular Gauss points per sub-triangle of tip cells.
         degree: Gauss degree of the zone: on the sub-triangles of cut cells, on the cells of
             the zone (one rule per cell) and, split in 4 first, on the cells near the tip.
+            None (default): 6 on P1, 4p + 2 on Pp (10 on P2: the products of two quadratic
+            shape functions with the branch functions need it; measured, the P2 edge crack of
+            ``tests/growth_problems.py`` on unstructured meshes h = 0.05 ... 0.0125: K_I
+            errors up to 2.5e-4 with 6, 1.2e-4 with 8, at most 2.1e-5 with 10).
         near_tip: Cells whose centroid lies within this many cell diameters of the tip get
             the split rule (measured on ``tests/test_xfem.py``'s near-tip patch: the energy
             norm rate of the geometric zone is 0.92 with no split cell, 0.98 with 2, as with every
@@ -195,14 +199,15 @@ class CrackTip(_NodeEnrichment):
 
     def __init__(
         self, crack, radius: float | None = None, tip: int | None = None, n_radial: int = 8,
-        n_angular: int = 8, degree: int = 6, near_tip: float = 2.0,
+        n_angular: int = 8, degree: int | None = None, near_tip: float = 2.0,
     ):
         self.crack = crack
         self.radius = radius
         self.tip = tip
         self.n_radial = int(n_radial)
         self.n_angular = int(n_angular)
-        self.degree = int(degree)
+        self._degree = None if degree is None else int(degree)
+        self.degree = 6 if degree is None else int(degree)  # (set by setup from V if None)
         self.near_tip = float(near_tip)
 
     def expand(self, V: fem.FunctionSpace) -> list[CrackTip]:
@@ -211,7 +216,7 @@ class CrackTip(_NodeEnrichment):
             return [self]
         tips = self.crack.tips(V.mesh)
         return [
-            CrackTip(self.crack, self.radius, i, self.n_radial, self.n_angular, self.degree,
+            CrackTip(self.crack, self.radius, i, self.n_radial, self.n_angular, self._degree,
                      self.near_tip)
             for i in range(len(tips))
         ]
@@ -219,6 +224,8 @@ class CrackTip(_NodeEnrichment):
     def setup(self, V: fem.FunctionSpace) -> None:
         """Attach four dofs per component to the nodes of the tip zone."""
         self.direct_scaling = _direct_scaling(V)
+        p = V.element.basix_element.degree
+        self.degree = self._degree if self._degree is not None else (6 if p == 1 else 4 * p + 2)
         self._cc = self.crack.classify(V.mesh)
         if self.tip is None:
             if len(self._cc.tips) != 1:
@@ -243,8 +250,8 @@ class CrackTip(_NodeEnrichment):
     def quadrature_rule(self) -> QuadratureRule:
         """Uncut zone cells away from the tip: smooth but non-polynomial functions.
 
-        One Gauss rule of degree 6 per cell (12 points on a triangle): away from the tip the
-        branch functions are smooth on the cell scale (their k-th derivatives grow like
+        One Gauss rule of ``degree`` per cell (6 on P1: 12 points on a triangle): away from
+        the tip the branch functions are smooth on the cell scale (their k-th derivatives grow like
         :math:`r^{1/2-k}`, so the relative error of a degree-p rule on a cell of size h at
         distance r is about :math:`(h/r)^{p+1}`). The cells within ``near_tip`` cell sizes of
         the tip get the rule split in 4 first (:meth:`cell_rules`).
