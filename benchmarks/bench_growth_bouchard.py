@@ -11,8 +11,9 @@ side, so both are Euler polygons of the same criterion).
   -3 < y < 5 where the cracks grow, ``meshes/bouchard_plate.BAND``), on the band the demo had
   before (-7 < x < 7, |y| < 4: the cracks start outside it, at |x| = 9), and on uniform meshes
   h = 0.2, 0.1, 0.05; vector P1 with Heaviside and branch functions, ``tip_radius`` 3 times the
-  band's or the uniform size (the demo's rule); a tip whose segment leaves the body ends just
-  past the boundary and stops;
+  band's or the uniform size (the demo's rule); vector P2 on h = 0.4 with 0.2 in the band and
+  on uniform h = 0.2; a tip whose segment leaves the body ends just past the boundary and
+  stops;
 * remesh: gmsh rebuilds the plate, the holes and both slits every step (OCC fragment, then the
   "Crack" plugin duplicates the slit nodes; both mouths open), h = 0.4 away from the tips and
   ``h_tip`` within 1 of each tip (growing to h over 2), plain dolfinx vector P1 or P2, MUMPS with
@@ -26,12 +27,15 @@ side, so both are Euler polygons of the same criterion).
   in K_II / K_I and sent the right paths 0.013 apart, whatever the mesh.
 
 Remeshed lines: far-field h = 0.4 (the demo's) with P1 and P2, and h = 0.2 with P2, each at
-``h_tip`` = 0.15, 0.075, 0.0375. The reference is remeshed P2 converged in the far field too
-(h = 0.1, ``h_tip`` = 0.0375, 250k dofs): the far field sets the stresses at the tips as well,
-through the holes' polygons. At h = 0.4 the first step's K_II / K_I is -0.16688 (left tip);
-at h = 0.2 -0.16737, at h = 0.1 -0.16759, and the enriched uniform h = 0.05 mesh gives
--0.16764: a reference with the far field at 0.4 would be off by 7e-4 in K_II / K_I, about
-1.4e-3 rad per kink, and would favour the remeshed lines that share its far field.
+``h_tip`` = 0.15, 0.075, 0.0375. The reference is remeshed P2 fine in the far field and at
+the tips (h = 0.1, ``h_tip`` = 0.01875, 440k dofs). The far field sets the stresses at the
+tips as well, through the holes' polygons: at h = 0.4 the first step's K_II / K_I is
+-0.16688 (left tip), at h = 0.2 -0.16737, at h = 0.1 -0.16759 (h_tip = 0.0375). And plain P2
+converges at O(h_tip) only at the tip singularity: K_I at the left / right tip is 342.12 /
+316.09 at h_tip = 0.075, 342.72 / 316.72 at 0.0375, 343.01 / 317.09 at 0.01875 (extrapolated
+about 343.3 / 317.5), K_II / K_I -0.16730, -0.16759, -0.16767 (left). Enriched P2 at h = 0.1
+gives 343.26 / 317.37 and -0.16774: the enriched P2 lines converge fastest. The reference's
+own K is still about 0.1 % low: path distances below about 0.002 are not resolved.
 
 Reported per line: steps, median wall time per step, where each crack ends, and the Hausdorff
 distance (``dmf.growth.path_distance``) of each path from the reference, both truncated to
@@ -86,13 +90,14 @@ H_TIPS = (0.1,) if QUICK else (0.15, 0.075, 0.0375)
 # remeshed lines: (far-field h, h_tip, degree); the reference: remeshed P2 fine everywhere
 REMESHED = (((H, 0.1, 2),) if QUICK else
             tuple((H, t, d) for t in H_TIPS for d in (1, 2)) + tuple((0.2, t, 2) for t in H_TIPS))
-REFERENCE = (0.2, 0.1, 2) if QUICK else (0.1, 0.0375, 2)
+REFERENCE = (0.2, 0.1, 2) if QUICK else (0.1, 0.01875, 2)
 # the enriched meshes: the demo's (0.15 in the band -7 < x < 7, |y| < 4, 0.4 outside, where the
 # cracks start), and uniform ones
 OLD_BAND = (-7.0, 7.0, -4.0, 4.0)
-ENRICHED = (((H, H_MIN, None),) if QUICK else
-            ((H, H_MIN, None), (H, H_MIN, OLD_BAND), (0.2, None, None), (0.1, None, None),
-             (0.05, None, None)))
+# (h, h_min in the band, band, FE degree)
+ENRICHED = (((H, H_MIN, None, 1),) if QUICK else
+            ((H, H_MIN, None, 1), (H, H_MIN, OLD_BAND, 1), (0.2, None, None, 1),
+             (0.1, None, None, 1), (0.05, None, None, 1), (H, 0.2, None, 2), (0.2, None, None, 2)))
 START = ([[-10.2, -2.15], [-9.0, -2.15]], [[10.2, 2.15], [9.0, 2.15]])
 
 
@@ -247,11 +252,11 @@ def remeshed_growth(h: float, h_tip: float, degree: int) -> dict:
             "dofs": dofs}
 
 
-def enriched_growth(h: float, h_min: float | None, band=None) -> dict:
+def enriched_growth(h: float, h_min: float | None, band=None, degree: int = 1) -> dict:
     """``dmf.CrackGrowth`` on a fixed mesh (``h``; ``h_min`` in ``band``), explicit steps."""
     kw = {} if band is None else {"band": band}
     msh, _ = bouchard_plate(MPI.COMM_WORLD, h=h, h_min=h_min, **kw)
-    V, forms, bcs = elasticity(msh, 1)
+    V, forms, bcs = elasticity(msh, degree)
     cracks = [dmf.Crack(p) for p in START]
     sim = dmf.CrackGrowth(V, cracks, forms, bcs, E=E, nu=NU, plane="strain", increment=DA,
                           criterion="max_hoop_stress", tip_radius=3 * (h_min or h),
@@ -264,7 +269,7 @@ def enriched_growth(h: float, h_min: float | None, band=None) -> dict:
         t0 = time.perf_counter()
     paths = [in_plate(c.points) for c in sim.cracks]
     name = f"h={h}" if not h_min else f"h={h}, {h_min} {'old band' if band else 'band'}"
-    return {"line": f"enriched P1 {name}", "paths": paths, "times": times, "dofs": dofs,
+    return {"line": f"enriched P{degree} {name}", "paths": paths, "times": times, "dofs": dofs,
             "stop": sim.stop_reason}
 
 
