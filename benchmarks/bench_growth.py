@@ -7,7 +7,8 @@ Straight case (mode I): the crack (-0.1, 0) -> (0.2, 0) grows in 10 steps of 0.0
 a = 0.2 ... 0.425, the crack ends at 0.45), maximum hoop stress criterion.
 
 * enriched: ``dmf.CrackGrowth`` on the fixed structured mesh of ``edge_crack(n)``,
-  n = 21, 41, 81, vector P1, ``tip_radius = 0.2`` (as in ``tests/test_growth.py``,
+  n = 21, 41, 61, 81, 121, vector P1, and n = 11, 21, vector P2 (lines ``n=.. P2``),
+  ``tip_radius = 0.2`` (as in ``tests/test_growth.py``,
   ``test_straight_mode_one_growth_follows_tada``);
 * remesh: ``remesh_growth.remesh_edge_crack_growth``: a gmsh slit mesh rebuilt every step
   (h = 0.05, h_tip within 0.05 of the tip), plain dolfinx P1 and P2, MUMPS, the library's
@@ -58,6 +59,7 @@ import dolfinx_meshfree as dmf
 STRAIGHT0 = [[-0.1, 0.0], [0.2, 0.0]]
 DA, STEPS, TIP_RADIUS = 0.025, 10, 0.2
 NS = (21, 41, 61, 81, 121)
+NS_P2 = (11, 21)  # enriched vector P2 (the zone rule of degree 10, block-scaled Cholesky)
 H = 0.05
 REMESH = {1: (0.01, 0.005, 0.0025, 0.00125), 2: (0.02, 0.01, 0.005, 0.0025, 0.00125)}
 MIXED0 = [[-0.1, 0.05], [0.2, 0.0]]
@@ -66,8 +68,9 @@ MIXED_REMESH = {1: (0.005, 0.0025), 2: (0.01, 0.005, 0.0025)}
 REF_H_TIP, REF_GRADING, REF_RADIUS = 3e-5, 0.35, 0.15
 
 
-def enriched_growth(n: int, points0, da: float, steps: int, tip_radius: float) -> list[dict]:
-    V, forms, bcs, _ = edge_crack(n=n)
+def enriched_growth(n: int, points0, da: float, steps: int, tip_radius: float,
+                    degree: int = 1) -> list[dict]:
+    V, forms, bcs, _ = edge_crack(n=n, degree=degree)
     sim = dmf.CrackGrowth(V, dmf.Crack(points0), forms, bcs, E=E, nu=NU, increment=da,
                           tip_radius=tip_radius)
     rows = []
@@ -228,9 +231,9 @@ def main() -> None:
         print(f"  a = {x:.3f}  K_ref = {k:.6f}  Tada/K_ref - 1 = {100 * (tada(x) / k - 1):+.3f} %")
 
     lines, all_steps, per_step = [], {}, []
-    for n in NS:
-        rows = enriched_growth(n, STRAIGHT0, DA, STEPS, TIP_RADIUS)
-        lab = f"n={n}"
+    for n, deg in [(n, 1) for n in NS] + [(n, 2) for n in NS_P2]:
+        rows = enriched_growth(n, STRAIGHT0, DA, STEPS, TIP_RADIUS, deg)
+        lab = f"n={n}" + (" P2" if deg == 2 else "")
         lines.append(summary("enriched", lab, rows, Kref, xs))
         all_steps[("enriched", lab)] = rows
         per_step += step_rows("enriched", lab, rows)
