@@ -300,11 +300,12 @@ def main() -> None:
     # -- mixed mode ------------------------------------------------------------------------------
     print()
     mixed, mixed_rows = {}, []
-    for n in NS:
-        rows = enriched_growth(n, MIXED0, MIXED_DA, MIXED_STEPS, MIXED_TIP_RADIUS)
-        mixed[("enriched", f"n={n}")] = rows[-1]["path"]
-        mixed_rows.append(("enriched", f"n={n}", rows))
-        per_step += step_rows("enriched mixed", f"n={n}", rows)
+    for n, deg in [(n, 1) for n in NS] + [(n, 2) for n in NS_P2]:
+        rows = enriched_growth(n, MIXED0, MIXED_DA, MIXED_STEPS, MIXED_TIP_RADIUS, deg)
+        lab = f"n={n}" + (" P2" if deg == 2 else "")
+        mixed[("enriched", lab)] = rows[-1]["path"]
+        mixed_rows.append(("enriched", lab, rows))
+        per_step += step_rows("enriched mixed", lab, rows)
     for deg, hts in MIXED_REMESH.items():
         for ht in hts:
             rows = RG.remesh_edge_crack_growth(MIXED0, MIXED_STEPS, MIXED_DA, H, ht, deg)
