@@ -22,7 +22,6 @@ def test_two_ranks_equal_serial(tmp_path):
     assert_same_values(s, p)
 
 
-
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
 def test_what_happens_on_one_rank_only_does_not_hang_the_other(tmp_path):
     """``mpi_no_hang.py`` on 2 ranks: both ways the ranks hung before (the script timed out).
