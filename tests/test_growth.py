@@ -357,12 +357,34 @@ def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
     np.testing.assert_allclose(p["K"], s["K"], rtol=0, atol=1e-10 * np.abs(s["K"]).max())
 
 
+@serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
+def test_default_sif_disc_next_to_a_kink():
+    """The inclined edge crack kinks at every step (5 steps of 0.05, P1, n = 41): its path is
+    within 2.5e-4 of the converged path, remeshed P2 on slit meshes graded to h_tip = 0.0025
+    (``benchmarks/bench_growth.py``, mixed-mode case).
+
+    The default SIF disc is 0.9 times the distance to the last kink, at least 2 h_tip
+    (``jdomain.MIN_RADIUS_FACTOR``); here 2 h_tip = 0.05 takes the kink in. Measured 1.4e-4;
+    with at least 4 h_tip (the old default) 4.5e-4.
+    """
+    V, forms, bcs, _ = edge_crack(n=41, a0=0.2)
+    sim = dmf.CrackGrowth(V, dmf.Crack([[-0.1, 0.05], [0.2, 0.0]]), forms, bcs, E=E, nu=NU,
+                          increment=0.05, tip_radius=0.15)
+    for _ in sim.run(max_steps=5, progress=False):
+        pass
+    converged = np.array([[0.2499749, 0.0015853], [0.2999747, 0.0014662],
+                          [0.3499747, 0.001502], [0.3999747, 0.0015094],
+                          [0.4499747, 0.0015134]])
+    d = path_distance(sim.cracks[0].points[2:], converged)
+    assert d < 2.5e-4, d
+
+
 @serial_only  # 42 solves; the 2-rank run of test_two_ranks_equal_serial covers MPI
 def test_path_converges_when_the_increment_is_halved():
     """The slightly inclined edge crack kinks and turns back to mode I over a length 0.16.
 
-    Measured (n = 25): explicit 3.1e-3, 1.2e-3 (ratio 2.5); predictor-corrector 1.4e-3,
-    1.6e-4 (ratio 8.8).
+    Measured (n = 25): explicit 2.9e-3, 1.0e-3 (ratio 2.9); predictor-corrector 1.6e-3,
+    2.2e-4 (ratio 7.3).
     """
     length = 0.16
     for pc, ratio in ((False, 1.0), (True, 2.0)):

@@ -51,6 +51,12 @@ FAR_RATIO = 4.0
 #: Default outer radius in units of the tip cell size, and inner/outer radius ratio.
 DEFAULT_RADIUS_FACTOR = 4.0
 DEFAULT_INNER_RATIO = 0.5
+#: Smallest default disc of :func:`stress_intensity_factors` next to a kink, in tip cell sizes:
+#: its plateau ``q = 1`` still covers the tip cells (``R_in = h_tip``). Measured on the growing
+#: edge crack (``benchmarks/bench_growth.py``, 5 kinks of 0.05): path errors with 4 / 2 h_tip
+#: P1 n = 21, 41, 81: 1.2e-3 / 5.4e-4, 4.5e-4 / 1.4e-4, 9.5e-5 / 3.4e-5; P2 n = 21 9.1e-4 /
+#: 3.0e-4; straight growth K no worse (P1 n = 41: 0.26 % / 0.17 %); 1 h_tip is worse on P1.
+MIN_RADIUS_FACTOR = 2.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -297,4 +303,4 @@ def _sif_radius(msh, crack, t) -> float:
     d_pts = np.linalg.norm(pts - tp, axis=1)
     d_pts = d_pts[d_pts > 1e-12 * max(h_tip, 1e-300)]
     d = min(d_bnd, d_pts.min() if len(d_pts) else np.inf)
-    return float(max(0.9 * d, DEFAULT_RADIUS_FACTOR * h_tip))
+    return float(max(0.9 * d, MIN_RADIUS_FACTOR * h_tip))

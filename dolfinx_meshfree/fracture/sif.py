@@ -322,7 +322,8 @@ def stress_intensity_factors(
         radius: Radius of the q-function disc. Default: as large as the geometry allows,
             90 % of the distance from the tip to the boundary and to the other vertices of the
             crack polyline (kinks, the other end: the auxiliary fields assume straight faces),
-            and at least ``4 h_tip``. A disc of fixed physical size makes K converge with the
+            and at least ``2 h_tip`` (``jdomain.MIN_RADIUS_FACTOR``: the plateau ``R/2`` still
+            covers the tip cells). A disc of fixed physical size makes K converge with the
             mesh (measured: inclined centre crack, beta = 60°, n = 48/64/80, K_I error
             0.20/0.13/0.099 %); a disc shrinking with h keeps a constant relative error.
 
