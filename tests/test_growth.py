@@ -360,12 +360,13 @@ def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
 @serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
 def test_default_sif_disc_next_to_a_kink():
     """The inclined edge crack kinks at every step (5 steps of 0.05, P1, n = 41): its path is
-    within 2.5e-4 of the converged path, remeshed P2 on slit meshes graded to h_tip = 0.0025
+    within 1.2e-4 of the converged path, remeshed P2 on slit meshes graded to h_tip = 0.0025
     (``benchmarks/bench_growth.py``, mixed-mode case).
 
     The default SIF disc is 0.9 times the distance to the last kink, at least 2 h_tip
-    (``jdomain.MIN_RADIUS_FACTOR``); here 2 h_tip = 0.05 takes the kink in. Measured 1.4e-4;
-    with at least 4 h_tip (the old default) 4.5e-4.
+    (``jdomain.MIN_RADIUS_FACTOR``); here 2 h_tip = 0.05 takes the kink in. Measured 7.6e-5;
+    with at least 4 h_tip (the old default) 4.5e-4, with at least 2 h_tip whatever the vertex
+    (kinks and collinear ones) 1.4e-4.
     """
     V, forms, bcs, _ = edge_crack(n=41, a0=0.2)
     sim = dmf.CrackGrowth(V, dmf.Crack([[-0.1, 0.05], [0.2, 0.0]]), forms, bcs, E=E, nu=NU,
@@ -376,7 +377,30 @@ def test_default_sif_disc_next_to_a_kink():
                           [0.3499747, 0.001502], [0.3999747, 0.0015094],
                           [0.4499747, 0.0015134]])
     d = path_distance(sim.cracks[0].points[2:], converged)
-    assert d < 2.5e-4, d
+    assert d < 1.2e-4, d
+
+
+@serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
+def test_straight_growth_k_converges():
+    """Straight edge-crack growth, 3 steps of 0.025 from a = 0.2, P1, n = 41 and 81: K_I
+    against the converged K (remeshed P2 graded to h_tip = 3e-5, ``benchmarks/bench_growth.py``)
+    converges, faster than O(h^2) here (measured: max errors 1.56e-3 and 1.7e-4, ratio 9.2; the
+    disc is 4 h_tip behind a straight crack, so it shrinks with h).
+
+    With a disc of at least 2 h_tip whatever the vertex (R = 0.05 at n = 41, 0.025 at 81) the
+    errors were 7.2e-4 and 3.6e-4 (ratio 2.0; at n = 121, 4.2e-4 over 10 steps: not converging).
+    """
+    a = np.array([0.225, 0.25, 0.275])
+    K = np.array([1.201884, 1.327991, 1.464323])
+    err = []
+    for n in (41, 81):
+        V, forms, bcs, crack = edge_crack(n=n, a0=0.2)
+        sim = dmf.CrackGrowth(V, crack, forms, bcs, E=E, nu=NU, increment=0.025,
+                              tip_radius=0.2)
+        steps = list(sim.run(max_steps=4, progress=False, fields=False))[1:]
+        assert np.allclose([s.tips[0].position[0] for s in steps], a, atol=1e-4)
+        err.append(np.abs(np.array([s.tips[0].K_I for s in steps]) / K - 1).max())
+    assert err[1] < 3e-4 and err[0] / err[1] > 4.0, err
 
 
 @serial_only  # 42 solves; the 2-rank run of test_two_ranks_equal_serial covers MPI

@@ -52,11 +52,11 @@ FAR_RATIO = 4.0
 DEFAULT_RADIUS_FACTOR = 4.0
 DEFAULT_INNER_RATIO = 0.5
 #: Smallest default disc of :func:`stress_intensity_factors` next to a kink, in tip cell sizes:
-#: its plateau ``q = 1`` still covers the tip cells (``R_in = h_tip``). Measured on the growing
-#: edge crack (``benchmarks/bench_growth.py``, 5 kinks of 0.05): path errors with 4 / 2 h_tip
-#: P1 n = 21, 41, 81: 1.2e-3 / 5.4e-4, 4.5e-4 / 1.4e-4, 9.5e-5 / 3.4e-5; P2 n = 21 9.1e-4 /
-#: 3.0e-4; straight growth K no worse (P1 n = 41: 0.26 % / 0.17 %); 1 h_tip is worse on P1.
+#: its plateau ``q = 1`` still covers the tip cells (``R_in = h_tip``).
 MIN_RADIUS_FACTOR = 2.0
+#: Crack vertices seen from the tip within this angle (rad) of the crack's line behind the tip
+#: are not kinks: a straight run of growth steps is straight to ~1e-3 rad.
+KINK_ANGLE = 1e-2
 
 
 # --------------------------------------------------------------------------------------------
@@ -292,8 +292,42 @@ def _q_at_tip(msh, t, qfun, comm) -> float:
     return comm.allreduce(val, op=MPI.MAX)
 
 
+def _straight_length(points: npt.NDArray[np.float64], t) -> float:
+    """Length of the crack behind tip ``t`` that is straight to :data:`KINK_ANGLE`.
+
+    The distance to the last polyline vertex before the first one (walking back from the tip)
+    that leaves the tip's line by more than the angle; the distance to the far end if none does.
+    """
+    tp = np.asarray(t.position, dtype=np.float64)
+    back = (points[::-1] if t.end == 1 else points)[1:] - tp  # vertices from the tip backwards
+    dist = np.linalg.norm(back, axis=1)
+    keep = dist > 0.0
+    back, dist = back[keep], dist[keep]
+    if len(dist) == 0:
+        return np.inf
+    cos = (back @ -np.asarray(t.direction, dtype=np.float64)) / dist
+    off = np.flatnonzero(cos < np.cos(KINK_ANGLE))
+    if len(off) == 0:
+        return float(dist[-1])
+    return float(dist[max(off[0] - 1, 0)])
+
+
 def _sif_radius(msh, crack, t) -> float:
-    """Default q-disc radius at tip ``t`` (see :func:`stress_intensity_factors`)."""
+    r"""Default q-disc radius at tip ``t`` (see :func:`stress_intensity_factors`).
+
+    :math:`R = \max(\min(\max(0.9 d, 4 h_{tip}), 0.9 d_k), 2 h_{tip})`: :math:`d` the distance
+    to the boundary and to the other crack vertices, :math:`d_k` the distance to the boundary
+    and to where the crack behind the tip turns (:func:`_straight_length`; the auxiliary fields
+    assume straight faces). So a disc of at least 4 h_tip, but across a kink only where it would
+    otherwise be smaller than 2 h_tip.
+
+    Measured on the growing edge crack (``benchmarks/bench_growth.py``, P1, n = 41 / 81 / 121):
+    kinked growth (5 kinks of 0.05), path error 7.6e-5 / 3.4e-5 / 6.1e-5 (at least 4 h_tip,
+    the kinks in the disc: 4.5e-4 / 9.5e-5 / 6.0e-5); straight growth unchanged. At least
+    2 h_tip everywhere: straight K_I not converging (max error 0.17 / 0.041 / 0.042 %, against
+    0.26 / 0.044 / 0.018 %); not bounded by collinear vertices: O(h^2), but 0.36 / 0.094 /
+    0.041 %.
+    """
     comm = msh.comm
     tp = np.asarray(t.position, dtype=np.float64)
     h_tip = _tip_size(msh, tp, comm)
@@ -303,4 +337,6 @@ def _sif_radius(msh, crack, t) -> float:
     d_pts = np.linalg.norm(pts - tp, axis=1)
     d_pts = d_pts[d_pts > 1e-12 * max(h_tip, 1e-300)]
     d = min(d_bnd, d_pts.min() if len(d_pts) else np.inf)
-    return float(max(0.9 * d, MIN_RADIUS_FACTOR * h_tip))
+    d_kink = min(d_bnd, _straight_length(pts, t))
+    R = min(max(0.9 * d, DEFAULT_RADIUS_FACTOR * h_tip), 0.9 * d_kink)
+    return float(max(R, MIN_RADIUS_FACTOR * h_tip))

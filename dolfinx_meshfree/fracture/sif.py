@@ -319,11 +319,12 @@ def stress_intensity_factors(
         E: Young's modulus.
         nu: Poisson ratio.
         plane: ``"strain"`` or ``"stress"``.
-        radius: Radius of the q-function disc. Default: as large as the geometry allows,
-            90 % of the distance from the tip to the boundary and to the other vertices of the
-            crack polyline (kinks, the other end: the auxiliary fields assume straight faces),
-            and at least ``2 h_tip`` (``jdomain.MIN_RADIUS_FACTOR``: the plateau ``R/2`` still
-            covers the tip cells). A disc of fixed physical size makes K converge with the
+        radius: Radius of the q-function disc. Default: 90 % of the distance from the tip
+            to the boundary and to the other vertices of the crack polyline (the auxiliary
+            fields assume straight faces), at least ``4 h_tip``, but not across a kink (a
+            vertex off the tip's line by more than 1e-2 rad) unless the disc would be smaller
+            than ``2 h_tip`` (its plateau ``R/2`` then still covers the tip cells); see
+            ``jdomain._sif_radius``. A disc of fixed physical size makes K converge with the
             mesh (measured: inclined centre crack, beta = 60°, n = 48/64/80, K_I error
             0.20/0.13/0.099 %); a disc shrinking with h keeps a constant relative error.
 
