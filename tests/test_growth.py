@@ -358,17 +358,18 @@ def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
 
 
 @serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
-def test_default_sif_disc_next_to_a_kink():
-    """The inclined edge crack kinks at every step (5 steps of 0.05, P1, n = 41): its path is
-    within 1.2e-4 of the converged path, remeshed P2 on slit meshes graded to h_tip = 0.0025
-    (``benchmarks/bench_growth.py``, mixed-mode case).
+@pytest.mark.parametrize(("degree", "n", "tol"), [(1, 41, 1.2e-4), (2, 21, 1.5e-4)])
+def test_default_sif_disc_next_to_a_kink(degree, n, tol):
+    """The inclined edge crack kinks at every step (5 steps of 0.05; P1, n = 41 and P2,
+    n = 21): its path is within ``tol`` of the converged path, remeshed P2 on slit meshes
+    graded to h_tip = 0.0025 (``benchmarks/bench_growth.py``, mixed-mode case).
 
-    The default SIF disc is 0.9 times the distance to the last kink, at least 2 h_tip
-    (``jdomain.MIN_RADIUS_FACTOR``); here 2 h_tip = 0.05 takes the kink in. Measured 7.6e-5;
-    with at least 4 h_tip (the old default) 4.5e-4, with at least 2 h_tip whatever the vertex
-    (kinks and collinear ones) 1.4e-4.
+    The default SIF disc is 0.9 times the distance to the last kink, at least 2 h_tip / p
+    (``jdomain.MIN_RADIUS_FACTOR``); here that takes the kink in. Measured 7.6e-5 (P1) and
+    9.1e-5 (P2); with at least 4 h_tip (the old default) 4.5e-4 and 9.1e-4; with at least
+    2 h_tip whatever the vertex (kinks and collinear ones) 1.4e-4 and 3.0e-4.
     """
-    V, forms, bcs, _ = edge_crack(n=41, a0=0.2)
+    V, forms, bcs, _ = edge_crack(n=n, a0=0.2, degree=degree)
     sim = dmf.CrackGrowth(V, dmf.Crack([[-0.1, 0.05], [0.2, 0.0]]), forms, bcs, E=E, nu=NU,
                           increment=0.05, tip_radius=0.15)
     for _ in sim.run(max_steps=5, progress=False):
@@ -377,7 +378,7 @@ def test_default_sif_disc_next_to_a_kink():
                           [0.3499747, 0.001502], [0.3999747, 0.0015094],
                           [0.4499747, 0.0015134]])
     d = path_distance(sim.cracks[0].points[2:], converged)
-    assert d < 1.2e-4, d
+    assert d < tol, d
 
 
 @serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path

@@ -51,8 +51,8 @@ FAR_RATIO = 4.0
 #: Default outer radius in units of the tip cell size, and inner/outer radius ratio.
 DEFAULT_RADIUS_FACTOR = 4.0
 DEFAULT_INNER_RATIO = 0.5
-#: Smallest default disc of :func:`stress_intensity_factors` next to a kink, in tip cell sizes:
-#: its plateau ``q = 1`` still covers the tip cells (``R_in = h_tip``).
+#: Smallest default disc of :func:`stress_intensity_factors` next to a kink, in tip cell sizes
+#: over the degree p: on P1 its plateau ``q = 1`` still covers the tip cells (``R_in = h_tip``).
 MIN_RADIUS_FACTOR = 2.0
 #: Crack vertices seen from the tip within this angle (rad) of the crack's line behind the tip
 #: are not kinks: a straight run of growth steps is straight to ~1e-3 rad.
@@ -312,21 +312,22 @@ def _straight_length(points: npt.NDArray[np.float64], t) -> float:
     return float(dist[max(off[0] - 1, 0)])
 
 
-def _sif_radius(msh, crack, t) -> float:
+def _sif_radius(msh, crack, t, degree: int = 1) -> float:
     r"""Default q-disc radius at tip ``t`` (see :func:`stress_intensity_factors`).
 
-    :math:`R = \max(\min(\max(0.9 d, 4 h_{tip}), 0.9 d_k), 2 h_{tip})`: :math:`d` the distance
+    :math:`R = \max(\min(\max(0.9 d, 4 h_{tip}), 0.9 d_k), 2 h_{tip} / p)`: :math:`d` the distance
     to the boundary and to the other crack vertices, :math:`d_k` the distance to the boundary
     and to where the crack behind the tip turns (:func:`_straight_length`; the auxiliary fields
     assume straight faces). So a disc of at least 4 h_tip, but across a kink only where it would
-    otherwise be smaller than 2 h_tip.
+    otherwise be smaller than 2 h_tip / p (``degree`` p of the field).
 
     Measured on the growing edge crack (``benchmarks/bench_growth.py``, P1, n = 41 / 81 / 121):
     kinked growth (5 kinks of 0.05), path error 7.6e-5 / 3.4e-5 / 6.1e-5 (at least 4 h_tip,
     the kinks in the disc: 4.5e-4 / 9.5e-5 / 6.0e-5); straight growth unchanged. At least
     2 h_tip everywhere: straight K_I not converging (max error 0.17 / 0.041 / 0.042 %, against
     0.26 / 0.044 / 0.018 %); not bounded by collinear vertices: O(h^2), but 0.36 / 0.094 /
-    0.041 %.
+    0.041 %. P2 (n = 11 / 21): kinked path error 1.0e-3 / 9.1e-5 (at least 4 h_tip: 1.5e-3 /
+    9.1e-4; at least 2 h_tip: 1.4e-3 / 3.0e-4), straight growth unchanged.
     """
     comm = msh.comm
     tp = np.asarray(t.position, dtype=np.float64)
@@ -339,4 +340,4 @@ def _sif_radius(msh, crack, t) -> float:
     d = min(d_bnd, d_pts.min() if len(d_pts) else np.inf)
     d_kink = min(d_bnd, _straight_length(pts, t))
     R = min(max(0.9 * d, DEFAULT_RADIUS_FACTOR * h_tip), 0.9 * d_kink)
-    return float(max(R, MIN_RADIUS_FACTOR * h_tip))
+    return float(max(R, MIN_RADIUS_FACTOR * h_tip / max(int(degree), 1)))

@@ -122,6 +122,7 @@ def interaction_integral(
     | None = None,
     cells: npt.ArrayLike | None = None,
     inner_radius: float | None = None,
+    degree: int = 1,
 ) -> dict:
     r"""Mixed-mode stress intensity factors at one crack tip (domain interaction integral).
 
@@ -203,6 +204,9 @@ def interaction_integral(
             otherwise the result is not the interaction integral; cells outside the
             annulus are skipped anyway.
         inner_radius: Radius :math:`R_{in}` of the plateau :math:`q = 1` (default ``R/2``).
+        degree: Polynomial degree of the field: an inner radius below ``h_tip / degree``
+            gets the warning above (on P2 X-FEM, whose tip cells have the almost-polar rule,
+            ``h_tip / 2`` was measured as accurate as larger discs; see ``_sif_radius``).
 
     Returns:
         dict with ``K_I``, ``K_II``, ``J`` (:math:`(K_I^2+K_{II}^2)/E^*`), ``J_domain``
@@ -232,7 +236,7 @@ def interaction_integral(
     Rin = DEFAULT_INNER_RATIO * Rout if inner_radius is None else float(inner_radius)
     if not 0 <= Rin < Rout:
         raise ValueError(f"need 0 <= inner_radius < radius, got {Rin:.4g}, {Rout:.4g}")
-    if Rin < h_tip:
+    if Rin < h_tip / max(int(degree), 1):
         warnings.warn(
             f"interaction_integral: inner radius {Rin:.4g} is below the tip cell size "
             f"{h_tip:.4g}; the singular tip cells are integrated (less accurate)",
@@ -323,7 +327,8 @@ def stress_intensity_factors(
             to the boundary and to the other vertices of the crack polyline (the auxiliary
             fields assume straight faces), at least ``4 h_tip``, but not across a kink (a
             vertex off the tip's line by more than 1e-2 rad) unless the disc would be smaller
-            than ``2 h_tip`` (its plateau ``R/2`` then still covers the tip cells); see
+            than ``2 h_tip / p`` on Pp (on P1 its plateau ``R/2`` still covers the tip
+            cells); see
             ``jdomain._sif_radius``. A disc of fixed physical size makes K converge with the
             mesh (measured: inclined centre crack, beta = 60°, n = 48/64/80, K_I error
             0.20/0.13/0.099 %); a disc shrinking with h keeps a constant relative error.
@@ -340,13 +345,14 @@ def stress_intensity_factors(
             return []
         return [b for b in W.quadrature_batches(cells) if b[1].ndim == 3]
 
+    degree = (W.V if W is not None else uh.function_space).element.basix_element.degree
     out = []
     for t in crack.tips(msh):
         R = radius
         if R is None:
-            R = _sif_radius(msh, crack, t)
+            R = _sif_radius(msh, crack, t, degree)
         r = interaction_integral(msh, fe_gradient(uh), t.position, t.direction, E, nu, plane,
-                                 radius=R, rule=rule)
+                                 radius=R, rule=rule, degree=degree)
         r["tip"], r["direction"] = t.position, t.direction
         out.append(r)
     return out
