@@ -283,6 +283,10 @@ class LinearProblem:
             if self.spd:  # T^T A T is SPD with A
                 As.setOption(PETSc.Mat.Option.SPD, True)
             self._ksp.setOperators(As)
+            # (again after the new operator: else its factor gets no options prefix, and
+            # MUMPS none of the problem's options, e.g. the 2D ordering: measured on the P2
+            # Bouchard plate, METIS chosen by MUMPS did 1.9x the flops of AMD)
+            self._ksp.setFromOptions()
             bs = self._b.duplicate()
             T.multTranspose(self._b, bs)
             y = self._x.duplicate()

@@ -530,6 +530,25 @@ def test_mumps_ordering_default_on_2d_meshes_and_the_users_choice():
     F.destroy()
 
 
+def test_block_scaled_direct_solve_takes_the_problem_mumps_options():
+    """With block scaling the KSP gets its operator T^T A T at solve time; MUMPS must still
+    read the problem's options: the 2D default ordering (AMD) and the user's own. Before, the
+    factor of the new operator had no options prefix and MUMPS chose its ordering itself
+    (METIS on the P2 Bouchard plate: 1.9x the flops of AMD, 0.085 s against 0.029 s)."""
+    from manufactured import dirichlet_square, u_exact
+
+    msh, V, a, L, _, bc = dirichlet_square(6)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(dmf.sprinkle(msh, 1.0 / 6), order=2)])
+    for options, ordering in ((DIRECT, 0), ({**DIRECT, "mat_mumps_icntl_7": 4}, 4)):
+        lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=f"bsopt{ordering}_",
+                               petsc_options=options, dirichlet_values=[u_exact],
+                               scaling="block")
+        lp.solve()
+        F = lp.solver.getPC().getFactorMatrix()
+        assert F.getMumpsInfog(7) == ordering  # the ordering MUMPS used
+        F.destroy()
+
+
 def test_two_problems_with_one_prefix_keep_the_mumps_ordering():
     """Two live problems with one prefix (CrackGrowth's LU retry after a failed Cholesky):
     when the first goes, the second still factors with the AMD ordering (before, the first
