@@ -312,6 +312,37 @@ def test_radius_clipped_at_boundary():
         sif.interaction_integral(msh, g, (3.0, 0.5), d, E, NU)
 
 
+def test_default_disc_is_bounded_by_kinks_not_by_collinear_vertices():
+    """``jdomain._sif_radius``: 0.9 x the distance to the boundary and the other crack
+    vertices, at least 4 h_tip, but never across a kink unless below 2 h_tip / p.
+
+    Unit square, 40 x 40 triangles (h_tip = sqrt(2)/40, the tip at a vertex): a straight crack
+    with growth-step vertices 0.05 apart gets 4 h_tip (the 0.9 x 0.05 bound of the collinear
+    vertex is below it); a kink 0.1 behind the tip bounds the disc to 0.09 instead; a kink
+    0.02 behind it gets 2 h_tip on P1 and h_tip on P2 (the smallest discs allowed).
+    """
+    from dolfinx_meshfree import Crack
+    from dolfinx_meshfree.fracture import jdomain
+
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 40, 40)
+    h = np.sqrt(2.0) / 40
+    tip = [0.5, 0.5]
+    straight = [[0.1, 0.5], [0.4, 0.5], [0.45, 0.5], tip]
+    kinked = [[0.2, 0.6], [0.4, 0.5], tip]  # the kink 0.1 behind the tip
+    near = [[0.2, 0.6], [0.48, 0.5], tip]  # the kink 0.02 behind it
+    cases = ((straight, 1, 4 * h), (kinked, 1, 0.09), (near, 1, 2 * h), (near, 2, h),
+             (straight[::-1], 1, 4 * h), (kinked[::-1], 1, 0.09))
+    for points, degree, R in cases:
+        crack = Crack(points)
+        (t,) = [t for t in crack.tips(msh) if np.allclose(t.position, tip)]
+        assert jdomain._sif_radius(msh, crack, t, degree) == pytest.approx(R, rel=1e-12)
+    # a vertex 1e-3 rad off the tip's line is not a kink; 2e-2 rad off is
+    for off, length in ((1e-3, 0.3), (2e-2, 0.1)):
+        bent = [[0.5 - 0.3 * np.cos(off), 0.5 + 0.3 * np.sin(off)], [0.4, 0.5], tip]
+        (t,) = [t for t in Crack(bent).tips(msh) if np.allclose(t.position, tip)]
+        assert jdomain._straight_length(np.array(bent), t) == pytest.approx(length, rel=1e-12)
+
+
 def test_cone_weight_normalised_by_q_at_tip():
     """inner_radius = 0 (cone q): the P1 interpolant of q is below 1 at the tip, and the domain
     integral equals q_h(tip) times the contour integral, so the result is divided by q_h(tip);
