@@ -357,28 +357,44 @@ def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
     np.testing.assert_allclose(p["K"], s["K"], rtol=0, atol=1e-10 * np.abs(s["K"]).max())
 
 
-@serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
-@pytest.mark.parametrize(("degree", "n", "tol"), [(1, 41, 1.2e-4), (2, 21, 1.5e-4)])
-def test_default_sif_disc_next_to_a_kink(degree, n, tol):
-    """The inclined edge crack kinks at every step (5 steps of 0.05; P1, n = 41 and P2,
-    n = 21): its path is within ``tol`` of the converged path, remeshed P2 on slit meshes
-    graded to h_tip = 0.0025 (``benchmarks/bench_growth.py``, mixed-mode case).
-
-    The default SIF disc is 0.9 times the distance to the last kink, at least 2 h_tip / p
-    (``jdomain.MIN_RADIUS_FACTOR``); here that takes the kink in. Measured 7.6e-5 (P1) and
-    9.1e-5 (P2); with at least 4 h_tip (the old default) 4.5e-4 and 9.1e-4; with at least
-    2 h_tip whatever the vertex (kinks and collinear ones) 1.4e-4 and 3.0e-4.
-    """
+def _kinked_path(n: int, degree: int) -> np.ndarray:
+    """The inclined edge crack's path after 5 steps of 0.05 (it kinks at every step)."""
     V, forms, bcs, _ = edge_crack(n=n, a0=0.2, degree=degree)
     sim = dmf.CrackGrowth(V, dmf.Crack([[-0.1, 0.05], [0.2, 0.0]]), forms, bcs, E=E, nu=NU,
                           increment=0.05, tip_radius=0.15)
-    for _ in sim.run(max_steps=5, progress=False):
+    for _ in sim.run(max_steps=5, progress=False, fields=False):
         pass
-    converged = np.array([[0.2499749, 0.0015853], [0.2999747, 0.0014662],
-                          [0.3499747, 0.001502], [0.3999747, 0.0015094],
-                          [0.4499747, 0.0015134]])
-    d = path_distance(sim.cracks[0].points[2:], converged)
-    assert d < tol, d
+    return sim.cracks[0].points[2:]
+
+
+# the converged path: remeshed P2 on slit meshes graded to h_tip = 0.000625 (0.0025 and 0.00125
+# give it to 3e-6; benchmarks/bench_growth.py, mixed-mode case)
+_KINKED = np.array([[0.249975, 0.0015825], [0.2999748, 0.0014656], [0.3499748, 0.0015037],
+                    [0.3999748, 0.00151], [0.4499748, 0.0015134]])
+
+
+@serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
+def test_kinked_path_converges_to_the_remeshed_one():
+    """P1, n = 41 and 81: the enriched path converges to the converged remeshed one, about at
+    O(h^2) (measured 1.23e-4 and 3.7e-5, ratio 3.3; n = 121 / 161: 1.9e-5 / 1.1e-5).
+
+    Two things make it converge. The default SIF disc keeps off the last kink down to 2 h_tip
+    (``jdomain._sif_radius``; with at least 4 h_tip across kinks: 8.0e-4 and 1.4e-4). The branch
+    functions jump across the crack behind a kink, not across the straight line behind the
+    tip (``CrackTip._wedge``; without: 7.6e-5 and 3.4e-5, ratio 2.2, and 6.1e-5 / 7.0e-5 at
+    n = 121 / 161: converging to another path).
+    """
+    d41, d81 = (path_distance(_kinked_path(n, 1), _KINKED) for n in (41, 81))
+    assert d81 < 5e-5 and d41 / d81 > 2.5, (d41, d81)
+
+
+@serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
+def test_kinked_path_p2():
+    """P2, n = 41: within 2.5e-5 of the converged path (measured 9.8e-6). The SIF disc goes
+    down to h_tip next to a kink on P2 (at least 4 h_tip across kinks: 1.2e-3 at n = 21); the
+    branch functions follow the kinks (without: 8.0e-5)."""
+    d = path_distance(_kinked_path(41, 2), _KINKED)
+    assert d < 2.5e-5, d
 
 
 @serial_only  # 2 ranks: test_two_ranks_equal_serial compares a kinking path
@@ -408,11 +424,14 @@ def test_straight_growth_k_converges():
 def test_path_converges_when_the_increment_is_halved():
     """The slightly inclined edge crack kinks and turns back to mode I over a length 0.16.
 
-    Measured (n = 25): explicit 2.9e-3, 1.0e-3 (ratio 2.9); predictor-corrector 1.6e-3,
-    2.2e-4 (ratio 7.3).
+    Measured (n = 25): explicit 2.1e-3, 1.2e-3 (ratio 1.7); predictor-corrector 9.3e-4,
+    4.9e-4 (ratio 1.9). Both converge about linearly in the increment here (n = 81: ratios 1.9
+    and 1.6), the corrected paths 2.3-2.6x closer. (Before the branch functions followed the
+    kinks, the corrector's 7.3 at n = 25 was a coarse-mesh effect: 1.7 at n = 81.)
     """
     length = 0.16
-    for pc, ratio in ((False, 1.0), (True, 2.0)):
+    d = {}
+    for pc in (False, True):
         paths = []
         for da in (length / 2, length / 4, length / 8):
             V, forms, bcs, _ = edge_crack(n=25, a0=0.2)
@@ -422,9 +441,9 @@ def test_path_converges_when_the_increment_is_halved():
                 pass
             assert sim.steps[-1].tips[0].status == "growing"
             paths.append(sim.cracks[0].points[1:])
-        d1, d2 = path_distance(paths[0], paths[1]), path_distance(paths[1], paths[2])
-        assert d2 * ratio < d1, (pc, d1, d2)
-    assert d1 < 2e-3  # and the corrected paths are closer than the explicit ones
+        d[pc] = path_distance(paths[0], paths[1]), path_distance(paths[1], paths[2])
+        assert d[pc][1] < 0.75 * d[pc][0], d
+    assert max(d[True][0] / d[False][0], d[True][1] / d[False][1]) < 0.5, d
 
 
 def test_bad_input():

@@ -108,6 +108,34 @@ def _tip_patch(n, radius):
     return e["H1_semi"] / e["H1_semi_exact"], K
 
 
+def test_branch_functions_jump_across_a_kinked_crack_not_across_the_tip_line():
+    """Behind a kink the branch functions follow the crack (theta from the crack's side,
+    Stolarska et al. 2001): F is continuous across the straight line behind the tip, where the
+    body is whole, and F_1 jumps by 2 sqrt(r) sin(theta_0 / 2) across the crack faces,
+    theta_0 the faces' angle in the tip frame. Behind a straight crack F is the tip-frame one
+    to the bit."""
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, 41, 41)  # (the tip is not a mesh vertex)
+    V = fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    tip = np.array([0.5, 0.5])
+    for points in ([[-0.1, 0.66], [0.4, 0.5], tip], [[-0.1, 0.5], tip]):
+        W = dmf.EnrichedSpace(V, [dmf.CrackTip(dmf.Crack(points), radius=0.25)])
+        (e,) = W.enrichments
+        F = lambda x: e._functions(np.array(x, dtype=np.float64))[0]  # noqa: E731
+        eps = 1e-9
+        if len(points) == 2:
+            x = np.random.default_rng(0).uniform(0.3, 0.7, (200, 2))
+            np.testing.assert_array_equal(F(x), williams.branch_functions(x, tip, [1, 0]))
+            continue
+        y_face = 0.5 + 0.16 * (0.4 - 0.3) / 0.5  # the crack at x = 0.3, behind the kink
+        line = F([[0.3, 0.5 + eps], [0.3, 0.5 - eps]])
+        assert np.abs(line[0] - line[1]).max() < 1e-7
+        faces = F([[0.3, y_face + eps], [0.3, y_face - eps]])
+        r, th0 = np.hypot(0.2, y_face - 0.5), np.pi - np.arctan2(y_face - 0.5, 0.2)
+        assert faces[0, 0] - faces[1, 0] == pytest.approx(2 * np.sqrt(r) * np.sin(th0 / 2),
+                                                          rel=1e-6)
+        np.testing.assert_allclose(faces[0, 1:3], faces[1, 1:3], atol=1e-7)  # F_2, F_3 even
+
+
 def test_near_tip_field_rates_topological_and_geometric():
     topo = [_tip_patch(n, None) for n in (17, 33)]
     r_topo = np.log2(topo[0][0] / topo[1][0]) / np.log2(33 / 17)

@@ -239,13 +239,43 @@ class CrackTip(_NodeEnrichment):
         self._bind_nodes(V, nodes)
 
     def _functions(self, x):
+        r"""The branch functions with :math:`\theta` measured to the crack behind the tip.
+
+        :math:`\theta = \operatorname{sign}(\phi) \arccos(\psi / r)` (Stolarska et al.
+        2001), :math:`\phi` the crack's signed distance, :math:`\psi` the coordinate along
+        the tip direction: the tip-frame angle, mirrored (:math:`F_1, F_4` change sign) in the
+        wedge between the straight line behind the tip and a crack that turns (:meth:`_wedge`).
+        So the functions jump across the crack faces, not across that line, where the body is
+        whole. A straight crack is unchanged.
+        """
         from ..fracture.williams import branch_functions, branch_gradients
 
         t = self._tip
-        return (
-            branch_functions(x, t.position, t.direction),
-            branch_gradients(x, t.position, t.direction),
-        )
+        F = branch_functions(x, t.position, t.direction)
+        dF = branch_gradients(x, t.position, t.direction)
+        w = self._wedge(x)
+        if w.any():
+            F[np.ix_(w, (0, 3))] *= -1.0
+            dF[w[:, None] & np.isin(np.arange(4), (0, 3))[None, :]] *= -1.0
+        return F, dF
+
+    def _wedge(self, x) -> npt.NDArray[np.bool_]:
+        """Points behind the tip on one side of its line and on the other side of the crack.
+
+        Only where the nearest crack point is off the tip's own segment (behind a kink).
+        """
+        t = self._tip
+        x = np.asarray(x, dtype=np.float64).reshape(-1, np.shape(x)[-1])[:, :2]
+        e1 = np.asarray(t.direction, dtype=np.float64)[:2]
+        d = x - np.asarray(t.position, dtype=np.float64)[:2]
+        along, across = d @ e1, d @ np.array([-e1[1], e1[0]])
+        upper = (across > 0) | ((across == 0) & (along < 0))  # tip-frame angle in (0, pi]
+        seg, _, _ = self.crack.closest(x)
+        own = self.crack.num_segments - 1 if t.end == 1 else 0
+        side = self.crack.signed_distance(x) >= 0  # the side of the segment normals
+        if t.end == 0:  # (the normals point to the right of the direction at end 0)
+            side = ~side
+        return (seg != own) & (along < 0) & (side != upper)
 
     def quadrature_rule(self) -> QuadratureRule:
         """Uncut zone cells away from the tip: smooth but non-polynomial functions.

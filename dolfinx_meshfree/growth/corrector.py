@@ -1,4 +1,4 @@
-r"""Heun's predictor-corrector on the crack path: second order in the increment.
+r"""Heun's predictor-corrector on the crack path: a smaller path error per increment.
 
 An explicit step turns the tip by the kink angle :math:`\theta_0` of the criterion at the
 current tip and grows a straight segment: the path is Euler's polygon of the direction field
@@ -11,9 +11,14 @@ directions instead,
 .. math::
     \theta = \theta_0 + \tfrac12\,\theta_1,
 
-the trapezoidal (Heun) rule, whose path error is of order :math:`\Delta a^2`. It is what the
-local symmetry criterion (:mod:`~.symmetry`) does implicitly: there the trial solves choose the
-chord whose end has :math:`K_{II} = 0`.
+the trapezoidal (Heun) rule, whose path error is of order :math:`\Delta a^2` for a smooth
+direction field. A crack's is not smooth (each step is a kink, and the criterion at the new tip
+sees it): on the slightly inclined edge crack (``tests/test_growth.py``,
+``test_path_converges_when_the_increment_is_halved``) both schemes converge about linearly in
+:math:`\Delta a` (successive paths 1.9x and 1.6x closer per halving on n = 81), the corrected
+paths 2.3-2.6x closer to each other than the explicit ones. It is what the local symmetry
+criterion (:mod:`~.symmetry`) does implicitly: there the trial solves choose the chord whose end
+has :math:`K_{II} = 0`.
 """
 
 from __future__ import annotations
