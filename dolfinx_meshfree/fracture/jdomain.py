@@ -322,12 +322,13 @@ def _sif_radius(msh, crack, t, degree: int = 1) -> float:
     otherwise be smaller than 2 h_tip / p (``degree`` p of the field).
 
     Measured on the growing edge crack (``benchmarks/bench_growth.py``, P1, n = 41 / 81 / 121):
-    kinked growth (5 kinks of 0.05), path error 7.6e-5 / 3.4e-5 / 6.1e-5 (at least 4 h_tip,
-    the kinks in the disc: 4.5e-4 / 9.5e-5 / 6.0e-5); straight growth unchanged. At least
-    2 h_tip everywhere: straight K_I not converging (max error 0.17 / 0.041 / 0.042 %, against
-    0.26 / 0.044 / 0.018 %); not bounded by collinear vertices: O(h^2), but 0.36 / 0.094 /
-    0.041 %. P2 (n = 11 / 21): kinked path error 1.0e-3 / 9.1e-5 (at least 4 h_tip: 1.5e-3 /
-    9.1e-4; at least 2 h_tip: 1.4e-3 / 3.0e-4), straight growth unchanged.
+    kinked growth (5 kinks of 0.05), path error 1.2e-4 / 3.7e-5 / 1.9e-5 (at least 4 h_tip,
+    the kinks in the disc: 8.0e-4 / 1.4e-4 / 1.9e-5; both with the branch functions following
+    the kinks, ``CrackTip._wedge``); straight growth unchanged. At least 2 h_tip everywhere:
+    straight K_I not converging (max error 0.17 / 0.041 / 0.042 %, against 0.26 / 0.044 /
+    0.018 %); not bounded by collinear vertices: O(h^2), but 0.36 / 0.094 / 0.041 %. P2 (n = 21
+    / 41): kinked path error 9.2e-5 / 9.8e-6 (at least 4 h_tip: 1.2e-3 at n = 21; the floor
+    2 h_tip: 3.0e-4), straight growth unchanged.
     """
     comm = msh.comm
     tp = np.asarray(t.position, dtype=np.float64)
