@@ -10,7 +10,7 @@ Each step solves the user's plain UFL elasticity on the fixed P1 mesh enriched w
 functions on the nodes whose support a crack cuts and the four branch functions around each tip
 (seed eqs. 34, 45–47), computes :math:`K_I, K_{II}` by the interaction integral and kinks both
 tips by the criterion (:math:`\Delta a = 0.7`; the maximum hoop stress and energy release
-criteria with Heun's predictor-corrector, whose paths change by 0.6 % / 0.37 % of the plate
+criteria with Heun's predictor-corrector, whose paths change by 0.55 % / 0.31 % of the plate
 width when the increment is halved). The published paths bend towards the holes: the
 holes attract the cracks, which end on the hole surfaces. A tip that reaches a hole or the outer
 boundary stops there (the crack then ends inside the hole, outside the mesh).
