@@ -34,8 +34,8 @@ remesh curve at each enriched line's K error.
 
 Mixed-mode case: the inclined edge crack of ``growth_problems.main``
 (Crack([[-0.1, 0.05], [0.2, 0.0]]), da = 0.05, 5 steps, maximum hoop stress; enriched with
-``tip_radius = 0.15``) by both methods; the paths are compared tip by tip against the finest
-remeshed P2 path.
+``tip_radius = 0.15``; P1 as above, P2 n = 11, 21, 41) by both methods; the paths are compared
+tip by tip against the finest remeshed P2 path (h_tip = 0.0025, 3e-6 from h_tip = 0.000625).
 
 Writes ``results/bench_growth.csv`` (one row per line), ``results/bench_growth_steps.csv``
 (every step) and ``results/bench_growth.png``.
@@ -60,6 +60,7 @@ STRAIGHT0 = [[-0.1, 0.0], [0.2, 0.0]]
 DA, STEPS, TIP_RADIUS = 0.025, 10, 0.2
 NS = (21, 41, 61, 81, 121)
 NS_P2 = (11, 21)  # enriched vector P2 (the zone rule of degree 10, block-scaled Cholesky)
+MIXED_NS_P2 = (11, 21, 41)  # (P2 n = 41 is 9.8e-6 from the converged kinked path)
 H = 0.05
 REMESH = {1: (0.01, 0.005, 0.0025, 0.00125), 2: (0.02, 0.01, 0.005, 0.0025, 0.00125)}
 MIXED0 = [[-0.1, 0.05], [0.2, 0.0]]
@@ -300,7 +301,7 @@ def main() -> None:
     # -- mixed mode ------------------------------------------------------------------------------
     print()
     mixed, mixed_rows = {}, []
-    for n, deg in [(n, 1) for n in NS] + [(n, 2) for n in NS_P2]:
+    for n, deg in [(n, 1) for n in NS] + [(n, 2) for n in MIXED_NS_P2]:
         rows = enriched_growth(n, MIXED0, MIXED_DA, MIXED_STEPS, MIXED_TIP_RADIUS, deg)
         lab = f"n={n}" + (" P2" if deg == 2 else "")
         mixed[("enriched", lab)] = rows[-1]["path"]
