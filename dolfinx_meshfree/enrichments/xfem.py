@@ -173,6 +173,9 @@ class CrackTip(_NodeEnrichment):
         \{\sqrt r\sin\tfrac\theta2,\ \sqrt r\cos\tfrac\theta2,\ \sqrt r\sin\tfrac\theta2\sin\theta,
           \ \sqrt r\cos\tfrac\theta2\sin\theta\}.
 
+    :math:`\theta` is measured to the crack behind the tip, also behind a kink inside the zone
+    (:meth:`_functions`): the functions jump across the crack faces only.
+
     Args:
         crack: The crack geometry.
         radius: Geometric zone: all nodes within ``radius`` of the tip (optimal rates); None for
