@@ -134,6 +134,12 @@ def test_branch_functions_jump_across_a_kinked_crack_not_across_the_tip_line():
         assert faces[0, 0] - faces[1, 0] == pytest.approx(2 * np.sqrt(r) * np.sin(th0 / 2),
                                                           rel=1e-6)
         np.testing.assert_allclose(faces[0, 1:3], faces[1, 1:3], atol=1e-7)  # F_2, F_3 even
+        # the same crack given from the tip (the tip at end 0): the same functions
+        W0 = dmf.EnrichedSpace(V, [dmf.CrackTip(dmf.Crack(points[::-1]), radius=0.25)])
+        (e0,) = W0.enrichments
+        x = np.random.default_rng(1).uniform(0.26, 0.74, (400, 2))
+        np.testing.assert_allclose(e0._functions(x)[0], F(x), rtol=0, atol=1e-14)
+        assert e._wedge(x).any()
 
 
 def test_near_tip_field_rates_topological_and_geometric():
