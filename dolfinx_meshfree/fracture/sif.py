@@ -328,10 +328,10 @@ def stress_intensity_factors(
             fields assume straight faces), at least ``4 h_tip``, but not across a kink (a
             vertex off the tip's line by more than 1e-2 rad) unless the disc would be smaller
             than ``2 h_tip / p`` on Pp (on P1 its plateau ``R/2`` still covers the tip
-            cells); see
-            ``jdomain._sif_radius``. A disc of fixed physical size makes K converge with the
-            mesh (measured: inclined centre crack, beta = 60°, n = 48/64/80, K_I error
-            0.20/0.13/0.099 %); a disc shrinking with h keeps a constant relative error.
+            cells); see ``jdomain._sif_radius``. A disc of fixed physical size makes K
+            converge with the mesh (measured: inclined centre crack, beta = 60°, n =
+            48/64/80, K_I error 0.20/0.13/0.099 %); a disc shrinking with h keeps a constant
+            relative error.
 
     Returns:
         One dict per tip (in the order of ``crack.tips(mesh)``) with ``K_I``, ``K_II``, ``J``,
