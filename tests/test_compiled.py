@@ -122,7 +122,7 @@ def test_compiled_kernel_writes_every_entry():
     cand = rk.candidates(x.mean(axis=1), np.sqrt(2) * h)
     with compiled.backend("numpy"):
         ref = rk.evaluate(x, cand, on_singular="mask")
-    kern = compiled.kernel()
+    kern = compiled.kernel(2, 2)
     g, q, _ = x.shape
     k = cand.shape[1]
     for layout in ("plain", "stacked", "values"):
@@ -164,11 +164,11 @@ def test_compiled_far_groups_equal_the_numpy_test():
         rad = np.where(valid, radii[np.where(valid, cand, 0)], np.inf).min(axis=1)
         spread = np.linalg.norm(x - x.mean(axis=1, keepdims=True), axis=2).max(axis=1)
         with compiled.backend("compiled"):
-            far = compiled.far_groups(x, cand, radii)
+            far = compiled.far_groups(x, cand, radii, 1)
         assert np.array_equal(far, spread > rad)
         assert 5 < far.sum() < 55 and not far[:3].any()
         with compiled.backend("numpy"):
-            assert compiled.far_groups(x, cand, radii) is None
+            assert compiled.far_groups(x, cand, radii, 1) is None
         ref, got = both(rk, x[3:], cand[3:])
         assert ref.ok.all()
         assert_close(ref, got)
@@ -224,6 +224,23 @@ def test_kernel_other_builds_match_numpy(env):
         assert "lanes 4" in r.stdout
 
 
+def test_one_module_per_dimension_and_order():
+    """Each (d, order) is its own C module, built on its first use (a 2D user does not wait
+    for the 3D builds): its source holds that instantiation's tables only, the module refuses
+    another (d, order) (rk_eval returns -2), and an unsupported one is a ValueError naming it."""
+    src = compiled._source(2, 2)
+    assert "#define RK_D 2" in src and "#define RK_O 2" in src
+    assert "#define RK_M 6" in src and "#define RK_N2 15" in src  # C(4, 2), C(6, 2)
+    assert "RK_S2_2_2" in src and "RK_S2_2_1" not in src and "RK_S2_3_2" not in src
+    with compiled.backend("compiled"):
+        mod = compiled._module(2, 2)
+        assert compiled._module(2, 2) is mod  # (built once per process)
+        assert mod.lib.rk_eval(3, 2, compiled._module(2, 2).ffi.new("rk_args *")) == -2
+        for d, order in ((4, 1), (2, 4)):
+            with pytest.raises(ValueError, match=f"does not support d = {d}, order {order}"):
+                compiled.kernel(d, order)
+
+
 def test_lanes_choice_and_bad_override(monkeypatch):
     """The lanes follow the CPU flags (8 with AVX-512F/DQ/VL, else 4; the RK_AVX512 define is
     in the source exactly then), $DOLFINX_MESHFREE_RK_LANES = 4 or 8 overrides them, another
@@ -239,7 +256,7 @@ def test_lanes_choice_and_bad_override(monkeypatch):
         want = 4
     monkeypatch.delenv("DOLFINX_MESHFREE_RK_LANES", raising=False)
     assert compiled._lanes() == want
-    assert ("#define RK_AVX512" in compiled._source()) == (want == 8)
+    assert ("#define RK_AVX512" in compiled._source(2, 1)) == (want == 8)
     for v in ("4", "8"):
         monkeypatch.setenv("DOLFINX_MESHFREE_RK_LANES", v)
         assert compiled._lanes() == int(v)
@@ -258,7 +275,7 @@ def test_lanes_choice_and_bad_override(monkeypatch):
         return real(prefix, src, cdef)
 
     monkeypatch.setattr(compiled, "load_module", load)
-    assert compiled._load_library() is not None and built == [True, False]
+    assert compiled._load_library(2, 1) is not None and built == [True, False]
 
 
 def test_compiled_singular_moment_matrix():
@@ -303,24 +320,24 @@ def test_backend_switch_and_fallback(monkeypatch, tmp_path):
         compiled.get_backend()
     monkeypatch.setenv("DOLFINX_MESHFREE_RK_BACKEND", "auto")
     with compiled.backend("numpy"):
-        assert compiled.kernel() is None
+        assert compiled.kernel(2, 1) is None
     # no C compiler and an empty cache: a clear error, or one warning and the numpy code
-    monkeypatch.setattr(compiled, "_state", {**compiled._state, "lib": None, "error": None,
+    monkeypatch.setattr(compiled, "_state", {**compiled._state, "libs": {}, "errors": {},
                                               "warned": False})
     monkeypatch.setenv("DOLFINX_MESHFREE_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("CC", "no-such-compiler-dmf")
     with compiled.backend("compiled"), pytest.raises(compiled.CompiledKernelError,
                                                      match="no C compiler found"):
-        compiled.kernel()
+        compiled.kernel(2, 1)
     # an unusable cache directory is reported the same way
     (tmp_path / "file").write_text("")
     monkeypatch.setenv("DOLFINX_MESHFREE_CACHE_DIR", str(tmp_path / "file"))
-    monkeypatch.setitem(compiled._state, "error", None)
+    monkeypatch.setitem(compiled._state, "errors", {})
     with compiled.backend("compiled"), pytest.raises(compiled.CompiledKernelError,
                                                      match="kernel cache"):
-        compiled.kernel()
+        compiled.kernel(2, 1)
     monkeypatch.setenv("DOLFINX_MESHFREE_CACHE_DIR", str(tmp_path))
-    monkeypatch.setitem(compiled._state, "error", None)
+    monkeypatch.setitem(compiled._state, "errors", {})
     pts, h = cloud(2, 9, 0.2)
     rk = RKShapeFunctions(pts, 2.0 * h, 1)
     with pytest.warns(RuntimeWarning, match="no C compiler found.*numpy RK code"):

@@ -3,7 +3,8 @@ r"""The compiled RK hot path: ``rk_kernels.c`` built through cffi, cached on dis
 :func:`kernel` returns the compiled evaluation of the RK values and gradients (the C twin of
 :func:`~dolfinx_meshfree.rk.evaluation.eval_chunk_numpy`, which stays as the reference the tests
 compare against and as the path of Hessians and singular kernels). The C source is compiled
-once per machine and source text, like dolfinx's own JIT (cffi, the C compiler of the Python
+into one module per (dimension, order), on the first use of that pair (:func:`kernel`), once
+per machine and source text, like dolfinx's own JIT (cffi, the C compiler of the Python
 build or ``$CC``), into the cache directory ``$DOLFINX_MESHFREE_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/dolfinx_meshfree``, else ``~/.cache/dolfinx_meshfree``; the module name
 carries a hash of the source, the flags, the cffi version and the Python ABI, so a changed
@@ -96,7 +97,8 @@ class CompiledKernelError(RuntimeError):
     """The compiled RK kernel could not be built or loaded (e.g. no C compiler found)."""
 
 
-_state: dict[str, Any] = {"backend": None, "lib": None, "error": None, "warned": False}
+# the modules and the build errors per (d, order)
+_state: dict[str, Any] = {"backend": None, "libs": {}, "errors": {}, "warned": False}
 
 
 def get_backend() -> str:
@@ -141,38 +143,46 @@ def cache_dir() -> pathlib.Path:
     return pathlib.Path(base) / "dolfinx_meshfree"
 
 
-def _source(lanes: int | None = None) -> str:
-    """The C source with the window constants of :mod:`.kernels` and the basis tables prepended.
+def _source(d: int, order: int, lanes: int | None = None) -> str:
+    """The C source of the module of ``(d, order)``, constants and tables prepended.
 
-    The tables of each compiled (d, order) become static constants (``RK_S2_<d>_<o>`` the
+    The window constants come from :mod:`.kernels`, the basis tables from :mod:`.basis`.
+
+    ``RK_D``, ``RK_O``, ``RK_M`` (= C(n + d, d)) and ``RK_N2`` (= C(2n + d, d)) select the
+    module's one instantiation. Its tables become static constants (``RK_S2_<d>_<o>`` the
     monomial steps, ``RK_MI_`` the moment index, ``RK_DS_``/``RK_DF_``/``RK_NDS_`` the derivative
-    steps), so each instantiation's loops over them unroll to register operations. Where
+    steps), so the instantiation's loops over them unroll to register operations. Where
     ``lanes`` (default :func:`_lanes`) is 8, ``RK_AVX512`` is defined: the lane code runs 8
     points per AVX-512 operation instead of 4 per AVX2 operation.
+
+    Raises:
+        ValueError: If ``d`` is not 1, 2 or 3 or ``order`` not 0 to 3.
     """
+    if d not in (1, 2, 3) or order not in (0, 1, 2, 3):
+        raise ValueError(f"the compiled RK kernel does not support d = {d}, order {order}")
     lanes = _lanes() if lanes is None else lanes
     head = [
         "#include <stdint.h>",
         *(["#define RK_AVX512 1"] if lanes == 8 else []),
         f"#define RK_GAUSS_C {_GAUSS_C!r}\n#define RK_GAUSS_E1 {_GAUSS_E1!r}",
         f"#define RK_QUINTIC_SCALE {_QUINTIC_SCALE!r}",
+        f"#define RK_D {d}\n#define RK_O {order}",
+        f"#define RK_M {comb(order + d, d)}\n#define RK_N2 {comb(2 * order + d, d)}",
     ]
 
     def array(ctype: str, name: str, values: npt.NDArray) -> str:
         body = ", ".join(repr(v) for v in values.ravel().tolist()) or "0"  # (no empty arrays)
         return f"static const {ctype} {name}[] = {{{body}}};"
 
-    for d in (1, 2, 3):
-        for order in (0, 1, 2, 3):
-            steps2, mom_index, ds_idx, ds_fac = _tables(d, order)
-            tag = f"{d}_{order}"
-            head += [
-                array("int32_t", f"RK_S2_{tag}", steps2),
-                array("int32_t", f"RK_MI_{tag}", mom_index),
-                array("int32_t", f"RK_DS_{tag}", ds_idx),
-                array("double", f"RK_DF_{tag}", ds_fac),
-                f"#define RK_NDS_{tag} {ds_fac.shape[0]}",
-            ]
+    steps2, mom_index, ds_idx, ds_fac = _tables(d, order)
+    tag = f"{d}_{order}"
+    head += [
+        array("int32_t", f"RK_S2_{tag}", steps2),
+        array("int32_t", f"RK_MI_{tag}", mom_index),
+        array("int32_t", f"RK_DS_{tag}", ds_idx),
+        array("double", f"RK_DF_{tag}", ds_fac),
+        f"#define RK_NDS_{tag} {ds_fac.shape[0]}",
+    ]
     return "\n".join(head) + "\n" + _SOURCE.read_text()
 
 
@@ -254,18 +264,19 @@ def _build_locked(name: str, src: str, cdef: str, flags: list[str],
                 fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def _load_library() -> Any:
-    """Build (once per cache) and import the compiled RK module; return the module.
+def _load_library(d: int, order: int) -> Any:
+    """Build (once per cache) and import the compiled RK module of ``(d, order)``.
 
     If the 8-lane build fails (a compiler without AVX-512 targets), the 4-lane build is tried.
     """
     lanes = _lanes()
+    prefix = f"_rk_kernels_{d}d{order}_"
     try:
-        return load_module("_rk_kernels_", _source(lanes), _CDEF)
+        return load_module(prefix, _source(d, order, lanes), _CDEF)
     except CompiledKernelError:
         if lanes != 8:
             raise
-        return load_module("_rk_kernels_", _source(4), _CDEF)
+        return load_module(prefix, _source(d, order, 4), _CDEF)
 
 
 def load_module(prefix: str, src: str, cdef: str) -> Any:
@@ -337,11 +348,10 @@ class LazyModule:
         return st["lib"]
 
 
-def kernel() -> Kernel | None:
-    """The compiled evaluation (:func:`_evaluate`), or None for the numpy code.
+def _module(d: int, order: int) -> Any:
+    """The compiled module of ``(d, order)``, or None (numpy backend, or no build).
 
-    None if the backend is ``"numpy"``, or ``"auto"`` and the kernel cannot be built (then a
-    ``RuntimeWarning`` once per process, with the reason).
+    Where it cannot be built, the ``"auto"`` backend warns once per process (with the reason).
 
     Raises:
         CompiledKernelError: If the backend is ``"compiled"`` and the kernel cannot be built.
@@ -349,27 +359,50 @@ def kernel() -> Kernel | None:
     name = get_backend()
     if name == "numpy":
         return None
-    if _state["lib"] is None and _state["error"] is None:
+    key = (int(d), int(order))
+    libs, errors = _state["libs"], _state["errors"]
+    if key not in libs and key not in errors:
         try:
-            _state["lib"] = _load_library()
+            libs[key] = _load_library(*key)
         except CompiledKernelError as e:
-            _state["error"] = e
-    if _state["lib"] is not None:
-        return functools.partial(_evaluate, _state["lib"])
+            errors[key] = e
+    if key in libs:
+        return libs[key]
     if name == "compiled":
-        raise _state["error"]
+        raise errors[key]
     if not _state["warned"]:
         _state["warned"] = True
         warnings.warn(
-            f"{_state['error']} Falling back to the numpy RK code (about 10x slower).",
+            f"{errors[key]} Falling back to the numpy RK code (about 10x slower).",
             RuntimeWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
     return None
 
 
+def kernel(d: int, order: int) -> Kernel | None:
+    """The compiled evaluation (:func:`_evaluate`) of order-``order`` RK in ``d`` dimensions.
+
+    Each ``(d, order)`` is its own C module, built on its first use: a user of 2D linear and
+    quadratic RK waits for those two builds (about 14 s on a 2-core VM), not for all twelve
+    (about 2 minutes). None (the numpy code) if the backend is ``"numpy"``, or ``"auto"`` and
+    the kernel cannot be built (then a ``RuntimeWarning`` once per process, with the reason).
+
+    Raises:
+        CompiledKernelError: If the backend is ``"compiled"`` and the kernel cannot be built.
+        ValueError: If ``d`` is not 1, 2 or 3 or ``order`` not 0 to 3.
+    """
+    if d not in (1, 2, 3) or order not in (0, 1, 2, 3):
+        raise ValueError(f"the compiled RK kernel does not support d = {d}, order {order}")
+    mod = _module(d, order)
+    return None if mod is None else functools.partial(_evaluate, mod)
+
+
 def far_groups(
-    x: npt.NDArray[np.float64], cand: npt.NDArray[np.int64], radii: npt.NDArray[np.float64]
+    x: npt.NDArray[np.float64],
+    cand: npt.NDArray[np.int64],
+    radii: npt.NDArray[np.float64],
+    order: int,
 ) -> npt.NDArray[np.bool_] | None:
     """The groups of ``x (g, q, d)`` that spread over more than their smallest support radius.
 
@@ -377,13 +410,13 @@ def far_groups(
     :meth:`~.shape_functions.RKShapeFunctions.evaluate` (max over the points of the distance
     to the group's centroid > min radius over the valid candidates ``cand (g, k)``), one pass
     instead of five numpy temporaries; None where the kernel does not run (numpy backend, no
-    compiler).
+    compiler). It runs in the module of ``(d, order)``, which evaluates the groups next.
     """
-    if kernel() is None:
-        return None
-    lib = _state["lib"]
-    ffi = lib.ffi
     g, q, d = x.shape
+    lib = _module(d, order)
+    if lib is None:
+        return None
+    ffi = lib.ffi
     xa = np.ascontiguousarray(x, dtype=np.float64)
     ca = np.ascontiguousarray(cand, dtype=np.int64)
     ra = np.ascontiguousarray(radii, dtype=np.float64)

@@ -110,7 +110,7 @@ def run_chunks(
     k = ca.shape[1]
     if ddphi is None and rk.singular is not None and rk.diffraction is None and g > 1:
         sg = (rk.singular[np.where(ca >= 0, ca, 0)] & (ca >= 0)).any(axis=1)
-        if sg.any() and not sg.all() and compiled.kernel() is not None:
+        if sg.any() and not sg.all() and compiled.kernel(d, rk.order) is not None:
             # the groups without a singular candidate on the compiled kernel, the rest numpy
             ok = np.empty((g, q), dtype=bool)
             for sel in (np.flatnonzero(~sg), np.flatnonzero(sg)):
@@ -161,7 +161,7 @@ def _compiled_kernel(
         return None
     if rk.singular is not None and rk.singular[ca[ca >= 0]].any():
         return None
-    return compiled.kernel()
+    return compiled.kernel(rk.dim, rk.order)
 
 
 def eval_chunk(

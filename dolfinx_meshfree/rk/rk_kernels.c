@@ -15,8 +15,8 @@
  * compare against.
  *
  * The constants RK_GAUSS_C, RK_GAUSS_E1 and RK_QUINTIC_SCALE (from kernels.py) and the basis
- * tables of every (d, order) (from basis.py) are prepended by compiled.py, so both
- * implementations use the same values.
+ * tables of one (d, order) (from basis.py) are prepended by compiled.py, so both
+ * implementations use the same values; each (d, order) is its own module (see rk_eval).
  */
 #include <float.h>
 #include <math.h>
@@ -1046,18 +1046,12 @@ static int rk_has_avx2(void)
     return a->deriv ? rk_groups(D_, M_, N2_, 1, RK_TAB(D_, O_), a) \
                     : rk_groups(D_, M_, N2_, 0, RK_TAB(D_, O_), a); \
   }
-RK_INST(1, 0, 1, 1)
-RK_INST(1, 1, 2, 3)
-RK_INST(1, 2, 3, 5)
-RK_INST(1, 3, 4, 7)
-RK_INST(2, 0, 1, 1)
-RK_INST(2, 1, 3, 6)
-RK_INST(2, 2, 6, 15)
-RK_INST(2, 3, 10, 28)
-RK_INST(3, 0, 1, 1)
-RK_INST(3, 1, 4, 10)
-RK_INST(3, 2, 10, 35)
-RK_INST(3, 3, 20, 84)
+/* The module's one instantiation: compiled.py defines RK_D, RK_O, RK_M = C(n + d, d) and
+ * RK_N2 = C(2n + d, d) (the extra level expands them before RK_INST pastes its tokens) */
+#define RK_INST_OF(D_, O_, M_, N2_) RK_INST(D_, O_, M_, N2_)
+RK_INST_OF(RK_D, RK_O, RK_M, RK_N2)
+#define RK_FN_OF(D_, O_) rk_d##D_##o##O_
+#define RK_FN(D_, O_) RK_FN_OF(D_, O_)
 
 /* The groups whose points spread over more than the smallest support radius of their valid
  * candidates (RKShapeFunctions.evaluate evaluates them point by point: a basis centred at the
@@ -1088,14 +1082,13 @@ void rk_far_groups(int64_t g, int64_t q, int64_t k, int32_t d, const double *x,
   }
 }
 
-/* Evaluate g groups; returns 0, -1 (out of memory) or -2 (unsupported d, order). */
+/* Evaluate g groups; returns 0, -1 (out of memory) or -2 (d, order not this module's).
+ * One (d, order) per module, built on its first use: a user of 2D linear and quadratic RK
+ * builds those two (measured on a 2-core VM: 5.4 s and 8.3 s, 3D quadratic 18 s) instead of all
+ * twelve at once (about 2 minutes). */
 int rk_eval(int d, int order, const rk_args *a)
 {
-  static int (*const table[3][4])(const rk_args *) = {
-      {rk_d1o0, rk_d1o1, rk_d1o2, rk_d1o3},
-      {rk_d2o0, rk_d2o1, rk_d2o2, rk_d2o3},
-      {rk_d3o0, rk_d3o1, rk_d3o2, rk_d3o3}};
-  if (d < 1 || d > 3 || order < 0 || order > 3)
+  if (d != RK_D || order != RK_O)
     return -2;
-  return table[d - 1][order](a);
+  return RK_FN(RK_D, RK_O)(a);
 }

@@ -258,7 +258,7 @@ class RKShapeFunctions:
         # the compiled kernel writes every entry of its rows (zeros included), so when it
         # evaluates every group the tables need no zeroing first (2D linear: 6-10 % faster)
         compiled_only = (derivatives < 2 and self.singular is None and self.diffraction is None
-                         and compiled.kernel() is not None)
+                         and compiled.kernel(d, self.order) is not None)
         alloc = np.empty if compiled_only else np.zeros
         stack = alloc((g, q, 1 + d, k)) if stacked and derivatives == 1 else None
         if stack is not None:
@@ -281,7 +281,7 @@ class RKShapeFunctions:
         far = np.zeros(g, dtype=bool)
         lone = None  # (g, q): points evaluated on their own (near a singular particle)
         if q > 1:
-            fast = compiled.far_groups(xa, ca, self.radii)  # (the same test, one pass)
+            fast = compiled.far_groups(xa, ca, self.radii, self.order)  # (the same test, one pass)
             if fast is not None:
                 far = fast
             else:
