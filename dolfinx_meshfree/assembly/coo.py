@@ -8,7 +8,7 @@ entry inside PETSc, about 10 ns per entry: 0.19 s of 19M entries for vector P1 +
 RK at n = 48), the element matrices are added into an array laid out like the COO values by
 a compiled pass that visits the element rows row by row and reads each column's position
 from the marked pattern row (``coo_kernels.c``, about 2.5 ns per entry, built and cached like
-the RK kernel, :func:`~dolfinx_meshfree.rk.compiled.load_module`). The array then goes into
+the RK kernel, :func:`~dolfinx_meshfree.jit.load_module`). The array then goes into
 the matrix's own CSR arrays (:mod:`.aij`: entries of ghost rows to their owners), or, for a
 matrix made by PETSc's COO set-up, in one collective ``MatSetValuesCOO`` call. Without a C
 compiler the per-element PETSc path is used.
@@ -26,7 +26,7 @@ from petsc4py import PETSc
 import numpy as np
 import numpy.typing as npt
 
-from ..rk.compiled import LazyModule
+from ..jit import LazyModule
 
 __all__ = ["BlockPattern", "COOValues", "block_pattern", "coo_values"]
 

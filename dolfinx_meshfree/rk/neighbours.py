@@ -16,7 +16,7 @@ import numpy.typing as npt
 from scipy.sparse import csr_array
 from scipy.spatial import cKDTree
 
-from .compiled import LazyModule
+from ..jit import LazyModule
 
 __all__ = ["find_candidates", "median_spacing", "simplex_candidates"]
 
