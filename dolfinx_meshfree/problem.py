@@ -16,7 +16,7 @@ from dolfinx import fem
 
 from .assembly.assembler import EnrichedAssembler, NitscheData
 from .assembly.petsc import destroy
-from .assembly.scaling import block_scaling, condition_estimate
+from .assembly.scaling import block_scaled_system, condition_estimate
 from .boundary.multipliers import (
     Constraints,
     MultiplierSpace,
@@ -253,9 +253,7 @@ class LinearProblem:
     def _scaled_system(self):
         """T and T^T A T for the block scaling (rebuilt at every assembly)."""
         lay = self.W.layout
-        T = block_scaling(self._A, lay.offset, lay.n_fe_owned, self.W.owned_dof_groups())
-        As = self._A.PtAP(T)
-        return T, As
+        return block_scaled_system(self._A, lay.offset, lay.n_fe_owned, self.W.owned_dof_groups())
 
     @property
     def operator(self) -> PETSc.Mat:

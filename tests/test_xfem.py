@@ -17,6 +17,7 @@ import gc
 import warnings
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import numpy as np
 import pytest
@@ -284,6 +285,51 @@ def test_block_scaling_restores_conditioning_and_iterative_solves():
     K1 = dmf.stress_intensity_factors(u1, crack, E, NU, "strain")[0]
     K2 = dmf.stress_intensity_factors(u2, crack, E, NU, "strain")[0]
     assert abs(K1["K_I"] - K2["K_I"]) < 1e-8 and abs(K1["K_II"] - K2["K_II"]) < 1e-8
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_block_scaled_operator_equals_ptap(degree):
+    """``block_scaled_system`` computes T^T A T on A's own pattern (T is the identity but on
+    the enrichment groups, whose rows and columns of A are full blocks, ``scaling_kernels.c``).
+    It equals PETSc's MatPtAP with the same T to round-off, serial and on 2 ranks (where the T
+    blocks of the off-rank columns come from their owners), with a P2 tip zone and two
+    enrichments of one node; its enrichment diagonal is 1 (the point of the scaling). The
+    compiled path is taken, not the MatPtAP fallback."""
+    from dolfinx_meshfree.assembly import scaling
+
+    msh = mesh.create_rectangle(MPI.COMM_WORLD, [[-1, -1], [1, 1]], [10, 10])
+    V, a, L = _elasticity(msh, degree=degree)
+    crack = dmf.Crack([TIP - 2.0 * DIR, TIP])
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.35)])
+    p = dmf.LinearProblem(a, L, W, bcs=[], petsc_options_prefix=f"bsp{degree}_",
+                          petsc_options=DIRECT, scaling="block")
+    p.assemble()
+    lay, groups = W.layout, W.owned_dof_groups()
+    T, As = scaling.block_scaled_system(p.A, lay.offset, lay.n_fe_owned, groups)
+    ref = p.A.PtAP(T)
+    ai, aj, av = p.A.getValuesCSR()
+    rows, blocks = scaling._group_blocks(ai, aj, av, lay.offset, lay.n_fe_owned, groups)
+    compiled = scaling._scaled_values(p.A.getComm(), ai, aj, av, lay.offset, lay.n_fe_owned,
+                                      rows, blocks) is not None
+    assert MPI.COMM_WORLD.allreduce(compiled, op=MPI.LAND)
+    assert W.num_enrichment_dofs > 0
+    diff = ref.copy()
+    diff.axpy(-1.0, As)
+    assert diff.norm(PETSc.NormType.INFINITY) < 1e-13 * ref.norm(PETSc.NormType.INFINITY)
+    d = As.getDiagonal()
+    assert np.allclose(d.getArray()[lay.n_fe_owned:], 1.0, atol=1e-12)
+    # without a C compiler: MatPtAP, the same operator
+    state = dict(scaling.kernels.state)
+    scaling.kernels.state.update(lib=None, error=RuntimeError("no C compiler (test)"))
+    try:
+        T2, As2 = scaling.block_scaled_system(p.A, lay.offset, lay.n_fe_owned, groups)
+    finally:
+        scaling.kernels.state.update(state)
+    diff.axpy(-1.0, ref)
+    diff.axpy(1.0, As2)  # (As2 - As)
+    assert diff.norm(PETSc.NormType.INFINITY) < 1e-13 * ref.norm(PETSc.NormType.INFINITY)
+    for obj in (T, As, ref, diff, d, T2, As2):
+        obj.destroy()
 
 
 def test_two_cracks_three_rigid_pieces():
