@@ -287,20 +287,24 @@ def test_block_scaling_restores_conditioning_and_iterative_solves():
     assert abs(K1["K_I"] - K2["K_I"]) < 1e-8 and abs(K1["K_II"] - K2["K_II"]) < 1e-8
 
 
-@pytest.mark.parametrize("degree", [1, 2])
-def test_block_scaled_operator_equals_ptap(degree):
+@pytest.mark.parametrize("degree, tip", [(1, None), (2, None), (1, (-0.8, -0.85))])
+def test_block_scaled_operator_equals_ptap(degree, tip):
     """``block_scaled_system`` computes T^T A T on A's own pattern (T is the identity but on
     the enrichment groups, whose rows and columns of A are full blocks, ``scaling_kernels.c``).
     It equals PETSc's MatPtAP with the same T to round-off, serial and on 2 ranks (where the T
     blocks of the off-rank columns come from their owners), with a P2 tip zone and two
-    enrichments of one node; its enrichment diagonal is 1 (the point of the scaling). The
-    compiled path is taken, not the MatPtAP fallback."""
+    enrichments of one node, and a short crack at a corner (on 2 ranks its enrichment dofs lie
+    on one rank or have other group sizes there); its enrichment diagonal is 1 (the point of
+    the scaling). The compiled path is taken, not the MatPtAP fallback."""
     from dolfinx_meshfree.assembly import scaling
 
     msh = mesh.create_rectangle(MPI.COMM_WORLD, [[-1, -1], [1, 1]], [10, 10])
     V, a, L = _elasticity(msh, degree=degree)
-    crack = dmf.Crack([TIP - 2.0 * DIR, TIP])
-    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=0.35)])
+    if tip is None:
+        crack, radius = dmf.Crack([TIP - 2.0 * DIR, TIP]), 0.35
+    else:  # a short edge crack at the corner (-1, -1)
+        crack, radius = dmf.Crack([[-1.1, -0.85], tip]), 0.1
+    W = dmf.EnrichedSpace(V, [dmf.Heaviside(crack), dmf.CrackTip(crack, radius=radius)])
     p = dmf.LinearProblem(a, L, W, bcs=[], petsc_options_prefix=f"bsp{degree}_",
                           petsc_options=DIRECT, scaling="block")
     p.assemble()

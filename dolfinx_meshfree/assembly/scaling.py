@@ -93,7 +93,10 @@ def block_scaled_system(
     ai, aj, av = A.getValuesCSR()
     rows, blocks = _group_blocks(ai, aj, av, offset, n_fe, groups)
     T = _t_matrix(A, offset, n_fe, rows, blocks)
-    vals = _scaled_values(comm, ai, aj, av, offset, n_fe, rows, blocks)
+    usable = kernels.get() is not None and np.dtype(PETSc.IntType) == np.int32
+    if comm.getSize() > 1:  # (collective: _scaled_values scatters)
+        usable = comm.tompi4py().allreduce(usable, op=MPI.LAND)
+    vals = _scaled_values(comm, ai, aj, av, offset, n_fe, rows, blocks) if usable else None
     failed = vals is None
     if comm.getSize() > 1:
         failed = comm.tompi4py().allreduce(failed, op=MPI.LOR)
@@ -162,14 +165,17 @@ def _t_matrix(A: PETSc.Mat, offset: int, n_fe: int, rows, blocks) -> PETSc.Mat:
 def _scaled_values(comm, ai, aj, av, offset: int, n_fe: int, rows, blocks):
     """The values of :math:`T^T A T` on A's local CSR pattern (``scaling_kernels.c``), or None.
 
-    None: no C compiler here (or 64-bit PETSc indices), a group member that is no column of the
-    local rows, or the kernel found the pattern not as it assumes.
+    None: a group member that is no column of the local rows, or the kernel found the pattern
+    not as it assumes. Collective (every rank calls it, with the kernel built and 32-bit PETSc
+    indices: :func:`block_scaled_system` checks).
     """
     lib = kernels.get()
-    if lib is None or np.dtype(PETSc.IntType) != np.int32:
-        return None
     n_own = len(ai) - 1
     g = rows.shape[1]
+    if comm.getSize() > 1:  # one group width on every rank (the scatter's block size)
+        g = comm.tompi4py().allreduce(g, op=MPI.MAX)
+        rows = np.pad(rows, ((0, 0), (0, g - rows.shape[1])), constant_values=-1)
+        blocks = np.pad(blocks, ((0, 0), (0, g - blocks.shape[1]), (0, g - blocks.shape[2])))
     # the off-rank columns of the local rows (the ghosts of the matrix, not only of the layout:
     # rows assembled on another rank bring its columns), sorted
     gs = np.zeros(0, dtype=np.int64)
