@@ -31,11 +31,13 @@ lint: venv
 # One BLAS thread per process: the two pytest-xdist workers (and the two MPI ranks) already
 # use both cores, and threaded OpenBLAS oversubscribing them made batched matmuls up to 100x
 # slower under load.
+# `make test RANKS=3`: the MPI part on 3 ranks (oversubscribed on 2 cores: slower)
+RANKS ?= 2
 test: venv lint
 	cd tests && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 \
 	  ../$(PY) -m pytest -q -x -n 2 --dist loadfile --durations=15 .
 	cd tests && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 \
-	  ../$(VENV)/bin/mpiexec -n 2 ../$(PY) -m pytest -q -x -p no:cacheprovider .
+	  ../$(VENV)/bin/mpiexec -n $(RANKS) ../$(PY) -m pytest -q -x -p no:cacheprovider .
 
 demo: venv
 	$(PY) demos/demo_poisson_layer.py

@@ -199,8 +199,12 @@ def test_recovery_is_exact_for_quadratic_data_on_straight_sides():
     g.interpolate(quad)
     rec = EdgeRecovery(V, fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets)))
     assert rec.linear_fraction == 0.0
-    s = np.linspace(0.0, 1.0, 41)
-    x = np.concatenate([np.c_[s, 0 * s], np.c_[s, 1 + 0 * s], np.c_[0 * s, s], np.c_[1 + 0 * s, s]])
+    # each rank evaluates points on its own Γ_D edges (it holds only the other ranks' edges
+    # near it); together they are the whole boundary, 4 sides of 5 edges
+    assert msh.comm.allreduce(rec.num_owned_edges) == 20
+    own = rec._pts[: rec.num_owned_edges]
+    s = np.linspace(0.0, 1.0, 9)[None, :, None]
+    x = (own[:, None, 0] + s * (own[:, None, 1] - own[:, None, 0])).reshape(-1, 2)
     assert np.allclose(rec.evaluate(x)[:, 0], quad(x.T), atol=1e-12)
 
 

@@ -282,7 +282,8 @@ def test_blended_enrichment_reproduces_inside_cloud():
     for cells, exact in ((full, True), (blend, False)):
         val, _ = uh.values_on_cells(cells, X)
         xq = cell_geometry(msh, cells, X)[0]
-        err = np.abs(val[..., 0] - p(np.moveaxis(xq, -1, 0))).max()
+        err = np.abs(val[..., 0] - p(np.moveaxis(xq, -1, 0))).max(initial=0.0)
+        err = msh.comm.allreduce(err, op=MPI.MAX)  # (a rank may hold no such cell)
         assert (err < 1e-12) if exact else (err > 1e-6)
     # continuity across facets: evaluate on both sides of every interior facet of blend cells
     from dolfinx_meshfree.geometry import pull_back
@@ -307,7 +308,8 @@ def test_blended_enrichment_reproduces_inside_cloud():
             0
         ]
         jumps.append(abs(v0 - v1).max())
-    assert max(jumps) < 1e-12
+    assert msh.comm.allreduce(len(jumps)) > 0
+    assert msh.comm.allreduce(max(jumps, default=0.0), op=MPI.MAX) < 1e-12
 
 
 def test_fieldsplit_from_layout_matches_direct():

@@ -344,17 +344,24 @@ def test_two_ranks_equal_serial(tmp_path):
 
 @serial_only
 def test_two_ranks_equal_serial_with_a_tip_cloud(tmp_path):
-    """The kinking crack with an RK cloud following its tip (diffraction across the faces)."""
+    """The kinking crack with an RK cloud following its tip (diffraction across the faces).
+
+    On 2 ranks, and on 3 (measured: path to 6e-15, K to 3e-14 of its scale).
+    """
     ps = [_script(1, tmp_path / "s.npz", 3, "-", "new", 21, "cloud"),
-          _script(2, tmp_path / "p.npz", 3, "-", "new", 21, "cloud")]
+          _script(2, tmp_path / "p2.npz", 3, "-", "new", 21, "cloud")]
     for p in ps:
         assert _wait(p) == 0, _output(p)
-    s, p = np.load(tmp_path / "s.npz"), np.load(tmp_path / "p.npz")
+    p = _script(3, tmp_path / "p3.npz", 3, "-", "new", 21, "cloud")
+    assert _wait(p) == 0, _output(p)
+    s = np.load(tmp_path / "s.npz")
     assert len(s["K"]) == 3  # every step grew (measured: 2 ranks = serial to 1.1e-11)
-    np.testing.assert_allclose(p["path"], s["path"], rtol=0, atol=1e-10)
-    # K_I, K_II, kink at the scale of K (K_II is 1e-2 K_I here; the RK moment solves sum in
-    # another order on 2 ranks)
-    np.testing.assert_allclose(p["K"], s["K"], rtol=0, atol=1e-10 * np.abs(s["K"]).max())
+    for n in (2, 3):
+        p = np.load(tmp_path / f"p{n}.npz")
+        np.testing.assert_allclose(p["path"], s["path"], rtol=0, atol=1e-10)
+        # K_I, K_II, kink at the scale of K (K_II is 1e-2 K_I here; the RK moment solves sum
+        # in another order on 2 ranks)
+        np.testing.assert_allclose(p["K"], s["K"], rtol=0, atol=1e-10 * np.abs(s["K"]).max())
 
 
 def _kinked_path(n: int, degree: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The enriched solution is the same on 2 ranks as in serial, no particle gathered.
+"""The enriched solution is the same on 2 and 3 ranks as in serial, no particle gathered.
 
 Counts (null-space dimension, enrichment dofs, SIF warnings) exactly; point values, gradients,
 K and the norm of to_dolfinx to 1e-13 of their own magnitude (measured <= 7.9e-14); error norms
@@ -18,8 +18,11 @@ HERE = Path(__file__).parent
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
 def test_two_ranks_equal_serial(tmp_path):
     s = run_script(HERE / "mpi_enriched.py", 1, tmp_path / "serial.npz")
-    p = run_script(HERE / "mpi_enriched.py", 2, tmp_path / "parallel.npz")
-    assert_same_values(s, p)
+    # 2 ranks, and 3 (an odd partition, a rank with few enrichment dofs; 3 processes on 2
+    # cores take about 5 s here)
+    for n in (2, 3):
+        p = run_script(HERE / "mpi_enriched.py", n, tmp_path / f"parallel{n}.npz")
+        assert_same_values(s, p)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")

@@ -274,7 +274,8 @@ def test_exact_williams_quadrilaterals_and_rules():
         for rule in (None, r63, per_cell, groups):
             res = sif.interaction_integral(msh, g, tip, d, E, NU, rule=rule, radius=0.3)
             assert abs(res["K_I"] - KI) <= 1e-6 and abs(res["K_II"] - KII) <= 1e-6, res
-        with pytest.raises(ValueError, match="repeat a cell"):
+        # (a rank without cells in the disc is told that another rank failed)
+        with pytest.raises(ValueError, match=r"repeat a cell|on another rank"):
             sif.interaction_integral(msh, g, tip, d, E, NU,
                                      rule=lambda c: [(c[:3], r63.points, r63.weights)] * 2)
 
@@ -606,14 +607,15 @@ def test_two_ranks_equal_serial(tmp_path):
         serial = dict(f)
     exe = Path(sys.executable)
     mpiexec = exe.parent / "mpiexec"
-    out = tmp_path / "par.npz"
-    cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", "2", str(exe),
-           str(Path(__file__).resolve()), str(out)]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    subprocess.run(cmd, cwd=HERE, env=env, check=True, timeout=300)
-    with np.load(out) as f:
-        par = dict(f)
-    assert_same_values(serial, par)
+    for n in (2, 3):  # (3: an odd partition of the discs' cells)
+        out = tmp_path / f"par{n}.npz"
+        cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(n), str(exe),
+               str(Path(__file__).resolve()), str(out)]
+        env = dict(os.environ, OMP_NUM_THREADS="1")
+        subprocess.run(cmd, cwd=HERE, env=env, check=True, timeout=300)
+        with np.load(out) as f:
+            par = dict(f)
+        assert_same_values(serial, par)
 
 
 if __name__ == "__main__":  # mpiexec -n 2 python test_sif.py out.npz
