@@ -218,16 +218,21 @@ def free_context_ids() -> int:
     return len(comms)
 
 
-def run_script(script, nproc: int, out):
+def run_script(script, nproc: int, out, timeout: float = 600):
     """Run ``script OUT`` with ``nproc`` MPI ranks (the venv's mpiexec) and load OUT (.npz).
 
     Used by the serial-vs-parallel tests: each compares the values and counts a script saves
     (:func:`save_results`) in serial with those of a 2-rank run (:func:`assert_same_values`).
+    A run still going after ``timeout`` seconds (a hang) is killed with its ranks (its own
+    process group) and fails the test.
     """
     import os
+    import signal
     import subprocess
     import sys
     from pathlib import Path
+
+    import pytest
 
     exe = Path(sys.executable)
     cmd = [str(exe), str(script), str(out)]
@@ -235,7 +240,15 @@ def run_script(script, nproc: int, out):
         mpiexec = exe.parent / "mpiexec"
         cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(nproc), *cmd]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    subprocess.run(cmd, cwd=Path(__file__).parent, env=env, check=True, timeout=600)
+    p = subprocess.Popen(cmd, cwd=Path(__file__).parent, env=env, start_new_session=True)
+    try:
+        rc = p.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+        pytest.fail(f"{Path(script).name} on {nproc} rank(s) did not finish in {timeout} s")
+    if rc != 0:
+        raise subprocess.CalledProcessError(rc, cmd)
     with np.load(out) as f:
         return dict(f)
 

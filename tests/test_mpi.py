@@ -26,6 +26,17 @@ def test_two_ranks_equal_serial(tmp_path):
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
+def test_a_cloud_on_one_ranks_cells_does_not_hang(tmp_path):
+    """``mpi_local_cloud.py``: a rank without enriched cells, a mesh without facets (it hung).
+
+    The solution at fixed points and the enrichment dofs on 2 ranks equal serial's.
+    """
+    s = run_script(HERE / "mpi_local_cloud.py", 1, tmp_path / "serial.npz", timeout=120)
+    p = run_script(HERE / "mpi_local_cloud.py", 2, tmp_path / "parallel.npz", timeout=120)
+    assert_same_values(s, p)
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns its own MPI runs")
 def test_what_happens_on_one_rank_only_does_not_hang_the_other(tmp_path):
     """``mpi_no_hang.py`` on 2 ranks: both ways the ranks hung before (the script timed out).
 

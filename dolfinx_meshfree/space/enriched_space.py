@@ -63,6 +63,13 @@ class EnrichedSpace:
             raise NotImplementedError("Only continuous Lagrange spaces can be enriched.")
         self.V = V
         self.mesh = V.mesh
+        # The facets and the cell-facet connectivities, made here on every rank: making them
+        # is collective, and later steps that need them run on the ranks that hold cells of
+        # their kind only (the projected rules of a rank's enriched cells, cached per cell
+        # set): a cloud on one rank's cells, with a bc that never made the facets, hung 2 ranks.
+        tdim = V.mesh.topology.dim
+        V.mesh.topology.create_connectivity(tdim - 1, tdim)
+        V.mesh.topology.create_connectivity(tdim, tdim - 1)
         self.enrichments = []
         for e in enrichments:  # e.g. one crack-tip enrichment per tip
             self.enrichments += e.expand(V)
