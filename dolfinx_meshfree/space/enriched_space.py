@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from dolfinx import fem
+from dolfinx import fem, mesh
 
 from ..enrichments.base import Enrichment, EnrichmentTable, fe_polynomial_exponents
 from ..enrichments.level_set import multi_cut_rules, tip_cut_rules
@@ -63,13 +63,7 @@ class EnrichedSpace:
             raise NotImplementedError("Only continuous Lagrange spaces can be enriched.")
         self.V = V
         self.mesh = V.mesh
-        # The facets and the cell-facet connectivities, made here on every rank: making them
-        # is collective, and later steps that need them run on the ranks that hold cells of
-        # their kind only (the projected rules of a rank's enriched cells, cached per cell
-        # set): a cloud on one rank's cells, with a bc that never made the facets, hung 2 ranks.
-        tdim = V.mesh.topology.dim
-        V.mesh.topology.create_connectivity(tdim - 1, tdim)
-        V.mesh.topology.create_connectivity(tdim, tdim - 1)
+        _make_facets(V.mesh)
         self.enrichments = []
         for e in enrichments:  # e.g. one crack-tip enrichment per tip
             self.enrichments += e.expand(V)
@@ -342,6 +336,20 @@ def _rows(rule: tuple, keep: npt.NDArray[np.bool_]) -> tuple:
     """The rows ``keep`` of a per-cell rule ``(cells, X (nc, nq, tdim), w (nc, nq))``."""
     cells, X, w = rule[:3]
     return (np.asarray(cells, dtype=np.int32)[keep], X[keep], w[keep])
+
+
+def _make_facets(msh: mesh.Mesh) -> None:
+    """Make the facets and both cell-facet connectivities, on every rank (collective).
+
+    Later steps need them on the ranks holding cells of their kind only (the projected rules
+    of a rank's enriched cells, cached per cell set); made there, collectively, they hung the
+    others (a cloud on one rank's cells with a bc that never made the facets:
+    ``tests/mpi_local_cloud.py``). Once the facets exist, every later ``create_connectivity``
+    between cells, facets and vertices is local.
+    """
+    tdim = msh.topology.dim
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    msh.topology.create_connectivity(tdim, tdim - 1)
 
 
 def _ranked_rules(enrichments: list, cells: npt.NDArray[np.int32],
