@@ -27,9 +27,9 @@ from .boundary.multipliers import (
 from .function import EnrichedFunction
 from .solve_checks import (
     checked_solve,
-    mumps_null_pivot_detection,
     release_options,
     set_options,
+    solve_direct,
 )
 from .space.enriched_space import EnrichedSpace
 
@@ -347,8 +347,7 @@ class LinearProblem:
         self._ksp.setOperators(K)
         self._ksp.setFromOptions()
         y = self._y = K.createVecRight()
-        F = mumps_null_pivot_detection(self._ksp)
-        self._ksp.solve(rhs, y)
+        F = solve_direct(self._ksp, rhs, y)
         null_pivots = F.getMumpsInfog(28) if F is not None else 0
         destroy(F)
         res = rhs.duplicate()

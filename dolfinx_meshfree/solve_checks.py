@@ -11,11 +11,13 @@ import numpy as np
 
 __all__ = [
     "MUMPS_ORDERING_2D",
+    "MUMPS_WORKSPACE_ERRORS",
     "check_direct_solve",
     "checked_solve",
     "mumps_null_pivot_detection",
     "release_options",
     "set_options",
+    "solve_direct",
 ]
 
 #: Full option keys put into PETSc's database by live problems, with how many hold each: a
@@ -99,6 +101,13 @@ def check_direct_solve(
     """
     if ksp.getType() != "preonly":
         return  # iterative solvers report through their converged reason
+    info = F.getMumpsInfog(1) if F is not None else 0
+    if info in MUMPS_WORKSPACE_ERRORS or info == -13:
+        raise RuntimeError(
+            f"The direct solve failed: MUMPS ran out of working space (INFOG(1) = {info}, "
+            f"INFOG(2) = {F.getMumpsInfog(2)}; -13: a memory allocation failed), also with "
+            f"the relaxation ICNTL(14) = {F.getMumpsIcntl(14)}. Give MUMPS more: the option "
+            "mat_mumps_icntl_14 (percent over its estimate), or more memory or ranks.")
     nulls = F.getMumpsInfog(28) if F is not None else 0
     r = b.duplicate()
     A.mult(x, r)
@@ -125,16 +134,51 @@ def check_direct_solve(
         )
 
 
+#: MUMPS errors (INFOG(1)) of a working space smaller than the factorisation needed, which
+#: a larger relaxation ICNTL(14) of the analysis' estimate cures (MUMPS user's guide, "Error
+#: diagnostics"): integer / real arrays too small for the factorisation (-8, -9), the solve
+#: (-11, -14), the refinement (-12, -15), and communication buffers (-17, -20).
+MUMPS_WORKSPACE_ERRORS = (-8, -9, -11, -12, -14, -15, -17, -20)
+
+
+def solve_direct(ksp: PETSc.KSP, b: PETSc.Vec, x: PETSc.Vec) -> PETSc.Mat | None:
+    """``ksp.solve(b, x)`` with MUMPS's null-pivot detection and enough working space.
+
+    A MUMPS factorisation whose working space was estimated too small
+    (:data:`MUMPS_WORKSPACE_ERRORS`; PETSc then returns an infinite solution without an error)
+    is done again with twice the relaxation ICNTL(14), up to 4 times (measured: the default
+    Cholesky of an X-FEM growth step, 1.5k dofs, failed with INFOG(1) = -9 on one partition of
+    4 ranks and passed with ICNTL(14) = 40; INFOG(1) is the same on every rank).
+
+    Returns:
+        MUMPS's factor (the caller destroys it, see :func:`checked_solve`), or None.
+    """
+    F = mumps_null_pivot_detection(ksp)
+    ksp.solve(b, x)
+    for _ in range(4):
+        if F is None or F.getMumpsInfog(1) not in MUMPS_WORKSPACE_ERRORS:
+            break
+        relax = 2 * max(F.getMumpsIcntl(14), 20)
+        F.destroy()
+        ops = ksp.getOperators()
+        ksp.getPC().reset()  # (PETSc does not factor again a factor that failed: a new one)
+        ksp.setOperators(*ops)
+        F = mumps_null_pivot_detection(ksp)
+        F.setMumpsIcntl(14, relax)
+        ksp.solve(b, x)
+    return F
+
+
 def checked_solve(ksp: PETSc.KSP, A: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec) -> None:
-    """``ksp.solve(b, x)`` with the null-pivot detection and :func:`check_direct_solve`.
+    """:func:`solve_direct`, then :func:`check_direct_solve`.
 
     Our reference to MUMPS' factor is destroyed at once: kept in a Python object that outlives
     the KSP it would be the factor's last reference, which petsc4py frees only in a collective
     ``garbage_cleanup`` (see :func:`~dolfinx_meshfree.assembly.petsc.destroy`).
     """
-    F = mumps_null_pivot_detection(ksp)
+    F = None
     try:
-        ksp.solve(b, x)
+        F = solve_direct(ksp, b, x)
         check_direct_solve(ksp, F, A, x, b)
     finally:
         if F is not None:

@@ -175,3 +175,53 @@ def test_singular_system_is_an_error_not_a_silent_solve(setup):
                                          "pc_factor_mat_solver_type": "mumps"})
     with pytest.raises(RuntimeError, match="singular"):
         P.solve()
+
+
+def _kkt_system(relax):
+    """A random saddle-point matrix and a MUMPS LU (AMD) whose working-space relaxation
+    ICNTL(14) is ``relax`` %: with the default 20 % MUMPS's estimate is too small for its
+    delayed pivots (INFOG(1) = -9, measured); one process (COMM_SELF) on every rank."""
+    from petsc4py import PETSc
+
+    import scipy.sparse as sp
+
+    A = sp.random(400, 400, density=0.01, random_state=1)
+    B = sp.random(300, 400, density=0.02, random_state=2)
+    K = sp.bmat([[A + A.T + 1e-8 * sp.eye(400), B.T], [B, None]]).tocsr()
+    M = PETSc.Mat().createAIJ(size=K.shape, csr=(K.indptr.astype(PETSc.IntType),
+                                                 K.indices.astype(PETSc.IntType), K.data),
+                              comm=PETSc.COMM_SELF)
+    M.assemble()
+    ksp = PETSc.KSP().create(PETSc.COMM_SELF)
+    ksp.setOperators(M)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("lu")
+    pc.setFactorSolverType("mumps")
+    pc.setFactorSetUpSolverType()
+    F = pc.getFactorMatrix()
+    F.setMumpsIcntl(14, relax)
+    F.setMumpsIcntl(7, 0)
+    b = M.createVecLeft()
+    b.set(1.0)
+    return M, ksp, F, b, M.createVecRight()
+
+
+def test_mumps_working_space_too_small_is_retried_or_named():
+    from dolfinx_meshfree.solve_checks import check_direct_solve, checked_solve
+
+    # the premise: plain PETSc returns an infinite solution and no error
+    M, ksp, F, b, x = _kkt_system(20)
+    ksp.solve(b, x)
+    assert F.getMumpsInfog(1) == -9 and not np.isfinite(x.norm())
+    # the plugin's check names it, and the fix
+    with pytest.raises(RuntimeError, match=r"working space \(INFOG\(1\) = -9.*mat_mumps_icntl_14"):
+        check_direct_solve(ksp, F, M, x, b)
+    # the plugin's solve factors again with more space (20 -> 40 -> 80 %) and solves
+    M, ksp, F, b, x = _kkt_system(20)
+    checked_solve(ksp, M, b, x)
+    r = b.duplicate()
+    M.mult(x, r)
+    r.axpy(-1.0, b)
+    assert r.norm() <= 1e-10 * b.norm()
+    assert ksp.getPC().getFactorMatrix().getMumpsIcntl(14) == 80
