@@ -235,10 +235,11 @@ def test_vci_matrix_is_non_symmetric(vci):
 def test_block_scaling_stays_the_default_with_a_direct_solver():
     # Plane-wave PU (Helmholtz k = 20, 8 directions: nearly dependent functions, condition
     # ~1e11 unscaled, test_demos.py) on 16 x 16: with MUMPS LU the default block scaling
-    # solves it (measured relative L2 error 2.2e-7), the unscaled system breaks MUMPS down
-    # (NaN residual: the solve raises; on 8 x 8 both solve, 4.3e-8). So the scaling stays the
-    # default for direct solvers too; only the crack enrichments, measured (K to 1.3e-13),
-    # are factored unscaled (direct_scaling).
+    # solves it (measured relative L2 error 2.5e-7) within MUMPS's working-space estimate;
+    # unscaled, LU's delayed pivots need more (INFOG(1) = -9 with ICNTL(14) = 20 and 40: it
+    # was reported as a NaN residual before solve_checks.solve_direct factored again with 80 %,
+    # and then 2.7e-7). So the scaling stays the default for direct solvers too; only the crack
+    # enrichments, measured (K to 1.3e-13), are factored unscaled (direct_scaling).
     k, n_dir = 20.0, 8
     d0 = np.array([np.cos(np.pi / 7), np.sin(np.pi / 7)])
     msh = mesh.create_unit_square(COMM, 16, 16)
@@ -269,13 +270,12 @@ def test_block_scaling_stays_the_default_with_a_direct_solver():
         lp = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix=prefix,
                                petsc_options=DIRECT, dirichlet_values=[ue], scaling=scaling)
         e = dmf.error_norms(lp.solve(), ue, ge)
-        return lp.scaling, e["L2"] / e["L2_exact"]
+        relax = lp.solver.getPC().getFactorMatrix().getMumpsIcntl(14)
+        return lp.scaling, e["L2"] / e["L2_exact"], relax
 
-    scaling, err = solve(None, "wb_")
+    scaling, err, relax = solve(None, "wb_")
     assert scaling == "block" and err < 1e-6
     if COMM.size == 1:
-        try:
-            err_none = solve("none", "wn_")[1]
-        except RuntimeError:
-            err_none = np.inf
-        assert err_none > 10 * err
+        assert relax == 20  # MUMPS's default relaxation sufficed
+        _, err_none, relax_none = solve("none", "wn_")
+        assert relax_none >= 80 and err_none < 1e-6
