@@ -164,13 +164,17 @@ def solve_p1(h, h_hole, label):
     norms = [comm.allreduce(fem.assemble_scalar(fem.form(f * dx))) for f in
              (ufl.inner(e, e), ufl.inner(ue, ue), ufl.inner(ufl.grad(e), ufl.grad(e)),
               ufl.inner(ufl.grad(ue), ufl.grad(ue)))]
-    # sxx at the hole top: P1 gradient of the cell containing the point (serial evaluation)
+    # sxx at the hole top: P1 gradient of the cell containing the point, on the rank that holds
+    # it (the Expression is compiled collectively: every rank makes it)
     p = np.zeros((1, 3))
     p[0, :2] = TOP_OF_HOLE
     tree = geometry.bb_tree(msh, 2)
     cell = geometry.compute_colliding_cells(msh, geometry.compute_collisions_points(tree, p), p)
+    cell = cell.links(0)[:1].astype(np.int32)
     grad_u = fem.Expression(ufl.grad(uh), np.array([[1 / 3, 1 / 3]]))  # constant on a P1 cell
-    sxx = stress_from_gradient(grad_u.eval(msh, cell.links(0)[:1]).reshape(1, 2, 2))[0, 0]
+    grad = grad_u.eval(msh, cell).reshape(-1) if len(cell) else np.full(4, -np.inf)
+    comm.Allreduce(MPI.IN_PLACE, grad, op=MPI.MAX)
+    sxx = stress_from_gradient(grad.reshape(1, 2, 2))[0, 0]
     dofs = V.dofmap.index_map.size_global * 2
     return dict(label=label, dofs=dofs, L2=np.sqrt(norms[0] / norms[1]),
                 H1=np.sqrt(norms[2] / norms[3]), sxx=sxx, time=elapsed, uh=uh)

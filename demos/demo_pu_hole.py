@@ -99,13 +99,17 @@ def body_fitted(n, degree):
     tree = geometry.bb_tree(msh, 2)
     hits = geometry.compute_colliding_cells(
         msh, geometry.compute_collisions_points(tree, TOP_OF_HOLE), TOP_OF_HOLE).links(0)
-    grad = np.full(4, -np.inf)
-    if len(hits):  # the gradient at the point itself, on the rank that holds it
-        cell = np.array(hits[:1], dtype=np.int32)
+    # the gradient at the point itself, on the rank that holds it; an Expression is compiled
+    # collectively, so every rank makes it (at the point's reference coordinates)
+    cell = np.array(hits[:1], dtype=np.int32)
+    X = np.full((1, 2), -np.inf)
+    if len(cell):
         X = msh.geometry.cmaps[0].pull_back(TOP_OF_HOLE[:, :2],
                                         msh.geometry.x[msh.geometry.dofmaps[0][cell[0]], :2])
-        grad = fem.Expression(ufl.grad(uh), X).eval(msh, cell).reshape(-1)
-    grad = comm.allreduce(grad, op=MPI.MAX)
+    comm.Allreduce(MPI.IN_PLACE, X, op=MPI.MAX)
+    grad_u = fem.Expression(ufl.grad(uh), X)
+    grad = grad_u.eval(msh, cell).reshape(-1) if len(cell) else np.full(4, -np.inf)
+    comm.Allreduce(MPI.IN_PLACE, grad, op=MPI.MAX)
     err = abs(sigma_xx(grad.reshape(2, 2)) - 3.0) / 3.0
     return dict(dofs=2 * V.dofmap.index_map.size_global, sxx=err, time=elapsed)
 

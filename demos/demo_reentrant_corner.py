@@ -136,8 +136,9 @@ for w in (p1, uh):
     e[inside] = np.abs(w.eval(pts)[:, 0] - u_exact(pts.T))
     err_fields.append(e)
 
+xy = msh.geometry.x[:, :2]
+vals = uh.eval(xy)[:, 0]  # (collective: every rank evaluates at its own vertices)
 if comm.rank == 0:
-    xy = msh.geometry.x[:, :2]
     cells = msh.geometry.dofmaps[0][: msh.topology.index_map(2).size_local]
     tri = Triangulation(xy[:, 0], xy[:, 1], cells)
     fig, axes = plt.subplots(1, 4, figsize=(18, 4.4), constrained_layout=True)
@@ -146,7 +147,6 @@ if comm.rank == 0:
     ax.plot(particles.x[:, 0], particles.x[:, 1], ".", ms=1.5, color="C3")
     ax.set(aspect="equal", title="graded particles", xlim=(-0.7, 0.7), ylim=(-0.7, 0.7))
     ax = axes[1]
-    vals = uh.eval(xy)[:, 0]
     im = ax.tripcolor(tri, vals, shading="gouraud", cmap="viridis")
     fig.colorbar(im, ax=ax, shrink=0.8)
     ax.set(aspect="equal", title="P1 + RK solution (at the vertices)")

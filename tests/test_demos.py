@@ -15,6 +15,7 @@ README quotes from them are asserted where a run takes a few seconds.
 """
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -37,13 +38,60 @@ def _import_demo(name, tmp_path, monkeypatch):
     return importlib.import_module(name)
 
 
-def _quick(tmp_path, demo, timeout=120):
-    """Run demos/<demo> with DMF_DEMO_QUICK=1 into tmp_path; the finished process."""
-    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path))
-    proc = subprocess.run([sys.executable, str(ROOT / "demos" / demo)], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=timeout)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return proc
+def _quick(tmp_path, demo, timeout=120, nproc=1):
+    """Run demos/<demo> with DMF_DEMO_QUICK=1 into tmp_path (on ``nproc`` MPI ranks); the
+    finished process. A run still going after ``timeout`` s (a hang) is killed with its ranks."""
+    env = dict(os.environ, DMF_DEMO_QUICK="1", DMF_DEMO_OUT=str(tmp_path), OMP_NUM_THREADS="1")
+    cmd = [sys.executable, str(ROOT / "demos" / demo)]
+    if nproc > 1:
+        mpiexec = Path(sys.executable).parent / "mpiexec"
+        cmd = [str(mpiexec if mpiexec.exists() else "mpiexec"), "-n", str(nproc), *cmd]
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, start_new_session=True)
+    try:
+        out, err = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.communicate()
+        pytest.fail(f"{demo} on {nproc} rank(s) did not finish in {timeout} s")
+    assert p.returncode == 0, err[-2000:]
+    return subprocess.CompletedProcess(cmd, p.returncode, out, err)
+
+
+def _tables(stdout):
+    """The rows of a demo's tables without their last column (the wall time): a label, then
+    numbers only."""
+    rows = []
+    for line in stdout.splitlines():
+        tokens = line.split()
+        nums = 0
+        for t in reversed(tokens):
+            try:
+                float(t)
+            except ValueError:
+                break
+            nums += 1
+        if line[:1].isalpha() and nums >= 2:
+            rows.append(" ".join(tokens[:-1]))
+    return rows
+
+
+def _same_on_two_ranks(tmp_path, demo, serial, lines=(), timeout=120):
+    """The demo's quick run on 2 ranks prints the serial run's tables (times aside) and its
+    lines starting with one of ``lines`` (up to a ";"), to the last printed digit.
+
+    (The demos are user scripts: a collective called on one rank only, such as a dolfinx
+    ``fem.Expression`` made where a point lies or ``eval`` inside ``if comm.rank == 0``, hangs
+    2 ranks; a pickled ``comm.allreduce`` of a numpy array with ``MPI.MAX`` raises.)
+    """
+    par = _quick(tmp_path / "two_ranks", demo, timeout=timeout, nproc=2)
+
+    def picked(out):
+        return _tables(out) + [x.split(";")[0] for x in out.splitlines() if x.startswith(lines)]
+
+    rows = picked(serial.stdout)
+    assert _tables(serial.stdout) and picked(par.stdout) == rows, par.stdout
+    return par
 
 
 def _dofs_at(stdout, label, target):
@@ -77,7 +125,6 @@ def test_poisson_layer_readme_numbers(tmp_path, monkeypatch):
     assert abs(row["H1"] - 0.495) < 0.005 and abs(p1["H1"] - 2.57) < 0.01
 
 
-@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the demo's P1 stress is a serial evaluation")
 def test_plate_hole_readme_numbers(tmp_path, monkeypatch):
     # README (Demos): "σ_xx at the hole 2.955 vs exact 3 (P1: 2.01)"; measured 2.9548, 2.0124
     # (2.9404 with the 96-point Gauss rule, before the projected-gradient default)
@@ -188,6 +235,9 @@ def test_reentrant_corner_quick(tmp_path):
     # (measured 5.74e-2 -> 4.78e-2, 2.60e-2 -> 2.15e-2): reproduction does not capture r^(2/3)
     gain = np.array(errors("P1 refined to the corner")) / np.array(errors("P1 refined + RK"))
     assert len(gain) == 2 and np.all((gain > 1.1) & (gain < 1.3))
+    # the same tables on 2 ranks (the vertex values of the picture were evaluated on rank 0
+    # only, a collective: the run hung)
+    _same_on_two_ranks(tmp_path, "demo_reentrant_corner.py", proc)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
@@ -256,3 +306,15 @@ def test_pu_hole_quick(tmp_path):
     assert abs(sxx - 3.0) < 0.02 * 3.0
     rows = [x.split() for x in proc.stdout.splitlines() if x.startswith("P2 + Void (struct")]
     assert len(rows) == 2 and float(rows[1][-2]) > 1.5
+    # the same on 2 ranks (the body-fitted gradient's Expression was made on the point's rank
+    # only: the run hung)
+    _same_on_two_ranks(tmp_path, "demo_pu_hole.py", proc, lines=("P2 + Void, n = 25",))
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in subprocesses")
+def test_plate_hole_quick_on_two_ranks(tmp_path):
+    """demo_plate_hole.py prints the same table in serial and on 2 ranks (the P1 stress at the
+    hole top was evaluated on the rank holding the point only: the other rank raised)."""
+    proc = _quick(tmp_path, "demo_plate_hole.py")
+    assert (tmp_path / "plate_hole_sxx.png").stat().st_size > 0
+    _same_on_two_ranks(tmp_path, "demo_plate_hole.py", proc)
