@@ -1,4 +1,4 @@
-"""The direct solve: PETSc options with MUMPS defaults, null-pivot detection, residual check."""
+"""The solve: PETSc options with MUMPS defaults, null-pivot detection, residual checks."""
 
 from __future__ import annotations
 
@@ -10,9 +10,13 @@ from petsc4py import PETSc
 import numpy as np
 
 __all__ = [
+    "DEFAULT_SOLVER",
+    "ITERATIVE_RESIDUAL_FACTOR",
     "MUMPS_ORDERING_2D",
     "MUMPS_WORKSPACE_ERRORS",
     "check_direct_solve",
+    "check_finite_system",
+    "check_iterative_solve",
     "checked_solve",
     "mumps_null_pivot_detection",
     "release_options",
@@ -33,10 +37,23 @@ _HELD: Counter = Counter()
 #: on one and two ranks). On 3D meshes MUMPS's choice stays (plain P1: AMD 2x slower there).
 MUMPS_ORDERING_2D = 0
 
+#: The solver of a problem whose options choose none (neither ``ksp_type`` nor ``pc_type``):
+#: MUMPS's LU. PETSc's own default, GMRES with ILU(0) (what dolfinx's ``LinearProblem`` gets
+#: without options), stops on enriched systems at a wrong solution: measured on P1 + quadratic
+#: RK (n = 32, particles at h / 2): converged (rtol) after 1 iteration with a true relative
+#: residual of 1.0 and an L2 error of 0.74, against 2.2e-6 with MUMPS.
+DEFAULT_SOLVER = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
+
+#: An iterative solve that reports convergence with a true relative residual |b - A x| / |b|
+#: above ITERATIVE_RESIDUAL_FACTOR x rtol is an error (:func:`check_iterative_solve`).
+ITERATIVE_RESIDUAL_FACTOR = 100.0
+
 
 def set_options(prefix: str, options: dict | None, tdim: int | None) -> list[str]:
     """Put ``options`` under ``prefix`` into PETSc's database, with the plugin's MUMPS default.
 
+    Options that choose no solver (no ``ksp_type`` or ``pc_type``, here or in the database
+    under the prefix) get :data:`DEFAULT_SOLVER`, MUMPS's LU, instead of PETSc's GMRES + ILU(0).
     On a 2D mesh (``tdim`` 2) MUMPS's ordering ICNTL(7) is set to :data:`MUMPS_ORDERING_2D`
     unless ``options`` or the database (with or without the prefix) set
     ``mat_mumps_icntl_7``; it acts only when MUMPS factors the system. ``tdim`` None: no
@@ -49,9 +66,14 @@ def set_options(prefix: str, options: dict | None, tdim: int | None) -> list[str
     """
     opts = PETSc.Options()
     options = dict(options or {})
+
+    def user(key: str) -> bool:  # set in the database by the user (not by a live problem)
+        return opts.hasName(prefix + key) and not _HELD[prefix + key]
+
+    if not any(k in options or user(k) for k in ("ksp_type", "pc_type")):
+        options = {**DEFAULT_SOLVER, **options}
     key = "mat_mumps_icntl_7"
-    user = opts.hasName(key) or (opts.hasName(prefix + key) and not _HELD[prefix + key])
-    if tdim == 2 and key not in options and not user:
+    if tdim == 2 and key not in options and not (opts.hasName(key) or user(key)):
         options[key] = MUMPS_ORDERING_2D
     opts.prefixPush(prefix)
     for k, v in options.items():
@@ -169,17 +191,70 @@ def solve_direct(ksp: PETSc.KSP, b: PETSc.Vec, x: PETSc.Vec) -> PETSc.Mat | None
     return F
 
 
+def check_finite_system(A: PETSc.Mat, b: PETSc.Vec) -> None:
+    """Raise if the assembled matrix or right-hand side holds a NaN or an infinity.
+
+    Else a direct solve reports a singular matrix and an iterative one a divergence: neither
+    names the cause, a form that is not finite at some quadrature point.
+    """
+    for what, norm, form in ((
+            "right-hand side", b.norm(), "the linear form L (or the Dirichlet data lifted "
+            "into it)"), ("matrix", A.norm(PETSc.NormType.FROBENIUS), "the bilinear form a")):
+        if not np.isfinite(norm):
+            raise FloatingPointError(
+                f"The assembled {what} holds NaN or infinite entries: {form} is not finite at "
+                "some quadrature point (e.g. a log or a square root of a negative number, or a "
+                "division by zero there; or a user enrichment function or its gradient that "
+                "is not finite). Check the form's coefficients on the whole domain.")
+
+
+def check_iterative_solve(ksp: PETSc.KSP, A: PETSc.Mat, x: PETSc.Vec, b: PETSc.Vec) -> float:
+    """The true relative residual |b - A x| / |b| of an iterative solve, checked.
+
+    Raises if the solver converged (by its own norm) to a residual far above its tolerance.
+
+    An iterative method stops on its preconditioned residual: with a preconditioner that fails
+    on the system (ILU(0) on enriched matrices, whose enrichment rows are nearly dependent) it
+    reports convergence at a wrong solution (measured: reason 2 after 1 iteration, true
+    relative residual 1.0; with block Jacobi + ILU(0) on 2 ranks 1.6e-3 for rtol 1e-5, and an
+    L2 error 50x the direct solve's). The threshold is :data:`ITERATIVE_RESIDUAL_FACTOR` x rtol.
+    """
+    r = b.duplicate()
+    A.mult(x, r)
+    r.axpy(-1.0, b)
+    rel = r.norm() / max(b.norm(), 1e-300)
+    r.destroy()
+    tol = ITERATIVE_RESIDUAL_FACTOR * ksp.getTolerances()[0]
+    if ksp.getConvergedReason() > 0 and not rel <= tol:
+        raise RuntimeError(
+            f"The iterative solver ({ksp.getType()} with pc {ksp.getPC().getType()}, prefix "
+            f"{ksp.getOptionsPrefix()!r}) reported convergence after "
+            f"{ksp.getIterationNumber()} iterations, but the true relative residual "
+            f"|b - A x| / |b| is {rel:.1e} (> {tol:.0e}): the preconditioner fails on this "
+            "system and the solution is wrong. Use a direct solver: petsc_options="
+            "{'ksp_type': 'preonly', 'pc_type': 'lu', 'pc_factor_mat_solver_type': 'mumps'} "
+            "(the default when no solver is chosen).")
+    return rel
+
+
 def checked_solve(ksp: PETSc.KSP, A: PETSc.Mat, b: PETSc.Vec, x: PETSc.Vec) -> None:
-    """:func:`solve_direct`, then :func:`check_direct_solve`.
+    """Solve: :func:`check_finite_system`, :func:`solve_direct`, then the checks.
+
+    The checks: :func:`check_direct_solve`, or :func:`check_iterative_solve` for a KSP that is
+    not ``preonly``.
 
     Our reference to MUMPS' factor is destroyed at once: kept in a Python object that outlives
     the KSP it would be the factor's last reference, which petsc4py frees only in a collective
     ``garbage_cleanup`` (see :func:`~dolfinx_meshfree.assembly.petsc.destroy`).
     """
+    check_finite_system(A, b)
     F = None
     try:
         F = solve_direct(ksp, b, x)
-        check_direct_solve(ksp, F, A, x, b)
+        if ksp.getType() == "preonly":
+            check_direct_solve(ksp, F, A, x, b)
+        else:
+            check_iterative_solve(ksp, A, x, b)
     finally:
         if F is not None:
             F.destroy()

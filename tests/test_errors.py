@@ -225,3 +225,74 @@ def test_mumps_working_space_too_small_is_retried_or_named():
     r.axpy(-1.0, b)
     assert r.norm() <= 1e-10 * b.norm()
     assert ksp.getPC().getFactorMatrix().getMumpsIcntl(14) == 80
+
+
+def _manufactured(n):
+    """P1 + quadratic RK (particles at h / 2, jittered) for -Δu = f, u = sin(πx) sin(πy) + x³:
+    the forms, the bc (interpolated, the dolfinx way) and the space."""
+    msh = mesh.create_unit_square(MPI.COMM_WORLD, n, n)
+    V = fem.functionspace(msh, ("Lagrange", 1))
+    x = ufl.SpatialCoordinate(msh)
+    ue = ufl.sin(ufl.pi * x[0]) * ufl.sin(ufl.pi * x[1]) + x[0] ** 3
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    a = ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx
+    L = -ufl.div(ufl.grad(ue)) * v * ufl.dx
+    g = fem.Function(V)
+    g.interpolate(lambda x: np.sin(np.pi * x[0]) * np.sin(np.pi * x[1]) + x[0] ** 3)
+    msh.topology.create_connectivity(1, 2)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(
+        V, 1, mesh.exterior_facet_indices(msh.topology)))
+    p = dmf.sprinkle(msh, 1 / (2 * n), jitter=0.2, seed=1)
+    W = dmf.EnrichedSpace(V, [dmf.RKEnrichment(p, order=2, support=2.5)])
+    return msh, W, a, L, bc, ue
+
+
+def test_no_solver_options_give_the_direct_solve():
+    # PETSc's default (GMRES + ILU(0), what dolfinx's LinearProblem gets without options)
+    # "converged" on this system after 1 iteration with a true relative residual of 1.0 and
+    # an L2 error of 0.74 (n = 32; measured before the default): without ksp_type/pc_type the
+    # plugin factors with MUMPS, and gets the direct solve's error (measured 1.81e-5 at n = 16)
+    _, W, a, L, bc, _ = _manufactured(16)
+    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="nosolver_")
+    assert (P.solver.getType(), P.solver.getPC().getType()) == ("preonly", "lu")
+    assert P.solver.getPC().getFactorSolverType() == "mumps"
+    err = dmf.error_norms(P.solve(), lambda x: np.sin(np.pi * x[0]) * np.sin(np.pi * x[1])
+                          + x[0] ** 3)
+    assert err["L2"] < 2e-5
+    # a solver chosen in the database under the prefix (e.g. on the command line) is kept
+    from petsc4py import PETSc
+
+    opts = PETSc.Options()
+    opts["cmdline_ksp_type"] = "cg"
+    try:
+        Q = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="cmdline_")
+        assert Q.solver.getType() == "cg"
+    finally:
+        opts.delValue("cmdline_ksp_type")
+
+
+def test_iterative_solve_converged_to_a_wrong_solution_raises():
+    # GMRES with PETSc's default preconditioner (ILU(0); block Jacobi + ILU(0) on several
+    # ranks) stops "converged" on its preconditioned residual; the true one stays O(1)
+    _, W, a, L, bc, _ = _manufactured(16)
+    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="gmres_ilu_",
+                          petsc_options={"ksp_type": "gmres"})
+    with pytest.raises(RuntimeError, match=r"true relative residual .* the preconditioner fails"):
+        P.solve()
+
+
+def test_non_finite_form_is_named():
+    msh, W, a, _, bc, _ = _manufactured(8)
+    x = ufl.SpatialCoordinate(msh)
+    v = ufl.TestFunction(W.V)
+    L = ufl.ln(x[0] - 2.0) * v * ufl.dx  # the log of a negative number everywhere
+    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="nan_rhs_")
+    with pytest.raises(FloatingPointError, match="right-hand side holds NaN"):
+        P.solve()
+
+
+def test_a_crack_is_not_an_enrichment(setup):
+    _, V = setup
+    crack = dmf.Crack(points=[[0.0, 0.5], [0.5, 0.5]])
+    with pytest.raises(TypeError, match=r"got a Crack.*dmf.Heaviside\(crack\)"):
+        dmf.EnrichedSpace(V, [crack])

@@ -66,7 +66,7 @@ class EnrichedSpace:
         _make_facets(V.mesh)
         self.enrichments = []
         for e in enrichments:  # e.g. one crack-tip enrichment per tip
-            self.enrichments += e.expand(V)
+            self.enrichments += _expanded(e, V)
         self.bs = V.dofmap.index_map_bs
         for e in self.enrichments:  # "auto" integration: projected gradients where they apply
             if getattr(e, "integration", None) == "auto":
@@ -336,6 +336,21 @@ def _rows(rule: tuple, keep: npt.NDArray[np.bool_]) -> tuple:
     """The rows ``keep`` of a per-cell rule ``(cells, X (nc, nq, tdim), w (nc, nq))``."""
     cells, X, w = rule[:3]
     return (np.asarray(cells, dtype=np.int32)[keep], X[keep], w[keep])
+
+
+def _expanded(e: Enrichment, V: fem.FunctionSpace) -> list[Enrichment]:
+    """``e.expand(V)``; a clear error for an object that is not an enrichment."""
+    if not callable(getattr(e, "expand", None)):
+        name = type(e).__name__
+        hint = {
+            "Crack": "a Crack is the geometry; enrich with dmf.Heaviside(crack) and "
+                     "dmf.CrackTip(crack)",
+            "Particles": "particles are the cloud; enrich with dmf.RKEnrichment(particles)",
+        }.get(name, "wrap it in one")
+        raise TypeError(
+            f"EnrichedSpace takes enrichments (dmf.RKEnrichment, dmf.Heaviside, dmf.CrackTip, "
+            f"dmf.PUEnrichment, dmf.Void), got a {name}: {hint}.")
+    return e.expand(V)
 
 
 def _make_facets(msh: mesh.Mesh) -> None:
