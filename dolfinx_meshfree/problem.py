@@ -26,6 +26,7 @@ from .boundary.multipliers import (
 )
 from .function import EnrichedFunction
 from .solve_checks import (
+    ITERATIVE_RESIDUAL_FACTOR,
     checked_solve,
     release_options,
     set_options,
@@ -355,7 +356,8 @@ class LinearProblem:
         res.axpy(-1.0, rhs)
         rel = res.norm() / max(rhs.norm(), 1e-300)
         res.destroy()
-        bad = self._ksp.getType() == "preonly" and not rel <= 1e-6
+        bad = not rel <= (1e-6 if self._ksp.getType() == "preonly"
+                          else ITERATIVE_RESIDUAL_FACTOR * self._ksp.getTolerances()[0])
         if self._ksp.getConvergedReason() < 0 or null_pivots > 0 or bad:
             raise RuntimeError(
                 f"The saddle-point system of enrichment_dirichlet={self.method!r} could not be "
