@@ -18,6 +18,7 @@ except ImportError:  # another dolfinx >= 0.11 installation
 from .assembly import UnsupportedFormError
 from .assembly.dirichlet import dirichletbc
 from .boundary import MeshfreeSpace, MultiplierSpace, boundary_layer
+from .dispatch_cache import disable_singledispatchmethod_cache
 from .enrichments import (
     CrackTip,
     Enrichment,
@@ -39,6 +40,7 @@ from .rk import Particles, RKShapeFunctions, SingularMomentMatrixError, sprinkle
 from .space import EnrichedSpace
 
 retain_freed_memory()  # batch temporaries stay in the heap: no page faults per batch
+disable_singledispatchmethod_cache()  # Python 3.13.0/3.13.1 only: else UFL's forms stay alive
 
 __all__ = [
     "Crack",

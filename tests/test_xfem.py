@@ -469,6 +469,31 @@ def test_problems_release_their_communicators():
     assert MPI.COMM_WORLD.allreduce(lost, op=MPI.MAX) <= 0, f"{lost} communicators leaked"
 
 
+def test_singledispatchmethod_keeps_no_instance_alive():
+    # Python 3.13.0 and 3.13.1 cache singledispatchmethod's bound methods per instance in a
+    # WeakKeyDictionary whose values hold the instance (CPython gh-127750): UFL's derivative
+    # rule sets kept every differentiated form, its spaces and meshes alive, and the test
+    # above lost 7 communicators per solve there (measured on 3.13.0). dolfinx_meshfree turns
+    # the cache off on those releases (dispatch_cache.py); elsewhere there is none.
+    import functools
+    import weakref
+
+    class Rules:
+        @functools.singledispatchmethod
+        def process(self, x):
+            return x
+
+    rules = Rules()
+    assert rules.process(1) == 1
+    ref = weakref.ref(rules)
+    del rules
+    gc.collect()
+    assert ref() is None
+    from ufl.algorithms.apply_derivatives import GradRuleset
+
+    assert getattr(vars(GradRuleset)["process"], "_method_cache", None) is None
+
+
 def test_an_error_on_one_rank_is_raised_on_every_rank(monkeypatch):
     # a failure of the local element loop on one rank only (here rank 0's tabulation; in
     # practice a singular RK moment matrix at its points) must not leave the other ranks
