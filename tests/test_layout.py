@@ -26,6 +26,7 @@ FLOORS = {
     "arrays": 0,
     "collective": 0,
     "heap": 0,
+    "dispatch_cache": 0,
     "jit": 0,
     "function": 7,
     "solve_checks": 7,
