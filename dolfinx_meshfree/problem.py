@@ -133,8 +133,9 @@ class LinearProblem:
         spd: The system is symmetric positive definite: the operator (also the block-scaled
             one) is flagged ``MAT_SPD``, so that ``pc_type cholesky`` with MUMPS factors
             without pivoting (SYM = 1; measured on an X-FEM crack system of 33.6k dofs: 0.11 s
-            against 0.19-0.20 s for LU). A matrix that is not SPD then gives a wrong
-            factorisation, which the residual check of the solve reports.
+            against 0.19-0.20 s for LU); without a solver in the options, MUMPS Cholesky is
+            the default then. A matrix that is not SPD then gives a wrong factorisation, which
+            the residual check of the solve reports.
     """
 
     def __init__(
@@ -201,7 +202,7 @@ class LinearProblem:
         self._b.setOptionsPrefix(petsc_options_prefix)
         # saddle-point systems keep MUMPS's ordering (solve_checks.set_options)
         tdim = None if constrained else W.mesh.topology.dim
-        self._option_keys = set_options(petsc_options_prefix, petsc_options, tdim)
+        self._option_keys = set_options(petsc_options_prefix, petsc_options, tdim, self.spd)
         self._ksp.setFromOptions()
         self._A.setFromOptions()
         self._b.setFromOptions()

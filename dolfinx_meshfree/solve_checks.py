@@ -49,11 +49,13 @@ DEFAULT_SOLVER = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_
 ITERATIVE_RESIDUAL_FACTOR = 100.0
 
 
-def set_options(prefix: str, options: dict | None, tdim: int | None) -> list[str]:
+def set_options(prefix: str, options: dict | None, tdim: int | None,
+                spd: bool = False) -> list[str]:
     """Put ``options`` under ``prefix`` into PETSc's database, with the plugin's MUMPS default.
 
     Options that choose no solver (no ``ksp_type`` or ``pc_type``, here or in the database
-    under the prefix) get :data:`DEFAULT_SOLVER`, MUMPS's LU, instead of PETSc's GMRES + ILU(0).
+    under the prefix) get :data:`DEFAULT_SOLVER`, MUMPS's LU (Cholesky with ``spd``), instead
+    of PETSc's GMRES + ILU(0).
     On a 2D mesh (``tdim`` 2) MUMPS's ordering ICNTL(7) is set to :data:`MUMPS_ORDERING_2D`
     unless ``options`` or the database (with or without the prefix) set
     ``mat_mumps_icntl_7``; it acts only when MUMPS factors the system. ``tdim`` None: no
@@ -71,7 +73,7 @@ def set_options(prefix: str, options: dict | None, tdim: int | None) -> list[str
         return opts.hasName(prefix + key) and not _HELD[prefix + key]
 
     if not any(k in options or user(k) for k in ("ksp_type", "pc_type")):
-        options = {**DEFAULT_SOLVER, **options}
+        options = {**DEFAULT_SOLVER, **({"pc_type": "cholesky"} if spd else {}), **options}
     key = "mat_mumps_icntl_7"
     if tdim == 2 and key not in options and not (opts.hasName(key) or user(key)):
         options[key] = MUMPS_ORDERING_2D

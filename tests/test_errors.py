@@ -256,9 +256,15 @@ def test_no_solver_options_give_the_direct_solve():
     P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="nosolver_")
     assert (P.solver.getType(), P.solver.getPC().getType()) == ("preonly", "lu")
     assert P.solver.getPC().getFactorSolverType() == "mumps"
-    err = dmf.error_norms(P.solve(), lambda x: np.sin(np.pi * x[0]) * np.sin(np.pi * x[1])
-                          + x[0] ** 3)
+    def exact(x):
+        return np.sin(np.pi * x[0]) * np.sin(np.pi * x[1]) + x[0] ** 3
+
+    err = dmf.error_norms(P.solve(), exact)
     assert err["L2"] < 2e-5
+    # with spd=True the default is MUMPS's Cholesky: the same solution (to rounding)
+    S = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="nosolver_spd_", spd=True)
+    assert S.solver.getPC().getType() == "cholesky"
+    assert abs(dmf.error_norms(S.solve(), exact)["L2"] / err["L2"] - 1) < 1e-6
     # a solver chosen in the database under the prefix (e.g. on the command line) is kept
     from petsc4py import PETSc
 
