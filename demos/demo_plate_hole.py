@@ -170,7 +170,10 @@ def solve_p1(h, h_hole, label):
     p[0, :2] = TOP_OF_HOLE
     tree = geometry.bb_tree(msh, 2)
     cell = geometry.compute_colliding_cells(msh, geometry.compute_collisions_points(tree, p), p)
-    cell = cell.links(0)[:1].astype(np.int32)
+    hits = cell.links(0)  # of the cells found, the one first in the mesh input (any partition)
+    first = msh.topology.original_cell_index[hits] if len(hits) else np.zeros(0, np.int64)
+    first_all = comm.allreduce(int(first.min(initial=np.iinfo(np.int64).max)), op=MPI.MIN)
+    cell = np.asarray(hits, dtype=np.int32)[first == first_all][:1]
     grad_u = fem.Expression(ufl.grad(uh), np.array([[1 / 3, 1 / 3]]))  # constant on a P1 cell
     grad = grad_u.eval(msh, cell).reshape(-1) if len(cell) else np.full(4, -np.inf)
     comm.Allreduce(MPI.IN_PLACE, grad, op=MPI.MAX)

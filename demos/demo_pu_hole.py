@@ -99,9 +99,13 @@ def body_fitted(n, degree):
     tree = geometry.bb_tree(msh, 2)
     hits = geometry.compute_colliding_cells(
         msh, geometry.compute_collisions_points(tree, TOP_OF_HOLE), TOP_OF_HOLE).links(0)
-    # the gradient at the point itself, on the rank that holds it; an Expression is compiled
-    # collectively, so every rank makes it (at the point's reference coordinates)
-    cell = np.array(hits[:1], dtype=np.int32)
+    # the gradient at the point itself, in one cell whatever the partition (the P1 gradient
+    # jumps between cells: of the cells found, the one first in the mesh input), on the rank
+    # that holds it; an Expression is compiled collectively: every rank makes it (at the
+    # point's reference coordinates)
+    first = msh.topology.original_cell_index[hits] if len(hits) else np.zeros(0, np.int64)
+    first_all = comm.allreduce(int(first.min(initial=np.iinfo(np.int64).max)), op=MPI.MIN)
+    cell = np.asarray(hits, dtype=np.int32)[first == first_all][:1]
     X = np.full((1, 2), -np.inf)
     if len(cell):
         X = msh.geometry.cmaps[0].pull_back(TOP_OF_HOLE[:, :2],

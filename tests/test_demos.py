@@ -76,15 +76,15 @@ def _tables(stdout):
     return rows
 
 
-def _same_on_two_ranks(tmp_path, demo, serial, lines=(), timeout=120):
-    """The demo's quick run on 2 ranks prints the serial run's tables (times aside) and its
-    lines starting with one of ``lines`` (up to a ";"), to the last printed digit.
+def _same_on_two_ranks(tmp_path, demo, serial, lines=(), timeout=120, nproc=2):
+    """The demo's quick run on 2 (``nproc``) ranks prints the serial run's tables (times aside)
+    and its lines starting with one of ``lines`` (up to a ";"), to the last printed digit.
 
     (The demos are user scripts: a collective called on one rank only, such as a dolfinx
     ``fem.Expression`` made where a point lies or ``eval`` inside ``if comm.rank == 0``, hangs
     2 ranks; a pickled ``comm.allreduce`` of a numpy array with ``MPI.MAX`` raises.)
     """
-    par = _quick(tmp_path / "two_ranks", demo, timeout=timeout, nproc=2)
+    par = _quick(tmp_path / f"ranks_{nproc}", demo, timeout=timeout, nproc=nproc)
 
     def picked(out):
         return _tables(out) + [x.split(";")[0] for x in out.splitlines() if x.startswith(lines)]
@@ -307,8 +307,12 @@ def test_pu_hole_quick(tmp_path):
     rows = [x.split() for x in proc.stdout.splitlines() if x.startswith("P2 + Void (struct")]
     assert len(rows) == 2 and float(rows[1][-2]) > 1.5
     # the same on 2 ranks (the body-fitted gradient's Expression was made on the point's rank
-    # only: the run hung)
-    _same_on_two_ranks(tmp_path, "demo_pu_hole.py", proc, lines=("P2 + Void, n = 25",))
+    # only: the run hung) and on 3 (each rank took the first cell it found at the point, a
+    # vertex of the gmsh mesh where the P1 gradient jumps: the body-fitted P1 error was 3.8e-1
+    # instead of 3.8e-2)
+    for nproc in (2, 3):
+        _same_on_two_ranks(tmp_path, "demo_pu_hole.py", proc, lines=("P2 + Void, n = 25",),
+                           nproc=nproc)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in subprocesses")
