@@ -232,8 +232,9 @@ def check_iterative_solve(ksp: PETSc.KSP, A: PETSc.Mat, x: PETSc.Vec, b: PETSc.V
             f"The iterative solver ({ksp.getType()} with pc {ksp.getPC().getType()}, prefix "
             f"{ksp.getOptionsPrefix()!r}) reported convergence after "
             f"{ksp.getIterationNumber()} iterations, but the true relative residual "
-            f"|b - A x| / |b| is {rel:.1e} (> {tol:.0e}): the preconditioner fails on this "
-            "system and the solution is wrong. Use a direct solver: petsc_options="
+            f"|b - A x| / |b| is {rel:.1e} (> {tol:.0e}): the solution is wrong (the "
+            "preconditioner fails on this system, or the KSP's norm does not see the "
+            "residual, e.g. ksp_norm_type none). Use a direct solver: petsc_options="
             "{'ksp_type': 'preonly', 'pc_type': 'lu', 'pc_factor_mat_solver_type': 'mumps'} "
             "(the default when no solver is chosen).")
     return rel

@@ -277,13 +277,22 @@ def test_no_solver_options_give_the_direct_solve():
         opts.delValue("cmdline_ksp_type")
 
 
-def test_iterative_solve_converged_to_a_wrong_solution_raises():
-    # GMRES with PETSc's default preconditioner (ILU(0); block Jacobi + ILU(0) on several
-    # ranks) stops "converged" on its preconditioned residual; the true one stays O(1)
+@pytest.mark.parametrize("options", [
+    # a KSP without a norm stops "converged" (reason CONVERGED_ITS) after ksp_max_it
+    {"ksp_type": "richardson", "pc_type": "jacobi", "ksp_norm_type": "none", "ksp_max_it": 2},
+    # GMRES with PETSc's default PC, ILU(0): converged on its preconditioned residual after 12
+    # iterations with a true relative residual of 1.0 (measured; in parallel the default is
+    # block Jacobi + ILU(0), whose result depends on the partition: 1.6e-3 on 2 ranks, 6.2e-5
+    # after 838 iterations on 3, which is within 100 x rtol and passes)
+    {"ksp_type": "gmres"},
+])
+def test_iterative_solve_converged_to_a_wrong_solution_raises(options):
+    if "pc_type" not in options and MPI.COMM_WORLD.size > 1:
+        pytest.skip("ILU(0) is the default PC in serial only")
     _, W, a, L, bc, _ = _manufactured(16)
-    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="gmres_ilu_",
-                          petsc_options={"ksp_type": "gmres"})
-    with pytest.raises(RuntimeError, match=r"true relative residual .* the preconditioner fails"):
+    P = dmf.LinearProblem(a, L, W, bcs=[bc], petsc_options_prefix="iter_wrong_",
+                          petsc_options=options)
+    with pytest.raises(RuntimeError, match=r"true relative residual .* the solution is wrong"):
         P.solve()
 
 
