@@ -27,7 +27,9 @@ from .boundary.multipliers import (
 from .function import EnrichedFunction
 from .solve_checks import (
     ITERATIVE_RESIDUAL_FACTOR,
+    check_finite_system,
     checked_solve,
+    relative_residual,
     release_options,
     set_options,
     solve_direct,
@@ -349,14 +351,11 @@ class LinearProblem:
         self._ksp.setOperators(K)
         self._ksp.setFromOptions()
         y = self._y = K.createVecRight()
+        check_finite_system(K, rhs)
         F = solve_direct(self._ksp, rhs, y)
         null_pivots = F.getMumpsInfog(28) if F is not None else 0
         destroy(F)
-        res = rhs.duplicate()
-        K.mult(y, res)
-        res.axpy(-1.0, rhs)
-        rel = res.norm() / max(rhs.norm(), 1e-300)
-        res.destroy()
+        rel = relative_residual(K, y, rhs)
         bad = not rel <= (1e-6 if self._ksp.getType() == "preonly"
                           else ITERATIVE_RESIDUAL_FACTOR * self._ksp.getTolerances()[0])
         if self._ksp.getConvergedReason() < 0 or null_pivots > 0 or bad:

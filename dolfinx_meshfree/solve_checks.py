@@ -19,6 +19,7 @@ __all__ = [
     "check_iterative_solve",
     "checked_solve",
     "mumps_null_pivot_detection",
+    "relative_residual",
     "release_options",
     "set_options",
     "solve_direct",
@@ -133,11 +134,7 @@ def check_direct_solve(
             f"the relaxation ICNTL(14) = {F.getMumpsIcntl(14)}. Give MUMPS more: the option "
             "mat_mumps_icntl_14 (percent over its estimate), or more memory or ranks.")
     nulls = F.getMumpsInfog(28) if F is not None else 0
-    r = b.duplicate()
-    A.mult(x, r)
-    r.axpy(-1.0, b)
-    rel = r.norm() / max(b.norm(), 1e-300)
-    r.destroy()
+    rel = relative_residual(A, x, b)
     if rel > 1e-6 or not np.isfinite(rel):
         raise RuntimeError(
             f"The direct solve failed: relative residual {rel:.1e} ({nulls} null pivots "
@@ -193,6 +190,16 @@ def solve_direct(ksp: PETSc.KSP, b: PETSc.Vec, x: PETSc.Vec) -> PETSc.Mat | None
     return F
 
 
+def relative_residual(A: PETSc.Mat, x: PETSc.Vec, b: PETSc.Vec) -> float:
+    """The true relative residual |b - A x| / |b| (collective)."""
+    r = b.duplicate()
+    A.mult(x, r)
+    r.axpy(-1.0, b)
+    rel = r.norm() / max(b.norm(), 1e-300)
+    r.destroy()
+    return rel
+
+
 def check_finite_system(A: PETSc.Mat, b: PETSc.Vec) -> None:
     """Raise if the assembled matrix or right-hand side holds a NaN or an infinity.
 
@@ -221,11 +228,7 @@ def check_iterative_solve(ksp: PETSc.KSP, A: PETSc.Mat, x: PETSc.Vec, b: PETSc.V
     relative residual 1.0; with block Jacobi + ILU(0) on 2 ranks 1.6e-3 for rtol 1e-5, and an
     L2 error 50x the direct solve's). The threshold is :data:`ITERATIVE_RESIDUAL_FACTOR` x rtol.
     """
-    r = b.duplicate()
-    A.mult(x, r)
-    r.axpy(-1.0, b)
-    rel = r.norm() / max(b.norm(), 1e-300)
-    r.destroy()
+    rel = relative_residual(A, x, b)
     tol = ITERATIVE_RESIDUAL_FACTOR * ksp.getTolerances()[0]
     if ksp.getConvergedReason() > 0 and not rel <= tol:
         raise RuntimeError(
