@@ -76,8 +76,8 @@ def _tables(stdout):
     return rows
 
 
-def _same_on_two_ranks(tmp_path, demo, serial, lines=(), timeout=120, nproc=2):
-    """The demo's quick run on 2 (``nproc``) ranks prints the serial run's tables (times aside)
+def _same_in_parallel(tmp_path, demo, serial, lines=(), timeout=120, nproc=2):
+    """The demo's quick run on ``nproc`` (2) ranks prints the serial run's tables (times aside)
     and its lines starting with one of ``lines`` (up to a ";"), to the last printed digit.
 
     (The demos are user scripts: a collective called on one rank only, such as a dolfinx
@@ -237,7 +237,7 @@ def test_reentrant_corner_quick(tmp_path):
     assert len(gain) == 2 and np.all((gain > 1.1) & (gain < 1.3))
     # the same tables on 2 ranks (the vertex values of the picture were evaluated on rank 0
     # only, a collective: the run hung)
-    _same_on_two_ranks(tmp_path, "demo_reentrant_corner.py", proc)
+    _same_in_parallel(tmp_path, "demo_reentrant_corner.py", proc)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in a serial subprocess")
@@ -311,8 +311,8 @@ def test_pu_hole_quick(tmp_path):
     # vertex of the gmsh mesh where the P1 gradient jumps: the body-fitted P1 error was 3.8e-1
     # instead of 3.8e-2)
     for nproc in (2, 3):
-        _same_on_two_ranks(tmp_path, "demo_pu_hole.py", proc, lines=("P2 + Void, n = 25",),
-                           nproc=nproc)
+        _same_in_parallel(tmp_path, "demo_pu_hole.py", proc, lines=("P2 + Void, n = 25",),
+                          nproc=nproc)
 
 
 @pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="runs the demo in subprocesses")
@@ -321,4 +321,4 @@ def test_plate_hole_quick_on_two_ranks(tmp_path):
     hole top was evaluated on the rank holding the point only: the other rank raised)."""
     proc = _quick(tmp_path, "demo_plate_hole.py")
     assert (tmp_path / "plate_hole_sxx.png").stat().st_size > 0
-    _same_on_two_ranks(tmp_path, "demo_plate_hole.py", proc)
+    _same_in_parallel(tmp_path, "demo_plate_hole.py", proc)
